@@ -1,0 +1,180 @@
+"""The Master and Worker networks of MAPS (MAPS §3.3-3.6, Eqs. 2, 4, 5, 6).
+
+Information flow (MAPS §3.1, Fig. 1 / fig:hierarchical_MARL_framework_figure):
+
+    s^M  = [x_1, y_1, vx_1, vy_1, ..., 0-padding]  (4*N_max,)   Eqs. 2-3
+    z    ~ pi_M(s^M)                                (d,)         Eq. 5, one per step
+    s^Wi = [x_i, y_i, vx_i, vy_i, z]                (4 + d,)     Eq. 4, one per learner
+    a_i  ~ pi_W(s^Wi),  a_i in {DECELERATE, ACCELERATE}          Eq. 6
+
+The Master sees every vehicle; a Worker sees only its own kinematics and z. One `Worker`
+instance, i.e. one parameter set theta_W, drives every learner (MAPS §3.6: "All Worker agents share
+parameters"); there is no per-learner copy. z reaches the Workers as data: `Master.act` runs under
+no_grad and `worker_obs` detaches it, so z is stored in the Worker buffers like any other
+observation and no Worker loss ever sends a gradient into the Master. The two modules are trained
+by separate PPO updates (Algorithm 1).
+
+Weight init (the paper is silent; its library is Stable-Baselines3): SB3's `ortho_init=True`,
+i.e. orthogonal weights with gain sqrt(2) on hidden layers, 0.01 on the policy output and 1 on the
+value output, and zero biases.
+
+This module imports only torch, so it can be copied out alone. `python maps.py` prints both
+networks and their parameter counts.
+"""
+
+import math
+
+import torch
+import torch.nn as nn
+from torch.distributions import Categorical, Normal
+
+# The Worker's two logits are these actions (MAPS §3.4.2: A_W = {accelerate, decelerate},
+# +-5 m/s on the target speed, no "maintain"). env.py uses the same indices.
+DECELERATE = 0
+ACCELERATE = 1
+
+
+def mlp(sizes, activation, output_activation=None, output_gain=1.0):
+    """Linear layers of widths `sizes` with `activation` between them, SB3 orthogonal init.
+
+    Hidden layers get gain sqrt(2), the last layer `output_gain`; all biases are zero
+    (SB3 ActorCriticPolicy with ortho_init=True).
+    """
+    layers = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        last = i == len(sizes) - 2
+        linear = nn.Linear(n_in, n_out)
+        nn.init.orthogonal_(linear.weight, gain=output_gain if last else math.sqrt(2))
+        nn.init.zeros_(linear.bias)
+        layers.append(linear)
+        act = output_activation if last else activation
+        if act is not None:
+            layers.append(act())
+    return nn.Sequential(*layers)
+
+
+class Master(nn.Module):
+    """Centralized Master: global state s^M -> proto-plan z (MAPS §3.4.1, §3.6, Eq. 5).
+
+    Policy and value are separate MLPs 4*N_max -> 128 -> 256 -> 128 -> {d, 1}. The policy ends
+    in tanh, so its output lies in (-1, 1)^d as Eq. 5 requires.
+
+    z as a PPO action: the tanh output is the *mean* of a diagonal Gaussian whose log-std is a
+    learned, state-independent parameter `log_std` (init 0, i.e. std 1: SB3's log_std_init=0.0).
+    During training the Workers receive the sample z = mean + std * eps, which is *not* squashed
+    again (SB3's DiagGaussianDistribution without squash_output; the paper's A_M = R^d has no bound
+    to clip to), so a sampled z can leave (-1, 1). The deterministic z (evaluation, Eq. 9 /
+    eq:proto_trained) is the tanh mean itself and lies in (-1, 1)^d (in float32 only up to
+    rounding: tanh(x) is exactly +-1 once |x| > ~9.1). The mean is never passed through atanh,
+    so a saturated tanh does no numerical harm to log_prob.
+
+    Assumption (ours, README deviations table): the paper names ReLU only for the Workers and no
+    hidden activation for the Master. We use ReLU here too, for consistency with the stated Worker
+    activation, rather than SB3's MlpPolicy default (tanh).
+    """
+
+    def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0):
+        super().__init__()
+        obs_dim = 4 * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
+        self.policy_net = mlp([obs_dim, *hidden, proto_dim], nn.ReLU, nn.Tanh, output_gain=0.01)
+        self.value_net = mlp([obs_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
+        self.log_std = nn.Parameter(torch.full((proto_dim,), float(log_std_init)))
+
+    def forward(self, master_obs):
+        """Mean proto-plan, tanh-bounded (Eq. 5). (B, 4*n_max) -> (B, d), or (4*n_max,) -> (d,)."""
+        return self.policy_net(master_obs)
+
+    def distribution(self, master_obs):
+        """Diagonal Gaussian N(tanh mean, exp(log_std)^2) over z."""
+        mean = self(master_obs)  # (B, d)
+        return Normal(mean, self.log_std.exp().expand_as(mean))
+
+    def value(self, master_obs):
+        """V_M(s^M). (B, 4*n_max) -> (B,)."""
+        return self.value_net(master_obs).squeeze(-1)
+
+    @torch.no_grad()
+    def act(self, master_obs, deterministic=False):
+        """Pick a proto-plan for rollout or evaluation: returns (z, log_prob, value).
+
+        deterministic=True gives the tanh mean (Eq. 9). log_prob is summed over the d dims.
+        Shapes: z (B, d), log_prob (B,), value (B,).
+        """
+        dist = self.distribution(master_obs)
+        z = dist.mean if deterministic else dist.sample()
+        return z, dist.log_prob(z).sum(-1), self.value(master_obs)
+
+    def evaluate_actions(self, master_obs, actions):
+        """Log-prob, entropy and value of stored proto-plans, with gradients (for ppo_update).
+
+        master_obs (B, 4*n_max), actions (B, d) -> log_prob (B,), entropy (B,), value (B,).
+        """
+        dist = self.distribution(master_obs)
+        return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1), self.value(master_obs)
+
+
+def worker_obs(kinematics, proto_plan):
+    """Build each learner's Worker state s^{W_i} = [x_i, y_i, vx_i, vy_i, z] (MAPS §3.3.2, Eq. 4).
+
+    kinematics (k, 4) for k learners, proto_plan (d,) broadcast to every row -> (k, 4 + d).
+    A batch of proto-plans (k, d) is concatenated row by row. z is detached: it is data to the
+    Worker (see the module docstring).
+    """
+    kinematics = torch.as_tensor(kinematics, dtype=torch.float32)
+    z = torch.as_tensor(proto_plan, dtype=torch.float32).detach()
+    z = z.expand(*kinematics.shape[:-1], z.shape[-1])  # (d,) -> (k, d)
+    return torch.cat([kinematics, z], dim=-1)  # (k, 4 + d)
+
+
+class Worker(nn.Module):
+    """Decentralized Worker: s^{W_i} -> accelerate/decelerate (MAPS §3.4.2, §3.6, Eq. 6).
+
+    Separate policy and value networks, (4 + d) -> 64 -> 32 -> 16 -> 8 -> {2 logits, 1}, ReLU.
+    Softmax over the logits is the categorical policy of Eq. 6; index DECELERATE = 0,
+    ACCELERATE = 1. One instance serves all learners (parameter sharing, MAPS §3.6): pass their
+    states as one (k, 4 + d) batch.
+    """
+
+    worker_obs = staticmethod(worker_obs)
+
+    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8)):
+        super().__init__()
+        obs_dim = 4 + proto_dim  # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
+        self.policy_net = mlp([obs_dim, *hidden, 2], nn.ReLU, output_gain=0.01)
+        self.value_net = mlp([obs_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
+
+    def forward(self, obs):
+        """Action logits. (B, 4 + d) -> (B, 2)."""
+        return self.policy_net(obs)
+
+    def distribution(self, obs):
+        """Categorical over {DECELERATE, ACCELERATE}, softmax of the logits (Eq. 6)."""
+        return Categorical(logits=self(obs))
+
+    def value(self, obs):
+        """V_W(s^{W_i}). (B, 4 + d) -> (B,)."""
+        return self.value_net(obs).squeeze(-1)
+
+    @torch.no_grad()
+    def act(self, obs, deterministic=False):
+        """Pick actions: returns (action (B,) long, log_prob (B,), value (B,)).
+
+        deterministic=True takes the argmax of the logits (evaluation, MAPS §4.2.4).
+        """
+        dist = self.distribution(obs)
+        action = dist.logits.argmax(-1) if deterministic else dist.sample()
+        return action, dist.log_prob(action), self.value(obs)
+
+    def evaluate_actions(self, obs, actions):
+        """Log-prob, entropy and value of stored actions, with gradients (for ppo_update).
+
+        obs (B, 4 + d), actions (B,) long -> log_prob (B,), entropy (B,), value (B,).
+        """
+        dist = self.distribution(obs)
+        return dist.log_prob(actions), dist.entropy(), self.value(obs)
+
+
+if __name__ == "__main__":
+    master, worker = Master(), Worker()
+    for name, net in [("Master", master), ("Worker (shared by all learners)", worker)]:
+        print(f"{name}: {sum(p.numel() for p in net.parameters()):,} parameters\n{net}\n")

@@ -1,0 +1,377 @@
+"""The 72 intersection configurations of MAPS (§4.2): 18 base scenarios x 4 rotations.
+
+A scenario lists five vehicles (approach N/E/S/W, distance in metres back from the intersection
+entry, turn, learner or background). The paper hand-designed its 18 scenarios and published none,
+so ours are our own: drawn at random (`python scenarios.py --search`, seed 0) and kept only where
+the checks below hold, then frozen in the table with the conflict each poses.
+
+    python scenarios.py          # one row per configuration; exit 1 if any is unsolvable or trivial
+    python scenarios.py --json   # the 72 configurations in the JSON shape load_scenarios() reads
+
+Checks (§4.2.2), run on every configuration, with 3 learners (the main setting), 1 (Phase 1) and
+5 (the zero-shot test):
+- solvable: the rule-based reference policy (rule_policy) gets every learner across with no
+  collision within 50 steps;
+- non-trivial: learners that only keep their speed (alternating accelerate/decelerate) collide,
+  and learners that only accelerate collide or fail, with 3 learners and (our addition, so that
+  Phase 1 is no "always accelerate" task either) with 1. A fixed-yield rule is reported.
+
+JSON shape: [{"name": str, "vehicles": [{"approach": "N|E|S|W", "distance": metres,
+"turn": "straight|left|right", "learner": bool}, ...]}, ...]
+"""
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+import env as E
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    approach: str      # N, E, S or W: the side the vehicle comes from
+    distance: float    # [m] from the intersection entry, 0..75 (§4.2.3)
+    turn: str          # straight, left or right
+    learner: bool      # driven by a Worker (True) or constant-speed background (False)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    vehicles: tuple
+    base: str = ""
+    rotation: int = 0  # quarter turns clockwise on the map (N -> E -> S -> W)
+
+
+def V(approach, distance, turn, learner):
+    return Vehicle(approach, float(distance), turn, learner)
+
+
+L, B = True, False   # learner, background
+# Each entry: the conflict it poses (what "always accelerate" runs into), then the scenario:
+# V(approach, distance from the entry [m], turn, L = learner | B = background). The first learner
+# is the one Phase 1 trains (k = 1); "must yield" means the rule policy lets the other go first.
+BASE_SCENARIOS = [
+    # First learner must yield to E-left (paths cross)
+    Scenario("s01", (V("S", 20, "straight", L), V("N", 60, "straight", L), V("S", 70, "right", L),
+                     V("E", 5, "left", B), V("W", 45, "straight", B))),
+    # First learner must yield to E-straight (paths cross);
+    # accelerating learners also meet each other (S-straight, N-right)
+    Scenario("s02", (V("S", 25, "straight", L), V("E", 65, "right", L), V("N", 40, "right", L),
+                     V("E", 20, "straight", B), V("N", 70, "straight", B))),
+    # First learner must yield to N-straight (paths cross)
+    Scenario("s03", (V("S", 75, "left", L), V("N", 20, "left", L), V("S", 0, "left", L),
+                     V("N", 50, "right", B), V("N", 60, "straight", B))),
+    # First learner must yield to S-right (rear-end on the same approach)
+    Scenario("s04", (V("S", 65, "right", L), V("W", 65, "right", L), V("E", 70, "left", L),
+                     V("W", 5, "straight", B), V("S", 55, "right", B))),
+    # First learner must yield to E-right (paths cross)
+    Scenario("s05", (V("W", 25, "left", L), V("S", 65, "left", L), V("N", 40, "left", L),
+                     V("E", 60, "right", B), V("E", 20, "right", B))),
+    # First learner must yield to W-left (paths cross);
+    # accelerating learners also meet each other (N-straight, W-right)
+    Scenario("s06", (V("N", 20, "straight", L), V("S", 75, "left", L), V("W", 35, "right", L),
+                     V("S", 60, "straight", B), V("W", 10, "left", B))),
+    # First learner must yield to E-left (paths cross)
+    Scenario("s07", (V("W", 65, "right", L), V("W", 40, "straight", L), V("N", 70, "left", L),
+                     V("W", 25, "left", B), V("E", 45, "left", B))),
+    # First learner must yield to W-straight (paths cross);
+    # accelerating learners also meet each other (S-left, W-right)
+    Scenario("s08", (V("S", 45, "left", L), V("W", 30, "right", L), V("S", 5, "straight", L),
+                     V("E", 40, "right", B), V("W", 40, "straight", B))),
+    # First learner must yield to E-straight (paths cross);
+    # accelerating learners also meet each other (N-straight, E-left)
+    Scenario("s09", (V("N", 35, "straight", L), V("S", 55, "left", L), V("E", 40, "left", L),
+                     V("S", 15, "left", B), V("E", 20, "straight", B))),
+    # First learner must yield to W-left (paths cross)
+    Scenario("s10", (V("S", 65, "left", L), V("N", 55, "left", L), V("E", 70, "left", L),
+                     V("W", 30, "right", B), V("W", 55, "left", B))),
+    # First learner must yield to W-left (paths cross);
+    # accelerating learners also meet each other (E-straight, W-straight, N-right)
+    Scenario("s11", (V("E", 45, "straight", L), V("W", 70, "straight", L), V("N", 50, "right", L),
+                     V("W", 40, "left", B), V("E", 5, "right", B))),
+    # First learner must yield to N-straight (rear-end on the same approach)
+    Scenario("s12", (V("N", 50, "straight", L), V("E", 55, "straight", L), V("E", 75, "left", L),
+                     V("N", 40, "straight", B), V("W", 55, "left", B))),
+    # First learner must yield to E-straight (paths cross)
+    Scenario("s13", (V("N", 50, "left", L), V("S", 0, "right", L), V("N", 30, "right", L),
+                     V("E", 30, "left", B), V("E", 40, "straight", B))),
+    # First learner must yield to W-left (paths cross)
+    Scenario("s14", (V("N", 75, "straight", L), V("N", 45, "straight", L), V("E", 0, "straight", L),
+                     V("S", 50, "straight", B), V("W", 60, "left", B))),
+    # First learner must yield to W-left (paths cross);
+    # accelerating learners also meet each other (N-straight, S-left, W-right)
+    Scenario("s15", (V("N", 65, "straight", L), V("S", 60, "left", L), V("W", 65, "right", L),
+                     V("W", 30, "left", B), V("W", 50, "left", B))),
+    # First learner must yield to E-straight (rear-end on the same approach)
+    Scenario("s16", (V("E", 75, "straight", L), V("W", 70, "straight", L), V("W", 25, "left", L),
+                     V("E", 60, "straight", B), V("S", 35, "left", B))),
+    # First learner must yield to S-left (paths cross)
+    Scenario("s17", (V("N", 60, "right", L), V("S", 70, "right", L), V("S", 10, "straight", L),
+                     V("S", 40, "left", B), V("E", 0, "right", B))),
+    # First learner must yield to N-left (paths cross)
+    Scenario("s18", (V("E", 40, "left", L), V("S", 0, "right", L), V("W", 15, "right", L),
+                     V("N", 25, "left", B), V("S", 60, "left", B))),
+]
+
+
+def rotate(scenario, k):
+    """The scenario turned by k * 90 degrees: each approach moves k places along N -> E -> S -> W.
+
+    In the env frame (x east, y south) every position p becomes R(k * 90 deg) p; turns are kept."""
+    shift = {a: E.APPROACHES[(i + k) % 4] for i, a in enumerate(E.APPROACHES)}
+    vehicles = tuple(Vehicle(shift[v.approach], v.distance, v.turn, v.learner)
+                     for v in scenario.vehicles)
+    base = scenario.base or scenario.name
+    rotation = (scenario.rotation + k) % 4
+    return Scenario(f"{base}-r{90 * rotation}", vehicles, base, rotation)
+
+
+def configurations(bases=None):
+    """The 72 configurations: every base scenario at 0, 90, 180 and 270 degrees (§4.2.1)."""
+    return [rotate(b, k) for b in (bases or BASE_SCENARIOS) for k in range(4)]
+
+
+# --- reading and writing scenario files -----------------------------------------------------------
+class ScenarioError(ValueError):
+    pass
+
+
+def validate(scenario):
+    """Raise ScenarioError naming the scenario and field for anything the env cannot place."""
+    where = f"scenario {scenario.name!r}"
+    if not 1 <= len(scenario.vehicles) <= E.N_MAX:
+        raise ScenarioError(f"{where}: needs 1..{E.N_MAX} vehicles, has {len(scenario.vehicles)}")
+    for i, v in enumerate(scenario.vehicles):
+        if v.approach not in E.APPROACHES:
+            raise ScenarioError(f"{where}, vehicle {i}: approach must be one of N, E, S, W, got {v.approach!r}")
+        if v.turn not in E.TURNS:
+            raise ScenarioError(f"{where}, vehicle {i}: turn must be straight, left or right, got {v.turn!r}")
+        if not 0 <= v.distance <= E.MAX_DISTANCE:
+            raise ScenarioError(f"{where}, vehicle {i}: distance must be in 0..{E.MAX_DISTANCE:g} m, got {v.distance}")
+    for a in E.APPROACHES:
+        d = sorted(v.distance for v in scenario.vehicles if v.approach == a)
+        if any(far - near < 10 for near, far in zip(d, d[1:])):
+            raise ScenarioError(f"{where}: vehicles on approach {a} closer than 10 m to each other")
+    return scenario
+
+
+def load_scenarios(path):
+    """Read scenarios from a JSON file (shape in the module docstring); errors name the field."""
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise ScenarioError(f"{path}: cannot read scenarios: {e}") from None
+    if not isinstance(data, list) or not data:
+        raise ScenarioError(f"{path}: expected a non-empty JSON list of scenarios")
+    scenarios = []
+    for n, item in enumerate(data):
+        name = item.get("name", f"#{n}") if isinstance(item, dict) else f"#{n}"
+        vehicles = item.get("vehicles") if isinstance(item, dict) else None
+        if not isinstance(vehicles, list):
+            raise ScenarioError(f"{path}: scenario {name!r}: 'vehicles' must be a list")
+        parsed = []
+        for i, v in enumerate(vehicles):
+            for field, kind in (("approach", str), ("distance", (int, float)), ("turn", str), ("learner", bool)):
+                if not isinstance(v, dict) or not isinstance(v.get(field), kind) or (
+                        field == "distance" and isinstance(v.get(field), bool)):
+                    raise ScenarioError(f"{path}: scenario {name!r}, vehicle {i}: field {field!r} missing or not {kind}")
+            parsed.append(V(v["approach"], v["distance"], v["turn"], v["learner"]))
+        scenarios.append(validate(Scenario(str(name), tuple(parsed))))
+    return scenarios
+
+
+def to_json(scenario, **extra):
+    return {"name": scenario.name,
+            "vehicles": [{"approach": v.approach, "distance": v.distance, "turn": v.turn,
+                          "learner": v.learner} for v in scenario.vehicles], **extra}
+
+
+# --- the rule-based reference policy --------------------------------------------------------------
+D_SAFE = 8.0        # [m] centre-to-centre distance the rule keeps from any vehicle it must yield to
+HORIZON = 6.0       # [s] how far ahead it predicts
+PATH_STEP = 0.5     # [m] resolution of the route polylines
+
+
+@lru_cache(maxsize=None)
+def route_path(approach, turn):
+    """Points every PATH_STEP metres along a route's three lanes, and where it counts as crossed."""
+    lanes = [E.intersection_network().get_lane(i) for i in E.route_for(approach, turn)]
+    points = [lane.position(s, 0) for lane in lanes for s in np.arange(0, lane.length, PATH_STEP)]
+    arrival = lanes[0].length + lanes[1].length + E.ARRIVAL_DISTANCE
+    return np.array(points), arrival, [lane.length for lane in lanes]
+
+
+def progress(car):
+    """Arc length [m] travelled along the route."""
+    points, _, lengths = route_path(car.approach, car.turn)
+    j = [i[:2] for i in E.route_for(car.approach, car.turn)].index(car.body.target_lane_index[:2])
+    return sum(lengths[:j]) + car.body.lane.local_coordinates(car.body.position)[0]
+
+
+def predict(car, targets):
+    """Positions (T, 2) every 1/15 s over HORIZON under the target speeds `targets` (one per
+    second), integrating the speed controller as highway-env does; NaN once the car has crossed."""
+    points, arrival, _ = route_path(car.approach, car.turn)
+    s, v, dt = progress(car), car.body.speed, 1.0 / E.SIMULATION_FREQUENCY
+    out = np.full((int(HORIZON * E.SIMULATION_FREQUENCY), 2), np.nan)
+    for n in range(len(out)):
+        s += v * dt
+        v += (targets[n // E.SIMULATION_FREQUENCY] - v) * car.body.KP_A * dt
+        if s < arrival:
+            out[n] = points[min(int(s / PATH_STEP), len(points) - 1)]
+    return out
+
+
+def conflicts(track, others):
+    """True where a predicted track comes within D_SAFE of any of the others."""
+    for other in others:
+        d = np.linalg.norm(track - other, axis=1)
+        if np.nanmin(d, initial=np.inf) < D_SAFE:
+            return True
+    return False
+
+
+def rule_policy(obs, env):
+    """Reference policy with privileged, centralized knowledge (not the paper's method).
+
+    Background vehicles cannot yield, so they go first; learners then take turns by how close they
+    are to the intersection entry. A learner accelerates if holding its raised target speed keeps
+    D_SAFE from everyone before it over the next HORIZON seconds, else it decelerates (and is
+    predicted to keep braking, so that those after it plan around a yielding vehicle)."""
+    steps = int(HORIZON)
+    plans = [predict(c, [c.body.target_speed] * steps) for c in env.cars if c.on_road and not c.learner]
+    entry = lambda c: route_path(c.approach, c.turn)[2][0] - progress(c)
+    actions = np.zeros(env.n_learners, int)
+    order = sorted((i for i, c in enumerate(env.learners) if c.on_road), key=lambda i: entry(env.learners[i]))
+    for i in order:
+        car = env.learners[i]
+        go = predict(car, [min(car.body.target_speed + E.DELTA_SPEED, E.SPEED_RANGE[1])] * steps)
+        if not conflicts(go, plans):
+            actions[i], plan = E.ACCELERATE, go
+        else:
+            brake = [max(car.body.target_speed - E.DELTA_SPEED * (n + 1), E.SPEED_RANGE[0]) for n in range(steps)]
+            actions[i], plan = E.DECELERATE, predict(car, brake)
+        plans.append(plan)
+    return actions
+
+
+# --- scripted policies for the non-triviality checks ----------------------------------------------
+def keep_speed(obs, env):
+    """'Keep speed' without a keep action: accelerate, decelerate, accelerate, ... (all learners)."""
+    return np.full(env.n_learners, E.ACCELERATE if env.steps % 2 == 0 else E.DECELERATE)
+
+
+def always_accelerate(obs, env):
+    return np.full(env.n_learners, E.ACCELERATE)
+
+
+def fixed_yield(obs, env):
+    """A reactive rule: decelerate while another vehicle is within 20 m and nearer the centre."""
+    actions = np.full(env.n_learners, E.ACCELERATE)
+    for i, car in enumerate(env.learners):
+        if not car.on_road:
+            continue
+        r = np.linalg.norm(car.body.position)
+        for other in env.cars:
+            if other is not car and other.on_road and np.linalg.norm(other.body.position) < r and \
+                    np.linalg.norm(other.body.position - car.body.position) < 20:
+                actions[i] = E.DECELERATE
+    return actions
+
+
+def run_episode(env, policy, scenario):
+    """One episode of `policy(obs, env)` on `scenario`; returns the last info."""
+    obs, info = env.reset(options={"scenario": scenario})
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs, env))
+        done = terminated or truncated
+    return info
+
+
+def outcome(info):
+    return "success" if info["success"] else ("collision" if info["collision"] else "timeout")
+
+
+def check(scenarios, n_learners):
+    """Outcome of each scripted policy and of the rule policy on each scenario, for k learners."""
+    env = E.IntersectionEnv(scenarios, n_learners)
+    rows = []
+    for sc in scenarios:
+        row = {"name": sc.name, "base": sc.base or sc.name, "rotation": 90 * sc.rotation}
+        for label, policy in (("keep_speed", keep_speed), ("always_accelerate", always_accelerate),
+                              ("fixed_yield", fixed_yield), ("rule", rule_policy)):
+            info = run_episode(env, policy, sc)
+            row[label] = outcome(info)
+            if label == "rule":
+                row["rule_travel_time"] = float(info["travel_time"].mean())
+        row["solvable"] = row["rule"] == "success"
+        row["trivial"] = row["keep_speed"] != "collision" or row["always_accelerate"] == "success"
+        rows.append(row)
+    return rows
+
+
+def search(seed, count, tries=20000):
+    """Draw random base scenarios and keep those whose 4 rotations pass every check (see docstring)."""
+    rng = np.random.default_rng(seed)
+    kept = []
+    for _ in range(tries):
+        if len(kept) == count:
+            break
+        vehicles = tuple(V(str(rng.choice(E.APPROACHES)), 5 * int(rng.integers(0, 16)),
+                           str(rng.choice(E.TURNS)), n < 3) for n in range(5))
+        try:
+            base = validate(Scenario(f"s{len(kept) + 1:02d}", vehicles))
+        except ScenarioError:
+            continue
+        rows = {k: check(configurations([base]), k) for k in (1, 3, 5)}
+        if all(r["solvable"] for rs in rows.values() for r in rs) and all(
+                not r["trivial"] for k in (1, 3) for r in rows[k]):
+            kept.append(base)
+            print(base, flush=True)
+    return kept
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true", help="print the 72 configurations as JSON")
+    parser.add_argument("--search", type=int, metavar="N", help="draw N new base scenarios")
+    parser.add_argument("--seed", type=int, default=0, help="seed of --search")
+    args = parser.parse_args(argv)
+    if args.search:
+        search(args.seed, args.search)
+        return 0
+    scenarios = configurations()
+    rows = {k: check(scenarios, k) for k in (3, 1, 5)}
+    if args.json:
+        print(json.dumps([to_json(s, base=r["base"], rotation=r["rotation"], solvable=r["solvable"],
+                                  trivial=r["trivial"]) for s, r in zip(scenarios, rows[3])], indent=1))
+    else:
+        print(f"{'configuration':15} {'rot':>4} {'keep-speed':>10} {'always-acc':>10} {'fixed-yield':>11}"
+              f" {'rule':>9} {'ATT':>5} | {'k=1 rule':>9} {'k=5 rule':>9}")
+        for r, r1, r5 in zip(rows[3], rows[1], rows[5]):
+            print(f"{r['name']:15} {r['rotation']:4d} {r['keep_speed']:>10} {r['always_accelerate']:>10}"
+                  f" {r['fixed_yield']:>11} {r['rule']:>9} {r['rule_travel_time']:5.1f} |"
+                  f" {r1['rule']:>9} {r5['rule']:>9}")
+        for k, rs in rows.items():
+            n = len(rs)
+            print(f"k={k}: solvable {sum(r['solvable'] for r in rs)}/{n}, non-trivial "
+                  f"{sum(not r['trivial'] for r in rs)}/{n}, keep-speed successes "
+                  f"{sum(r['keep_speed'] == 'success' for r in rs)}, always-accelerate successes "
+                  f"{sum(r['always_accelerate'] == 'success' for r in rs)}, fixed-yield successes "
+                  f"{sum(r['fixed_yield'] == 'success' for r in rs)}")
+    bad = [f"{r['name']} (k={k})" for k, rs in rows.items() for r in rs
+           if not r["solvable"] or (r["trivial"] and k != 5)]
+    if bad:
+        print("unsolvable or trivial: " + ", ".join(bad), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
