@@ -171,6 +171,7 @@ class IntersectionEnv(gym.Env):
                      for v, learner in select_learners(self.scenario.vehicles, self.n_learners)]
         self.learners = [c for c in self.cars if c.learner]
         self.steps = 0
+        self.episode_reward = self.episode_master_reward = 0.0
         return self._observe(), self._info(np.zeros(self.n_learners, bool))
 
     def _place(self, vehicle, learner):
@@ -213,6 +214,8 @@ class IntersectionEnv(gym.Env):
         terminated = crashed_any or not any(c.on_road for c in self.learners)   # §3.5.3 (i), (ii)
         truncated = not terminated and self.steps >= MAX_STEPS                 # §3.5.3 (iii)
         reward = {"workers": worker_rewards, "master": self._master_reward(worker_rewards, active)}
+        self.episode_reward += worker_rewards.sum()
+        self.episode_master_reward += reward["master"]
         return self._observe(), reward, terminated, truncated, self._info(active)
 
     def _simulate(self):
@@ -275,6 +278,9 @@ class IntersectionEnv(gym.Env):
             "success": bool(arrived.all()) and not any(c.body.crashed for c in self.cars),
             "travel_time": np.array([c.travel_time for c in self.learners]),
             "target_speed": np.array([c.body.target_speed for c in self.learners]),
+            "steps": self.steps,
+            "episode_reward": float(self.episode_reward),          # R of §4.4: sum over learners of Eq. 7
+            "episode_master_reward": float(self.episode_master_reward),
         }
 
     # --- rendering --------------------------------------------------------------------------------
@@ -302,9 +308,18 @@ class IntersectionEnv(gym.Env):
             self.viewer = None
 
 
+def episode_stats(info):
+    """The §4.4 metrics of one finished episode, from its last info: success, collision, the
+    cumulative reward R, the Master's, and the mean travel time of the learners that crossed."""
+    crossed = info["travel_time"][info["arrived"]]
+    return {"scenario": info["scenario"], "success": int(info["success"]), "collision": int(info["collision"]),
+            "reward": info["episode_reward"], "master_reward": info["episode_master_reward"],
+            "travel_time": float(crossed.mean()) if len(crossed) else float("nan"), "steps": info["steps"]}
+
+
 RENDER_CONFIG = {
     "screen_width": 600, "screen_height": 600,
-    "scaling": 2.7,                      # [px/m]: the 2 x 111 m of road fit in 600 px
+    "scaling": 3.2,                      # [px/m]: 600 px show +-94 m, every start (<= 86 m)
     "centering_position": [0.5, 0.5],
     "offscreen_rendering": True, "render_agent": False,
 }

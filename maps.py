@@ -171,7 +171,7 @@ class Worker(nn.Module):
         obs (B, 4 + d), actions (B,) long -> log_prob (B,), entropy (B,), value (B,).
         """
         dist = self.distribution(obs)
-        return dist.log_prob(actions), dist.entropy(), self.value(obs)
+        return dist.log_prob(actions.long()), dist.entropy(), self.value(obs)
 
 
 if __name__ == "__main__":

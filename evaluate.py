@@ -1,0 +1,132 @@
+"""Evaluate a trained MAPS run deterministically: the metrics of §4.4 and Table 2's MAPS row.
+
+    python evaluate.py RUN_DIR                 # 100 episodes, uniform over the 72, seed 0
+    python evaluate.py RUN_DIR --learners 5    # the zero-shot test of §5.3: every vehicle learns
+    python evaluate.py RUN_DIR --proto zero    # the Master ablation of §5.2.1 (Eqs. 9-11)
+    python evaluate.py --rule                  # the rule-based reference policy (not MAPS)
+
+Deterministic (§4.2.4): the Master's mean z (its tanh output) and the Workers' argmax action.
+Metrics (§4.4): SR, the share of episodes in which every learner crossed with no collision;
+CR = 1 - SR (failures include time-outs); collisions, the episodes with a collision; R, the mean
+cumulative episode reward (sum over learners and steps of Eq. 7); ATT, the mean travel time in
+steps of the learners that crossed.
+"""
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+
+import env as E
+import scenarios as S
+from maps import Master, Worker, worker_obs
+
+PRETRAINED = "pretrained"
+
+
+def load_run(run_dir):
+    """The networks and config of a run folder's checkpoint (loaded with weights_only)."""
+    path = os.path.join(run_dir, "checkpoint.pt")
+    if not os.path.isfile(path):
+        raise SystemExit(f"error: no checkpoint at {path}")
+    try:
+        state = torch.load(path, weights_only=True)
+        cfg = state["config"]
+        master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"])
+        worker = Worker(proto_dim=cfg["proto_dim"])
+        master.load_state_dict(state["master"])
+        worker.load_state_dict(state["worker"])
+    except (RuntimeError, KeyError, TypeError, EOFError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise SystemExit(f"error: {path} is not a usable MAPS checkpoint: {first}")
+    return cfg, master.eval(), worker.eval()
+
+
+def maps_policy(master, worker, proto="trained", rng=None):
+    """policy(obs, env) -> actions: deterministic MAPS, with z as in Eq. 9 (trained: the
+    Master's mean), Eq. 10 (random: U(-1, 1)^d, drawn each step from `rng`) or Eq. 11 (zero)."""
+    def policy(obs, env):
+        z = master(torch.as_tensor(obs["master"])).detach()          # (d,)
+        if proto == "random":
+            z = torch.as_tensor(rng.uniform(-1.0, 1.0, z.shape), dtype=torch.float32)
+        elif proto == "zero":
+            z = torch.zeros_like(z)
+        actions, _, _ = worker.act(worker_obs(obs["workers"], z), deterministic=True)
+        return actions.numpy()
+    return policy
+
+
+def evaluate(env, policy, episodes, seed):
+    """Run `episodes` episodes, scenarios drawn uniformly with `seed`; returns the §4.4 metrics."""
+    rows, travel = [], []
+    for n in range(episodes):
+        obs, info = env.reset(seed=seed if n == 0 else None)   # one seeded stream of draws
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy(obs, env))
+            done = terminated or truncated
+        rows.append(E.episode_stats(info))
+        travel.extend(info["travel_time"][info["arrived"]].tolist())
+    successes = sum(r["success"] for r in rows)
+    return {"episodes": episodes, "learners": env.n_learners, "success_rate": successes / episodes,
+            "collision_rate": 1 - successes / episodes, "collisions": sum(r["collision"] for r in rows),
+            "timeouts": sum(not r["success"] and not r["collision"] for r in rows),
+            "mean_reward": float(np.mean([r["reward"] for r in rows])),
+            "avg_travel_time": float(np.mean(travel)) if travel else float("nan")}
+
+
+def format_table(name, m):
+    """A Table-2-style row."""
+    head = f"{'policy':28} {'episodes':>8} {'SR':>6} {'CR':>6} {'collisions':>10} {'timeouts':>8} {'R':>8} {'ATT':>6}"
+    row = (f"{name:28} {m['episodes']:8d} {m['success_rate']:6.1%} {m['collision_rate']:6.1%} "
+           f"{m['collisions']:10d} {m['timeouts']:8d} {m['mean_reward']:8.1f} {m['avg_travel_time']:6.2f}")
+    return f"{head}\n{row}"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("run_dir", nargs="?", default=PRETRAINED, help="run folder with checkpoint.pt")
+    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes (§4.2.4)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the scenario draws")
+    parser.add_argument("--learners", type=int, default=None,
+                        help="learning vehicles (default: the run's; 5 = zero-shot test of §5.3)")
+    parser.add_argument("--scenarios", metavar="FILE", help="scenario JSON file instead of the 72 configurations")
+    parser.add_argument("--proto", choices=["trained", "random", "zero"], default="trained",
+                        help="proto-plan at inference (§5.2.1, Eqs. 9-11)")
+    parser.add_argument("--rule", action="store_true", help="evaluate the rule-based reference policy instead")
+    parser.add_argument("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    args = parser.parse_args(argv)
+    if args.episodes <= 0:
+        parser.error("--episodes must be > 0")
+    if args.learners is not None and not 1 <= args.learners <= E.N_MAX:
+        parser.error(f"--learners must be in 1..{E.N_MAX}")
+    try:
+        scenarios = S.load_scenarios(args.scenarios) if args.scenarios else S.configurations()
+    except S.ScenarioError as e:
+        parser.error(str(e))
+    torch.set_num_threads(1)
+
+    if args.rule:
+        name, learners, policy = "rule-based reference", args.learners or 3, S.rule_policy
+    else:
+        cfg, master, worker = load_run(args.run_dir)
+        name = f"MAPS ({os.path.basename(os.path.normpath(args.run_dir))}, z {args.proto})"
+        learners = args.learners or cfg["learners"]
+        policy = maps_policy(master, worker, args.proto, np.random.default_rng(args.seed))
+    if any(len(s.vehicles) < learners for s in scenarios):
+        parser.error(f"--learners {learners}: some scenarios have fewer vehicles")
+    env = E.IntersectionEnv(scenarios, learners)
+    with torch.no_grad():
+        metrics = evaluate(env, policy, args.episodes, args.seed)
+        if args.gif:
+            E.record_episode(E.IntersectionEnv(scenarios, learners), policy, args.gif, seed=args.seed)
+    print(json.dumps(metrics) if args.json else format_table(name, metrics))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,478 @@
+"""Train MAPS: Algorithm 1 (alternating Master-Worker PPO) inside the incremental protocol (§3.7).
+
+    python train.py                       # the paper's configuration: Phase 1 (1 learner), then
+                                          # Phase 2 (3 learners, 3 cycles x 300 episodes), seed 42
+    python train.py --preset smoke        # a few episodes, for a quick look
+    python train.py --help                # every Config field, with its source
+
+MAPS §3.7 and Algorithm 1 / alg:joint-training: cycle 0 updates the Master and the Workers
+jointly, odd cycles the Workers only, even cycles the Master only; the incremental protocol
+(§3.7.1) runs Phase 1 with one learner until it converges, then Phase 2 with three. Hyperparameters:
+MAPS App. A (tab:hyperparameters); where it is silent, Stable-Baselines3's PPO defaults.
+
+A run folder holds config.json, episodes.csv (one row per training episode), updates.jsonl (one
+line per PPO update: the diagnostics), checkpoint.pt (networks, optimizers, config, RNG states;
+written atomically after Phase 1, after every cycle and at the end), curves.png and summary.json.
+Ctrl-C keeps the last checkpoint; `--resume DIR` continues from it and gives the same numbers as
+a run that was never interrupted.
+"""
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import env as E
+import scenarios as S
+from maps import Master, Worker, worker_obs
+from ppo import RolloutBuffer, concat_batches, ppo_update
+
+
+def option(default, help):
+    return field(default=default, metadata={"help": help})
+
+
+@dataclass
+class Config:
+    # environment (MAPS §3.5, §4.2)
+    learners: int = option(3, "learning vehicles in Phase 2 (§4.2.3: 3 of the 5)")
+    master_reward: str = option("min", "Master reward aggregation: min (Eq. 8) or mean (§3.5.2 ablation)")
+    # networks (MAPS §3.6)
+    proto_dim: int = option(4, "d, the proto-plan size (App. A: Embedding Dimension 4)")
+    log_std_init: float = option(0.0, "initial log-std of the Master's Gaussian (SB3 default)")
+    # PPO (App. A; SB3 defaults where it is silent)
+    learning_rate: float = option(0.005, "Adam step size, Master and Workers (App. A)")
+    adam_eps: float = option(1e-5, "Adam epsilon (SB3 ActorCriticPolicy default)")
+    batch_size: int = option(32, "PPO minibatch size (App. A: Batch Size)")
+    n_epochs: int = option(10, "PPO epochs per update (SB3 default)")
+    clip_range: float = option(0.2, "PPO clip epsilon (App. A)")
+    gamma: float = option(0.99, "discount (App. A)")
+    gae_lambda: float = option(0.95, "GAE lambda (SB3 default)")
+    ent_coef: float = option(0.0, "entropy bonus (SB3 default)")
+    vf_coef: float = option(0.5, "value-loss weight (SB3 default)")
+    max_grad_norm: float = option(0.5, "gradient clipping norm (SB3 default)")
+    episodes_per_update: int = option(2, "episodes collected per PPO update (App. A: Every 2 Episodes)")
+    # Algorithm 1 (App. A)
+    cycles: int = option(3, "Algorithm 1 cycles (App. A: Total Cycles)")
+    episodes_per_cycle: int = option(300, "episodes per cycle (App. A)")
+    # incremental protocol (§3.7.1); the convergence criterion is ours
+    phase1: bool = option(True, "run Phase 1 (1 learner) before Phase 2 (§3.7.1)")
+    phase1_window: int = option(50, "Phase 1 converges when the success rate over this many episodes ...")
+    phase1_target: float = option(0.9, "... reaches this (ours)")
+    phase1_max_episodes: int = option(900, "Phase 1 budget in episodes (ours)")
+    # I/O
+    seed: int = option(42, "random seed (App. A)")
+    out: str = option("", "run folder (default runs/seed<SEED>)")
+    progress: bool = option(True, "show a tqdm progress bar")
+
+    def __post_init__(self):
+        checks = [
+            (1 <= self.learners <= E.N_MAX, f"--learners must be in 1..{E.N_MAX}"),
+            (self.master_reward in ("min", "mean"), "--master-reward must be min or mean"),
+            (self.proto_dim >= 1, "--proto-dim must be >= 1"),
+            (self.cycles >= 1, "--cycles must be >= 1"),
+            (self.episodes_per_cycle >= 1, "--episodes-per-cycle must be >= 1"),
+            (self.episodes_per_update >= 1, "--episodes-per-update must be >= 1"),
+            (self.phase1_max_episodes >= 1, "--phase1-max-episodes must be >= 1"),
+            (self.phase1_window >= 1, "--phase1-window must be >= 1"),
+            (self.batch_size >= 1 and self.n_epochs >= 1, "--batch-size and --n-epochs must be >= 1"),
+            (self.learning_rate > 0, "--learning-rate must be > 0"),
+            (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "--gamma and --gae-lambda must be in [0, 1]"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+        self.out = self.out or f"runs/seed{self.seed}"
+
+
+PRESETS = {
+    "paper": {},
+    "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False),
+}
+
+
+# --- seeding -----------------------------------------------------------------------------------
+def seed_everything(seed):
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def rng_state(envs, generator):
+    """Every random stream a run draws from: torch's (action sampling), the PPO shuffles and the
+    envs' scenario samplers. (Python's and NumPy's global RNGs are seeded but never drawn.)"""
+    return {"torch": torch.get_rng_state(), "ppo": generator.get_state(),
+            "envs": {k: e.np_random.bit_generator.state for k, e in envs.items()}}
+
+
+def set_rng_state(state, envs, generator):
+    torch.set_rng_state(state["torch"])
+    generator.set_state(state["ppo"])
+    for k, e in envs.items():
+        e.np_random.bit_generator.state = state["envs"][k]
+
+
+# --- one episode (Algorithm 1, line 7: ExecuteEpisode) -----------------------------------------
+def run_episode(env, master, worker, buffers):
+    """Play one episode; store the Master's and each learner's transitions in `buffers`.
+
+    buffers: {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or None}; a None
+        entry is a module that is not learning now. Both modules act stochastically (evaluate.py
+    has the deterministic policy). Returns the episode's statistics (one row of episodes.csv) and the last info.
+    """
+    obs, info = env.reset()
+    open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
+    while True:
+        m_obs = torch.as_tensor(obs["master"])
+        z, m_log_prob, m_value = master.act(m_obs)                   # (d,) sampled, Eq. 5
+        w_obs = worker_obs(obs["workers"], z)                        # (k, 4 + d), Eq. 4
+        actions, w_log_probs, w_values = worker.act(w_obs)           # (k,), Eq. 6
+        obs, reward, terminated, truncated, info = env.step(actions.numpy())
+        if buffers["master"] is not None:
+            buffers["master"].store(m_obs, z, reward["master"], m_value, m_log_prob)
+        if buffers["workers"] is not None:
+            for i in np.flatnonzero(info["active"]):
+                buffers["workers"][i].store(w_obs[i], actions[i], reward["workers"][i], w_values[i], w_log_probs[i])
+                open_paths[i] = True
+                if info["arrived"][i] or info["crashed"][i]:     # this learner's terminal step
+                    buffers["workers"][i].finish_path(0.0, terminated=True)
+                    open_paths[i] = False
+        if terminated or truncated:
+            break
+    if buffers["master"] is not None or open_paths.any():
+        # Time-limit truncation bootstraps V(s_T) (the Workers' with the Master's mean z at s_T);
+        # a terminal step does not (§3.5.3).
+        m_obs = torch.as_tensor(obs["master"])
+        with torch.no_grad():
+            last_master = 0.0 if terminated else master.value(m_obs).item()
+            last_workers = worker.value(worker_obs(obs["workers"], master(m_obs)))
+        if buffers["master"] is not None:
+            buffers["master"].finish_path(last_master, terminated=terminated)
+        for i in np.flatnonzero(open_paths):
+            buffers["workers"][i].finish_path(0.0 if terminated else last_workers[i].item(), terminated=terminated)
+    return E.episode_stats(info), info
+
+
+# --- the training loop ---------------------------------------------------------------------------
+CSV_FIELDS = ["episode", "phase", "cycle", "scenario", "success", "collision", "reward",
+              "master_reward", "travel_time", "steps"]
+
+
+class Trainer:
+    """Networks, optimizers, envs, RNGs and counters of one run, and the loop of Algorithm 1."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        seed_everything(cfg.seed)
+        self.master = Master(n_max=E.N_MAX, proto_dim=cfg.proto_dim, log_std_init=cfg.log_std_init)
+        self.worker = Worker(proto_dim=cfg.proto_dim)
+        adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        configs = S.configurations()
+        self.envs = {"phase1": E.IntersectionEnv(configs, 1, cfg.master_reward),
+                     "phase2": E.IntersectionEnv(configs, cfg.learners, cfg.master_reward)}
+        for n, e in enumerate(self.envs.values()):
+            e.reset(seed=cfg.seed + n)    # seeds the scenario sampler (uniform over the 72)
+        self.progress = {"stage": 0, "episode": 0, "phase1_episodes": 0, "phase1_converged": False,
+                         "updates": 0, "sim_seconds": 0.0, "learn_seconds": 0.0, "wall_seconds": 0.0}
+
+    # -- stages: Phase 1, then the cycles of Algorithm 1 ---------------------------------------
+    def stages(self):
+        """(phase, cycle, max episodes, update Master?, update Workers?) in order."""
+        cfg, out = self.cfg, []
+        if cfg.phase1:
+            out.append(("phase1", -1, cfg.phase1_max_episodes, True, True))   # joint, like cycle 0
+        for cycle in range(cfg.cycles):
+            if cycle == 0:
+                out.append(("phase2", cycle, cfg.episodes_per_cycle, True, True))   # Joint
+            elif cycle % 2 == 0:
+                out.append(("phase2", cycle, cfg.episodes_per_cycle, True, False))  # Master only
+            else:
+                out.append(("phase2", cycle, cfg.episodes_per_cycle, False, True))  # Workers only
+        return out
+
+    def run_stage(self, phase, cycle, max_episodes, learn_master, learn_workers, log):
+        cfg, env = self.cfg, self.envs[phase]
+        new = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
+        buffers = {"master": new() if learn_master else None,
+                   "workers": [new() for _ in range(env.n_learners)] if learn_workers else None}
+        successes, in_buffer = [], 0
+        for n in range(max_episodes):
+            t0 = time.perf_counter()
+            stats, _ = run_episode(env, self.master, self.worker, buffers)
+            t1 = time.perf_counter()
+            self.progress["sim_seconds"] += t1 - t0
+            self.progress["episode"] += 1
+            in_buffer += 1
+            successes.append(stats["success"])
+            log.episode({"episode": self.progress["episode"], "phase": phase, "cycle": cycle, **stats})
+            last = n == max_episodes - 1
+            converged = phase == "phase1" and len(successes) >= cfg.phase1_window and \
+                np.mean(successes[-cfg.phase1_window:]) >= cfg.phase1_target
+            if in_buffer == cfg.episodes_per_update or last or converged:
+                self.update(buffers, phase, cycle, log)      # UpdatePPO (Alg. 1, lines 13-19)
+                in_buffer = 0
+            self.progress["learn_seconds"] += time.perf_counter() - t1
+            if converged:
+                self.progress["phase1_converged"] = True
+                break
+        if phase == "phase1":
+            self.progress["phase1_episodes"] = n + 1
+
+    def update(self, buffers, phase, cycle, log):
+        cfg = self.cfg
+        kwargs = dict(n_epochs=cfg.n_epochs, batch_size=cfg.batch_size, clip_range=cfg.clip_range,
+                      vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
+                      generator=self.generator)
+        self.progress["updates"] += 1
+        row = {"update": self.progress["updates"], "episode": self.progress["episode"], "phase": phase, "cycle": cycle}
+        if buffers["master"] is not None:
+            batch = buffers["master"].get()
+            with torch.no_grad():
+                z_mean = self.master(batch["obs"])                    # (N, d) the tanh means
+            stats = ppo_update(self.master, self.master_opt, batch, **kwargs)
+            row.update({f"master/{k}": v for k, v in stats.items()})
+            row["master/z_abs_mean"] = z_mean.abs().mean().item()
+            row["master/z_spread"] = z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0
+            row["master/log_std"] = self.master.log_std.mean().item()
+        if buffers["workers"] is not None:
+            batch = concat_batches([b.get() for b in buffers["workers"] if len(b)])
+            stats = ppo_update(self.worker, self.worker_opt, batch, **kwargs)
+            row.update({f"worker/{k}": v for k, v in stats.items()})
+        log.update(row)
+
+    # -- checkpoints ------------------------------------------------------------------------------
+    def state_dict(self):
+        return {"config": dataclasses.asdict(self.cfg), "master": self.master.state_dict(),
+                "worker": self.worker.state_dict(), "master_opt": self.master_opt.state_dict(),
+                "worker_opt": self.worker_opt.state_dict(), "progress": dict(self.progress),
+                "rng": rng_state(self.envs, self.generator)}
+
+    def load_state_dict(self, state):
+        self.master.load_state_dict(state["master"])
+        self.worker.load_state_dict(state["worker"])
+        self.master_opt.load_state_dict(state["master_opt"])
+        self.worker_opt.load_state_dict(state["worker_opt"])
+        self.progress = dict(state["progress"])
+        set_rng_state(state["rng"], self.envs, self.generator)
+
+
+# --- run folder: logs, checkpoints, curves ----------------------------------------------------------
+def atomic_write(path, write, binary=False):
+    """Write via a temporary file and os.replace, so `path` is never half written."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb" if binary else "w") as f:
+        write(f)
+    os.replace(tmp, path)
+
+
+class RunLog:
+    """episodes.csv and updates.jsonl, appended and flushed line by line; on resume they are cut
+    back to what the checkpoint had seen."""
+
+    def __init__(self, out, episodes=None, updates=None):
+        self.episodes_path, self.updates_path = f"{out}/episodes.csv", f"{out}/updates.jsonl"
+        if episodes is None:
+            atomic_write(self.episodes_path, lambda f: csv.writer(f).writerow(CSV_FIELDS))
+            atomic_write(self.updates_path, lambda f: None)
+        else:
+            self.truncate(episodes, updates)
+        self.csv_file = open(self.episodes_path, "a", newline="")
+        self.csv = csv.DictWriter(self.csv_file, CSV_FIELDS)
+        self.jsonl = open(self.updates_path, "a")
+        self.recent = []     # the last 20 episodes, for the progress bar
+        self.bar = None
+
+    def truncate(self, episodes, updates):
+        with open(self.episodes_path) as f:
+            lines = f.readlines()[:episodes + 1]
+        atomic_write(self.episodes_path, lambda f: f.writelines(lines))
+        with open(self.updates_path) as f:
+            lines = f.readlines()[:updates]
+        atomic_write(self.updates_path, lambda f: f.writelines(lines))
+
+    def episode(self, row):
+        self.csv.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+        self.csv_file.flush()
+        self.recent = (self.recent + [row])[-20:]
+        if self.bar is not None:
+            sr = np.mean([r["success"] for r in self.recent])
+            cr = np.mean([r["collision"] for r in self.recent])
+            self.bar.set_postfix_str(f"{row['phase']} cycle {max(row['cycle'], 0)} SR20 {sr:.2f} CR20 {cr:.2f}")
+            self.bar.update()
+
+    def update(self, row):
+        self.jsonl.write(json.dumps(row) + "\n")
+        self.jsonl.flush()
+
+    def close(self):
+        self.csv_file.close()
+        self.jsonl.close()
+
+
+def save_checkpoint(trainer):
+    state = trainer.state_dict()
+    atomic_write(f"{trainer.cfg.out}/checkpoint.pt", lambda f: torch.save(state, f), binary=True)
+
+
+def read_episodes(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def moving_average(x, window=20):
+    x = np.asarray(x, float)
+    out = np.full(len(x), np.nan)
+    for i in range(len(x)):
+        chunk = x[max(0, i - window + 1):i + 1]
+        out[i] = np.nanmean(chunk) if np.isfinite(chunk).any() else np.nan
+    return out
+
+
+def plot_curves(out):
+    """curves.png: the paper's Fig. 4 for MAPS (SR, collision rate, reward, ATT; moving average
+    20) and the per-update diagnostics (entropies, value losses, |z|)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = read_episodes(f"{out}/episodes.csv")
+    with open(f"{out}/updates.jsonl") as f:
+        updates = [json.loads(line) for line in f]
+    ep = np.arange(1, len(rows) + 1)
+    fig, axes = plt.subplots(2, 4, figsize=(16, 7))
+    panels = [("success", "success rate"), ("collision", "collision rate"), ("reward", "episode reward"),
+              ("travel_time", "travel time [steps]")]
+    phase2 = [i for i, r in enumerate(rows) if r["phase"] == "phase2"]
+    for ax, (key, label) in zip(axes[0], panels):
+        ax.plot(ep, moving_average([float(r[key]) for r in rows]))
+        if phase2:
+            ax.axvline(phase2[0] + 1, color="grey", ls="--", lw=0.8)
+        ax.set(title=f"{label} (moving average 20)", xlabel="episode")
+    diag = [("entropy", "policy entropy"), ("value_loss", "value loss"), ("approx_kl", "approx KL")]
+    for ax, (key, label) in zip(axes[1], diag):
+        for module in ("master", "worker"):
+            pts = [(u["episode"], u[f"{module}/{key}"]) for u in updates if f"{module}/{key}" in u]
+            if pts:
+                ax.plot(*zip(*pts), ".", ms=2, label=module)
+        ax.set(title=label, xlabel="episode", yscale="log" if key == "value_loss" else "linear")
+        ax.legend()
+    pts = [(u["episode"], u["master/z_abs_mean"], u["master/z_spread"]) for u in updates if "master/z_abs_mean" in u]
+    if pts:
+        e, a, s = zip(*pts)
+        axes[1, 3].plot(e, a, ".", ms=2, label="|z| mean")
+        axes[1, 3].plot(e, s, ".", ms=2, label="z spread over states")
+        axes[1, 3].legend()
+    axes[1, 3].set(title="proto-plan (deterministic z)", xlabel="episode")
+    fig.tight_layout()
+    fig.savefig(f"{out}/curves.png", dpi=80)
+    plt.close(fig)
+
+
+def summarize(out, progress):
+    rows = read_episodes(f"{out}/episodes.csv")
+    p1 = [r for r in rows if r["phase"] == "phase1"]
+    p2 = [r for r in rows if r["phase"] == "phase2"]
+    last = p2[-100:] or p1[-100:]
+    return {"train_episodes": len(p2), "train_collisions": sum(int(r["collision"]) for r in p2),
+            "train_successes": sum(int(r["success"]) for r in p2),
+            "phase1_episodes": len(p1), "phase1_collisions": sum(int(r["collision"]) for r in p1),
+            "phase1_converged": progress["phase1_converged"],
+            "last100_success_rate": float(np.mean([int(r["success"]) for r in last])) if last else None,
+            "wall_seconds": round(progress["wall_seconds"], 2),
+            "sim_seconds": round(progress["sim_seconds"], 2),
+            "learn_seconds": round(progress["learn_seconds"], 2)}
+
+
+# --- main -------------------------------------------------------------------------------------------
+def train(cfg, resume=False):
+    """Run (or continue) the whole protocol; returns summary.json's content."""
+    torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
+    trainer = Trainer(cfg)
+    os.makedirs(cfg.out, exist_ok=True)
+    if resume:
+        state = torch.load(f"{cfg.out}/checkpoint.pt", weights_only=True)
+        trainer.load_state_dict(state)
+        log = RunLog(cfg.out, trainer.progress["episode"], trainer.progress["updates"])
+    else:
+        atomic_write(f"{cfg.out}/config.json", lambda f: json.dump(dataclasses.asdict(cfg), f, indent=1))
+        log = RunLog(cfg.out)
+        save_checkpoint(trainer)
+    stages = trainer.stages()
+    total = sum(s[2] for s in stages)
+    if cfg.phase1 and trainer.progress["stage"] > 0:     # Phase 1 done: it may have stopped early
+        total -= cfg.phase1_max_episodes - trainer.progress["phase1_episodes"]
+    bar = tqdm(total=total, initial=trainer.progress["episode"], disable=not cfg.progress, dynamic_ncols=True)
+    log.bar = bar
+    start = time.perf_counter() - trainer.progress["wall_seconds"]
+    try:
+        for index in range(trainer.progress["stage"], len(stages)):
+            phase, cycle, max_episodes, learn_master, learn_workers = stages[index]
+            trainer.run_stage(phase, cycle, max_episodes, learn_master, learn_workers, log)
+            if phase == "phase1":    # converged early: the bar's total shrinks
+                bar.total -= max_episodes - trainer.progress["phase1_episodes"]
+            trainer.progress["stage"] = index + 1
+            trainer.progress["wall_seconds"] = time.perf_counter() - start
+            save_checkpoint(trainer)
+    except KeyboardInterrupt:
+        bar.close()
+        log.close()
+        print(f"\ninterrupted: {cfg.out}/checkpoint.pt holds the last finished stage; "
+              f"continue with --resume {cfg.out}", file=sys.stderr)
+        raise SystemExit(130)
+    bar.close()
+    log.close()
+    summary = summarize(cfg.out, trainer.progress)
+    atomic_write(f"{cfg.out}/summary.json", lambda f: json.dump(summary, f, indent=1))
+    plot_curves(cfg.out)
+    return summary
+
+
+def parse_args(argv):
+    """The CLI over Config: one --kebab-case flag per field, plus --preset and --resume."""
+    parser = argparse.ArgumentParser(description="Train MAPS (Algorithm 1 with the incremental protocol).",
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="paper",
+                        help="starting values: the paper's configuration, or a tiny smoke run")
+    parser.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
+    for f in dataclasses.fields(Config):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type is bool or isinstance(f.default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=f.metadata["help"])
+        else:
+            parser.add_argument(flag, type=type(f.default), default=None, help=f"{f.metadata['help']} [{f.default}]")
+    args = parser.parse_args(argv)
+    if args.resume:
+        path = f"{args.resume}/checkpoint.pt"
+        if not os.path.isfile(path):
+            parser.error(f"--resume: no checkpoint at {path}")
+        values = torch.load(path, weights_only=True)["config"]
+        values["out"] = args.resume
+        return Config(**values), True
+    values = dict(PRESETS[args.preset])
+    values.update({f.name: getattr(args, f.name) for f in dataclasses.fields(Config)
+                   if getattr(args, f.name) is not None})
+    try:
+        return Config(**values), False
+    except ValueError as e:
+        parser.error(str(e))
+
+
+def main(argv=None):
+    cfg, resume = parse_args(argv)
+    print(json.dumps(dataclasses.asdict(cfg)))
+    summary = train(cfg, resume)
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
