@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 import env as E
 import scenarios as S
+from evaluate import maps_policy
 from maps import Master, Worker, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
 
@@ -68,6 +69,10 @@ class Config:
     phase1_window: int = option(50, "Phase 1 converges when the success rate over this many episodes ...")
     phase1_target: float = option(0.9, "... reaches this (ours)")
     phase1_max_episodes: int = option(900, "Phase 1 budget in episodes (ours)")
+    # diagnostic, not the paper's method
+    imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
+                           "rule-based reference policy (DAgger): the architecture's ceiling (ours)")
+    imitate_episodes: int = option(600, "episodes of --imitate (ours)")
     # I/O
     seed: int = option(42, "random seed (App. A)")
     out: str = option("", "run folder (default runs/seed<SEED>)")
@@ -83,6 +88,7 @@ class Config:
             (self.episodes_per_update >= 1, "--episodes-per-update must be >= 1"),
             (self.phase1_max_episodes >= 1, "--phase1-max-episodes must be >= 1"),
             (self.phase1_window >= 1, "--phase1-window must be >= 1"),
+            (self.imitate_episodes >= 1, "--imitate-episodes must be >= 1"),
             (self.batch_size >= 1 and self.n_epochs >= 1, "--batch-size and --n-epochs must be >= 1"),
             (self.learning_rate > 0, "--learning-rate must be > 0"),
             (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "--gamma and --gae-lambda must be in [0, 1]"),
@@ -92,6 +98,8 @@ class Config:
                 raise ValueError(message)
         self.out = self.out or f"runs/seed{self.seed}"
 
+
+IMITATE_ROUND, IMITATE_EPOCHS, IMITATE_BATCH, IMITATE_LR = 20, 5, 256, 1e-3   # --imitate (ours)
 
 PRESETS = {
     "paper": {},
@@ -189,6 +197,8 @@ class Trainer:
     def stages(self):
         """(phase, cycle, max episodes, update Master?, update Workers?) in order."""
         cfg, out = self.cfg, []
+        if cfg.imitate:
+            return [("imitate", -1, cfg.imitate_episodes, True, True)]
         if cfg.phase1:
             out.append(("phase1", -1, cfg.phase1_max_episodes, True, True))   # joint, like cycle 0
         for cycle in range(cfg.cycles):
@@ -201,6 +211,8 @@ class Trainer:
         return out
 
     def run_stage(self, phase, cycle, max_episodes, learn_master, learn_workers, log):
+        if phase == "imitate":
+            return self.imitate(max_episodes, log)
         cfg, env = self.cfg, self.envs[phase]
         new = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
         buffers = {"master": new() if learn_master else None,
@@ -249,6 +261,58 @@ class Trainer:
             stats = ppo_update(self.worker, self.worker_opt, batch, **kwargs)
             row.update({f"worker/{k}": v for k, v in stats.items()})
         log.update(row)
+
+    # -- the imitation diagnostic (not the paper's method) ---------------------------------------
+    def imitate(self, max_episodes, log):
+        """DAgger on the rule-based reference policy, gradient through z (Master -> Worker).
+
+        The first IMITATE_ROUND episodes are driven by the rule policy; after that by the learned
+        deterministic MAPS policy, while every visited state is labelled with the rule's action.
+        After each round the Master's policy net and the Worker's policy net are fitted together on
+        all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z]."""
+        env = self.envs["phase2"]
+        params = list(self.master.policy_net.parameters()) + list(self.worker.policy_net.parameters())
+        optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
+        data = {"master": [], "kinematics": [], "label": []}
+        for n in range(max_episodes):
+            policy = S.rule_policy if n < IMITATE_ROUND else maps_policy(self.master, self.worker)
+            obs, info = env.reset()
+            done = False
+            while not done:
+                label = S.rule_policy(obs, env)
+                for i in np.flatnonzero([c.on_road for c in env.learners]):
+                    data["master"].append(obs["master"])
+                    data["kinematics"].append(obs["workers"][i])
+                    data["label"].append(label[i])
+                with torch.no_grad():
+                    obs, _, terminated, truncated, info = env.step(policy(obs, env))
+                done = terminated or truncated
+            self.progress["episode"] += 1
+            log.episode({"episode": self.progress["episode"], "phase": "imitate", "cycle": n // IMITATE_ROUND,
+                         **E.episode_stats(info)})
+            if (n + 1) % IMITATE_ROUND == 0 or n == max_episodes - 1:
+                log.update({"update": self.progress["updates"] + 1, "episode": self.progress["episode"],
+                            "phase": "imitate", **self.fit(data, optimizer)})
+                self.progress["updates"] += 1
+
+    def fit(self, data, optimizer):
+        m_obs = torch.as_tensor(np.stack(data["master"]))               # (N, 4 * N_max)
+        kinematics = torch.as_tensor(np.stack(data["kinematics"]))      # (N, 4)
+        labels = torch.as_tensor(np.array(data["label"]))               # (N,)
+        for _ in range(IMITATE_EPOCHS):
+            permutation = torch.randperm(len(labels), generator=self.generator)
+            for start in range(0, len(labels), IMITATE_BATCH):
+                mb = permutation[start:start + IMITATE_BATCH]
+                z = self.master(m_obs[mb])                               # (b, d), with gradient
+                logits = self.worker.policy_net(torch.cat([kinematics[mb], z], -1))
+                loss = torch.nn.functional.cross_entropy(logits, labels[mb])
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+        with torch.no_grad():
+            logits = self.worker.policy_net(torch.cat([kinematics, self.master(m_obs)], -1))
+            accuracy = (logits.argmax(-1) == labels).float().mean().item()
+        return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy, "imitate/samples": len(labels)}
 
     # -- checkpoints ------------------------------------------------------------------------------
     def state_dict(self):
@@ -364,7 +428,8 @@ def plot_curves(out):
             if pts:
                 ax.plot(*zip(*pts), ".", ms=2, label=module)
         ax.set(title=label, xlabel="episode", yscale="log" if key == "value_loss" else "linear")
-        ax.legend()
+        if ax.lines:
+            ax.legend()
     pts = [(u["episode"], u["master/z_abs_mean"], u["master/z_spread"]) for u in updates if "master/z_abs_mean" in u]
     if pts:
         e, a, s = zip(*pts)
@@ -380,7 +445,7 @@ def plot_curves(out):
 def summarize(out, progress):
     rows = read_episodes(f"{out}/episodes.csv")
     p1 = [r for r in rows if r["phase"] == "phase1"]
-    p2 = [r for r in rows if r["phase"] == "phase2"]
+    p2 = [r for r in rows if r["phase"] != "phase1"]      # Phase 2, or the imitation episodes
     last = p2[-100:] or p1[-100:]
     return {"train_episodes": len(p2), "train_collisions": sum(int(r["collision"]) for r in p2),
             "train_successes": sum(int(r["success"]) for r in p2),
