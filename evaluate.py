@@ -14,6 +14,7 @@ steps of the learners that crossed.
 import argparse
 import json
 import os
+import pickle
 import sys
 
 import numpy as np
@@ -38,9 +39,10 @@ def load_run(run_dir):
         worker = Worker(proto_dim=cfg["proto_dim"])
         master.load_state_dict(state["master"])
         worker.load_state_dict(state["worker"])
-    except (RuntimeError, KeyError, TypeError, EOFError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise SystemExit(f"error: {path} is not a usable MAPS checkpoint: {first}")
+    except (RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as e:
+        lines = str(e).strip().splitlines() or [type(e).__name__]
+        reason = next((l.strip() for l in lines if "size mismatch" in l), lines[0])   # the telling line
+        raise SystemExit(f"error: {path} is not a usable MAPS checkpoint: {reason}")
     return cfg, master.eval(), worker.eval()
 
 

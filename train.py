@@ -21,6 +21,7 @@ import csv
 import dataclasses
 import json
 import os
+import pickle
 import random
 import sys
 import time
@@ -357,9 +358,9 @@ class RunLog:
         self.bar = None
 
     def truncate(self, episodes, updates):
-        with open(self.episodes_path) as f:
+        with open(self.episodes_path, "rb") as f:    # bytes: keep the csv module's line endings
             lines = f.readlines()[:episodes + 1]
-        atomic_write(self.episodes_path, lambda f: f.writelines(lines))
+        atomic_write(self.episodes_path, lambda f: f.writelines(lines), binary=True)
         with open(self.updates_path) as f:
             lines = f.readlines()[:updates]
         atomic_write(self.updates_path, lambda f: f.writelines(lines))
@@ -515,16 +516,21 @@ def parse_args(argv):
         else:
             parser.add_argument(flag, type=type(f.default), default=None, help=f"{f.metadata['help']} [{f.default}]")
     args = parser.parse_args(argv)
+    given = [f.name for f in dataclasses.fields(Config) if getattr(args, f.name) is not None]
     if args.resume:
+        if given:
+            parser.error(f"--resume continues a run with its own config; drop --{given[0].replace('_', '-')}")
         path = f"{args.resume}/checkpoint.pt"
         if not os.path.isfile(path):
             parser.error(f"--resume: no checkpoint at {path}")
-        values = torch.load(path, weights_only=True)["config"]
+        try:
+            values = torch.load(path, weights_only=True)["config"]
+        except (RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as e:
+            parser.error(f"--resume: {path} is not a usable checkpoint ({type(e).__name__})")
         values["out"] = args.resume
         return Config(**values), True
     values = dict(PRESETS[args.preset])
-    values.update({f.name: getattr(args, f.name) for f in dataclasses.fields(Config)
-                   if getattr(args, f.name) is not None})
+    values.update({name: getattr(args, name) for name in given})
     try:
         return Config(**values), False
     except ValueError as e:

@@ -1,0 +1,234 @@
+"""Tests for evaluate.py: the §4.4 metrics on hand-checkable cases, the proto-plan ablation of
+§5.2.1 (Eqs. 9-11), the zero-shot test of §5.3, the GIF, and one-line errors for bad input.
+
+Eq. 7 by hand: a learner that crosses on its T-th decision collects -5 on each of its first T-1
+steps and +50 on the last, i.e. 55 - 5T. With 3 learners that all cross, an episode's R is
+165 - 5 (T_1 + T_2 + T_3), and since ATT averages the 3 travel times of every episode,
+mean R = 165 - 15 ATT exactly.
+"""
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+import env as E
+import evaluate
+import scenarios as S
+import train
+from maps import Master
+
+REPO = Path(__file__).resolve().parent.parent
+# s01 at 0 deg and s03 at 0 deg: the rule crosses all 3 learners, always-accelerate crashes
+TWO_CONFIGURATIONS = [c for c in S.configurations() if c.name in ("s01-r0", "s03-r0")]
+METRICS = {"episodes", "learners", "success_rate", "collision_rate", "collisions", "timeouts",
+           "mean_reward", "avg_travel_time"}
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A smoke-trained run folder (train.py --preset smoke), shared read-only."""
+    out = tmp_path_factory.mktemp("run")
+    train.train(train.Config(**train.PRESETS["smoke"], out=str(out)))
+    return out
+
+
+def run_json(argv, capsys):
+    assert evaluate.main([*argv, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def error_line(argv, capsys):
+    """Run evaluate.main on bad input; return its one error line, checking the exit code."""
+    with pytest.raises(SystemExit) as exit_:
+        evaluate.main(argv)
+    code, err = exit_.value.code, capsys.readouterr().err
+    assert "Traceback" not in err
+    if isinstance(code, str):             # raise SystemExit("error: ..."): Python prints it, exits 1
+        lines = [code]
+    else:                                 # argparse's parser.error: usage, then "prog: error: ...", exit 2
+        assert code == 2
+        lines = [line for line in err.splitlines() if "error:" in line]
+    assert len(lines) == 1 and "\n" not in lines[0], (code, err)
+    return lines[0]
+
+
+# --- the metrics of §4.4 ------------------------------------------------------------------------------
+def test_rule_policy_crosses_every_learner_so_sr_is_1_and_mean_r_is_165_minus_15_att():
+    """SR = share of episodes where every learner crossed with no collision (§4.4); the rule
+    solves every configuration (scenarios.py, §4.2.2). R and ATT then obey the module docstring's
+    identity mean R = 165 - 15 ATT (Eq. 7)."""
+    env = E.IntersectionEnv(TWO_CONFIGURATIONS, 3)
+    m = evaluate.evaluate(env, S.rule_policy, episodes=4, seed=0)
+    assert m.keys() == METRICS
+    assert (m["episodes"], m["learners"]) == (4, 3)
+    assert (m["success_rate"], m["collision_rate"], m["collisions"], m["timeouts"]) == (1.0, 0.0, 0, 0)
+    assert m["mean_reward"] == pytest.approx(165 - 15 * m["avg_travel_time"], abs=1e-9)
+
+
+def test_always_accelerate_collides_in_every_episode_of_the_same_configurations():
+    """Non-triviality (§4.2.2): on these configurations flooring it crashes, so collisions equal
+    episodes, SR = 0 and CR = 1 - SR = 1, with no time-outs."""
+    env = E.IntersectionEnv(TWO_CONFIGURATIONS, 3)
+    m = evaluate.evaluate(env, S.always_accelerate, episodes=4, seed=0)
+    assert (m["collisions"], m["success_rate"], m["collision_rate"], m["timeouts"]) == (4, 0.0, 1.0, 0)
+    assert m["mean_reward"] <= -300 + 3 * 50      # at least one -300 (Eq. 7), at most three +50s
+
+
+def test_trained_run_prints_one_json_object_with_the_section_4_4_metrics(run_dir, capsys):
+    """`evaluate.py RUN_DIR --json` rebuilds the networks from checkpoint.pt alone (STYLE §5)
+    and reports SR, CR, collisions, time-outs, R and ATT; every failure is a collision or a
+    time-out."""
+    m = run_json([str(run_dir), "--episodes", "3"], capsys)
+    assert m.keys() == METRICS
+    assert (m["episodes"], m["learners"]) == (3, 3)
+    successes = round(m["success_rate"] * 3)
+    assert m["success_rate"] == successes / 3 and m["collision_rate"] == pytest.approx(1 - m["success_rate"])
+    assert successes + m["collisions"] + m["timeouts"] == 3
+
+
+def test_five_learners_run_zero_shot_on_the_three_learner_run(run_dir, capsys):
+    """§5.3: the 3-learner model drives all 5 vehicles without fine-tuning; the Master's input
+    is sized for N_max = 5 from the start (§3.7.1), so only k changes."""
+    m = run_json([str(run_dir), "--episodes", "2", "--learners", "5"], capsys)
+    assert (m["learners"], m["episodes"]) == (5, 2)
+
+
+def test_gif_option_writes_an_animated_gif_of_the_first_episode(run_dir, tmp_path, capsys):
+    """--gif renders the first evaluation episode (5 frames per decision, env.record_episode)."""
+    path = tmp_path / "episode.gif"
+    run_json([str(run_dir), "--episodes", "1", "--gif", str(path)], capsys)
+    with Image.open(path) as gif:
+        assert gif.format == "GIF" and gif.n_frames > 1
+
+
+# --- the proto-plan at inference (§5.2.1, Eqs. 9-11) ----------------------------------------------------
+class CapturingWorker:
+    """Stands in for the Worker: records each (k, 4 + d) input and always decelerates."""
+
+    def __init__(self):
+        self.inputs = []
+
+    def act(self, obs, deterministic=False):
+        assert deterministic                     # evaluation is deterministic (§4.2.4)
+        self.inputs.append(obs.clone())
+        return torch.zeros(len(obs), dtype=torch.long), None, None
+
+
+@pytest.fixture
+def master_and_obs():
+    """A Master whose tanh mean is far from 0 (output biases 0.5, -0.5, 1, -1) and a reset env."""
+    torch.manual_seed(0)
+    master = Master(proto_dim=4)
+    with torch.no_grad():
+        master.policy_net[-2].bias.copy_(torch.tensor([0.5, -0.5, 1.0, -1.0]))
+    env = E.IntersectionEnv(TWO_CONFIGURATIONS, 3)
+    obs, _ = env.reset(seed=0)
+    return master, obs, env
+
+
+def feed(proto, master, obs, env, steps=3):
+    worker = CapturingWorker()
+    policy = evaluate.maps_policy(master, worker, proto, np.random.default_rng(0))
+    for _ in range(steps):
+        assert policy(obs, env).shape == (3,)
+    for x in worker.inputs:                     # Eq. 4: own kinematics first, then z for everyone
+        assert torch.equal(x[:, :4], torch.as_tensor(obs["workers"]))
+        assert torch.equal(x[:, 4:], x[:1, 4:].expand(3, 4))
+    return torch.stack([x[0, 4:] for x in worker.inputs])     # (steps, d)
+
+
+def test_proto_trained_feeds_the_workers_the_masters_tanh_mean(master_and_obs):
+    """Eq. 9 / eq:proto_trained: z = the Master's deterministic output, tanh of its last layer."""
+    master, obs, env = master_and_obs
+    z = feed("trained", master, obs, env)
+    mean = master(torch.as_tensor(obs["master"])).detach()
+    assert torch.equal(z, mean.expand(3, 4))
+    assert (mean.abs() > 0.3).all()              # far from the zero ablation
+
+
+def test_proto_zero_feeds_the_workers_a_zero_z(master_and_obs):
+    """Eq. 11: z = 0 in every step, whatever the Master says."""
+    z = feed("zero", *master_and_obs)
+    assert torch.equal(z, torch.zeros(3, 4))
+
+
+def test_proto_random_feeds_the_workers_a_fresh_uniform_z_each_step(master_and_obs):
+    """Eq. 10: z ~ U(-1, 1)^d, drawn anew every step, independent of the state."""
+    master, obs, env = master_and_obs
+    z = feed("random", master, obs, env)
+    assert ((z >= -1) & (z <= 1)).all()
+    assert len({tuple(row.tolist()) for row in z}) == 3          # a new draw per step, same obs
+    assert not torch.allclose(z[0], master(torch.as_tensor(obs["master"])).detach())
+
+
+# --- bad input: one line, non-zero exit, no traceback ----------------------------------------------------
+def test_missing_run_folder_is_one_error_line(tmp_path, capsys):
+    line = error_line([str(tmp_path / "nope"), "--episodes", "1"], capsys)
+    assert line == f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"
+
+
+def test_missing_run_folder_from_a_shell_exits_1_with_one_line_on_stderr(tmp_path):
+    """The same as `python evaluate.py DIR`: the whole of stderr is the one error line."""
+    proc = subprocess.run([sys.executable, "evaluate.py", str(tmp_path / "nope")], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and proc.stdout == ""
+    assert proc.stderr == f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}\n"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--episodes", "0"], "--episodes must be > 0"),
+    (["--learners", "6"], "--learners must be in 1..5"),
+    (["--learners", "0"], "--learners must be in 1..5"),
+    (["--proto", "half"], "argument --proto: invalid choice: 'half'"),
+])
+def test_bad_evaluate_arguments_give_one_argparse_error_line(argv, message, capsys):
+    assert message in error_line(["--rule", *argv], capsys)
+
+
+def test_checkpoint_whose_sizes_do_not_match_its_config_is_one_error_line(run_dir, tmp_path, capsys):
+    """A checkpoint trained with d = 4 whose config claims d = 2: the networks rebuilt from the
+    config (STYLE §5) cannot take the weights."""
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    state["config"]["proto_dim"] = 2
+    torch.save(state, tmp_path / "checkpoint.pt")
+    line = error_line([str(tmp_path), "--episodes", "1"], capsys)
+    assert line.startswith(f"error: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: ")
+    assert "size mismatch" in line
+
+
+def test_a_file_that_is_not_a_checkpoint_is_one_error_line(tmp_path, capsys):
+    """A checkpoint.pt that is not a torch file at all (not even a truncated zip)."""
+    (tmp_path / "checkpoint.pt").write_text("garbage\n")
+    assert "is not a usable MAPS checkpoint" in error_line([str(tmp_path), "--episodes", "1"], capsys)
+
+
+def vehicle(approach="N", distance=10, turn="left", learner=True):
+    return {"approach": approach, "distance": distance, "turn": turn, "learner": learner}
+
+
+@pytest.mark.parametrize("scenarios, message", [
+    ([{"name": "bad-approach", "vehicles": [vehicle(approach="Q")]}],
+     "scenario 'bad-approach', vehicle 0: approach must be one of N, E, S, W, got 'Q'"),
+    ([{"name": "too-far", "vehicles": [vehicle(), vehicle("S", 80)]}],
+     "scenario 'too-far', vehicle 1: distance must be in 0..75 m"),            # §4.2.3: 0-75 m
+    ([{"name": "no-turn", "vehicles": [{"approach": "N", "distance": 10, "learner": True}]}],
+     "scenario 'no-turn', vehicle 0: field 'turn' missing"),
+    ([{"name": "two-cars", "vehicles": [vehicle(), vehicle("S")]}],
+     "--learners 3: some scenarios have fewer vehicles"),
+])
+def test_bad_scenarios_file_gives_one_error_line_naming_the_scenario(scenarios, message, tmp_path, capsys):
+    path = tmp_path / "scenarios.json"
+    path.write_text(json.dumps(scenarios))
+    assert message in error_line(["--rule", "--scenarios", str(path)], capsys)
+
+
+def test_scenarios_file_that_is_not_json_gives_one_error_line(tmp_path, capsys):
+    path = tmp_path / "scenarios.json"
+    path.write_text("[{")
+    assert f"{path}: cannot read scenarios" in error_line(["--rule", "--scenarios", str(path)], capsys)
