@@ -80,7 +80,8 @@ class RouteVehicle(ControlledVehicle):
 
     The only change: its current lane is its target lane on the route, instead of the closest of
     all 36 lanes of the network (`get_closest_lane_index`, most of the stepping cost). Steering and
-    speed control read the target lane only, so trajectories are unchanged (bench_env.py checks it).
+    speed control read the target lane only, so trajectories are unchanged
+    (benchmarks/env_speed.py checks it).
     """
 
     def on_state_update(self):
@@ -144,6 +145,8 @@ class IntersectionEnv(gym.Env):
             raise ValueError(f"master_reward must be 'min' or 'mean', got {master_reward!r}")
         if not scenarios:
             raise ValueError("no scenarios given")
+        if not 1 <= n_learners <= N_MAX:
+            raise ValueError(f"n_learners must be in 1..{N_MAX}, got {n_learners}")
         self.scenarios = list(scenarios)
         self.n_learners = n_learners
         self.master_reward = master_reward
@@ -181,6 +184,9 @@ class IntersectionEnv(gym.Env):
         body = self.vehicle_class(self.road, lane.position(s, 0), lane.heading_at(s),
                                   INITIAL_SPEED, target_lane_index=route[0],
                                   target_speed=INITIAL_SPEED, route=list(route))
+        # highway-env picked the closest lane, which at distance 0 may be a turn lane (a tie at
+        # the entry): the vehicle is on its route's first lane.
+        body.lane_index, body.lane = route[0], lane
         self.road.vehicles.append(body)
         return Car(vehicle.approach, vehicle.turn, learner, body)
 

@@ -132,7 +132,7 @@ def rotate(scenario, k):
 
 def configurations(bases=None):
     """The 72 configurations: every base scenario at 0, 90, 180 and 270 degrees (§4.2.1)."""
-    return [rotate(b, k) for b in (bases or BASE_SCENARIOS) for k in range(4)]
+    return [rotate(b, k) for b in (BASE_SCENARIOS if bases is None else bases) for k in range(4)]
 
 
 # --- reading and writing scenario files -----------------------------------------------------------

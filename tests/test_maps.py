@@ -1,16 +1,13 @@
 """Tests for maps.py: the paper's network facts as assertions (MAPS §3.3-3.6, Eqs. 4-6)."""
 
 import math
-import os
-import sys
 
 import pytest
 import torch
 import torch.nn as nn
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from maps import ACCELERATE, DECELERATE, Master, Worker, worker_obs  # noqa: E402
+from maps import ACCELERATE, DECELERATE, Master, Worker, worker_obs
 
 # Networks this small run fastest on one thread; with several threads on a busy 2-core machine,
 # building one Master took ~0.75 s instead of ~5 ms (OpenMP oversubscription).

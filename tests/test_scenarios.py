@@ -1,0 +1,206 @@
+"""Tests for scenarios.py: the 72 configurations of MAPS §4.2 (18 bases x 4 rotations), their
+geometry in the env, scenario files, and the solvable / non-trivial checks of §4.2.2."""
+
+import json
+
+import numpy as np
+import pytest
+
+
+import env as E
+import scenarios as S
+
+
+def rotation_matrix(k):
+    """R(90 deg * k). In the env frame (x east, y south) it turns the map clockwise: N -> E."""
+    c, s = np.cos(np.pi / 2 * k), np.sin(np.pi / 2 * k)
+    return np.array([[c, -s], [s, c]])
+
+
+def positions(env):
+    return np.array([car.body.position for car in env.cars])   # (n_vehicles, 2) [m]
+
+
+def velocities(env):
+    return np.array([car.body.velocity for car in env.cars])   # (n_vehicles, 2) [m/s]
+
+
+# --- the table (§4.2.1, §4.2.3) ----------------------------------------------------------------------
+def test_there_are_18_base_scenarios_of_3_learners_and_2_background_vehicles():
+    """§4.2.1: 18 base scenarios. §4.2.3: five vehicles 0-75 m from the entry, three learners and
+    two constant-speed vehicles; the learners come first (k = 1 trains the first)."""
+    assert len(S.BASE_SCENARIOS) == 18
+    assert len({b.name for b in S.BASE_SCENARIOS}) == 18
+    for base in S.BASE_SCENARIOS:
+        assert S.validate(base) is base
+        assert [v.learner for v in base.vehicles] == [True, True, True, False, False]
+        assert all(0 <= v.distance <= E.MAX_DISTANCE == 75 for v in base.vehicles)
+
+
+def test_72_configurations_are_distinct_and_each_base_appears_at_4_rotations():
+    """§4.2.1: every base at 0, 90, 180 and 270 degrees gives 72 unique configurations."""
+    configs = S.configurations()
+    assert len(configs) == 72
+    assert len({c.name for c in configs}) == 72
+    assert len({c.vehicles for c in configs}) == 72  # no scenario is its own rotation
+    by_base = {}
+    for c in configs:
+        by_base.setdefault(c.base, []).append(c.rotation)
+    assert len(by_base) == 18 and all(sorted(r) == [0, 1, 2, 3] for r in by_base.values())
+
+
+def test_rotating_a_quarter_turn_moves_each_approach_one_place_clockwise():
+    """§4.2.1 rotation: N -> E -> S -> W -> N; distances, turns and roles are kept."""
+    base = S.Scenario("four", (S.V("N", 10, "left", True), S.V("E", 20, "right", True),
+                               S.V("S", 30, "straight", False), S.V("W", 40, "left", False)))
+    turned = S.rotate(base, 1)
+    assert [v.approach for v in turned.vehicles] == ["E", "S", "W", "N"]
+    assert [(v.distance, v.turn, v.learner) for v in turned.vehicles] == \
+        [(v.distance, v.turn, v.learner) for v in base.vehicles]
+    assert (turned.name, turned.base, turned.rotation) == ("four-r90", "four", 1)
+
+
+@pytest.mark.parametrize("base", S.BASE_SCENARIOS, ids=lambda b: b.name)
+def test_four_quarter_turns_give_back_the_original_vehicles(base):
+    """STYLE §6 paper fact: four rotations give back the original geometry."""
+    assert S.rotate(base, 4).vehicles == base.vehicles
+    assert S.rotate(S.rotate(S.rotate(S.rotate(base, 1), 1), 1), 1).vehicles == base.vehicles
+    assert S.rotate(S.rotate(base, 1), 3).rotation == 0
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_a_rotated_configuration_starts_at_the_rotated_positions(k):
+    """§4.2.1 in the env frame: rotating a scenario by k quarter turns places every vehicle at
+    R(90 deg k) p and drives it at R(90 deg k) v, where p, v are the unrotated start."""
+    base = S.BASE_SCENARIOS[0]
+    env = E.IntersectionEnv([base])
+    env.reset(options={"scenario": base})
+    p, v = positions(env), velocities(env)
+    env.reset(options={"scenario": S.rotate(base, k)})
+    R = rotation_matrix(k)
+    assert np.allclose(positions(env), p @ R.T, atol=1e-9)
+    assert np.allclose(velocities(env), v @ R.T, atol=1e-9)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_a_rotated_configuration_drives_the_rotated_trajectory(k):
+    """§4.2.1: the road is symmetric, so the same actions give the rotated trajectory, the same
+    rewards and the same outcome (s02: one seeded random action sequence, to the end)."""
+    base = S.BASE_SCENARIOS[1]
+    plain, turned = E.IntersectionEnv([base]), E.IntersectionEnv([base])
+    plain.reset(options={"scenario": base})
+    turned.reset(options={"scenario": S.rotate(base, k)})
+    R, rng, done = rotation_matrix(k), np.random.default_rng(0), False
+    while not done:
+        actions = rng.integers(0, 2, 3)
+        _, r_plain, term, trunc, info_plain = plain.step(actions)
+        _, r_turned, *flags, info_turned = turned.step(actions)
+        assert np.allclose(positions(turned), positions(plain) @ R.T, atol=1e-6)
+        assert np.array_equal(r_turned["workers"], r_plain["workers"])
+        assert flags == [term, trunc]
+        done = term or trunc
+    assert S.outcome(info_turned) == S.outcome(info_plain)
+
+
+# --- scenario files --------------------------------------------------------------------------------
+GOOD = {"name": "mine", "vehicles": [
+    {"approach": "S", "distance": 20, "turn": "straight", "learner": True},
+    {"approach": "E", "distance": 5.5, "turn": "left", "learner": False}]}
+
+
+def write(tmp_path, data):
+    path = tmp_path / "scenarios.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def with_vehicle(**change):
+    """GOOD with its first vehicle changed (a value of None deletes the field)."""
+    vehicle = {k: v for k, v in {**GOOD["vehicles"][0], **change}.items() if v is not None}
+    return [{"name": "mine", "vehicles": [vehicle] + GOOD["vehicles"][1:]}]
+
+
+@pytest.mark.parametrize("data, field", [
+    (with_vehicle(approach="X"), "approach"),            # not N, E, S or W
+    (with_vehicle(distance=None), "distance"),           # missing
+    (with_vehicle(distance=90), "distance"),             # beyond 75 m (§4.2.3)
+    (with_vehicle(distance="20"), "distance"),           # a string, not a number
+    (with_vehicle(distance=True), "distance"),           # JSON true is no distance
+    (with_vehicle(turn="u-turn"), "turn"),
+    (with_vehicle(learner="yes"), "learner"),
+    ([{"name": "mine", "vehicles": {"approach": "S"}}], "vehicles"),   # not a list
+], ids=["unknown-approach", "missing-distance", "distance-90", "distance-string", "distance-bool",
+        "unknown-turn", "learner-not-bool", "vehicles-not-a-list"])
+def test_a_bad_scenario_file_names_the_scenario_and_the_field(tmp_path, data, field):
+    """load_scenarios: a one-line ScenarioError saying which scenario and which field."""
+    with pytest.raises(S.ScenarioError) as error:
+        S.load_scenarios(write(tmp_path, data))
+    assert "'mine'" in str(error.value) and field in str(error.value)
+
+
+@pytest.mark.parametrize("data", [GOOD, [], "s01"], ids=["object", "empty", "string"])
+def test_a_scenario_file_must_hold_a_non_empty_list(tmp_path, data):
+    """JSON shape (scenarios.py docstring): a list of scenarios."""
+    with pytest.raises(S.ScenarioError, match="non-empty JSON list"):
+        S.load_scenarios(write(tmp_path, data))
+
+
+def test_two_vehicles_closer_than_10_m_on_one_approach_are_rejected():
+    """validate(): vehicles 5 m apart on approach S would start overlapping (5 m long cars)."""
+    bad = S.Scenario("tight", (S.V("S", 20, "straight", True), S.V("S", 25, "left", False)))
+    with pytest.raises(S.ScenarioError, match="'tight'.*approach S"):
+        S.validate(bad)
+
+
+def test_the_72_configurations_round_trip_through_a_json_file(tmp_path):
+    """to_json -> file -> load_scenarios gives back every name and vehicle (ints become floats)."""
+    configs = S.configurations()
+    loaded = S.load_scenarios(write(tmp_path, [S.to_json(c, rotation=c.rotation) for c in configs]))
+    assert [(s.name, s.vehicles) for s in loaded] == [(c.name, c.vehicles) for c in configs]
+    assert S.load_scenarios(write(tmp_path, [GOOD]))[0].vehicles == (
+        S.V("S", 20.0, "straight", True), S.V("E", 5.5, "left", False))
+
+
+# --- solvable and non-trivial (§4.2.2) --------------------------------------------------------------
+FAST_SUBSET = ["s01-r0", "s04-r90", "s07-r180", "s10-r270", "s13-r0", "s16-r90"]
+
+
+def test_rule_policy_solves_configurations_on_which_naive_policies_crash():
+    """§4.2.2: solvable (a rule-based policy gets all 3 learners across, no collision) and
+    non-trivial (always accelerating, or keeping speed, collides), on 6 of the 72; `python
+    scenarios.py` runs the full check."""
+    configs = {c.name: c for c in S.configurations()}
+    env = E.IntersectionEnv(list(configs.values()), n_learners=3)
+    for name in FAST_SUBSET:
+        assert S.outcome(S.run_episode(env, S.rule_policy, configs[name])) == "success", name
+        assert S.outcome(S.run_episode(env, S.always_accelerate, configs[name])) == "collision", name
+        assert S.outcome(S.run_episode(env, S.keep_speed, configs[name])) == "collision", name
+
+
+def test_keep_speed_alternates_accelerate_and_decelerate():
+    """§3.4.2: there is no "maintain speed" action, so keeping speed means alternating."""
+    env = E.IntersectionEnv([S.BASE_SCENARIOS[0]])
+    env.reset()
+    seen = []
+    for _ in range(4):
+        seen.append(S.keep_speed(None, env).tolist())
+        env.step(seen[-1])
+    assert seen == [[1, 1, 1], [0, 0, 0], [1, 1, 1], [0, 0, 0]]
+
+
+def test_every_configuration_is_solvable_and_non_trivial_for_1_3_and_5_learners(capsys):
+    """§4.2.2 on all 72 configurations, k = 3, 1 and 5 (`python scenarios.py`, ~10 s)."""
+    assert S.main([]) == 0
+    assert "k=3: solvable 72/72, non-trivial 72/72" in capsys.readouterr().out
+
+
+def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
+    """§4.2.1: a rotation changes only the approach directions, so the rule policy must give the
+    same outcome and the same per-learner travel times at 0, 90, 180 and 270 degrees. (A vehicle
+    placed exactly at the entry once started on a turn lane on one approach only.)"""
+    env = E.IntersectionEnv(S.configurations(), 3)
+    for base in S.BASE_SCENARIOS:
+        runs = [S.run_episode(env, S.rule_policy, S.rotate(base, k)) for k in range(4)]
+        for info in runs[1:]:
+            assert info["success"] == runs[0]["success"], base.name
+            assert info["travel_time"].tolist() == runs[0]["travel_time"].tolist(), base.name
