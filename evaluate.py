@@ -27,6 +27,13 @@ from maps import Master, Worker, worker_obs
 PRETRAINED = "pretrained"
 
 
+def make_networks(cfg):
+    """Master and Worker as a run's config (a dict, config.json's content) describes them."""
+    master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
+                    obs_norm=cfg.get("obs_norm", False))
+    return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False))
+
+
 def load_run(run_dir):
     """The networks and config of a run folder's checkpoint (loaded with weights_only)."""
     path = os.path.join(run_dir, "checkpoint.pt")
@@ -35,8 +42,7 @@ def load_run(run_dir):
     try:
         state = torch.load(path, weights_only=True)
         cfg = state["config"]
-        master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"])
-        worker = Worker(proto_dim=cfg["proto_dim"])
+        master, worker = make_networks(cfg)
         master.load_state_dict(state["master"])
         worker.load_state_dict(state["worker"])
     except (RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as e:
@@ -118,6 +124,9 @@ def main(argv=None):
         cfg, master, worker = load_run(args.run_dir)
         name = f"MAPS ({os.path.basename(os.path.normpath(args.run_dir))}, z {args.proto})"
         learners = args.learners or cfg["learners"]
+        if cfg.get("no_master") and args.proto == "trained":   # trained without a Master: z was 0
+            args.proto = "zero"
+            name = name.replace("z trained", "no Master: z zero")
         policy = maps_policy(master, worker, args.proto, np.random.default_rng(args.seed))
     if any(len(s.vehicles) < learners for s in scenarios):
         parser.error(f"--learners {learners}: some scenarios have fewer vehicles")

@@ -1,7 +1,9 @@
-"""Regenerate the reported results: Table 2's MAPS row and the zero-shot test, over seeds.
+"""Regenerate the reported results over seeds: Table 2's MAPS row, the investigation (issue 4).
 
     python experiments.py table2                  # 5 seeds x {paper, imitate}, 2 processes
     python experiments.py table2 --seeds 42 1     # fewer seeds, for a quick look
+    python experiments.py investigate             # the recipe variants of results/investigation.md
+    python experiments.py investigate --variants prototype no-master --seeds 42
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]`; each is then
 evaluated deterministically (evaluate.py: 100 episodes, seed 0) with 3 learners, with 5
@@ -22,10 +24,20 @@ import env as E
 import scenarios as S
 from evaluate import evaluate, load_run, maps_policy
 
-VARIANTS = {
+VARIANTS = {   # name: (title, train.py flags)
     "paper": ("MAPS, the paper's configuration (`python train.py`)", []),
     "imitate": ("MAPS by imitation of the rule policy (`--imitate`; not the paper's method)", ["--imitate"]),
+    "prototype": ("the prototype's recipe (`--preset prototype`: normalization, entropy 0.01, 32-episode "
+                  "batches, no Phase 1, joint updates, 10k episodes)", ["--preset", "prototype"]),
+    "no-master": ("the same Workers trained with no Master (`--preset prototype --no-master`: z = 0)",
+                  ["--preset", "prototype", "--no-master"]),
+    "no-norm": ("the prototype's recipe without normalization (`--preset prototype --no-obs-norm "
+                "--no-reward-norm`)", ["--preset", "prototype", "--no-obs-norm", "--no-reward-norm"]),
+    "paper-long": ("the paper's configuration with 10x the budget (`--episodes-per-cycle 3000`)",
+                   ["--episodes-per-cycle", "3000"]),
 }
+TABLE2 = ["paper", "imitate"]
+INVESTIGATION = ["prototype", "no-master", "no-norm", "paper-long"]
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
@@ -60,7 +72,8 @@ def mean_ci(values):
     return f"{values.mean():.3g} ± {half:.2g}"
 
 
-COLUMNS = [("training collisions (Phase 2; --imitate: its 600 episodes)", lambda r: r["train"]["train_collisions"]),
+COLUMNS = [("training episodes (Phase 2)", lambda r: r["train"]["train_episodes"]),
+           ("training collisions (Phase 2)", lambda r: r["train"]["train_collisions"]),
            ("Phase 1 episodes", lambda r: r["train"]["phase1_episodes"]),
            ("eval collisions (100)", lambda r: r["k3"]["collisions"]),
            ("eval SR", lambda r: r["k3"]["success_rate"]),
@@ -72,34 +85,82 @@ COLUMNS = [("training collisions (Phase 2; --imitate: its 600 episodes)", lambda
            ("train wall [s]", lambda r: r["train"]["wall_seconds"])]
 
 
-def table2(seeds, jobs, root):
-    jobs_list = [(v, s, f"{root}/{v}-seed{s}") for v in VARIANTS for s in seeds]
+def run_variants(variants, seeds, jobs, root):
+    """Train every (variant, seed) not trained yet, in `jobs` processes, and evaluate each run."""
+    runs = [(v, s, f"{root}/{v}-seed{s}") for v in variants for s in seeds]
     with ProcessPoolExecutor(jobs) as pool:
-        outs = list(pool.map(train_run, jobs_list))
+        outs = list(pool.map(train_run, runs))
         evaluations = list(pool.map(evaluate_run, outs))
-    results = {out: r for out, r in zip(outs, evaluations)}
-    rule = {k: evaluate(E.IntersectionEnv(S.configurations(), k), S.rule_policy, 100, 0) for k in (3, 5)}
-    lines = ["# Table 2 (MAPS row) and the zero-shot test, reproduced", "",
-             f"`python experiments.py table2 --seeds {' '.join(map(str, seeds))}`; evaluation: 100 deterministic "
-             "episodes drawn uniformly from the 72 configurations with seed 0. Paper (one seed, 42): 21 training "
-             "collisions, 0 evaluation collisions, ATT 7.8, zero-shot SR 94%.", ""]
+    return dict(zip(outs, evaluations))
+
+
+def variant_tables(variants, seeds, root, results, extra_row=""):
     header = "| run | " + " | ".join(c for c, _ in COLUMNS) + " |"
-    rule_row = (f"| rule-based reference policy (privileged; not learned) | – | – | {rule[3]['collisions']} | "
-                f"{rule[3]['success_rate']:.2f} | {rule[3]['avg_travel_time']:.2f} | {rule[3]['mean_reward']:.1f} | "
-                f"{rule[5]['success_rate']:.2f} | – | – | – |")
-    for variant, (title, _) in VARIANTS.items():
+    lines = []
+    for variant in variants:
         rows = [(s, results[f"{root}/{variant}-seed{s}"]) for s in seeds]
-        lines += [f"## {title}", "", header, "|" + "---|" * (len(COLUMNS) + 1)]
+        lines += [f"## {VARIANTS[variant][0]}", "", header, "|" + "---|" * (len(COLUMNS) + 1)]
         for seed, r in rows:
             lines.append(f"| seed {seed} | " + " | ".join(f"{f(r):.3g}" for _, f in COLUMNS) + " |")
         lines.append("| **mean ± 95% CI** | " + " | ".join(mean_ci([f(r) for _, r in rows]) for _, f in COLUMNS) + " |")
-        lines += [rule_row, ""]
+        lines += [extra_row, ""] if extra_row else [""]
+    return lines
+
+
+def write_report(name, lines, data):
     os.makedirs("results", exist_ok=True)
-    with open("results/table2.md", "w") as f:
+    with open(f"results/{name}.md", "w") as f:
         f.write("\n".join(lines) + "\n")
-    with open("results/table2.json", "w") as f:
-        json.dump({"runs": results, "rule": rule}, f, indent=1)
+    with open(f"results/{name}.json", "w") as f:
+        json.dump(data, f, indent=1)
     print("\n".join(lines))
+
+
+def table2(seeds, jobs, root):
+    results = run_variants(TABLE2, seeds, jobs, root)
+    rule = {k: evaluate(E.IntersectionEnv(S.configurations(), k), S.rule_policy, 100, 0) for k in (3, 5)}
+    rule_row = (f"| rule-based reference policy (privileged; not learned) | – | – | – | {rule[3]['collisions']} | "
+                f"{rule[3]['success_rate']:.2f} | {rule[3]['avg_travel_time']:.2f} | {rule[3]['mean_reward']:.1f} | "
+                f"{rule[5]['success_rate']:.2f} | – | – | – |")
+    lines = ["# Table 2 (MAPS row) and the zero-shot test, reproduced", "",
+             f"`python experiments.py table2 --seeds {' '.join(map(str, seeds))}`; evaluation: 100 deterministic "
+             "episodes drawn uniformly from the 72 configurations with seed 0. Paper (one seed, 42): 21 training "
+             "collisions, 0 evaluation collisions, ATT 7.8, zero-shot SR 94%. For `--imitate` the training "
+             "columns count its 600 imitation episodes.", ""]
+    lines += variant_tables(TABLE2, seeds, root, results, rule_row)
+    write_report("table2", lines, {"runs": results, "rule": rule})
+
+
+def plot_learning_curves(variants, seeds, root, path):
+    """Moving success rate (window 500) over training episodes: one thin line a seed, the mean thick."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from train import moving_average, read_episodes
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for n, variant in enumerate(variants):
+        curves = [moving_average([int(r["success"]) for r in read_episodes(f"{root}/{variant}-seed{s}/episodes.csv")],
+                                 500) for s in seeds]
+        for c in curves:
+            ax.plot(c, color=f"C{n}", lw=0.5, alpha=0.5)
+        length = min(len(c) for c in curves)
+        ax.plot(np.mean([c[:length] for c in curves], 0), color=f"C{n}", lw=2, label=variant)
+    ax.set(xlabel="training episode (Phase 1 and 2)", ylabel="success rate (moving average 500)", ylim=(0, 1))
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def investigate(variants, seeds, jobs, root):
+    results = run_variants(variants, seeds, jobs, root)
+    plot_learning_curves(variants, seeds, root, "results/investigation_curves.png")
+    lines = ["# Investigation runs (issue 4): the tables", "",
+             f"`python experiments.py investigate --variants {' '.join(variants)} --seeds "
+             f"{' '.join(map(str, seeds))}`; evaluation as in table2.md. Learning curves: "
+             "[investigation_curves.png](investigation_curves.png). The write-up is in the README.", ""]
+    lines += variant_tables(variants, seeds, root, results)
+    write_report("investigation", lines, {"runs": results})
 
 
 def main(argv=None):
@@ -109,10 +170,18 @@ def main(argv=None):
     t2.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2, 3, 4])
     t2.add_argument("--jobs", type=int, default=2, help="parallel training processes")
     t2.add_argument("--root", default="runs/table2", help="where the run folders go")
+    inv = sub.add_parser("investigate", help="the recipe variants of issue 4 over seeds")
+    inv.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=INVESTIGATION)
+    inv.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2])
+    inv.add_argument("--jobs", type=int, default=2, help="parallel training processes")
+    inv.add_argument("--root", default="runs/investigation", help="where the run folders go")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
-    table2(args.seeds, args.jobs, args.root)
+    if args.command == "table2":
+        table2(args.seeds, args.jobs, args.root)
+    else:
+        investigate(args.variants, args.seeds, args.jobs, args.root)
     return 0
 
 

@@ -53,6 +53,37 @@ def mlp(sizes, activation, output_activation=None, output_gain=1.0):
     return nn.Sequential(*layers)
 
 
+class RunningNorm(nn.Module):
+    """Running mean and variance of an input, to standardize it (ours: README deviations table).
+
+    Not in the paper: an option for the investigation of why the paper's recipe does not learn.
+    As SB3's VecNormalize: (x - mean) / sqrt(var + eps), clipped to +-clip. The statistics are
+    buffers, so they travel with the network's state_dict; they change only when `update` is
+    called (the trainer calls it after each PPO update, so acting and learning on one batch use
+    the same statistics).
+    """
+
+    def __init__(self, size, clip=10.0, eps=1e-8):
+        super().__init__()
+        self.clip, self.eps = clip, eps
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("var", torch.ones(size))
+        self.register_buffer("count", torch.tensor(1e-4))
+
+    @torch.no_grad()
+    def update(self, x):
+        """Merge the mean and variance of a batch x (N, size) (Chan et al.'s parallel algorithm)."""
+        n, mean, var = x.shape[0], x.mean(0), x.var(0, unbiased=False)
+        total = self.count + n
+        delta = mean - self.mean
+        self.var.copy_((self.var * self.count + var * n + delta ** 2 * self.count * n / total) / total)
+        self.mean.add_(delta * n / total)
+        self.count.copy_(total)
+
+    def forward(self, x):
+        return ((x - self.mean) / torch.sqrt(self.var + self.eps)).clamp(-self.clip, self.clip)
+
+
 class Master(nn.Module):
     """Centralized Master: global state s^M -> proto-plan z (MAPS §3.4.1, §3.6, Eq. 5).
 
@@ -73,16 +104,17 @@ class Master(nn.Module):
     activation, rather than SB3's MlpPolicy default (tanh).
     """
 
-    def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0):
+    def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0, obs_norm=False):
         super().__init__()
         obs_dim = 4 * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
+        self.obs_norm = RunningNorm(obs_dim) if obs_norm else nn.Identity()
         self.policy_net = mlp([obs_dim, *hidden, proto_dim], nn.ReLU, nn.Tanh, output_gain=0.01)
         self.value_net = mlp([obs_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
         self.log_std = nn.Parameter(torch.full((proto_dim,), float(log_std_init)))
 
     def forward(self, master_obs):
         """Mean proto-plan, tanh-bounded (Eq. 5). (B, 4*n_max) -> (B, d), or (4*n_max,) -> (d,)."""
-        return self.policy_net(master_obs)
+        return self.policy_net(self.obs_norm(master_obs))
 
     def distribution(self, master_obs):
         """Diagonal Gaussian N(tanh mean, exp(log_std)^2) over z."""
@@ -91,7 +123,7 @@ class Master(nn.Module):
 
     def value(self, master_obs):
         """V_M(s^M). (B, 4*n_max) -> (B,)."""
-        return self.value_net(master_obs).squeeze(-1)
+        return self.value_net(self.obs_norm(master_obs)).squeeze(-1)
 
     @torch.no_grad()
     def act(self, master_obs, deterministic=False):
@@ -132,20 +164,25 @@ class Worker(nn.Module):
     Separate policy and value networks, (4 + d) -> 64 -> 32 -> 16 -> 8 -> {2 logits, 1}, ReLU.
     Softmax over the logits is the categorical policy of Eq. 6; index DECELERATE = 0,
     ACCELERATE = 1. One instance serves all learners (parameter sharing, MAPS §3.6): pass their
-    states as one (k, 4 + d) batch.
+    states as one (k, 4 + d) batch. With obs_norm the kinematics (not z) are standardized.
     """
 
     worker_obs = staticmethod(worker_obs)
 
-    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8)):
+    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8), obs_norm=False):
         super().__init__()
         obs_dim = 4 + proto_dim  # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
+        self.obs_norm = RunningNorm(4) if obs_norm else nn.Identity()
         self.policy_net = mlp([obs_dim, *hidden, 2], nn.ReLU, output_gain=0.01)
         self.value_net = mlp([obs_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
 
+    def normalized(self, obs):
+        """s^W with its kinematics standardized (identity without obs_norm)."""
+        return torch.cat([self.obs_norm(obs[..., :4]), obs[..., 4:]], -1)
+
     def forward(self, obs):
         """Action logits. (B, 4 + d) -> (B, 2)."""
-        return self.policy_net(obs)
+        return self.policy_net(self.normalized(obs))
 
     def distribution(self, obs):
         """Categorical over {DECELERATE, ACCELERATE}, softmax of the logits (Eq. 6)."""
@@ -153,7 +190,7 @@ class Worker(nn.Module):
 
     def value(self, obs):
         """V_W(s^{W_i}). (B, 4 + d) -> (B,)."""
-        return self.value_net(obs).squeeze(-1)
+        return self.value_net(self.normalized(obs)).squeeze(-1)
 
     @torch.no_grad()
     def act(self, obs, deterministic=False):

@@ -33,8 +33,8 @@ from tqdm import tqdm
 
 import env as E
 import scenarios as S
-from evaluate import maps_policy
-from maps import Master, Worker, worker_obs
+from evaluate import make_networks, maps_policy
+from maps import RunningNorm, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
 
 
@@ -70,6 +70,11 @@ class Config:
     phase1_window: int = option(50, "Phase 1 converges when the success rate over this many episodes ...")
     phase1_target: float = option(0.9, "... reaches this (ours)")
     phase1_max_episodes: int = option(900, "Phase 1 budget in episodes (ours)")
+    # the investigation (issue 4): deviations, each off by default (README deviations table)
+    obs_norm: bool = option(False, "standardize observations by running mean/std (SB3 VecNormalize; ours)")
+    reward_norm: bool = option(False, "scale rewards by the running std of the discounted return (VecNormalize; ours)")
+    schedule: str = option("alternate", "alternate: Algorithm 1; joint: both modules learn in every cycle (ours)")
+    no_master: bool = option(False, "control: Workers get z = 0 and the Master never learns (ours)")
     # diagnostic, not the paper's method
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
                            "rule-based reference policy (DAgger): the architecture's ceiling (ours)")
@@ -83,6 +88,7 @@ class Config:
         checks = [
             (1 <= self.learners <= E.N_MAX, f"--learners must be in 1..{E.N_MAX}"),
             (self.master_reward in ("min", "mean"), "--master-reward must be min or mean"),
+            (self.schedule in ("alternate", "joint"), "--schedule must be alternate or joint"),
             (self.proto_dim >= 1, "--proto-dim must be >= 1"),
             (self.cycles >= 1, "--cycles must be >= 1"),
             (self.episodes_per_cycle >= 1, "--episodes-per-cycle must be >= 1"),
@@ -105,6 +111,10 @@ IMITATE_ROUND, IMITATE_EPOCHS, IMITATE_BATCH, IMITATE_LR = 20, 5, 256, 1e-3   # 
 PRESETS = {
     "paper": {},
     "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False),
+    # the throwaway prototype's best (issue 4): normalization, entropy bonus, large batches, no
+    # Phase 1, joint updates, 40x the paper's budget
+    "prototype": dict(obs_norm=True, reward_norm=True, learning_rate=3e-4, ent_coef=0.01, episodes_per_update=32,
+                      n_epochs=5, batch_size=256, phase1=False, schedule="joint", cycles=1, episodes_per_cycle=10000),
 }
 
 
@@ -130,26 +140,35 @@ def set_rng_state(state, envs, generator):
 
 
 # --- one episode (Algorithm 1, line 7: ExecuteEpisode) -----------------------------------------
-def run_episode(env, master, worker, buffers):
+def run_episode(env, master, worker, buffers, reward_scale=None, no_master=False):
     """Play one episode; store the Master's and each learner's transitions in `buffers`.
 
     buffers: {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or None}; a None
         entry is a module that is not learning now. Both modules act stochastically (evaluate.py
-    has the deterministic policy). Returns the episode's statistics (one row of episodes.csv) and the last info.
+        has the deterministic policy).
+    reward_scale: {"master": RewardScale, "workers": RewardScale}, or None for the raw rewards.
+    no_master: the control of issue 4: the Workers get z = 0 and the Master is not consulted.
+    Returns the episode's statistics (one row of episodes.csv) and the last info.
     """
+    scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
+    for s in scale.values():
+        s.start_episode()
     obs, info = env.reset()
     open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
     while True:
         m_obs = torch.as_tensor(obs["master"])
         z, m_log_prob, m_value = master.act(m_obs)                   # (d,) sampled, Eq. 5
+        if no_master:
+            z = torch.zeros_like(z)
         w_obs = worker_obs(obs["workers"], z)                        # (k, 4 + d), Eq. 4
         actions, w_log_probs, w_values = worker.act(w_obs)           # (k,), Eq. 6
         obs, reward, terminated, truncated, info = env.step(actions.numpy())
         if buffers["master"] is not None:
-            buffers["master"].store(m_obs, z, reward["master"], m_value, m_log_prob)
+            buffers["master"].store(m_obs, z, scale["master"]("master", reward["master"]), m_value, m_log_prob)
         if buffers["workers"] is not None:
             for i in np.flatnonzero(info["active"]):
-                buffers["workers"][i].store(w_obs[i], actions[i], reward["workers"][i], w_values[i], w_log_probs[i])
+                r = scale["workers"](i, reward["workers"][i])
+                buffers["workers"][i].store(w_obs[i], actions[i], r, w_values[i], w_log_probs[i])
                 open_paths[i] = True
                 if info["arrived"][i] or info["crashed"][i]:     # this learner's terminal step
                     buffers["workers"][i].finish_path(0.0, terminated=True)
@@ -162,12 +181,40 @@ def run_episode(env, master, worker, buffers):
         m_obs = torch.as_tensor(obs["master"])
         with torch.no_grad():
             last_master = 0.0 if terminated else master.value(m_obs).item()
-            last_workers = worker.value(worker_obs(obs["workers"], master(m_obs)))
+            z_last = torch.zeros_like(z) if no_master else master(m_obs)
+            last_workers = worker.value(worker_obs(obs["workers"], z_last))
         if buffers["master"] is not None:
             buffers["master"].finish_path(last_master, terminated=terminated)
         for i in np.flatnonzero(open_paths):
             buffers["workers"][i].finish_path(0.0 if terminated else last_workers[i].item(), terminated=terminated)
     return E.episode_stats(info), info
+
+
+class RewardScale:
+    """Rewards divided by the running std of their discounted return, clipped to +-10: SB3
+    VecNormalize's reward normalization (ours, issue 4; the paper forgoes reward normalization,
+    §3.5.1). Disabled, it passes rewards through. Its statistics are frozen while a batch is
+    collected and updated after the batch's PPO update, like the observation statistics."""
+
+    def __init__(self, gamma=0.99, enabled=False):
+        self.gamma, self.enabled = gamma, enabled
+        self.stats = RunningNorm(())        # of the discounted return
+        self.returns, self.seen = {}, []
+
+    def start_episode(self):
+        self.returns = {}
+
+    def __call__(self, key, reward):
+        if not self.enabled:
+            return reward
+        self.returns[key] = self.returns.get(key, 0.0) * self.gamma + reward
+        self.seen.append(self.returns[key])
+        return float(np.clip(reward / np.sqrt(self.stats.var.item() + self.stats.eps), -10.0, 10.0))
+
+    def update(self):
+        if self.seen:
+            self.stats.update(torch.tensor(self.seen, dtype=torch.float32))
+            self.seen = []
 
 
 # --- the training loop ---------------------------------------------------------------------------
@@ -181,8 +228,9 @@ class Trainer:
     def __init__(self, cfg):
         self.cfg = cfg
         seed_everything(cfg.seed)
-        self.master = Master(n_max=E.N_MAX, proto_dim=cfg.proto_dim, log_std_init=cfg.log_std_init)
-        self.worker = Worker(proto_dim=cfg.proto_dim)
+        self.master, self.worker = make_networks(dataclasses.asdict(cfg))
+        self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
+                             "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
         adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
         self.generator = torch.Generator().manual_seed(cfg.seed)
@@ -200,13 +248,16 @@ class Trainer:
         cfg, out = self.cfg, []
         if cfg.imitate:
             return [("imitate", -1, cfg.imitate_episodes, True, True)]
+        master = not cfg.no_master
         if cfg.phase1:
-            out.append(("phase1", -1, cfg.phase1_max_episodes, True, True))   # joint, like cycle 0
+            out.append(("phase1", -1, cfg.phase1_max_episodes, master, True))   # joint, like cycle 0
         for cycle in range(cfg.cycles):
-            if cycle == 0:
-                out.append(("phase2", cycle, cfg.episodes_per_cycle, True, True))   # Joint
-            elif cycle % 2 == 0:
+            if cycle == 0 or cfg.schedule == "joint":
+                out.append(("phase2", cycle, cfg.episodes_per_cycle, master, True))   # Joint
+            elif cycle % 2 == 0 and master:
                 out.append(("phase2", cycle, cfg.episodes_per_cycle, True, False))  # Master only
+            elif cycle % 2 == 0:
+                out.append(("phase2", cycle, cfg.episodes_per_cycle, False, False))  # no Master: nothing learns
             else:
                 out.append(("phase2", cycle, cfg.episodes_per_cycle, False, True))  # Workers only
         return out
@@ -221,7 +272,7 @@ class Trainer:
         successes, in_buffer = [], 0
         for n in range(max_episodes):
             t0 = time.perf_counter()
-            stats, _ = run_episode(env, self.master, self.worker, buffers)
+            stats, _ = run_episode(env, self.master, self.worker, buffers, self.reward_scale, cfg.no_master)
             t1 = time.perf_counter()
             self.progress["sim_seconds"] += t1 - t0
             self.progress["episode"] += 1
@@ -253,6 +304,9 @@ class Trainer:
             with torch.no_grad():
                 z_mean = self.master(batch["obs"])                    # (N, d) the tanh means
             stats = ppo_update(self.master, self.master_opt, batch, **kwargs)
+            if cfg.obs_norm:
+                self.master.obs_norm.update(batch["obs"])
+            self.reward_scale["master"].update()
             row.update({f"master/{k}": v for k, v in stats.items()})
             row["master/z_abs_mean"] = z_mean.abs().mean().item()
             row["master/z_spread"] = z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0
@@ -260,6 +314,9 @@ class Trainer:
         if buffers["workers"] is not None:
             batch = concat_batches([b.get() for b in buffers["workers"] if len(b)])
             stats = ppo_update(self.worker, self.worker_opt, batch, **kwargs)
+            if cfg.obs_norm:
+                self.worker.obs_norm.update(batch["obs"][:, :4])
+            self.reward_scale["workers"].update()
             row.update({f"worker/{k}": v for k, v in stats.items()})
         log.update(row)
 
@@ -305,13 +362,13 @@ class Trainer:
             for start in range(0, len(labels), IMITATE_BATCH):
                 mb = permutation[start:start + IMITATE_BATCH]
                 z = self.master(m_obs[mb])                               # (b, d), with gradient
-                logits = self.worker.policy_net(torch.cat([kinematics[mb], z], -1))
+                logits = self.worker(torch.cat([kinematics[mb], z], -1))
                 loss = torch.nn.functional.cross_entropy(logits, labels[mb])
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
         with torch.no_grad():
-            logits = self.worker.policy_net(torch.cat([kinematics, self.master(m_obs)], -1))
+            logits = self.worker(torch.cat([kinematics, self.master(m_obs)], -1))
             accuracy = (logits.argmax(-1) == labels).float().mean().item()
         return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy, "imitate/samples": len(labels)}
 
@@ -320,6 +377,7 @@ class Trainer:
         return {"config": dataclasses.asdict(self.cfg), "master": self.master.state_dict(),
                 "worker": self.worker.state_dict(), "master_opt": self.master_opt.state_dict(),
                 "worker_opt": self.worker_opt.state_dict(), "progress": dict(self.progress),
+                "reward_scale": {k: v.stats.state_dict() for k, v in self.reward_scale.items()},
                 "rng": rng_state(self.envs, self.generator)}
 
     def load_state_dict(self, state):
@@ -328,6 +386,8 @@ class Trainer:
         self.master_opt.load_state_dict(state["master_opt"])
         self.worker_opt.load_state_dict(state["worker_opt"])
         self.progress = dict(state["progress"])
+        for k, v in self.reward_scale.items():
+            v.stats.load_state_dict(state["reward_scale"][k])
         set_rng_state(state["rng"], self.envs, self.generator)
 
 
