@@ -200,3 +200,27 @@ def test_init_is_sb3_orthogonal_with_small_policy_output():
     assert torch.allclose(pi_head.weight @ pi_head.weight.T, 1e-4 * torch.eye(2), atol=1e-8)
     assert torch.allclose(v_head.weight @ v_head.weight.T, torch.eye(1), atol=1e-5)
     assert all(torch.all(m.bias == 0) for m in worker.modules() if isinstance(m, nn.Linear))
+
+
+def test_running_norm_merges_batches_into_the_mean_and_variance_of_all_data():
+    """RunningNorm (ours, issue 4) keeps the statistics of everything it was updated with, so two
+    batches give the mean and (population) variance of their union, and standardizes with them."""
+    from maps import RunningNorm
+    a, b = torch.randn(50, 3) * 2 + 1, torch.randn(70, 3) - 4
+    norm = RunningNorm(3)
+    norm.update(a)
+    norm.update(b)
+    both = torch.cat([a, b])
+    assert torch.allclose(norm.mean, both.mean(0), atol=1e-4)
+    assert torch.allclose(norm.var, both.var(0, unbiased=False), atol=1e-3)
+    z = norm(both)
+    assert torch.allclose(z.mean(0), torch.zeros(3), atol=1e-3) and torch.allclose(z.std(0), torch.ones(3), atol=1e-2)
+
+
+def test_worker_obs_norm_standardizes_the_kinematics_but_not_the_proto_plan():
+    """With obs_norm, only the first four entries (Eq. 4's own kinematics) are standardized; z
+    reaches the policy as it is."""
+    worker = Worker(proto_dim=4, obs_norm=True)
+    worker.obs_norm.update(torch.tensor([[10.0, 10, 10, 10], [30.0, 30, 30, 30]]))   # mean 20, std 10
+    obs = torch.tensor([[30.0, 10, 20, 20, 0.5, -0.5, 0.25, 0.0]])
+    assert torch.allclose(worker.normalized(obs), torch.tensor([[1.0, -1, 0, 0, 0.5, -0.5, 0.25, 0.0]]), atol=1e-3)

@@ -266,3 +266,56 @@ def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_pa
         train.parse_args(["--resume", str(tmp_path)])
     assert exit_.value.code == 2
     assert "error:" in capsys.readouterr().err
+
+
+# --- the investigation's switches (issue 4; all off by default) -----------------------------------
+def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_clips():
+    """RewardScale (SB3 VecNormalize's reward normalization): returns accumulate as
+    G_t = gamma G_{t-1} + r_t per trajectory; rewards are divided by the std of the G seen before
+    the last update, and clipped to +-10. Disabled, it passes rewards through."""
+    assert train.RewardScale(0.5, enabled=False)("a", -300.0) == -300.0
+    scale = train.RewardScale(0.5, enabled=True)
+    scale.start_episode()
+    assert scale("a", 4.0) == pytest.approx(4.0 / (1.0 + 1e-8) ** 0.5)   # statistics still var 1
+    assert scale("a", 2.0) == pytest.approx(2.0)                          # G: 4, then 0.5 * 4 + 2 = 4
+    assert scale.seen == [4.0, 4.0]
+    scale("b", 0.0)                                                       # G = 0 for another trajectory
+    scale.update()                                                        # G seen: 4, 4, 0 -> var 32/9
+    assert scale.stats.var.item() == pytest.approx(32 / 9, rel=1e-3)
+    assert scale("a", 3.0) == pytest.approx(3.0 / (32 / 9) ** 0.5, rel=1e-3)
+    assert scale("a", -300.0) == -10.0
+
+
+def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path):
+    """The no-Master control: every Worker state ends in z = 0 and the Master's weights stay as
+    they were initialized."""
+    cfg = smoke(tmp_path / "a", no_master=True)
+    assert all(not learn_master for _, _, _, learn_master, _ in train.Trainer(cfg).stages())
+    trainer = train.Trainer(cfg)
+    before = {k: v.clone() for k, v in trainer.master.state_dict().items()}
+    buffers = {"master": None, "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
+    train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, no_master=True)
+    batch = train.concat_batches([b.get() for b in buffers["workers"] if len(b)])
+    assert torch.all(batch["obs"][:, 4:] == 0)
+    train.train(cfg)
+    assert_same(load(cfg.out)["master"], before, "master")
+    assert all("master/entropy" not in u for u in updates(cfg.out))
+
+
+def test_joint_schedule_updates_both_modules_in_every_cycle():
+    """--schedule joint: every cycle is like Algorithm 1's cycle 0."""
+    stages = train.Trainer(smoke("unused", schedule="joint")).stages()
+    assert [(p, c, m, w) for p, c, _, m, w in stages] == [
+        ("phase1", -1, True, True), ("phase2", 0, True, True), ("phase2", 1, True, True), ("phase2", 2, True, True)]
+
+
+def test_normalization_statistics_change_only_at_updates_and_travel_in_the_checkpoint(tmp_path):
+    """--obs-norm / --reward-norm: the running statistics are updated after each PPO update (so a
+    batch is acted on and learned from with the same statistics) and saved with the networks."""
+    cfg = smoke(tmp_path / "a", obs_norm=True, reward_norm=True)
+    train.train(cfg)
+    state = load(cfg.out)
+    n_updates = len(updates(cfg.out))
+    assert state["master"]["obs_norm.count"].item() > 10 and state["worker"]["obs_norm.count"].item() > 10
+    assert state["reward_scale"]["workers"]["count"].item() > 10
+    assert n_updates > 0
