@@ -30,7 +30,7 @@ PRETRAINED = "pretrained"
 def make_networks(cfg):
     """Master and Worker as a run's config (a dict, config.json's content) describes them."""
     master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
-                    obs_norm=cfg.get("obs_norm", False))
+                    obs_norm=cfg.get("obs_norm", False), squash=cfg.get("squash", False))
     return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False))
 
 

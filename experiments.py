@@ -35,6 +35,11 @@ VARIANTS = {   # name: (title, train.py flags)
                 "--no-reward-norm`)", ["--preset", "prototype", "--no-obs-norm", "--no-reward-norm"]),
     "paper-long": ("the paper's configuration with 10x the budget (`--episodes-per-cycle 3000`)",
                    ["--episodes-per-cycle", "3000"]),
+    "paper-squash": ("the paper's configuration with a squashed Gaussian z (`--squash`)", ["--squash"]),
+    "squash": ("the prototype's recipe with a squashed Gaussian z (`--preset prototype --squash`)",
+               ["--preset", "prototype", "--squash"]),
+    "low-std": ("the prototype's recipe with less proto-plan noise (`--preset prototype --log-std-init -1.6`: "
+                "std 0.2)", ["--preset", "prototype", "--log-std-init", "-1.6"]),
 }
 TABLE2 = ["paper", "imitate"]
 INVESTIGATION = ["prototype", "no-master", "no-norm", "paper-long"]

@@ -104,22 +104,34 @@ class Master(nn.Module):
     activation, rather than SB3's MlpPolicy default (tanh).
     """
 
-    def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0, obs_norm=False):
+    def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0, obs_norm=False,
+                 squash=False):
         super().__init__()
         obs_dim = 4 * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
         self.obs_norm = RunningNorm(obs_dim) if obs_norm else nn.Identity()
-        self.policy_net = mlp([obs_dim, *hidden, proto_dim], nn.ReLU, nn.Tanh, output_gain=0.01)
+        # squash (ours, issue 4): the Gaussian is over the pre-tanh u and z = tanh(u), SAC-style
+        # (SB3's SquashedDiagGaussianDistribution), so sampled z stay in (-1, 1) too
+        self.squash = squash
+        self.policy_net = mlp([obs_dim, *hidden, proto_dim], nn.ReLU, None if squash else nn.Tanh, output_gain=0.01)
         self.value_net = mlp([obs_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
         self.log_std = nn.Parameter(torch.full((proto_dim,), float(log_std_init)))
 
     def forward(self, master_obs):
-        """Mean proto-plan, tanh-bounded (Eq. 5). (B, 4*n_max) -> (B, d), or (4*n_max,) -> (d,)."""
-        return self.policy_net(self.obs_norm(master_obs))
+        """Deterministic proto-plan, tanh-bounded (Eq. 5). (B, 4*n_max) -> (B, d), or (d,)."""
+        out = self.policy_net(self.obs_norm(master_obs))
+        return torch.tanh(out) if self.squash else out
 
     def distribution(self, master_obs):
-        """Diagonal Gaussian N(tanh mean, exp(log_std)^2) over z."""
-        mean = self(master_obs)  # (B, d)
+        """Diagonal Gaussian N(tanh mean, exp(log_std)^2) over z (squash: over the pre-tanh u)."""
+        mean = self.policy_net(self.obs_norm(master_obs))  # (B, d)
         return Normal(mean, self.log_std.exp().expand_as(mean))
+
+    def _log_prob(self, dist, z):
+        """log pi(z | s^M) summed over d; squashed: change of variables z = tanh(u)."""
+        if not self.squash:
+            return dist.log_prob(z).sum(-1)
+        u = torch.atanh(z.clamp(-1 + 1e-6, 1 - 1e-6))
+        return (dist.log_prob(u) - torch.log1p(-z.pow(2) + 1e-6)).sum(-1)
 
     def value(self, master_obs):
         """V_M(s^M). (B, 4*n_max) -> (B,)."""
@@ -134,15 +146,18 @@ class Master(nn.Module):
         """
         dist = self.distribution(master_obs)
         z = dist.mean if deterministic else dist.sample()
-        return z, dist.log_prob(z).sum(-1), self.value(master_obs)
+        if self.squash:
+            z = torch.tanh(z)
+        return z, self._log_prob(dist, z), self.value(master_obs)
 
     def evaluate_actions(self, master_obs, actions):
         """Log-prob, entropy and value of stored proto-plans, with gradients (for ppo_update).
 
         master_obs (B, 4*n_max), actions (B, d) -> log_prob (B,), entropy (B,), value (B,).
+        Squashed, the entropy is the pre-tanh Gaussian's (the squashed one has no closed form).
         """
         dist = self.distribution(master_obs)
-        return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1), self.value(master_obs)
+        return self._log_prob(dist, actions), dist.entropy().sum(-1), self.value(master_obs)
 
 
 def worker_obs(kinematics, proto_plan):

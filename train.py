@@ -75,6 +75,7 @@ class Config:
     reward_norm: bool = option(False, "scale rewards by the running std of the discounted return (VecNormalize; ours)")
     schedule: str = option("alternate", "alternate: Algorithm 1; joint: both modules learn in every cycle (ours)")
     no_master: bool = option(False, "control: Workers get z = 0 and the Master never learns (ours)")
+    squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
     # diagnostic, not the paper's method
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
                            "rule-based reference policy (DAgger): the architecture's ceiling (ours)")

@@ -5,6 +5,7 @@ import math
 import pytest
 import torch
 import torch.nn as nn
+from torch.distributions import Normal
 
 
 from maps import ACCELERATE, DECELERATE, Master, Worker, worker_obs
@@ -224,3 +225,20 @@ def test_worker_obs_norm_standardizes_the_kinematics_but_not_the_proto_plan():
     worker.obs_norm.update(torch.tensor([[10.0, 10, 10, 10], [30.0, 30, 30, 30]]))   # mean 20, std 10
     obs = torch.tensor([[30.0, 10, 20, 20, 0.5, -0.5, 0.25, 0.0]])
     assert torch.allclose(worker.normalized(obs), torch.tensor([[1.0, -1, 0, 0, 0.5, -0.5, 0.25, 0.0]]), atol=1e-3)
+
+
+def test_squashed_master_samples_inside_the_box_and_its_log_prob_has_the_tanh_jacobian():
+    """squash=True (ours, issue 4): z = tanh(u) with u ~ N(mean, std), so log pi(z) =
+    log N(u) - sum log(1 - z^2); every sampled z lies in (-1, 1)."""
+    torch.manual_seed(0)
+    master = Master(proto_dim=3, squash=True)
+    obs = torch.randn(64, 20)
+    z, log_prob, _ = master.act(obs)
+    assert z.abs().max() < 1
+    u = torch.atanh(z)
+    dist = Normal(master.policy_net(obs), master.log_std.exp())
+    expected = (dist.log_prob(u) - torch.log(1 - z ** 2)).sum(-1)
+    assert torch.allclose(log_prob, expected, atol=1e-3)
+    new_log_prob, _, _ = master.evaluate_actions(obs, z)
+    assert torch.allclose(new_log_prob, log_prob, atol=1e-4)
+    assert torch.allclose(master(obs), torch.tanh(master.policy_net(obs)))
