@@ -26,6 +26,7 @@ import math
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 from torch.distributions import Categorical, Normal
 
 # The Worker's two logits are these actions (MAPS §3.4.2: A_W = {accelerate, decelerate},
@@ -126,12 +127,18 @@ class Master(nn.Module):
         mean = self.policy_net(self.obs_norm(master_obs))  # (B, d)
         return Normal(mean, self.log_std.exp().expand_as(mean))
 
-    def _log_prob(self, dist, z):
-        """log pi(z | s^M) summed over d; squashed: change of variables z = tanh(u)."""
-        if not self.squash:
-            return dist.log_prob(z).sum(-1)
-        u = torch.atanh(z.clamp(-1 + 1e-6, 1 - 1e-6))
-        return (dist.log_prob(u) - torch.log1p(-z.pow(2) + 1e-6)).sum(-1)
+    def _log_prob(self, dist, action):
+        """log pi(action | s^M) summed over d. Squashed, the action is u and z = tanh(u): the
+        change of variables subtracts log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), the
+        form that stays finite where tanh(u) rounds to +-1."""
+        log_prob = dist.log_prob(action)
+        if self.squash:
+            log_prob = log_prob - 2 * (math.log(2) - action - F.softplus(-2 * action))
+        return log_prob.sum(-1)
+
+    def to_proto_plan(self, action):
+        """The z the Workers receive for a stored Master action: the action itself, or tanh(u)."""
+        return torch.tanh(action) if self.squash else action
 
     def value(self, master_obs):
         """V_M(s^M). (B, 4*n_max) -> (B,)."""
@@ -139,16 +146,14 @@ class Master(nn.Module):
 
     @torch.no_grad()
     def act(self, master_obs, deterministic=False):
-        """Pick a proto-plan for rollout or evaluation: returns (z, log_prob, value).
+        """Pick a proto-plan for rollout or evaluation: returns (action, log_prob, value).
 
-        deterministic=True gives the tanh mean (Eq. 9). log_prob is summed over the d dims.
-        Shapes: z (B, d), log_prob (B,), value (B,).
+        The action is z itself (squashed: the pre-tanh u; to_proto_plan gives z). deterministic=True
+        gives the mean (Eq. 9). log_prob is summed over the d dims. Shapes: (B, d), (B,), (B,).
         """
         dist = self.distribution(master_obs)
-        z = dist.mean if deterministic else dist.sample()
-        if self.squash:
-            z = torch.tanh(z)
-        return z, self._log_prob(dist, z), self.value(master_obs)
+        action = dist.mean if deterministic else dist.sample()
+        return action, self._log_prob(dist, action), self.value(master_obs)
 
     def evaluate_actions(self, master_obs, actions):
         """Log-prob, entropy and value of stored proto-plans, with gradients (for ppo_update).

@@ -158,14 +158,13 @@ def run_episode(env, master, worker, buffers, reward_scale=None, no_master=False
     open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
     while True:
         m_obs = torch.as_tensor(obs["master"])
-        z, m_log_prob, m_value = master.act(m_obs)                   # (d,) sampled, Eq. 5
-        if no_master:
-            z = torch.zeros_like(z)
+        m_action, m_log_prob, m_value = master.act(m_obs)            # (d,) sampled, Eq. 5
+        z = torch.zeros_like(m_action) if no_master else master.to_proto_plan(m_action)
         w_obs = worker_obs(obs["workers"], z)                        # (k, 4 + d), Eq. 4
         actions, w_log_probs, w_values = worker.act(w_obs)           # (k,), Eq. 6
         obs, reward, terminated, truncated, info = env.step(actions.numpy())
         if buffers["master"] is not None:
-            buffers["master"].store(m_obs, z, scale["master"]("master", reward["master"]), m_value, m_log_prob)
+            buffers["master"].store(m_obs, m_action, scale["master"]("master", reward["master"]), m_value, m_log_prob)
         if buffers["workers"] is not None:
             for i in np.flatnonzero(info["active"]):
                 r = scale["workers"](i, reward["workers"][i])

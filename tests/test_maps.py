@@ -228,17 +228,18 @@ def test_worker_obs_norm_standardizes_the_kinematics_but_not_the_proto_plan():
 
 
 def test_squashed_master_samples_inside_the_box_and_its_log_prob_has_the_tanh_jacobian():
-    """squash=True (ours, issue 4): z = tanh(u) with u ~ N(mean, std), so log pi(z) =
-    log N(u) - sum log(1 - z^2); every sampled z lies in (-1, 1)."""
+    """squash=True (ours, issue 4): the stored action is u ~ N(mean, std) and the Workers get
+    z = tanh(u), so log pi = log N(u) - sum log(1 - tanh(u)^2) and every z lies in [-1, 1]."""
     torch.manual_seed(0)
-    master = Master(proto_dim=3, squash=True)
+    master = Master(proto_dim=3, squash=True, log_std_init=1.0)
     obs = torch.randn(64, 20)
-    z, log_prob, _ = master.act(obs)
-    assert z.abs().max() < 1
-    u = torch.atanh(z)
+    u, log_prob, _ = master.act(obs)
+    z = master.to_proto_plan(u)
+    assert z.abs().max() <= 1 and torch.equal(z, torch.tanh(u))
     dist = Normal(master.policy_net(obs), master.log_std.exp())
-    expected = (dist.log_prob(u) - torch.log(1 - z ** 2)).sum(-1)
+    expected = (dist.log_prob(u) - torch.log(1 - torch.tanh(u.double()) ** 2).float()).sum(-1)
     assert torch.allclose(log_prob, expected, atol=1e-3)
-    new_log_prob, _, _ = master.evaluate_actions(obs, z)
-    assert torch.allclose(new_log_prob, log_prob, atol=1e-4)
+    new_log_prob, _, _ = master.evaluate_actions(obs, u)
+    assert torch.allclose(new_log_prob, log_prob, atol=1e-5)
+    assert torch.isfinite(master.evaluate_actions(obs[:1], torch.full((1, 3), 30.0))[0]).all()
     assert torch.allclose(master(obs), torch.tanh(master.policy_net(obs)))
