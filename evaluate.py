@@ -124,7 +124,7 @@ def main(argv=None):
         cfg, master, worker = load_run(args.run_dir)
         name = f"MAPS ({os.path.basename(os.path.normpath(args.run_dir))}, z {args.proto})"
         learners = args.learners or cfg["learners"]
-        if cfg.get("no_master") and args.proto == "trained":   # trained without a Master: z was 0
+        if not cfg.get("master", True) and args.proto == "trained":   # trained without a Master: z was 0
             args.proto = "zero"
             name = name.replace("z trained", "no Master: z zero")
         policy = maps_policy(master, worker, args.proto, np.random.default_rng(args.seed))

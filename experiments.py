@@ -27,6 +27,8 @@ from evaluate import evaluate, load_run, maps_policy
 VARIANTS = {   # name: (title, train.py flags)
     "paper": ("MAPS, the paper's configuration (`python train.py`)", []),
     "imitate": ("MAPS by imitation of the rule policy (`--imitate`; not the paper's method)", ["--imitate"]),
+    "imitate-no-master": ("imitation with no Master (`--imitate --no-master`: z = 0, the Worker's own state "
+                          "only)", ["--imitate", "--no-master"]),
     "prototype": ("the prototype's recipe (`--preset prototype`: normalization, entropy 0.01, 32-episode "
                   "batches, no Phase 1, joint updates, 10k episodes)", ["--preset", "prototype"]),
     "no-master": ("the same Workers trained with no Master (`--preset prototype --no-master`: z = 0)",
@@ -41,8 +43,8 @@ VARIANTS = {   # name: (title, train.py flags)
     "low-std": ("the prototype's recipe with less proto-plan noise (`--preset prototype --log-std-init -1.6`: "
                 "std 0.2)", ["--preset", "prototype", "--log-std-init", "-1.6"]),
 }
-TABLE2 = ["paper", "imitate"]
-INVESTIGATION = ["prototype", "no-master", "no-norm", "paper-long"]
+TABLE2 = ["paper", "imitate", "imitate-no-master"]
+INVESTIGATION = ["prototype", "no-master", "low-std", "squash", "no-norm", "paper-long"]
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 

@@ -74,7 +74,8 @@ class Config:
     obs_norm: bool = option(False, "standardize observations by running mean/std (SB3 VecNormalize; ours)")
     reward_norm: bool = option(False, "scale rewards by the running std of the discounted return (VecNormalize; ours)")
     schedule: str = option("alternate", "alternate: Algorithm 1; joint: both modules learn in every cycle (ours)")
-    no_master: bool = option(False, "control: Workers get z = 0 and the Master never learns (ours)")
+    master: bool = option(True, "use the Master; --no-master is the control: Workers get z = 0 and the "
+                          "Master never learns (ours)")
     squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
     # diagnostic, not the paper's method
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
@@ -248,7 +249,7 @@ class Trainer:
         cfg, out = self.cfg, []
         if cfg.imitate:
             return [("imitate", -1, cfg.imitate_episodes, True, True)]
-        master = not cfg.no_master
+        master = cfg.master
         if cfg.phase1:
             out.append(("phase1", -1, cfg.phase1_max_episodes, master, True))   # joint, like cycle 0
         for cycle in range(cfg.cycles):
@@ -272,7 +273,7 @@ class Trainer:
         successes, in_buffer = [], 0
         for n in range(max_episodes):
             t0 = time.perf_counter()
-            stats, _ = run_episode(env, self.master, self.worker, buffers, self.reward_scale, cfg.no_master)
+            stats, _ = run_episode(env, self.master, self.worker, buffers, self.reward_scale, not cfg.master)
             t1 = time.perf_counter()
             self.progress["sim_seconds"] += t1 - t0
             self.progress["episode"] += 1
@@ -327,13 +328,15 @@ class Trainer:
         The first IMITATE_ROUND episodes are driven by the rule policy; after that by the learned
         deterministic MAPS policy, while every visited state is labelled with the rule's action.
         After each round the Master's policy net and the Worker's policy net are fitted together on
-        all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z]."""
+        all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z] (z = 0
+        with --no-master: the ceiling of a Worker that sees only its own state)."""
         env = self.envs["phase2"]
         params = list(self.master.policy_net.parameters()) + list(self.worker.policy_net.parameters())
         optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
         data = {"master": [], "kinematics": [], "label": []}
         for n in range(max_episodes):
-            policy = S.rule_policy if n < IMITATE_ROUND else maps_policy(self.master, self.worker)
+            proto = "trained" if self.cfg.master else "zero"
+            policy = S.rule_policy if n < IMITATE_ROUND else maps_policy(self.master, self.worker, proto)
             obs, info = env.reset()
             done = False
             while not done:
@@ -353,6 +356,11 @@ class Trainer:
                             "phase": "imitate", **self.fit(data, optimizer)})
                 self.progress["updates"] += 1
 
+    def proto_plan(self, m_obs):
+        """The Master's mean z, or zeros for the no-Master control (--no-master)."""
+        z = self.master(m_obs)
+        return z if self.cfg.master else torch.zeros_like(z)
+
     def fit(self, data, optimizer):
         m_obs = torch.as_tensor(np.stack(data["master"]))               # (N, 4 * N_max)
         kinematics = torch.as_tensor(np.stack(data["kinematics"]))      # (N, 4)
@@ -361,14 +369,14 @@ class Trainer:
             permutation = torch.randperm(len(labels), generator=self.generator)
             for start in range(0, len(labels), IMITATE_BATCH):
                 mb = permutation[start:start + IMITATE_BATCH]
-                z = self.master(m_obs[mb])                               # (b, d), with gradient
+                z = self.proto_plan(m_obs[mb])                           # (b, d), with gradient
                 logits = self.worker(torch.cat([kinematics[mb], z], -1))
                 loss = torch.nn.functional.cross_entropy(logits, labels[mb])
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step()
         with torch.no_grad():
-            logits = self.worker(torch.cat([kinematics, self.master(m_obs)], -1))
+            logits = self.worker(torch.cat([kinematics, self.proto_plan(m_obs)], -1))
             accuracy = (logits.argmax(-1) == labels).float().mean().item()
         return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy, "imitate/samples": len(labels)}
 

@@ -289,7 +289,8 @@ def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_cl
 def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path):
     """The no-Master control: every Worker state ends in z = 0 and the Master's weights stay as
     they were initialized."""
-    cfg = smoke(tmp_path / "a", no_master=True)
+    cfg, _ = train.parse_args(["--preset", "smoke", "--no-master", "--out", str(tmp_path / "a")])
+    assert cfg.master is False           # "--no-master" must not read as the negation of a "no_master"
     assert all(not learn_master for _, _, _, learn_master, _ in train.Trainer(cfg).stages())
     trainer = train.Trainer(cfg)
     before = {k: v.clone() for k, v in trainer.master.state_dict().items()}
