@@ -68,6 +68,12 @@ def evaluate_run(out, episodes=100, seed=0):
             results[key] = evaluate(env, maps_policy(master, worker, proto, np.random.default_rng(seed)), episodes, seed)
     with open(f"{out}/summary.json") as f:
         results["train"] = json.load(f)
+    from train import moving_average, read_episodes
+    phase2 = [r for r in read_episodes(f"{out}/episodes.csv") if r["phase"] != "phase1"]
+    results["train"]["first900_collisions"] = sum(int(r["collision"]) for r in phase2[:900])
+    sr = moving_average([int(r["success"]) for r in phase2], 500)
+    reached = np.flatnonzero(sr[499:] >= 0.5) if len(sr) >= 500 else []
+    results["train"]["episodes_to_sr50"] = int(reached[0]) + 500 if len(reached) else float("nan")
     return results
 
 
@@ -81,6 +87,8 @@ def mean_ci(values):
 
 COLUMNS = [("training episodes (Phase 2)", lambda r: r["train"]["train_episodes"]),
            ("training collisions (Phase 2)", lambda r: r["train"]["train_collisions"]),
+           ("collisions in its first 900 (paper: 21)", lambda r: r["train"]["first900_collisions"]),
+           ("episodes to SR 0.5 (moving 500)", lambda r: r["train"]["episodes_to_sr50"]),
            ("Phase 1 episodes", lambda r: r["train"]["phase1_episodes"]),
            ("eval collisions (100)", lambda r: r["k3"]["collisions"]),
            ("eval SR", lambda r: r["k3"]["success_rate"]),
@@ -126,7 +134,7 @@ def write_report(name, lines, data):
 def table2(seeds, jobs, root):
     results = run_variants(TABLE2, seeds, jobs, root)
     rule = {k: evaluate(E.IntersectionEnv(S.configurations(), k), S.rule_policy, 100, 0) for k in (3, 5)}
-    rule_row = (f"| rule-based reference policy (privileged; not learned) | – | – | – | {rule[3]['collisions']} | "
+    rule_row = (f"| rule-based reference policy (privileged; not learned) | – | – | – | – | – | {rule[3]['collisions']} | "
                 f"{rule[3]['success_rate']:.2f} | {rule[3]['avg_travel_time']:.2f} | {rule[3]['mean_reward']:.1f} | "
                 f"{rule[5]['success_rate']:.2f} | – | – | – |")
     lines = ["# Table 2 (MAPS row) and the zero-shot test, reproduced", "",

@@ -252,15 +252,11 @@ class Trainer:
         master = cfg.master
         if cfg.phase1:
             out.append(("phase1", -1, cfg.phase1_max_episodes, master, True))   # joint, like cycle 0
-        for cycle in range(cfg.cycles):
-            if cycle == 0 or cfg.schedule == "joint":
-                out.append(("phase2", cycle, cfg.episodes_per_cycle, master, True))   # Joint
-            elif cycle % 2 == 0 and master:
-                out.append(("phase2", cycle, cfg.episodes_per_cycle, True, False))  # Master only
-            elif cycle % 2 == 0:
-                out.append(("phase2", cycle, cfg.episodes_per_cycle, False, False))  # no Master: nothing learns
-            else:
-                out.append(("phase2", cycle, cfg.episodes_per_cycle, False, True))  # Workers only
+        for cycle in range(cfg.cycles):   # Alg. 1: cycle 0 joint, even cycles Master, odd Workers
+            joint = cycle == 0 or cfg.schedule == "joint"
+            learn_master = master and (joint or cycle % 2 == 0)
+            learn_workers = joint or cycle % 2 == 1
+            out.append(("phase2", cycle, cfg.episodes_per_cycle, learn_master, learn_workers))
         return out
 
     def run_stage(self, phase, cycle, max_episodes, learn_master, learn_workers, log):
