@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 import env as E
 import scenarios as S
-from evaluate import make_networks, maps_policy
+from evaluate import load_run, make_networks, maps_policy
 from maps import RunningNorm, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
 
@@ -81,6 +81,8 @@ class Config:
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
                            "rule-based reference policy (DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)")
+    init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run): "
+                            "demonstrations followed by RL (ours, not the paper's method)")
     # I/O
     seed: int = option(42, "random seed (App. A)")
     out: str = option("", "run folder (default runs/seed<SEED>)")
@@ -230,6 +232,14 @@ class Trainer:
         self.cfg = cfg
         seed_everything(cfg.seed)
         self.master, self.worker = make_networks(dataclasses.asdict(cfg))
+        if cfg.init_from:
+            _, master, worker = load_run(cfg.init_from)
+            try:
+                self.master.load_state_dict(master.state_dict())
+                self.worker.load_state_dict(worker.state_dict())
+            except RuntimeError:
+                raise SystemExit(f"error: --init-from {cfg.init_from}: its networks do not fit this config "
+                                 "(proto-dim, obs-norm and squash must match)") from None
         self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
                              "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
         adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)

@@ -320,3 +320,14 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
     assert state["master"]["obs_norm.count"].item() > 10 and state["worker"]["obs_norm.count"].item() > 10
     assert state["reward_scale"]["workers"]["count"].item() > 10
     assert n_updates > 0
+
+
+def test_init_from_starts_from_another_runs_networks(smoke_run, tmp_path):
+    """--init-from (demonstrations followed by RL, ours): the new run's networks start as the
+    given run's final ones; a run whose networks do not fit is one error line."""
+    src, _ = smoke_run
+    trainer = train.Trainer(smoke(tmp_path / "b", init_from=str(src)))
+    assert_same(trainer.master.state_dict(), load(src)["master"], "master")
+    assert_same(trainer.worker.state_dict(), load(src)["worker"], "worker")
+    with pytest.raises(SystemExit, match="do not fit"):
+        train.Trainer(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
