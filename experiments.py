@@ -45,6 +45,11 @@ VARIANTS = {   # name: (title, train.py flags)
                ["--preset", "prototype", "--squash"]),
     "low-std": ("the prototype's recipe with less proto-plan noise (`--preset prototype --log-std-init -1.6`: "
                 "std 0.2)", ["--preset", "prototype", "--log-std-init", "-1.6"]),
+    "paper-low-std": ("the paper's configuration with less proto-plan noise (`--log-std-init -1.6`)",
+                      ["--log-std-init", "-1.6"]),
+    "low-std-alg1": ("low-std with the paper's protocol: Phase 1, then Algorithm 1's alternation over 3 cycles "
+                     "of 3333 episodes", ["--preset", "prototype", "--log-std-init", "-1.6", "--phase1",
+                                          "--schedule", "alternate", "--cycles", "3", "--episodes-per-cycle", "3333"]),
 }
 TABLE2 = ["paper", "imitate", "imitate-no-master"]
 INVESTIGATION = ["prototype", "no-master", "low-std", "squash", "no-norm", "paper-long"]
