@@ -111,9 +111,12 @@ COLUMNS = [("training episodes (Phase 2)", lambda r: r["train"]["train_episodes"
            ("train wall [s]", lambda r: r["train"]["wall_seconds"])]
 
 
-def run_variants(variants, seeds, jobs, root):
-    """Train every (variant, seed) not trained yet, in `jobs` processes, and evaluate each run."""
+def run_variants(variants, seeds, jobs, root, train=True):
+    """Train every (variant, seed) not trained yet, in `jobs` processes, and evaluate each run.
+    train=False only evaluates the runs that exist."""
     runs = [(v, s, f"{root}/{v}-seed{s}") for v in variants for s in seeds]
+    if not train:
+        runs = [r for r in runs if os.path.isfile(f"{r[2]}/summary.json")]
     with ProcessPoolExecutor(jobs) as pool:
         outs = list(pool.map(train_run, runs))
         evaluations = list(pool.map(evaluate_run, outs))
@@ -124,7 +127,7 @@ def variant_tables(variants, seeds, root, results, extra_row=""):
     header = "| run | " + " | ".join(c for c, _ in COLUMNS) + " |"
     lines = []
     for variant in variants:
-        rows = [(s, results[f"{root}/{variant}-seed{s}"]) for s in seeds]
+        rows = [(s, results[f"{root}/{variant}-seed{s}"]) for s in seeds if f"{root}/{variant}-seed{s}" in results]
         lines += [f"## {VARIANTS[variant][0]}", "", header, "|" + "---|" * (len(COLUMNS) + 1)]
         for seed, r in rows:
             lines.append(f"| seed {seed} | " + " | ".join(f"{f(r):.3g}" for _, f in COLUMNS) + " |")
@@ -166,7 +169,7 @@ def plot_learning_curves(variants, seeds, root, path):
     fig, ax = plt.subplots(figsize=(9, 5))
     for n, variant in enumerate(variants):
         curves = [moving_average([int(r["success"]) for r in read_episodes(f"{root}/{variant}-seed{s}/episodes.csv")],
-                                 500) for s in seeds]
+                                 500) for s in seeds if os.path.isfile(f"{root}/{variant}-seed{s}/summary.json")]
         for c in curves:
             ax.plot(c, color=f"C{n}", lw=0.5, alpha=0.5)
         length = min(len(c) for c in curves)
@@ -178,12 +181,12 @@ def plot_learning_curves(variants, seeds, root, path):
     plt.close(fig)
 
 
-def investigate(variants, seeds, jobs, root):
-    results = run_variants(variants, seeds, jobs, root)
+def investigate(variants, seeds, jobs, root, train=True):
+    results = run_variants(variants, seeds, jobs, root, train)
     plot_learning_curves(variants, seeds, root, "results/investigation_curves.png")
     lines = ["# Investigation runs (issue 4): the tables", "",
              f"`python experiments.py investigate --variants {' '.join(variants)} --seeds "
-             f"{' '.join(map(str, seeds))}`; evaluation as in table2.md. Learning curves: "
+             f"{' '.join(map(str, seeds))}{'' if train else ' --no-train'}`; evaluation as in table2.md. Learning curves: "
              "[investigation_curves.png](investigation_curves.png). The write-up is in the README.", ""]
     lines += variant_tables(variants, seeds, root, results)
     write_report("investigation", lines, {"runs": results})
@@ -201,13 +204,14 @@ def main(argv=None):
     inv.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2])
     inv.add_argument("--jobs", type=int, default=2, help="parallel training processes")
     inv.add_argument("--root", default="runs/investigation", help="where the run folders go")
+    inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
     if args.command == "table2":
         table2(args.seeds, args.jobs, args.root)
     else:
-        investigate(args.variants, args.seeds, args.jobs, args.root)
+        investigate(args.variants, args.seeds, args.jobs, args.root, train=not args.no_train)
     return 0
 
 
