@@ -32,6 +32,9 @@ VARIANTS = {   # name: (title, train.py flags)
     "imitate-then-rl": ("demonstrations followed by RL: the prototype's recipe without observation "
                         "normalization, 3000 episodes, started from the `--imitate` run of the same seed "
                         "(`--init-from`)", ["--preset", "prototype", "--no-obs-norm", "--episodes-per-cycle", "3000"]),
+    "imitate-then-rl-low-std": ("demonstrations followed by RL as above, with the Master's std 0.2 "
+                                "(`--log-std-init -1.6`)", ["--preset", "prototype", "--no-obs-norm", "--episodes-per-cycle",
+                                                            "3000", "--log-std-init", "-1.6"]),
     "prototype": ("the prototype's recipe (`--preset prototype`: normalization, entropy 0.01, 32-episode "
                   "batches, no Phase 1, joint updates, 10k episodes)", ["--preset", "prototype"]),
     "no-master": ("the same Workers trained with no Master (`--preset prototype --no-master`: z = 0)",
@@ -59,7 +62,7 @@ T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31,
 def train_run(args):
     variant, seed, out = args
     flags = list(VARIANTS[variant][1])
-    if variant == "imitate-then-rl":    # starts from the imitation run of the same seed
+    if variant.startswith("imitate-then-rl"):    # starts from the imitation run of the same seed
         flags += ["--init-from", train_run(("imitate", seed, f"{os.path.dirname(out)}/imitate-seed{seed}"))]
     if not os.path.isfile(f"{out}/summary.json"):
         cmd = [sys.executable, "train.py", "--seed", str(seed), "--out", out, "--no-progress", *flags]

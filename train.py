@@ -81,8 +81,8 @@ class Config:
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
                            "rule-based reference policy (DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)")
-    init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run): "
-                            "demonstrations followed by RL (ours, not the paper's method)")
+    init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
+                            "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
     # I/O
     seed: int = option(42, "random seed (App. A)")
     out: str = option("", "run folder (default runs/seed<SEED>)")
@@ -240,6 +240,8 @@ class Trainer:
             except RuntimeError:
                 raise SystemExit(f"error: --init-from {cfg.init_from}: its networks do not fit this config "
                                  "(proto-dim, obs-norm and squash must match)") from None
+            with torch.no_grad():   # exploration restarts from --log-std-init (imitation never trains it)
+                self.master.log_std.fill_(cfg.log_std_init)
         self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
                              "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
         adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)

@@ -327,7 +327,7 @@ def test_init_from_starts_from_another_runs_networks(smoke_run, tmp_path):
     given run's final ones; a run whose networks do not fit is one error line."""
     src, _ = smoke_run
     trainer = train.Trainer(smoke(tmp_path / "b", init_from=str(src)))
-    assert_same(trainer.master.state_dict(), load(src)["master"], "master")
+    assert_same(trainer.master.state_dict(), load(src)["master"], "master")   # log_std: both 0 here
     assert_same(trainer.worker.state_dict(), load(src)["worker"], "worker")
     with pytest.raises(SystemExit, match="do not fit"):
         train.Trainer(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
