@@ -324,10 +324,13 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
 
 def test_init_from_starts_from_another_runs_networks(smoke_run, tmp_path):
     """--init-from (demonstrations followed by RL, ours): the new run's networks start as the
-    given run's final ones; a run whose networks do not fit is one error line."""
+    given run's final ones, except the Master's exploration, which restarts at --log-std-init; a
+    run whose networks do not fit is one error line."""
     src, _ = smoke_run
-    trainer = train.Trainer(smoke(tmp_path / "b", init_from=str(src)))
-    assert_same(trainer.master.state_dict(), load(src)["master"], "master")   # log_std: both 0 here
+    trainer = train.Trainer(smoke(tmp_path / "b", init_from=str(src), log_std_init=-1.6))
+    master = trainer.master.state_dict()
+    assert torch.equal(master.pop("log_std"), torch.full((4,), -1.6))
+    assert_same(master, {k: v for k, v in load(src)["master"].items() if k != "log_std"}, "master")
     assert_same(trainer.worker.state_dict(), load(src)["worker"], "worker")
     with pytest.raises(SystemExit, match="do not fit"):
         train.Trainer(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
