@@ -184,6 +184,23 @@ def plot_learning_curves(variants, seeds, root, path):
     plt.close(fig)
 
 
+SUMMARY = [("eval SR", lambda r: r["k3"]["success_rate"]), ("eval collisions", lambda r: r["k3"]["collisions"]),
+           ("ATT", lambda r: r["k3"]["avg_travel_time"]), ("SR, z random", lambda r: r["random"]["success_rate"]),
+           ("SR, z zero", lambda r: r["zero"]["success_rate"]), ("zero-shot SR", lambda r: r["k5"]["success_rate"]),
+           ("training episodes", lambda r: r["train"]["train_episodes"] + r["train"]["phase1_episodes"])]
+
+
+def summary_table(variants, root, results):
+    """One row per variant: the mean over its seeds (the per-seed tables follow)."""
+    lines = ["| variant | flags | seeds | " + " | ".join(c for c, _ in SUMMARY) + " |", "|" + "---|" * (len(SUMMARY) + 3)]
+    for variant in variants:
+        runs = [r for out, r in results.items() if os.path.basename(out).rsplit("-seed", 1)[0] == variant]
+        flags = " ".join(VARIANTS[variant][1]) or "(defaults)"
+        cells = [f"{np.nanmean([f(r) for r in runs]):.3g}" for _, f in SUMMARY]
+        lines.append(f"| {variant} | `{flags}` | {len(runs)} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def investigate(variants, seeds, jobs, root, train=True):
     results = run_variants(variants, seeds, jobs, root, train)
     plot_learning_curves(variants, seeds, root, "results/investigation_curves.png")
@@ -191,6 +208,7 @@ def investigate(variants, seeds, jobs, root, train=True):
              f"`python experiments.py investigate --variants {' '.join(variants)} --seeds "
              f"{' '.join(map(str, seeds))}{'' if train else ' --no-train'}`; evaluation as in table2.md. Learning curves: "
              "[investigation_curves.png](investigation_curves.png). The write-up is in the README.", ""]
+    lines += summary_table(variants, root, results) + [""]
     lines += variant_tables(variants, seeds, root, results)
     write_report("investigation", lines, {"runs": results})
 
