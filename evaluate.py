@@ -24,7 +24,7 @@ import env as E
 import scenarios as S
 from maps import Master, Worker, worker_obs
 
-PRETRAINED = "pretrained"
+PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained")   # committed
 
 
 def make_networks(cfg):

@@ -232,3 +232,11 @@ def test_scenarios_file_that_is_not_json_gives_one_error_line(tmp_path, capsys):
     path = tmp_path / "scenarios.json"
     path.write_text("[{")
     assert f"{path}: cannot read scenarios" in error_line(["--rule", "--scenarios", str(path)], capsys)
+
+
+def test_the_committed_pretrained_run_loads_and_evaluates(capsys):
+    """`python evaluate.py` with no argument evaluates pretrained/ (README): it must load with
+    weights_only and drive a few episodes."""
+    assert evaluate.main(["--episodes", "2", "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["episodes"] == 2 and metrics["learners"] == 3
