@@ -48,6 +48,10 @@ VARIANTS = {   # name: (title, train.py flags)
                ["--preset", "prototype", "--squash"]),
     "low-std": ("the prototype's recipe with less proto-plan noise (`--preset prototype --log-std-init -1.6`: "
                 "std 0.2)", ["--preset", "prototype", "--log-std-init", "-1.6"]),
+    "low-std-master-ent0": ("low-std with no entropy bonus on the Master (`--master-ent-coef 0`)",
+                            ["--preset", "prototype", "--log-std-init", "-1.6", "--master-ent-coef", "0"]),
+    "lower-std": ("the prototype's recipe with std 0.1 (`--log-std-init -2.3`)",
+                  ["--preset", "prototype", "--log-std-init", "-2.3"]),
     "paper-low-std": ("the paper's configuration with less proto-plan noise (`--log-std-init -1.6`)",
                       ["--log-std-init", "-1.6"]),
     "low-std-alg1": ("low-std with the paper's protocol: Phase 1, then Algorithm 1's alternation over 3 cycles "

@@ -59,6 +59,7 @@ class Config:
     gamma: float = option(0.99, "discount (App. A)")
     gae_lambda: float = option(0.95, "GAE lambda (SB3 default)")
     ent_coef: float = option(0.0, "entropy bonus (SB3 default)")
+    master_ent_coef: float = option(-1.0, "the Master's own entropy bonus; < 0: the same as --ent-coef (ours)")
     vf_coef: float = option(0.5, "value-loss weight (SB3 default)")
     max_grad_norm: float = option(0.5, "gradient clipping norm (SB3 default)")
     episodes_per_update: int = option(2, "episodes collected per PPO update (App. A: Every 2 Episodes)")
@@ -310,9 +311,10 @@ class Trainer:
         row = {"update": self.progress["updates"], "episode": self.progress["episode"], "phase": phase, "cycle": cycle}
         if buffers["master"] is not None:
             batch = buffers["master"].get()
+            master_kwargs = dict(kwargs, ent_coef=cfg.ent_coef if cfg.master_ent_coef < 0 else cfg.master_ent_coef)
             with torch.no_grad():
                 z_mean = self.master(batch["obs"])                    # (N, d) the tanh means
-            stats = ppo_update(self.master, self.master_opt, batch, **kwargs)
+            stats = ppo_update(self.master, self.master_opt, batch, **master_kwargs)
             if cfg.obs_norm:
                 self.master.obs_norm.update(batch["obs"])
             self.reward_scale["master"].update()
