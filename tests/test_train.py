@@ -334,3 +334,16 @@ def test_init_from_starts_from_another_runs_networks(smoke_run, tmp_path):
     assert_same(trainer.worker.state_dict(), load(src)["worker"], "worker")
     with pytest.raises(SystemExit, match="do not fit"):
         train.Trainer(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
+
+
+def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
+    """--master-ent-coef (ours): a large entropy bonus on the Master's Gaussian widens it (log-std
+    rises), while the Workers' updates are the same as without it."""
+    def after_phase1(master_ent_coef):
+        cfg = smoke(tmp_path / str(master_ent_coef), master_ent_coef=master_ent_coef, cycles=1)
+        train.train(cfg)
+        state = load(cfg.out)
+        return state["master"]["log_std"].mean().item(), updates(cfg.out)[0]["worker/policy_loss"]
+    (std_0, worker_0), (std_10, worker_10) = after_phase1(0.0), after_phase1(10.0)
+    assert std_10 > std_0
+    assert worker_0 == worker_10    # the first update: identical data, identical Worker loss
