@@ -208,14 +208,14 @@ class IntersectionEnv(gym.Env):
             if car.on_road:
                 car.travel_time += 1
                 crashed_any |= car.body.crashed
-        worker_rewards = np.zeros(self.n_learners)
-        for i, car in enumerate(self.learners):
-            if active[i]:
-                worker_rewards[i] = self._worker_reward(car)
         for car in self.cars:                      # vehicles that crossed leave the road, or
             if car.on_road and not car.body.crashed and car.has_arrived():   # they would U-turn
                 car.arrived = True
                 self.road.vehicles.remove(car.body)
+        worker_rewards = np.zeros(self.n_learners)
+        for i, car in enumerate(self.learners):
+            if active[i]:
+                worker_rewards[i] = self._worker_reward(car)
 
         terminated = crashed_any or not any(c.on_road for c in self.learners)   # §3.5.3 (i), (ii)
         truncated = not terminated and self.steps >= MAX_STEPS                 # §3.5.3 (iii)
@@ -235,10 +235,11 @@ class IntersectionEnv(gym.Env):
 
     # --- rewards: Eqs. 7 and 8 ------------------------------------------------------------------
     def _worker_reward(self, car):
-        """r^{W_i} (Eq. 7 / eq:worker_reward): -300 in a collision, +50 on crossing, else -5."""
+        """r^{W_i} (Eq. 7 / eq:worker_reward) of a learner active this step: -300 in a collision,
+        +50 on crossing (it arrived during this step), else -5."""
         if car.body.crashed:
             return -R_COLLISION
-        if car.has_arrived():
+        if car.arrived:
             return R_SUCCESS
         return -R_STEP
 
