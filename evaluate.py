@@ -52,6 +52,12 @@ def load_run(run_dir):
     return cfg, master.eval(), worker.eval()
 
 
+def proto_for(cfg, proto):
+    """The z condition to evaluate a run with: a run trained without a Master (--no-master) had
+    z = 0 throughout, so its "trained" z is zero."""
+    return "zero" if proto == "trained" and not cfg.get("master", True) else proto
+
+
 def maps_policy(master, worker, proto="trained", rng=None):
     """policy(obs, env) -> actions: deterministic MAPS, with z as in Eq. 9 (trained: the
     Master's mean), Eq. 10 (random: U(-1, 1)^d, drawn each step from `rng`) or Eq. 11 (zero)."""
@@ -124,10 +130,9 @@ def main(argv=None):
         cfg, master, worker = load_run(args.run_dir)
         name = f"MAPS ({os.path.basename(os.path.normpath(args.run_dir))}, z {args.proto})"
         learners = args.learners or cfg["learners"]
-        if not cfg.get("master", True) and args.proto == "trained":   # trained without a Master: z was 0
-            args.proto = "zero"
+        if proto_for(cfg, args.proto) != args.proto:
             name = name.replace("z trained", "no Master: z zero")
-        policy = maps_policy(master, worker, args.proto, np.random.default_rng(args.seed))
+        policy = maps_policy(master, worker, proto_for(cfg, args.proto), np.random.default_rng(args.seed))
     if any(len(s.vehicles) < learners for s in scenarios):
         parser.error(f"--learners {learners}: some scenarios have fewer vehicles")
     env = E.IntersectionEnv(scenarios, learners)

@@ -22,7 +22,7 @@ import torch
 
 import env as E
 import scenarios as S
-from evaluate import evaluate, load_run, maps_policy
+from evaluate import evaluate, load_run, maps_policy, proto_for
 
 VARIANTS = {   # name: (title, train.py flags)
     "paper": ("MAPS, the paper's configuration (`python train.py`)", []),
@@ -83,7 +83,8 @@ def evaluate_run(out, episodes=100, seed=0):
         for key, learners, proto in (("k3", cfg["learners"], "trained"), ("k5", 5, "trained"),
                                      ("random", cfg["learners"], "random"), ("zero", cfg["learners"], "zero")):
             env = E.IntersectionEnv(S.configurations(), learners)
-            results[key] = evaluate(env, maps_policy(master, worker, proto, np.random.default_rng(seed)), episodes, seed)
+            policy = maps_policy(master, worker, proto_for(cfg, proto), np.random.default_rng(seed))
+            results[key] = evaluate(env, policy, episodes, seed)
     with open(f"{out}/summary.json") as f:
         results["train"] = json.load(f)
     from train import moving_average, read_episodes
