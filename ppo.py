@@ -187,7 +187,13 @@ def ppo_update(model, optimizer, batch, *, n_epochs, batch_size, clip_range, vf_
     Where the settings come from (MAPS App. A, else the SB3 PPO default the paper leaves open):
         learning rate        0.005   App. A (set on the optimizer)
         batch_size           32      App. A "Batch Size"
-        n_steps              64      App. A "Rollout Buffer Size" (used by the collector)
+        n_steps              64      App. A "Rollout Buffer Size": NOT used. MAPS updates after whole
+                                     episodes (App. A "Every 2 Episodes"; train.py's
+                                     episodes_per_update), and 2 episodes of up to 50 steps x 3
+                                     learners do not fit in 64 transitions (docs/deviations.md,
+                                     row 12a). RolloutBuffer and ppo_update take no n_steps:
+                                     the caller decides when a batch is full (main's
+                                     CartPole demo: SB3's 2048 steps).
         clip_range           0.2     App. A
         gamma                0.99    App. A (used by RolloutBuffer)
         gae_lambda           0.95    SB3 default (used by RolloutBuffer)
