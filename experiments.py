@@ -507,7 +507,7 @@ def analyses_table(analyses, table2):
              f"{pca_stat(paper, lambda r: r['danger_share'], True)} |",
              f"| §5.2.2 dangerous steps told apart in z: linear probe, held-out balanced accuracy (0.5 = chance) | "
              f"(a picture) | {pca_stat(recipe, probe)} | {pca_stat(paper, probe)} |",
-             f"| §5.2.3 (Fig. 6) SR for d = 2 / 4 / 8 / 16, single-phase | 70 / 80 / 78 / 72% | {dim_sr} | – |",
+             f"| §5.2.3 (Figs. 6–8) SR for d = 2 / 4 / 8 / 16, single-phase | 70 / 80 / 78 / 72% | {dim_sr} | – |",
              f"| §3.5.2 mean instead of min Master reward: training / evaluation SR | 84% / 80% (min: 100%) | mean "
              f"{cell(reward['mean']['train_sr'], True)} / {cell(reward['mean']['eval_sr'], True)}; min "
              f"{cell(reward['recipe']['train_sr'], True)} / {cell(reward['recipe']['eval_sr'], True)} | – |",
