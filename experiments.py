@@ -4,6 +4,7 @@
     python experiments.py table2 --seeds 42 1     # fewer seeds, for a quick look
     python experiments.py investigate             # the recipe variants of results/investigation.md
     python experiments.py investigate --variants prototype no-master --seeds 42
+    python experiments.py docs                    # the tables of README.md and docs/, from results/*.json
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (the baselines:
 `python -m baselines.<algo>`), skipped when its folder already holds a finished run; each is then
@@ -202,7 +203,7 @@ def write_report(name, lines, data):
 
 def table2(seeds, jobs, root):
     """Table 2 side by side (§5.1): the paper's rows next to ours, every method over `seeds`,
-    the rule-based reference policy, and Fig. 4 over the first 900 training episodes."""
+    the rule-based reference policy, and Fig. 3 over the first 900 training episodes."""
     results = run_variants(TABLE2, seeds, jobs, root)
     rule = {k: evaluate(E.IntersectionEnv(S.configurations(), k), S.rule_policy, 100, 0) for k in (3, 5)}
     by_variant = {v: [results[o] for o in results if os.path.basename(o).rsplit("-seed", 1)[0] == v] for v in TABLE2}
@@ -225,7 +226,7 @@ def table2(seeds, jobs, root):
                      f"{column(v, lambda r: r['train']['train_episodes'] + r['train']['phase1_episodes'])} |")
     lines += [f"| rule-based reference policy (privileged; not learned) | – | – | – | – | {rule[3]['collisions']} | – | "
               f"{rule[3]['avg_travel_time']:.2f} | {rule[3]['success_rate']:.2f} | {rule[5]['success_rate']:.2f} | – |", "",
-              "Training dynamics of every method over its first 900 training episodes (Fig. 4; moving average 20, "
+              "Training dynamics of every method over its first 900 training episodes (Fig. 3; moving average 20, "
               "mean and 95% band over seeds): [table2_dynamics.png](figures/table2_dynamics.png)", "",
               "## Every seed", ""]
     lines += variant_tables(TABLE2, seeds, root, results)
@@ -250,7 +251,7 @@ DYNAMICS = [("success", "success rate"), ("collision", "collision rate"), ("rewa
 
 
 def plot_dynamics(groups, window=20, max_episodes=None, phase2_only=False):
-    """Fig. 4: each metric of episodes.csv over training episodes (all, or Phase 2's only), moving
+    """Fig. 3 / fig:results: each metric of episodes.csv over training episodes (all, or Phase 2's only), moving
     average `window`; per group the mean over its runs and a 95% band (t interval over runs).
     groups: {label: [run folder]}. Returns the figure."""
     plt = pyplot()
@@ -320,7 +321,7 @@ def investigate(variants, seeds, jobs, root, train=True):
     lines = ["# Investigation runs (issue 4): the tables", "",
              f"`python experiments.py investigate --variants {' '.join(variants)} --seeds "
              f"{' '.join(map(str, seeds))}{'' if train else ' --no-train'}`; evaluation as in table2.md. Learning curves: "
-             "[investigation_curves.png](investigation_curves.png). The write-up is in the README.", ""]
+             "[investigation_curves.png](investigation_curves.png). The write-up is in docs/investigation.md.", ""]
     lines += summary_table(variants, root, results) + [""]
     lines += variant_tables(variants, seeds, root, results)
     write_report("investigation", lines, {"runs": results})
