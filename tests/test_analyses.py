@@ -4,8 +4,10 @@ PCA on a matrix whose variances are known, the linear probe on separable and on 
 the danger label of §5.2.2 on a scripted near miss, the z and labels collected per decision, and
 one small end-to-end run of the report on smoke-trained runs.
 """
-import dataclasses
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +17,10 @@ import analyses as A
 import env as E
 import scenarios as S
 import train
-from evaluate import make_networks
+from maps import Master, Worker
 from scenarios import Scenario, V
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 def test_pca_explained_variance_of_a_known_matrix():
@@ -73,7 +77,7 @@ def test_min_distance_is_infinite_with_one_vehicle_on_the_road():
 
 def test_proto_plans_are_the_masters_mean_at_each_decision_with_its_danger_label_and_episode():
     torch.manual_seed(0)
-    master, worker = make_networks(dataclasses.asdict(train.Config()))
+    master, worker = Master(proto_dim=4), Worker(proto_dim=4)
     env = near_miss_env()
     z, danger, episode = A.collect_proto_plans(env, master, worker, episodes=2, seed=0)
     steps_per_episode = len(z) // 2
@@ -109,8 +113,17 @@ def test_report_end_to_end_on_smoke_runs(tmp_path, capsys):
     assert set(data["master"]["recipe"][0]) == {"trained", "random", "zero"}
 
 
-def test_missing_runs_with_no_train_is_one_error_line(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exit_:
-        A.main(["--no-train", "--only", "dim", "--root", str(tmp_path), "--results", str(tmp_path)])
-    err = capsys.readouterr().err
-    assert exit_.value.code == 2 and "no finished runs of d2, d4, d8, d16" in err and "Traceback" not in err
+def test_missing_runs_with_no_train_is_one_error_line(tmp_path):
+    """`python analyses.py --no-train` with no finished runs, from a shell (where a traceback
+    would really show): argparse's usage, then one `analyses.py: error:` line naming the missing
+    variants, exit status 2, nothing on stdout and no report written."""
+    proc = subprocess.run([sys.executable, "analyses.py", "--no-train", "--only", "dim", "--root", str(tmp_path),
+                           "--results", str(tmp_path / "results")], cwd=REPO, capture_output=True, text=True,
+                          timeout=120)
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == 2 and proc.stdout == "", proc.stderr
+    assert "Traceback" not in proc.stderr and lines[0].startswith("usage: analyses.py ")
+    assert lines[-1] == (f"analyses.py: error: no finished runs of d2, d4, d8, d16 under {tmp_path} "
+                         "(run without --no-train)")
+    assert len([line for line in lines if "error:" in line]) == 1
+    assert not (tmp_path / "results").exists()

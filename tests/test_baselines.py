@@ -15,11 +15,13 @@ import torch
 import env as E
 import evaluate
 import scenarios as S
-import train
 from baselines import qmixwd, vn_maddpg
-from baselines.common import play_episode
+from baselines.common import greedy_policy, play_episode
 
 REPO = Path(__file__).resolve().parent.parent
+# the columns of every method's episodes.csv (train.py's), so evaluate.py and Fig. 4 read them alike
+EPISODES_CSV = ["episode", "phase", "cycle", "scenario", "success", "collision", "reward", "master_reward",
+                "travel_time", "steps"]
 
 
 # --- QMIXwD ------------------------------------------------------------------------------------------
@@ -151,7 +153,10 @@ SMOKE = {
 
 
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
-def test_smoke_run_writes_a_run_folder_that_evaluate_reads(module, tmp_path):
+def test_smoke_run_writes_a_run_folder_that_evaluate_reads(module, tmp_path, recount):
+    """A 4-episode run writes the files train.py writes, reproducibly; its greedy policy, loaded
+    from the folder alone, is evaluated exactly as the rewards of its episodes recount (SR,
+    collisions, time-outs, R, ATT), with 3 learners and zero-shot with 5 (§5.3)."""
     runs = []
     for name in ("a", "b"):
         cfg = module.Config(**SMOKE[module], seed=3, out=str(tmp_path / name))
@@ -163,20 +168,50 @@ def test_smoke_run_writes_a_run_folder_that_evaluate_reads(module, tmp_path):
     assert config["algo"] == ("qmixwd" if module is qmixwd else "vn-maddpg") and config["learners"] == 3
     with open(runs[0] / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == train.CSV_FIELDS and len(rows) == 4
+    assert list(rows[0]) == EPISODES_CSV and len(rows) == 4
     assert {r["phase"] for r in rows} == {"phase2"} and {r["cycle"] for r in rows} == {"0"}
     # same seed, same numbers
     assert (runs[0] / "episodes.csv").read_text() == (runs[1] / "episodes.csv").read_text()
     a, b = (torch.load(r / "checkpoint.pt", weights_only=True) for r in runs)
     key = "agent" if module is qmixwd else "actor"
     assert all(torch.equal(a[key][k], b[key][k]) for k in a[key])
-    # the deterministic policy, evaluated as MAPS is, with 3 learners and zero-shot with 5
+    # the deterministic policy, evaluated as MAPS is, with 3 learners and zero-shot with 5: the
+    # metrics are those recounted from the rewards, and every action is the argmax of the
+    # network stored in the checkpoint
     cfg, policy = module.load_policy(str(runs[0]))
     assert cfg["algo"] == config["algo"]
-    m = evaluate.evaluate(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)
-    assert m["episodes"] == 2 and 0 <= m["success_rate"] <= 1
-    m5 = evaluate.evaluate(E.IntersectionEnv(S.configurations(), 5), policy, 1, 0)
-    assert m5["learners"] == 5
+    seen = []
+
+    def recording(obs, env):
+        actions = policy(obs, env)
+        seen.append((obs["workers"].copy(), actions))
+        return actions
+
+    for k, episodes in [(3, 2), (5, 1)]:
+        m = evaluate.evaluate(E.IntersectionEnv(S.configurations(), k), recording, episodes, 0)
+        assert json.dumps(m) == json.dumps(recount(E.IntersectionEnv(S.configurations(), k), policy, episodes, 0))
+    assert {len(obs) for obs, _ in seen} == {3, 5}
+    network = (qmixwd.agent_network if module is qmixwd else vn_maddpg.actor_network)(config["hidden"])
+    network.load_state_dict(a[key])
+    with torch.no_grad():
+        for obs, actions in seen:
+            assert np.array_equal(actions, network(torch.as_tensor(obs)).argmax(-1).numpy())
+
+
+def test_greedy_policy_takes_each_learners_argmax_over_its_own_kinematics():
+    """Both baselines act greedily at evaluation (common.greedy_policy): learner i's action is
+    argmax_u of the shared network on its own row. Here logits = (vx, vy), so a learner picks
+    ACCELERATE (index 1) exactly when its vy exceeds its vx, whatever the other rows hold."""
+    network = torch.nn.Linear(4, 2, bias=False)
+    with torch.no_grad():
+        network.weight.copy_(torch.tensor([[0.0, 0, 1, 0], [0.0, 0, 0, 1]]))
+    policy = greedy_policy(network)
+    workers = np.array([[0.1, 0.2, 1.0, 0.0], [0.3, 0.4, 0.0, 1.0], [0.0, 0.0, -1.0, -0.5],
+                        [0.0, 0.0, 0.5, 0.4], [9.0, 9.0, 0.0, 0.1]], np.float32)
+    for k in (1, 3, 5):
+        actions = policy({"workers": workers[:k]}, None)
+        assert actions.tolist() == [0, 1, 1, 0, 1][:k]
+    assert E.ACCELERATE == 1 and E.DECELERATE == 0
 
 
 def test_qmixwd_demonstration_stage_is_logged_apart_from_the_budget(tmp_path):

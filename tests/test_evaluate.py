@@ -48,12 +48,14 @@ def error_line(argv, capsys):
     with pytest.raises(SystemExit) as exit_:
         evaluate.main(argv)
     code, err = exit_.value.code, capsys.readouterr().err
-    assert "Traceback" not in err
     if isinstance(code, str):             # raise SystemExit("error: ..."): Python prints it, exits 1
+        assert err == "", err             # nothing else was printed, so the shell sees this one line
         lines = [code]
     else:                                 # argparse's parser.error: usage, then "prog: error: ...", exit 2
         assert code == 2
+        assert err.startswith("usage: "), err
         lines = [line for line in err.splitlines() if "error:" in line]
+        assert err.splitlines()[-1] == lines[0], err        # the error line comes last
     assert len(lines) == 1 and "\n" not in lines[0], (code, err)
     return lines[0]
 
@@ -81,23 +83,29 @@ def test_always_accelerate_collides_in_every_episode_of_the_same_configurations(
     assert m["mean_reward"] <= -300 + 3 * 50      # at least one -300 (Eq. 7), at most three +50s
 
 
-def test_trained_run_prints_one_json_object_with_the_section_4_4_metrics(run_dir, capsys):
+def test_trained_run_prints_one_json_object_with_the_section_4_4_metrics(run_dir, capsys, recount):
     """`evaluate.py RUN_DIR --json` rebuilds the networks from checkpoint.pt alone (STYLE §5)
-    and reports SR, CR, collisions, time-outs, R and ATT; every failure is a collision or a
-    time-out."""
+    and reports SR, CR, collisions, time-outs, R and ATT: exactly what the Eq. 7 rewards of the
+    same episodes recount (conftest.py), so every failure is a collision or a time-out."""
     m = run_json([str(run_dir), "--episodes", "3"], capsys)
     assert m.keys() == METRICS
-    assert (m["episodes"], m["learners"]) == (3, 3)
-    successes = round(m["success_rate"] * 3)
-    assert m["success_rate"] == successes / 3 and m["collision_rate"] == pytest.approx(1 - m["success_rate"])
-    assert successes + m["collisions"] + m["timeouts"] == 3
+    _, policy = evaluate.load_policy(str(run_dir))
+    assert json.dumps(m) == json.dumps(recount(E.IntersectionEnv(S.configurations(), 3), policy, 3, 0))
+    assert round(m["success_rate"] * 3) + m["collisions"] + m["timeouts"] == 3
 
 
-def test_five_learners_run_zero_shot_on_the_three_learner_run(run_dir, capsys):
+def test_five_learners_run_zero_shot_on_the_three_learner_run(run_dir, capsys, recount):
     """§5.3: the 3-learner model drives all 5 vehicles without fine-tuning; the Master's input
-    is sized for N_max = 5 from the start (§3.7.1), so only k changes."""
+    is sized for N_max = 5 from the start (§3.7.1), so only k changes. --learners 5 leaves no
+    background traffic, the policy gets five rows of kinematics each step, and R sums Eq. 7 over
+    all five learners (the recount); the same episodes with 3 learners score otherwise."""
     m = run_json([str(run_dir), "--episodes", "2", "--learners", "5"], capsys)
-    assert (m["learners"], m["episodes"]) == (5, 2)
+    _, policy = evaluate.load_policy(str(run_dir))
+    env = E.IntersectionEnv(S.configurations(), 5)
+    assert json.dumps(m) == json.dumps(recount(env, policy, 2, 0))
+    assert len(env.learners) == len(env.cars) == 5               # every vehicle learns
+    m3 = run_json([str(run_dir), "--episodes", "2"], capsys)
+    assert m3["episode_rewards"] != m["episode_rewards"]
 
 
 def test_gif_option_writes_an_animated_gif_of_the_first_episode(run_dir, tmp_path, capsys):
@@ -174,12 +182,30 @@ def test_missing_run_folder_is_one_error_line(tmp_path, capsys):
     assert line == f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"
 
 
-def test_missing_run_folder_from_a_shell_exits_1_with_one_line_on_stderr(tmp_path):
-    """The same as `python evaluate.py DIR`: the whole of stderr is the one error line."""
-    proc = subprocess.run([sys.executable, "evaluate.py", str(tmp_path / "nope")], cwd=REPO,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 1 and proc.stdout == ""
-    assert proc.stderr == f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}\n"
+@pytest.mark.parametrize("case", ["missing run folder", "not a checkpoint", "bad argument"])
+def test_bad_input_from_a_shell_is_one_error_line_on_stderr_and_no_traceback(case, tmp_path):
+    """The same as `python evaluate.py ...` in a shell, where a traceback would really show: a
+    missing or unusable checkpoint exits 1 and the whole of stderr is the one error line; a bad
+    argument exits 2 with argparse's usage and then one `evaluate.py: error:` line."""
+    (tmp_path / "checkpoint.pt").write_text("garbage\n")
+    argv, code, first, last = {
+        "missing run folder": ([str(tmp_path / "nope")], 1, None,
+                               f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"),
+        "not a checkpoint": ([str(tmp_path)], 1, None,
+                             f"error: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: "),
+        "bad argument": (["--rule", "--episodes", "0"], 2, "usage: evaluate.py ",
+                         "evaluate.py: error: --episodes must be > 0"),
+    }[case]
+    proc = subprocess.run([sys.executable, "evaluate.py", *argv], cwd=REPO, capture_output=True, text=True,
+                          timeout=120)
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == code and proc.stdout == "", proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stderr.endswith("\n")
+    assert lines[-1].startswith(last) and len([line for line in lines if "error:" in line]) == 1
+    if first is None:
+        assert len(lines) == 1
+    else:
+        assert lines[0].startswith(first)
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -235,15 +261,20 @@ def test_scenarios_file_that_is_not_json_gives_one_error_line(tmp_path, capsys):
     assert f"{path}: cannot read scenarios" in error_line(["--rule", "--scenarios", str(path)], capsys)
 
 
-def test_the_committed_pretrained_run_loads_and_evaluates(capsys):
-    """`python evaluate.py` with no argument evaluates pretrained/ (README): it must load with
-    weights_only and drive a few episodes."""
-    assert evaluate.main(["--episodes", "2", "--json"]) == 0
-    metrics = json.loads(capsys.readouterr().out)
-    assert metrics["episodes"] == 2 and metrics["learners"] == 3
+def test_the_committed_pretrained_run_drives_far_better_than_an_untrained_network(capsys):
+    """`python evaluate.py` with no argument evaluates pretrained/ (README): it loads with
+    weights_only, and its weights really drive. Measured on these 50 episodes (seed 0): the
+    committed weights solve 46 (SR 0.92; 0.94 over 100); untrained networks of the same config
+    solve 0 to 2 (SR 0.00-0.04 over init seeds 0-5), always-accelerate and always-decelerate 0.
+    SR >= 0.8 sits well between the two."""
+    assert evaluate.main(["--episodes", "50", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert (m["episodes"], m["learners"]) == (50, 3)
+    assert m["success_rate"] >= 0.8, m
+    assert round(m["success_rate"] * 50) + m["collisions"] + m["timeouts"] == 50
 
 
-def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_path, capsys):
+def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_path, capsys, recount):
     """evaluate.py reads config.json's "algo": a QMIXwD run folder gives the same table as MAPS;
     it has no proto-plan, so --proto zero is one error line."""
     from baselines import qmixwd
@@ -252,4 +283,6 @@ def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_
     capsys.readouterr()
     m = run_json([str(out), "--episodes", "2"], capsys)
     assert m.keys() == METRICS and m["learners"] == 3
+    _, policy = qmixwd.load_policy(str(out))          # the QMIXwD greedy policy, not a MAPS one
+    assert json.dumps(m) == json.dumps(recount(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0))
     assert "has no proto-plan" in error_line([str(out), "--proto", "zero"], capsys)

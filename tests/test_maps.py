@@ -2,13 +2,16 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 import torch.nn as nn
 from torch.distributions import Normal
 
 
+import env as E
 from maps import ACCELERATE, DECELERATE, Master, Worker, worker_obs
+from scenarios import Scenario, V
 
 # Networks this small run fastest on one thread; with several threads on a busy 2-core machine,
 # building one Master took ~0.75 s instead of ~5 ms (OpenMP oversubscription).
@@ -38,7 +41,27 @@ def test_worker_layers_are_64_32_16_8_for_policy_and_value():
     assert widths(worker.value_net) == [8, 64, 32, 16, 8, 1]
     hidden_acts = [m for m in worker.policy_net if not isinstance(m, nn.Linear)]
     assert len(hidden_acts) == 4 and all(isinstance(m, nn.ReLU) for m in hidden_acts)
-    assert (DECELERATE, ACCELERATE) == (0, 1)
+
+
+@pytest.mark.parametrize("index, target_speed", [(ACCELERATE, 25.0), (DECELERATE, 15.0)])
+def test_the_worker_logit_named_accelerate_makes_the_env_raise_the_target_speed_by_5(index, target_speed):
+    """MAPS §3.4.2: A_W = {accelerate, decelerate}, +-5 m/s on the target speed. maps.py names the
+    Worker's two logits and env.py reads the actions with constants of its own; they must agree,
+    so a Worker whose largest logit is maps.ACCELERATE makes the env's vehicle go from 20 to
+    25 m/s target speed, and one whose largest is maps.DECELERATE to 15 m/s."""
+    assert (DECELERATE, ACCELERATE) == (E.DECELERATE, E.ACCELERATE) == (0, 1)
+    worker = Worker(proto_dim=4)
+    with torch.no_grad():                      # logits = bias: index `index` wins whatever the input
+        worker.policy_net[-1].weight.zero_()
+        worker.policy_net[-1].bias.copy_(torch.nn.functional.one_hot(torch.tensor(index), 2).float())
+    env = E.IntersectionEnv([Scenario("one", (V("S", 75, "straight", True),))], n_learners=1)
+    obs, info = env.reset(seed=0)
+    assert info["target_speed"].tolist() == [E.INITIAL_SPEED] == [20.0]
+    action, _, _ = worker.act(worker_obs(obs["workers"], torch.zeros(4)), deterministic=True)
+    assert action.tolist() == [index]
+    *_, info = env.step(action.numpy())
+    assert info["target_speed"].tolist() == [target_speed]
+    assert abs(target_speed - E.INITIAL_SPEED) == E.DELTA_SPEED == 5.0
 
 
 @pytest.mark.parametrize("d", [2, 4, 8, 16])
@@ -59,7 +82,17 @@ def test_worker_obs_broadcasts_one_proto_plan_to_every_learner():
     obs = worker_obs(kin, z)
     assert torch.equal(obs[:, :4], kin)
     assert torch.equal(obs[:, 4:], z.expand(3, 4))
-    assert Worker.worker_obs is worker_obs  # one helper, reachable from the class too
+
+
+def test_worker_obs_takes_the_envs_numpy_rows_and_a_batch_of_proto_plans_row_by_row():
+    """worker_obs reads env.py's obs["workers"] (a float32 numpy (k, 4)) as it comes; a (k, d)
+    batch of z (the stored proto-plans of a Worker buffer) is joined row by row, not broadcast."""
+    kin = np.arange(12, dtype=np.float32).reshape(3, 4) / 10
+    zs = torch.tensor([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]])
+    obs = worker_obs(kin, zs)
+    assert obs.dtype == torch.float32 and obs.shape == (3, 6)
+    assert torch.equal(obs[:, :4], torch.from_numpy(kin)) and torch.equal(obs[:, 4:], zs)
+    assert torch.equal(Worker.worker_obs(kin, zs), obs)      # the same helper, from the class
 
 
 def test_worker_obs_treats_proto_plan_as_data_so_no_gradient_reaches_master():
