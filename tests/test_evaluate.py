@@ -109,11 +109,19 @@ def test_five_learners_run_zero_shot_on_the_three_learner_run(run_dir, capsys, r
 
 
 def test_gif_option_writes_an_animated_gif_of_the_first_episode(run_dir, tmp_path, capsys):
-    """--gif renders the first evaluation episode (5 frames per decision, env.record_episode)."""
+    """--gif renders the first evaluation episode: one frame at reset and 5 per decision
+    (env.record_episode), so a T-step episode has 1 + 5 T frames; T from replaying it."""
     path = tmp_path / "episode.gif"
     run_json([str(run_dir), "--episodes", "1", "--gif", str(path)], capsys)
+    _, policy = evaluate.load_policy(str(run_dir))
+    env = E.IntersectionEnv(S.configurations(), 3)
+    obs, info = env.reset(seed=0)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs, env))
+        done = terminated or truncated
     with Image.open(path) as gif:
-        assert gif.format == "GIF" and gif.n_frames > 1
+        assert gif.format == "GIF" and gif.n_frames == 1 + 5 * info["steps"]
 
 
 # --- the proto-plan at inference (§5.2.1, Eqs. 9-11) ----------------------------------------------------

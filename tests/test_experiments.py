@@ -1,5 +1,8 @@
-"""Tests for experiments.py: the statistics of the reports and the evaluation cache."""
+"""Tests for experiments.py: the statistics of the reports, the evaluation cache, and Table 2's
+training-collision count CC."""
+import csv
 import json
+import os
 
 import pytest
 
@@ -28,3 +31,65 @@ def test_evaluate_run_keeps_its_evaluations_and_reuses_them(tmp_path, monkeypatc
     assert json.dumps(X.evaluate_run(str(out), episodes=3)) == json.dumps(first)   # reused (NaN-safe)
     with pytest.raises(AssertionError, match="evaluated again"):
         X.evaluate_run(str(out), episodes=4)                       # other episodes: evaluated anew
+
+
+# --- Table 2's CC: collisions in the first 900 training episodes after Phase 1 ---------------------------
+EPISODES_CSV = ["episode", "phase", "cycle", "scenario", "success", "collision", "reward", "master_reward",
+                "travel_time", "steps"]
+
+
+def hand_made_run(folder, rows, episodes=100):
+    """A run folder with a hand-made episodes.csv of (phase, success, collision) rows, a
+    summary.json, and an evaluation.json newer than checkpoint.pt made with `episodes` (Table 2's
+    100), so evaluate_run reuses it and reads only the training log (no network is ever built)."""
+    folder.mkdir()
+    (folder / "checkpoint.pt").write_bytes(b"not read")
+    (folder / "summary.json").write_text(json.dumps({"train_episodes": len(rows)}))
+    with open(folder / "episodes.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, EPISODES_CSV)
+        writer.writeheader()
+        for n, (phase, success, collision) in enumerate(rows, 1):
+            writer.writerow({"episode": n, "phase": phase, "cycle": -1 if phase == "phase1" else 0, "scenario": "s01-r0",
+                             "success": success, "collision": collision, "reward": 0.0, "master_reward": 0.0,
+                             "travel_time": 5.0, "steps": 5})
+    (folder / "evaluation.json").write_text(json.dumps({"key": {"episodes": episodes, "seed": 0}, "results": {}}))
+    stamp = os.path.getmtime(folder / "checkpoint.pt")
+    os.utime(folder / "evaluation.json", (stamp + 1, stamp + 1))
+    return str(folder)
+
+
+def test_table2_cc_counts_the_first_900_episodes_after_phase_1(tmp_path):
+    """experiments.evaluate_run's train.first900_collisions is Table 2's CC (§5.1: the paper's
+    900-episode budget): Phase 1's 60 episodes, all collisions here, do not count, nor do Phase
+    2's collisions after its 900th episode. Phase 2: a collision on every 10th of episodes 1-600
+    (60), on 900 (counted) and 901 (not); successes on 601-1000 otherwise: CC = 61 (with Phase 1
+    counted it would be 120; with no 900 cap, 62). Its moving-500 SR reaches 0.5 at Phase 2
+    episode 850, where 250 of the last 500 succeeded (Phase 1 counted: 910)."""
+    phase1 = [("phase1", 0, 1)] * 60
+    phase2 = [("phase2", 0, int(n % 10 == 0)) if n <= 600 else
+              ("phase2", 0, 1) if n in (900, 901) else ("phase2", 1, 0) for n in range(1, 1001)]
+    logged = X.evaluate_run(hand_made_run(tmp_path / "paper", phase1 + phase2))["train"]
+    assert logged["first900_collisions"] == 61
+    assert logged["episodes_to_sr50"] == 850
+
+
+def test_table2_cc_of_an_imitate_run_counts_its_imitation_episodes(tmp_path):
+    """`--imitate` has no Phase 1 and logs its episodes as phase "imitate": they are its training
+    episodes, so CC counts them (Table 2's note). A run shorter than 900 episodes (a baseline's
+    "phase2" log, or the 600 of --imitate) counts all of its collisions."""
+    imitate = [("imitate", 0, int(n in (3, 77, 599))) for n in range(1, 601)]
+    assert X.evaluate_run(hand_made_run(tmp_path / "imitate", imitate))["train"]["first900_collisions"] == 3
+    short = [("phase2", 0, int(n % 4 == 0)) for n in range(1, 301)]
+    assert X.evaluate_run(hand_made_run(tmp_path / "short", short))["train"]["first900_collisions"] == 75
+
+
+def test_an_imitate_run_logs_phase_imitate_and_its_cc_is_its_training_collisions(tmp_path):
+    """The label the hand-made log above relies on, from a real (3-episode) --imitate run."""
+    out = tmp_path / "imitate"
+    summary = train.train(train.Config(**{**train.PRESETS["smoke"], "imitate": True,
+                                                        "imitate_episodes": 3}, out=str(out)))
+    with open(out / "episodes.csv") as f:
+        assert {r["phase"] for r in csv.DictReader(f)} == {"imitate"}
+    results = X.evaluate_run(str(out), episodes=1)
+    assert results["train"]["first900_collisions"] == summary["train_collisions"]
+    assert results["train"]["phase1_episodes"] == 0 and results["train"]["train_episodes"] == 3

@@ -243,15 +243,19 @@ def test_update_keeps_the_last_partial_minibatch_like_sb3():
 
 
 def test_update_is_deterministic_given_seeds():
-    """Same initial weights, batch and shuffling generator give bit-identical weights."""
+    """Same initial weights, batch and shuffling generator give bit-identical weights; the update
+    did move them, and another shuffling seed (other minibatches) moves them elsewhere."""
     params = []
-    for _ in range(2):
+    for shuffle_seed in (3, 3, 4):
         torch.manual_seed(0)
         model = CategoricalBandit()
+        initial = [p.detach().clone() for p in model.parameters()]
         ppo_update(model, torch.optim.Adam(model.parameters(), lr=0.01), random_batch(),
-                   generator=torch.Generator().manual_seed(3), **UPDATE_KWARGS)
+                   generator=torch.Generator().manual_seed(shuffle_seed), **UPDATE_KWARGS)
         params.append([p.detach().clone() for p in model.parameters()])
-    assert all(torch.equal(a, b) for a, b in zip(*params))
+        assert not all(torch.equal(a, b) for a, b in zip(initial, params[-1]))
+    assert all(torch.equal(a, b) for a, b in zip(params[0], params[1]))
+    assert not all(torch.equal(a, b) for a, b in zip(params[0], params[2]))
 
 
 def test_update_rejects_values_of_shape_b_by_1():
