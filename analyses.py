@@ -4,6 +4,7 @@
     python analyses.py --only master pca              # some of them
     python analyses.py --seeds 42 --episodes 100      # a quick look
     python analyses.py --no-train                     # only the runs that exist
+    python analyses.py --ray HOST:6379                # on a Ray cluster (pip install ray; shared storage)
 
 1. master:   the Master's contribution (§5.2.1, Eqs. 9-11, Fig. 5): Workers fixed, z trained /
              U(-1, 1)^d / zero at inference; SR and the mean cumulative episode reward R.
@@ -25,7 +26,6 @@ import argparse
 import json
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import torch
@@ -33,7 +33,7 @@ import torch
 import env as E
 import scenarios as S
 from evaluate import evaluate, load_policy, load_run, maps_policy
-from experiments import mean_ci, plot_dynamics, pyplot, train_run
+from experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, pyplot, train_run
 from train import moving_average, read_episodes
 
 ANALYSES = ["master", "pca", "dim", "reward", "dynamics"]
@@ -140,7 +140,7 @@ def stat_row(name, paper, values, fmt="{:.3g}"):
     return f"| {name} | {paper} | {mean_ci(values)} | {per_seed} |"
 
 
-def master_analysis(groups, episodes, pool):
+def master_analysis(groups, episodes, map_jobs):
     lines = ["## 1. Contribution of the Master (§5.2.1, Eqs. 9-11)", "",
              f"Workers fixed; z at inference from the trained Master (Eq. 9), U(-1, 1)^d drawn each step (Eq. 10) "
              f"or zero (Eq. 11); {episodes} deterministic evaluation episodes per condition and seed (seed 0). "
@@ -149,7 +149,7 @@ def master_analysis(groups, episodes, pool):
              "|---|---|---|---|---|---|"]
     data = {}
     for label, outs in groups.items():
-        results = list(pool.map(eval_job, [(o, episodes, PROTO_CONDITIONS) for o in outs]))
+        results = map_jobs(eval_job, [(o, episodes, PROTO_CONDITIONS) for o in outs])
         data[label] = results
         for proto in PROTO_CONDITIONS:
             r = [x[proto]["mean_reward"] for x in results]
@@ -173,7 +173,7 @@ def master_analysis(groups, episodes, pool):
     return lines, data, fig
 
 
-def pca_analysis(groups, episodes, pool):
+def pca_analysis(groups, episodes, map_jobs):
     lines = ["## 2. Proto-plan embedding (§5.2.2)", "",
              f"z of every decision of {episodes} deterministic evaluation episodes (seed 0), labelled dangerous when "
              f"two vehicles on the road are closer than {DANGER_DISTANCE:g} m (centre to centre) in the state the Master "
@@ -182,7 +182,7 @@ def pca_analysis(groups, episodes, pool):
              "| run, quantity | paper | mean ± 95% CI | per seed |", "|---|---|---|---|"]
     data = {}
     for label, outs in groups.items():
-        results = list(pool.map(pca_job, [(o, episodes) for o in outs]))
+        results = map_jobs(pca_job, [(o, episodes) for o in outs])
         data[label] = results
         explained = [r["explained"] + [np.nan] * 2 for r in results]
         probes = [r["probe"] for r in results]
@@ -211,7 +211,7 @@ def pca_analysis(groups, episodes, pool):
     return lines, data, fig
 
 
-def dim_analysis(root, seeds, episodes, pool):
+def dim_analysis(root, seeds, episodes, map_jobs):
     lines = ["## 3. Embedding dimension (§5.2.3)", "",
              "Single-phase training (experiments.VARIANTS `d2`..`d16`): 3 learners from the first episode, no "
              "Phase 1, joint updates, 5,000 episodes, otherwise the recipe; the paper's single-phase setup is not "
@@ -221,7 +221,7 @@ def dim_analysis(root, seeds, episodes, pool):
     data = {}
     for d in DIMS:
         outs = runs_of(root, f"d{d}", seeds)
-        data[d] = {"runs": outs, "eval": list(pool.map(eval_job, [(o, episodes, ["trained"]) for o in outs]))}
+        data[d] = {"runs": outs, "eval": map_jobs(eval_job, [(o, episodes, ["trained"]) for o in outs])}
         ev = [x["trained"] for x in data[d]["eval"]]
         sr = [e["success_rate"] for e in ev]
         lines.append(f"| {d} | {PAPER_DIM_SR[d]:.2f} | {mean_ci(sr)} | {', '.join(f'{v:.2f}' for v in sr)} | "
@@ -253,7 +253,7 @@ def dim_analysis(root, seeds, episodes, pool):
     return lines, data, fig
 
 
-def reward_analysis(root, seeds, episodes, pool):
+def reward_analysis(root, seeds, episodes, map_jobs):
     lines = ["## 4. Min against mean Master reward (§3.5.2)", "",
              "Training SR: the last 500 training episodes (stochastic policy); evaluation SR: "
              f"{episodes} deterministic episodes (seed 0). Both the recipe, 10,000 episodes.", "",
@@ -264,7 +264,7 @@ def reward_analysis(root, seeds, episodes, pool):
                                  ("mean", "mean", PAPER_MEAN_SR)):
         outs = runs_of(root, variant, seeds)
         train_sr = [np.mean([int(r["success"]) for r in read_episodes(f"{o}/episodes.csv")][-500:]) for o in outs]
-        eval_sr = [x["trained"]["success_rate"] for x in pool.map(eval_job, [(o, episodes, ["trained"]) for o in outs])]
+        eval_sr = [x["trained"]["success_rate"] for x in map_jobs(eval_job, [(o, episodes, ["trained"]) for o in outs])]
         data[variant] = {"train_sr": train_sr, "eval_sr": eval_sr}
         lines.append(f"| {name} | {paper['train']} | {mean_ci(train_sr)} | {', '.join(f'{v:.2f}' for v in train_sr)} | "
                      f"{paper['eval']} | {mean_ci(eval_sr)} | {', '.join(f'{v:.2f}' for v in eval_sr)} |")
@@ -288,15 +288,16 @@ def main(argv=None):
     parser.add_argument("--root", default="runs/analyses", help="where the run folders go")
     parser.add_argument("--no-train", action="store_true", help="only use the runs that exist")
     parser.add_argument("--results", default="results", help="where analyses.md and figures/ go")
+    add_ray_argument(parser)
     args = parser.parse_args(argv)
     if args.episodes < 10 or args.jobs < 1:
         parser.error("--episodes must be >= 10 and --jobs >= 1")
     needed = {"master": ["recipe", "paper"], "pca": ["recipe", "paper"], "dim": [f"d{d}" for d in DIMS],
               "reward": ["recipe", "mean"], "dynamics": ["recipe", "paper"]}
     variants = list(dict.fromkeys(v for a in args.only for v in needed[a]))
-    with ProcessPoolExecutor(args.jobs) as pool:
+    with job_pool(args.jobs, args.ray) as map_jobs:
         if not args.no_train:
-            list(pool.map(train_run, [(v, s, f"{args.root}/{v}-seed{s}") for v in variants for s in args.seeds]))
+            map_jobs(train_run, [(v, s, f"{args.root}/{v}-seed{s}") for v in variants for s in args.seeds])
         missing = [v for v in variants if not runs_of(args.root, v, args.seeds)]
         if missing:
             parser.error(f"no finished runs of {', '.join(missing)} under {args.root} (run without --no-train)")
@@ -310,13 +311,13 @@ def main(argv=None):
         os.makedirs(f"{args.results}/figures", exist_ok=True)
         for name in args.only:
             if name == "master":
-                part, data[name], fig = master_analysis(groups, args.episodes, pool)
+                part, data[name], fig = master_analysis(groups, args.episodes, map_jobs)
             elif name == "pca":
-                part, data[name], fig = pca_analysis(groups, args.episodes, pool)
+                part, data[name], fig = pca_analysis(groups, args.episodes, map_jobs)
             elif name == "dim":
-                part, data[name], fig = dim_analysis(args.root, args.seeds, args.episodes, pool)
+                part, data[name], fig = dim_analysis(args.root, args.seeds, args.episodes, map_jobs)
             elif name == "reward":
-                part, data[name], fig = reward_analysis(args.root, args.seeds, args.episodes, pool)
+                part, data[name], fig = reward_analysis(args.root, args.seeds, args.episodes, map_jobs)
             else:
                 part, data[name], fig = dynamics_analysis(groups)
             lines += part + [""]

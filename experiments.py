@@ -4,6 +4,7 @@
     python experiments.py table2 --seeds 42 1     # fewer seeds, for a quick look
     python experiments.py investigate             # the recipe variants of results/investigation.md
     python experiments.py investigate --variants prototype no-master --seeds 42
+    python experiments.py table2 --ray HOST:6379  # on a Ray cluster (pip install ray; shared storage)
     python experiments.py docs                    # the tables of README.md and docs/, from results/*.json
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (the baselines:
@@ -13,6 +14,7 @@ evaluated deterministically (evaluate.py: 100 episodes, seed 0) with 3 learners,
 results/<command>.md (every seed, then the mean and a 95% confidence interval over seeds) and .json.
 """
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -167,15 +169,63 @@ COLUMNS = [("training episodes (Phase 2)", lambda r: r["train"]["train_episodes"
            ("train wall [s]", lambda r: r["train"]["wall_seconds"])]
 
 
-def run_variants(variants, seeds, jobs, root, train=True):
-    """Train every (variant, seed) not trained yet, in `jobs` processes, and evaluate each run.
-    train=False only evaluates the runs that exist."""
+def exit_error(message):
+    """Bad input: one `error:` line and exit 2, like argparse's parser.error."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def in_directory(cwd, fn, item):
+    """fn(item) in the driver's working directory cwd, where the relative run folders and train.py are."""
+    os.chdir(cwd)
+    return fn(item)
+
+
+@contextlib.contextmanager
+def job_pool(jobs, ray_address=None):
+    """Where a sweep's runs go: yields map_jobs(fn, items) -> [fn(item) for item in items], computed in
+    parallel: in `jobs` local processes, or with ray_address (`--ray [ADDRESS]`) as one Ray task (1 CPU)
+    per item on the cluster that ray.init(address=ray_address) joins ("": ray.init(), this machine's Ray,
+    started if there is none). ray is optional and imported only then. Ray puts the driver's script
+    folder and working directory on the tasks' sys.path, and each task runs in the driver's working
+    directory: every node must see the repository and the run folders at the same paths."""
+    if ray_address is None:
+        with ProcessPoolExecutor(jobs) as pool:
+            yield lambda fn, items: list(pool.map(fn, items))
+        return
+    try:
+        import ray
+    except ImportError:
+        exit_error("--ray needs the ray package (pip install ray)")
+    try:
+        ray.init(address=ray_address or None)
+    except (ConnectionError, ValueError, RuntimeError) as e:    # a bad address, or no cluster there
+        exit_error(f"--ray {ray_address}: {str(e).splitlines()[0]}")
+    task = ray.remote(in_directory)
+    try:
+        yield lambda fn, items: ray.get([task.remote(os.getcwd(), fn, item) for item in items])
+    finally:
+        ray.shutdown()
+
+
+def add_ray_argument(parser):
+    """--ray [ADDRESS] of every command that sweeps (experiments.py table2 and investigate, analyses.py)."""
+    parser.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                        help="run on a Ray cluster (pip install ray): ray.init(address=ADDRESS), or with no ADDRESS "
+                             "ray.init() (this machine's Ray, started if there is none); --jobs is then unused. The "
+                             "runs are subprocesses that write into --root: on a cluster, the repository and --root "
+                             "must be on shared storage, at the same path on every node")
+
+
+def run_variants(variants, seeds, jobs, root, train=True, ray_address=None):
+    """Train every (variant, seed) not trained yet, on job_pool(jobs, ray_address), and evaluate each
+    run. train=False only evaluates the runs that exist."""
     runs = [(v, s, f"{root}/{v}-seed{s}") for v in variants for s in seeds]
     if not train:
         runs = [r for r in runs if os.path.isfile(f"{r[2]}/summary.json")]
-    with ProcessPoolExecutor(jobs) as pool:
-        outs = list(pool.map(train_run, runs))
-        evaluations = list(pool.map(evaluate_run, outs))
+    with job_pool(jobs, ray_address) as map_jobs:
+        outs = map_jobs(train_run, runs)
+        evaluations = map_jobs(evaluate_run, outs)
     return dict(zip(outs, evaluations))
 
 
@@ -201,10 +251,10 @@ def write_report(name, lines, data):
     print("\n".join(lines))
 
 
-def table2(seeds, jobs, root):
+def table2(seeds, jobs, root, ray_address=None):
     """Table 2 side by side (§5.1): the paper's rows next to ours, every method over `seeds`,
     the rule-based reference policy, and Fig. 3 over the first 900 training episodes."""
-    results = run_variants(TABLE2, seeds, jobs, root)
+    results = run_variants(TABLE2, seeds, jobs, root, ray_address=ray_address)
     rule = {k: evaluate(E.IntersectionEnv(S.configurations(), k), S.rule_policy, 100, 0) for k in (3, 5)}
     by_variant = {v: [results[o] for o in results if os.path.basename(o).rsplit("-seed", 1)[0] == v] for v in TABLE2}
     column = lambda v, f: mean_ci([f(r) for r in by_variant[v]])
@@ -314,8 +364,8 @@ def summary_table(variants, root, results):
     return lines
 
 
-def investigate(variants, seeds, jobs, root, train=True):
-    results = run_variants(variants, seeds, jobs, root, train)
+def investigate(variants, seeds, jobs, root, train=True, ray_address=None):
+    results = run_variants(variants, seeds, jobs, root, train, ray_address)
     plot_learning_curves([v for v in variants if v in INVESTIGATION] or variants, seeds, root,
                          "results/investigation_curves.png")     # the ablations only: 16 lines are unreadable
     lines = ["# Investigation runs (issue 4): the tables", "",
@@ -596,12 +646,14 @@ def main(argv=None):
     t2.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2, 3, 4])
     t2.add_argument("--jobs", type=int, default=2, help="parallel training processes")
     t2.add_argument("--root", default="runs/table2", help="where the run folders go")
+    add_ray_argument(t2)
     inv = sub.add_parser("investigate", help="the recipe variants of issue 4 over seeds")
     inv.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=INVESTIGATION)
     inv.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2])
     inv.add_argument("--jobs", type=int, default=2, help="parallel training processes")
     inv.add_argument("--root", default="runs/investigation", help="where the run folders go")
     inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
+    add_ray_argument(inv)
     docs = sub.add_parser("docs", help="render the doc tables of README.md and docs/ from results/*.json")
     docs.add_argument("--check", action="store_true", help="write nothing; exit 1 if a table is stale")
     args = parser.parse_args(argv)
@@ -612,9 +664,9 @@ def main(argv=None):
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
     if args.command == "table2":
-        table2(args.seeds, args.jobs, args.root)
+        table2(args.seeds, args.jobs, args.root, args.ray)
     else:
-        investigate(args.variants, args.seeds, args.jobs, args.root, train=not args.no_train)
+        investigate(args.variants, args.seeds, args.jobs, args.root, not args.no_train, args.ray)
     return 0
 
 
