@@ -32,9 +32,9 @@ import torch
 
 import env as E
 import scenarios as S
-from evaluate import evaluate, load_policy, load_run, maps_policy
+from evaluate import evaluate, load_policy, maps_policy
 from experiments import mean_ci, plot_dynamics, pyplot, train_run
-from train import moving_average, read_episodes
+from runfolder import load_run, moving_average, read_episodes
 
 ANALYSES = ["master", "pca", "dim", "reward", "dynamics"]
 PROTO_CONDITIONS = ["trained", "random", "zero"]                       # Eqs. 9, 10, 11

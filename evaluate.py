@@ -16,7 +16,6 @@ import argparse
 import importlib
 import json
 import os
-import pickle
 import sys
 
 import numpy as np
@@ -24,51 +23,21 @@ import torch
 
 import env as E
 import scenarios as S
-from maps import Master, Worker, worker_obs
+from maps import proto_plan, worker_obs
+from runfolder import load_run
 
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained")   # committed
 
 
-def make_networks(cfg):
-    """Master and Worker as a run's config (a dict, config.json's content) describes them."""
-    master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
-                    obs_norm=cfg.get("obs_norm", False), squash=cfg.get("squash", False))
-    return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False))
-
-
-def load_run(run_dir):
-    """The networks and config of a run folder's checkpoint (loaded with weights_only)."""
-    path = os.path.join(run_dir, "checkpoint.pt")
-    if not os.path.isfile(path):
-        raise SystemExit(f"error: no checkpoint at {path}")
-    try:
-        state = torch.load(path, weights_only=True)
-        cfg = state["config"]
-        master, worker = make_networks(cfg)
-        master.load_state_dict(state["master"])
-        worker.load_state_dict(state["worker"])
-    except (RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as e:
-        lines = str(e).strip().splitlines() or [type(e).__name__]
-        reason = next((l.strip() for l in lines if "size mismatch" in l), lines[0])   # the telling line
-        raise SystemExit(f"error: {path} is not a usable MAPS checkpoint: {reason}")
-    return cfg, master.eval(), worker.eval()
-
-
-def proto_for(cfg, proto):
-    """The z condition to evaluate a run with: a run trained without a Master (--no-master) had
-    z = 0 throughout, so its "trained" z is zero."""
-    return "zero" if proto == "trained" and not cfg.get("master", True) else proto
-
-
-def maps_policy(master, worker, proto="trained", rng=None):
+def maps_policy(master, worker, proto="trained", rng=None, use_master=True):
     """policy(obs, env) -> actions: deterministic MAPS, with z as in Eq. 9 (trained: the
-    Master's mean), Eq. 10 (random: U(-1, 1)^d, drawn each step from `rng`) or Eq. 11 (zero)."""
+    Master's mean), Eq. 10 (random: U(-1, 1)^d, drawn each step from `rng`) or Eq. 11 (zero).
+    use_master=False is a run trained without a Master (--no-master): z = 0 throughout training,
+    so its trained z is zero too."""
     def policy(obs, env):
-        z = master(torch.as_tensor(obs["master"])).detach()          # (d,)
+        z = proto_plan(master, torch.as_tensor(obs["master"]), use_master and proto != "zero").detach()   # (d,)
         if proto == "random":
             z = torch.as_tensor(rng.uniform(-1.0, 1.0, z.shape), dtype=torch.float32)
-        elif proto == "zero":
-            z = torch.zeros_like(z)
         actions, _, _ = worker.act(worker_obs(obs["workers"], z), deterministic=True)
         return actions.numpy()
     return policy
@@ -99,7 +68,7 @@ def load_policy(run_dir, proto="trained", seed=0):
             raise SystemExit(f"error: --proto {proto}: {algo} has no proto-plan")
         return importlib.import_module(BASELINES[algo]).load_policy(run_dir)
     cfg, master, worker = load_run(run_dir)
-    return cfg, maps_policy(master, worker, proto_for(cfg, proto), np.random.default_rng(seed))
+    return cfg, maps_policy(master, worker, proto, np.random.default_rng(seed), cfg.get("master", True))
 
 
 def evaluate(env, policy, episodes, seed):
@@ -162,7 +131,7 @@ def main(argv=None):
         run = os.path.basename(os.path.normpath(args.run_dir))
         algo = cfg.get("algo", "maps")
         name = f"MAPS ({run}, z {args.proto})" if algo == "maps" else f"{algo} ({run})"
-        if algo == "maps" and proto_for(cfg, args.proto) != args.proto:
+        if algo == "maps" and args.proto == "trained" and not cfg.get("master", True):
             name = name.replace("z trained", "no Master: z zero")
         learners = args.learners or cfg["learners"]
     if any(len(s.vehicles) < learners for s in scenarios):

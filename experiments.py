@@ -24,7 +24,7 @@ import torch
 import env as E
 import scenarios as S
 from evaluate import evaluate, load_policy, run_algo
-from train import atomic_write, moving_average, read_episodes
+from runfolder import atomic_write, moving_average, read_episodes
 
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
 VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"

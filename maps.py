@@ -12,7 +12,8 @@ instance, i.e. one parameter set theta_W, drives every learner (MAPS §3.6: "All
 parameters"); there is no per-learner copy. z reaches the Workers as data: `Master.act` runs under
 no_grad and `worker_obs` detaches it, so z is stored in the Worker buffers like any other
 observation and no Worker loss ever sends a gradient into the Master. The two modules are trained
-by separate PPO updates (Algorithm 1).
+by separate PPO updates (Algorithm 1). `proto_plan` is the one rule for which z the Workers get:
+the Master's mean, its sampled action while training, or zeros when no Master is used.
 
 Weight init (the paper is silent; its library is Stable-Baselines3): SB3's `ortho_init=True`,
 i.e. orthogonal weights with gain sqrt(2) on hidden layers, 0.01 on the policy output and 1 on the
@@ -163,6 +164,20 @@ class Master(nn.Module):
         """
         dist = self.distribution(master_obs)
         return self._log_prob(dist, actions), dist.entropy().sum(-1), self.value(master_obs)
+
+
+def proto_plan(master, master_obs, use_master=True, action=None):
+    """The proto-plan z the Workers read at s^M (MAPS §3.4.1, Eq. 5): the one rule for every caller.
+
+    Without `action`, the Master's mean, tanh(.) of its policy net (Eq. 9 / eq:proto_trained:
+    evaluation, and the bootstrap of V at a time limit); with a sampled Master `action` (training),
+    the z that action stands for (Master.to_proto_plan). use_master=False gives zeros of the same
+    shape: the no-Master control (train.py --no-master), where the Workers never see a z, and
+    Eq. 11 / eq:proto_zero at evaluation. Keeps the Master's graph (imitate.py fits through it).
+    (B, 4*n_max) -> (B, d), or (d,).
+    """
+    z = master(master_obs) if action is None else master.to_proto_plan(action)
+    return z if use_master else torch.zeros_like(z)
 
 
 def worker_obs(kinematics, proto_plan):

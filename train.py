@@ -5,34 +5,39 @@
     python train.py --preset paper        # the paper's configuration, literally: Phase 1 (1 learner),
                                           # then Phase 2 (3 learners, 3 cycles x 300 episodes)
     python train.py --preset smoke        # a few episodes, for a quick look
-    python train.py --help                # every Config field, with its source
+    python train.py --help                # every Config field, its source and the preset's value
+    python train.py --resume DIR          # continue an interrupted run
 
-Config's defaults are the paper's values (App. A, SB3 defaults where it is silent); a preset
-overrides some of them, flags override the preset. The paper's recipe taken literally does not
-learn (README "Results"), so the CLI starts from the recipe preset: the changes it makes are
-deviations, each ablated in the README.
+Read beside the paper, top to bottom: `run_episode` is Algorithm 1's ExecuteEpisode, `update_ppo`
+its UpdatePPO, `which_modules_learn` its lines 13-19, `algorithm_1` the whole loop (MAPS §3.7,
+Algorithm 1 / alg:joint-training: cycle 0 updates the Master and the Workers jointly, odd cycles
+the Workers only, even cycles the Master only), `phase1` Phase 1 of the incremental protocol
+(§3.7.1: one learner until it converges, before Phase 2 with three), and `train` puts them
+together. Hyperparameters: MAPS App. A (tab:hyperparameters); where it is silent, Stable-Baselines3's
+PPO defaults.
 
-MAPS §3.7 and Algorithm 1 / alg:joint-training: cycle 0 updates the Master and the Workers
-jointly, odd cycles the Workers only, even cycles the Master only; the incremental protocol
-(§3.7.1) runs Phase 1 with one learner until it converges, then Phase 2 with three. Hyperparameters:
-MAPS App. A (tab:hyperparameters); where it is silent, Stable-Baselines3's PPO defaults.
+Config's defaults are the paper's values; a preset overrides some of them, flags override the
+preset. The paper's recipe taken literally does not learn (README "Results"), so the CLI starts
+from the recipe preset: its changes are deviations, each ablated in the README. The switches of
+the investigation (issue 4) are Config fields that are off by default; the imitation diagnostic
+(--imitate) lives in imitate.py.
 
-A run folder holds config.json, episodes.csv (one row per training episode), updates.jsonl (one
-line per PPO update: the diagnostics), checkpoint.pt (networks, optimizers, config, RNG states;
-written atomically after Phase 1, after every cycle and at the end), curves.png and summary.json.
-Ctrl-C keeps the last checkpoint; `--resume DIR` continues from it and gives the same numbers as
-a run that was never interrupted.
+The run folder (runfolder.py) holds config.json, episodes.csv (one row per training episode),
+updates.jsonl (one line per PPO update: the diagnostics), checkpoint.pt (networks, optimizers,
+config, RNG states; written atomically after Phase 1, after every cycle and at the end),
+curves.png and summary.json. Ctrl-C keeps the last checkpoint; `--resume DIR` continues from it
+and gives the same numbers as a run that was never interrupted. The run ends with a short
+summary and the `python evaluate.py` command to run next (--json: the config and summary.json's
+content as two JSON lines instead).
 """
 import argparse
-import csv
 import dataclasses
 import json
 import os
-import pickle
-import random
+import shlex
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -40,17 +45,17 @@ from tqdm import tqdm
 
 import env as E
 import scenarios as S
-from evaluate import load_run, make_networks, maps_policy
-from maps import RunningNorm, worker_obs
+from imitate import imitate
+from maps import RunningNorm, proto_plan, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
-
-
-def option(default, help):
-    return field(default=default, metadata={"help": help})
+from runfolder import (CheckpointError, RunLog, add_config_flags, atomic_write, check, copy_networks, load_checkpoint,
+                       make_networks, option, plot_curves, read_episodes, save_checkpoint, seed_everything,
+                       success_rate, summarize)
 
 
 @dataclass
 class Config:
+    """Every setting of a run; the defaults are the paper's (App. A), each help names its source."""
     # environment (MAPS §3.5, §4.2)
     learners: int = option(3, "learning vehicles in Phase 2 (§4.2.3: 3 of the 5)")
     master_reward: str = option("min", "Master reward aggregation: min (Eq. 8) or mean (§3.5.2 ablation)")
@@ -118,15 +123,6 @@ class Config:
         self.out = self.out or f"runs/seed{self.seed}"
 
 
-def check(checks):
-    """Raise ValueError with the message of the first (ok, message) pair that failed."""
-    for ok, message in checks:
-        if not ok:
-            raise ValueError(message)
-
-
-IMITATE_ROUND, IMITATE_EPOCHS, IMITATE_BATCH, IMITATE_LR = 20, 5, 256, 1e-3   # --imitate (ours)
-
 # the throwaway prototype's best (issue 4): normalization, entropy bonus, large batches, no Phase 1,
 # joint updates, 11x the paper's budget
 PROTOTYPE = dict(obs_norm=True, reward_norm=True, learning_rate=3e-4, ent_coef=0.01, episodes_per_update=32,
@@ -138,79 +134,6 @@ PRESETS = {
     "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False),
 }
 DEFAULT_PRESET = "recipe"
-
-
-# --- seeding -----------------------------------------------------------------------------------
-def seed_everything(seed):
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def rng_state(envs, generator):
-    """Every random stream a run draws from: torch's (action sampling), the PPO shuffles and the
-    envs' scenario samplers. (Python's and NumPy's global RNGs are seeded but never drawn.)"""
-    return {"torch": torch.get_rng_state(), "ppo": generator.get_state(),
-            "envs": {k: e.np_random.bit_generator.state for k, e in envs.items()}}
-
-
-def set_rng_state(state, envs, generator):
-    torch.set_rng_state(state["torch"])
-    generator.set_state(state["ppo"])
-    for k, e in envs.items():
-        e.np_random.bit_generator.state = state["envs"][k]
-
-
-# --- one episode (Algorithm 1, line 7: ExecuteEpisode) -----------------------------------------
-def run_episode(env, master, worker, buffers, reward_scale=None, no_master=False, team_reward=False):
-    """Play one episode; store the Master's and each learner's transitions in `buffers`.
-
-    buffers: {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or None}; a None
-        entry is a module that is not learning now. Both modules act stochastically (evaluate.py
-        has the deterministic policy).
-    reward_scale: {"master": RewardScale, "workers": RewardScale}, or None for the raw rewards.
-    no_master: the control of issue 4: the Workers get z = 0 and the Master is not consulted.
-    team_reward: every active Worker is paid the Master's reward (Eq. 8) instead of its own Eq. 7
-        (a credit-assignment variant of issue 4).
-    Returns the episode's statistics (one row of episodes.csv) and the last info.
-    """
-    scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
-    for s in scale.values():
-        s.start_episode()
-    obs, info = env.reset()
-    open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
-    while True:
-        m_obs = torch.as_tensor(obs["master"])
-        m_action, m_log_prob, m_value = master.act(m_obs)            # (d,) sampled, Eq. 5
-        z = torch.zeros_like(m_action) if no_master else master.to_proto_plan(m_action)
-        w_obs = worker_obs(obs["workers"], z)                        # (k, 4 + d), Eq. 4
-        actions, w_log_probs, w_values = worker.act(w_obs)           # (k,), Eq. 6
-        obs, reward, terminated, truncated, info = env.step(actions.numpy())
-        if buffers["master"] is not None:
-            buffers["master"].store(m_obs, m_action, scale["master"]("master", reward["master"]), m_value, m_log_prob)
-        if buffers["workers"] is not None:
-            for i in np.flatnonzero(info["active"]):
-                r = scale["workers"](i, reward["master"] if team_reward else reward["workers"][i])
-                buffers["workers"][i].store(w_obs[i], actions[i], r, w_values[i], w_log_probs[i])
-                open_paths[i] = True
-                if info["arrived"][i] or info["crashed"][i]:     # this learner's terminal step
-                    buffers["workers"][i].finish_path(0.0, terminated=True)
-                    open_paths[i] = False
-        if terminated or truncated:
-            break
-    if buffers["master"] is not None or open_paths.any():
-        # Time-limit truncation bootstraps V(s_T) (the Workers' with the Master's mean z at s_T);
-        # a terminal step does not (§3.5.3).
-        m_obs = torch.as_tensor(obs["master"])
-        with torch.no_grad():
-            last_master = 0.0 if terminated else master.value(m_obs).item()
-            z_last = torch.zeros_like(z) if no_master else master(m_obs)
-            last_workers = worker.value(worker_obs(obs["workers"], z_last))
-        if buffers["master"] is not None:
-            buffers["master"].finish_path(last_master, terminated=terminated)
-        for i in np.flatnonzero(open_paths):
-            buffers["workers"][i].finish_path(0.0 if terminated else last_workers[i].item(), terminated=terminated)
-    return E.episode_stats(info), info
 
 
 class RewardScale:
@@ -240,413 +163,326 @@ class RewardScale:
             self.seen = []
 
 
-# --- the training loop ---------------------------------------------------------------------------
-CSV_FIELDS = ["episode", "phase", "cycle", "scenario", "success", "collision", "reward",
-              "master_reward", "travel_time", "steps"]
+# --- one episode (Algorithm 1, lines 7-8: ExecuteEpisode, and the trajectory into the buffers) ----
+def run_episode(env, master, worker, buffers, reward_scale=None, no_master=False, team_reward=False):
+    """Play one episode with both modules stochastic; store the Master's and each learner's steps.
+
+    Each step the Master samples a proto-plan (Eq. 5) from s^M, every learner's Worker reads
+    [its x, y, vx, vy, z] (Eq. 4) and samples an action (Eq. 6). A learner's path ends at its own
+    terminal step (it arrived or crashed, §3.5.3): finished with V = 0. At the episode's end the
+    open paths (the Master's, and the learners still on the road) are finished the same way if
+    the episode terminated, and bootstrapped if it was cut at the time limit: the Master with
+    V_M(s_T), each Worker with V_W at s_T read with the Master's mean z (PPO paths that are
+    truncated, not ended).
+
+    buffers: {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or None}; None is a
+        module that is not learning now. evaluate.py has the deterministic policy.
+    reward_scale: {"master": RewardScale, "workers": RewardScale}, or None for the raw rewards.
+    no_master: the control of issue 4: the Workers get z = 0 (the Master still samples, unused).
+    team_reward: every active Worker is paid the Master's reward (Eq. 8) instead of its own Eq. 7
+        (a credit-assignment variant of issue 4).
+    Returns the episode's statistics (one row of episodes.csv) and the last info.
+    """
+    scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
+    for s in scale.values():
+        s.start_episode()
+    obs, info = env.reset()                                          # line 20: E.Reset()
+    open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
+    while True:
+        m_obs = torch.as_tensor(obs["master"])
+        m_action, m_log_prob, m_value = master.act(m_obs)            # (d,) sampled, Eq. 5
+        z = proto_plan(master, m_obs, not no_master, action=m_action)
+        w_obs = worker_obs(obs["workers"], z)                        # (k, 4 + d), Eq. 4
+        actions, w_log_probs, w_values = worker.act(w_obs)           # (k,), Eq. 6
+        obs, reward, terminated, truncated, info = env.step(actions.numpy())
+        if buffers["master"] is not None:
+            buffers["master"].store(m_obs, m_action, scale["master"]("master", reward["master"]), m_value, m_log_prob)
+        if buffers["workers"] is not None:
+            for i in np.flatnonzero(info["active"]):
+                r = scale["workers"](i, reward["master"] if team_reward else reward["workers"][i])
+                buffers["workers"][i].store(w_obs[i], actions[i], r, w_values[i], w_log_probs[i])
+                open_paths[i] = True
+                if info["arrived"][i] or info["crashed"][i]:     # this learner's terminal step
+                    buffers["workers"][i].finish_path(0.0, terminated=True)
+                    open_paths[i] = False
+        if terminated or truncated:
+            break
+    if buffers["master"] is not None or open_paths.any():
+        m_obs = torch.as_tensor(obs["master"])
+        with torch.no_grad():
+            last_master = 0.0 if terminated else master.value(m_obs).item()
+            last_workers = worker.value(worker_obs(obs["workers"], proto_plan(master, m_obs, not no_master)))
+        if buffers["master"] is not None:
+            buffers["master"].finish_path(last_master, terminated=terminated)
+        for i in np.flatnonzero(open_paths):
+            buffers["workers"][i].finish_path(0.0 if terminated else last_workers[i].item(), terminated=terminated)
+    return E.episode_stats(info), info
 
 
+# --- the run's state -------------------------------------------------------------------------------
 class Trainer:
-    """Networks, optimizers, envs, RNGs and counters of one run, and the loop of Algorithm 1."""
+    """What a run carries from episode to episode and saves in checkpoint.pt: the networks and
+    their Adam optimizers, the reward scales, the two envs (Phase 1: one learner; Phase 2:
+    cfg.learners), every RNG stream and the progress counters. Algorithm 1, lines 1-4: N is the
+    env's, the buffers are made per cycle, c and S are episodes.csv."""
 
     def __init__(self, cfg):
         self.cfg = cfg
         seed_everything(cfg.seed)
         self.master, self.worker = make_networks(dataclasses.asdict(cfg))
-        if cfg.init_from:
-            _, master, worker = load_run(cfg.init_from)
-            try:
-                self.master.load_state_dict(master.state_dict())
-                self.worker.load_state_dict(worker.state_dict())
-            except RuntimeError:
-                raise SystemExit(f"error: --init-from {cfg.init_from}: its networks do not fit this config "
-                                 "(proto-dim, obs-norm and squash must match)") from None
+        if cfg.init_from:           # ours: demonstrations (an --imitate run) followed by RL
+            copy_networks(cfg.init_from, self.master, self.worker)
             with torch.no_grad():   # exploration restarts from --log-std-init (imitation never trains it)
                 self.master.log_std.fill_(cfg.log_std_init)
         self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
                              "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
         adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
-        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.generator = torch.Generator().manual_seed(cfg.seed)     # the PPO minibatch shuffles
         configs = S.configurations()
         self.envs = {"phase1": E.IntersectionEnv(configs, 1, cfg.master_reward),
                      "phase2": E.IntersectionEnv(configs, cfg.learners, cfg.master_reward)}
         for n, e in enumerate(self.envs.values()):
             e.reset(seed=cfg.seed + n)    # seeds the scenario sampler (uniform over the 72)
+        # stage: how many of Phase 1 (if any), the cycles (or the imitation) are done
         self.progress = {"stage": 0, "episode": 0, "phase1_episodes": 0, "phase1_converged": False,
                          "updates": 0, "sim_seconds": 0.0, "learn_seconds": 0.0, "wall_seconds": 0.0}
+        self.started = time.perf_counter()
 
-    # -- stages: Phase 1, then the cycles of Algorithm 1 ---------------------------------------
-    def stages(self):
-        """(phase, cycle, max episodes, update Master?, update Workers?) in order."""
-        cfg, out = self.cfg, []
-        if cfg.imitate:
-            return [("imitate", -1, cfg.imitate_episodes, True, True)]
-        master = cfg.master
-        if cfg.phase1:
-            out.append(("phase1", -1, cfg.phase1_max_episodes, master, True))   # joint, like cycle 0
-        for cycle in range(cfg.cycles):   # Alg. 1: cycle 0 joint, even cycles Master, odd Workers
-            joint = cycle == 0 or cfg.schedule == "joint"
-            learn_master = master and (joint or cycle % 2 == 0)
-            learn_workers = joint or cycle % 2 == 1
-            out.append(("phase2", cycle, cfg.episodes_per_cycle, learn_master, learn_workers))
-        return out
-
-    def run_stage(self, phase, cycle, max_episodes, learn_master, learn_workers, log):
-        if phase == "imitate":
-            return self.imitate(max_episodes, log)
-        cfg, env = self.cfg, self.envs[phase]
-        new = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
-        buffers = {"master": new() if learn_master else None,
-                   "workers": [new() for _ in range(env.n_learners)] if learn_workers else None}
-        successes, in_buffer = [], 0
-        for n in range(max_episodes):
-            t0 = time.perf_counter()
-            stats, _ = run_episode(env, self.master, self.worker, buffers, self.reward_scale, not cfg.master,
-                                   cfg.worker_reward == "team")
-            t1 = time.perf_counter()
-            self.progress["sim_seconds"] += t1 - t0
-            self.progress["episode"] += 1
-            in_buffer += 1
-            successes.append(stats["success"])
-            log.episode({"episode": self.progress["episode"], "phase": phase, "cycle": cycle, **stats})
-            last = n == max_episodes - 1
-            converged = phase == "phase1" and len(successes) >= cfg.phase1_window and \
-                np.mean(successes[-cfg.phase1_window:]) >= cfg.phase1_target
-            if in_buffer == cfg.episodes_per_update or last or converged:
-                self.update(buffers, phase, cycle, log)      # UpdatePPO (Alg. 1, lines 13-19)
-                in_buffer = 0
-            self.progress["learn_seconds"] += time.perf_counter() - t1
-            if converged:
-                self.progress["phase1_converged"] = True
-                break
-        if phase == "phase1":
-            self.progress["phase1_episodes"] = n + 1
-
-    def update(self, buffers, phase, cycle, log):
-        cfg = self.cfg
-        kwargs = dict(n_epochs=cfg.n_epochs, batch_size=cfg.batch_size, clip_range=cfg.clip_range,
-                      vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-                      generator=self.generator)
-        self.progress["updates"] += 1
-        row = {"update": self.progress["updates"], "episode": self.progress["episode"], "phase": phase, "cycle": cycle}
-        if buffers["master"] is not None:
-            batch = buffers["master"].get()
-            master_kwargs = dict(kwargs, ent_coef=cfg.ent_coef if cfg.master_ent_coef < 0 else cfg.master_ent_coef)
-            with torch.no_grad():
-                z_mean = self.master(batch["obs"])                    # (N, d) the tanh means
-            stats = ppo_update(self.master, self.master_opt, batch, **master_kwargs)
-            if cfg.obs_norm:
-                self.master.obs_norm.update(batch["obs"])
-            self.reward_scale["master"].update()
-            row.update({f"master/{k}": v for k, v in stats.items()})
-            row["master/z_abs_mean"] = z_mean.abs().mean().item()
-            row["master/z_spread"] = z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0
-            row["master/log_std"] = self.master.log_std.mean().item()
-        if buffers["workers"] is not None:
-            batch = concat_batches([b.get() for b in buffers["workers"] if len(b)])
-            stats = ppo_update(self.worker, self.worker_opt, batch, **kwargs)
-            if cfg.obs_norm:
-                self.worker.obs_norm.update(batch["obs"][:, :4])
-            self.reward_scale["workers"].update()
-            row.update({f"worker/{k}": v for k, v in stats.items()})
-        log.update(row)
-
-    # -- the imitation diagnostic (not the paper's method) ---------------------------------------
-    def imitate(self, max_episodes, log):
-        """DAgger on the rule-based reference policy, gradient through z (Master -> Worker).
-
-        The first IMITATE_ROUND episodes are driven by the rule policy; after that by the learned
-        deterministic MAPS policy, while every visited state is labelled with the rule's action.
-        After each round the Master's policy net and the Worker's policy net are fitted together on
-        all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z] (z = 0
-        with --no-master: the ceiling of a Worker that sees only its own state)."""
-        env = self.envs["phase2"]
-        params = list(self.master.policy_net.parameters()) + list(self.worker.policy_net.parameters())
-        optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
-        data = {"master": [], "kinematics": [], "label": []}
-        for n in range(max_episodes):
-            proto = "trained" if self.cfg.master else "zero"
-            policy = S.rule_policy if n < IMITATE_ROUND else maps_policy(self.master, self.worker, proto)
-            obs, info = env.reset()
-            done = False
-            while not done:
-                label = S.rule_policy(obs, env)
-                for i in np.flatnonzero([c.on_road for c in env.learners]):
-                    data["master"].append(obs["master"])
-                    data["kinematics"].append(obs["workers"][i])
-                    data["label"].append(label[i])
-                with torch.no_grad():
-                    obs, _, terminated, truncated, info = env.step(policy(obs, env))
-                done = terminated or truncated
-            self.progress["episode"] += 1
-            log.episode({"episode": self.progress["episode"], "phase": "imitate", "cycle": n // IMITATE_ROUND,
-                         **E.episode_stats(info)})
-            if (n + 1) % IMITATE_ROUND == 0 or n == max_episodes - 1:
-                log.update({"update": self.progress["updates"] + 1, "episode": self.progress["episode"],
-                            "phase": "imitate", **self.fit(data, optimizer)})
-                self.progress["updates"] += 1
-
-    def proto_plan(self, m_obs):
-        """The Master's mean z, or zeros for the no-Master control (--no-master)."""
-        z = self.master(m_obs)
-        return z if self.cfg.master else torch.zeros_like(z)
-
-    def fit(self, data, optimizer):
-        m_obs = torch.as_tensor(np.stack(data["master"]))               # (N, 4 * N_max)
-        kinematics = torch.as_tensor(np.stack(data["kinematics"]))      # (N, 4)
-        labels = torch.as_tensor(np.array(data["label"]))               # (N,)
-        for _ in range(IMITATE_EPOCHS):
-            permutation = torch.randperm(len(labels), generator=self.generator)
-            for start in range(0, len(labels), IMITATE_BATCH):
-                mb = permutation[start:start + IMITATE_BATCH]
-                z = self.proto_plan(m_obs[mb])                           # (b, d), with gradient
-                logits = self.worker(torch.cat([kinematics[mb], z], -1))
-                loss = torch.nn.functional.cross_entropy(logits, labels[mb])
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
-        with torch.no_grad():
-            logits = self.worker(torch.cat([kinematics, self.proto_plan(m_obs)], -1))
-            accuracy = (logits.argmax(-1) == labels).float().mean().item()
-        return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy, "imitate/samples": len(labels)}
-
-    # -- checkpoints ------------------------------------------------------------------------------
     def state_dict(self):
+        """checkpoint.pt's content. Python's and NumPy's global RNGs are seeded but never drawn."""
+        rng = {"torch": torch.get_rng_state(), "ppo": self.generator.get_state(),
+               "envs": {k: e.np_random.bit_generator.state for k, e in self.envs.items()}}
         return {"config": dataclasses.asdict(self.cfg), "master": self.master.state_dict(),
                 "worker": self.worker.state_dict(), "master_opt": self.master_opt.state_dict(),
                 "worker_opt": self.worker_opt.state_dict(), "progress": dict(self.progress),
-                "reward_scale": {k: v.stats.state_dict() for k, v in self.reward_scale.items()},
-                "rng": rng_state(self.envs, self.generator)}
+                "reward_scale": {k: v.stats.state_dict() for k, v in self.reward_scale.items()}, "rng": rng}
 
     def load_state_dict(self, state):
-        self.master.load_state_dict(state["master"])
-        self.worker.load_state_dict(state["worker"])
-        self.master_opt.load_state_dict(state["master_opt"])
-        self.worker_opt.load_state_dict(state["worker_opt"])
+        for key in ("master", "worker", "master_opt", "worker_opt"):
+            getattr(self, key).load_state_dict(state[key])
         self.progress = dict(state["progress"])
         for k, v in self.reward_scale.items():
             v.stats.load_state_dict(state["reward_scale"][k])
-        set_rng_state(state["rng"], self.envs, self.generator)
+        torch.set_rng_state(state["rng"]["torch"])
+        self.generator.set_state(state["rng"]["ppo"])
+        for k, e in self.envs.items():
+            e.np_random.bit_generator.state = state["rng"]["envs"][k]
+        self.started = time.perf_counter() - self.progress["wall_seconds"]
+
+    def end_stage(self):
+        """Phase 1, a cycle or the imitation is done: count it and write checkpoint.pt (ours, for
+        --resume: a run resumes at the start of its first unfinished stage)."""
+        self.progress["stage"] += 1
+        self.progress["wall_seconds"] = time.perf_counter() - self.started
+        save_checkpoint(self.cfg.out, self.state_dict())
 
 
-# --- run folder: logs, checkpoints, curves ----------------------------------------------------------
-def atomic_write(path, write, binary=False):
-    """Write via a temporary file and os.replace, so `path` is never half written."""
-    tmp = f"{path}.tmp"
-    with open(tmp, "wb" if binary else "w") as f:
-        write(f)
-    os.replace(tmp, path)
+# --- Algorithm 1 -----------------------------------------------------------------------------------
+def update_ppo(t, buffers, phase, cycle, log):
+    """UpdatePPO (Algorithm 1, lines 14, 16, 18) for each module whose buffer is in `buffers`:
+    PPO on the Master's batch, and on the Workers' batches merged (one shared network, §3.6).
+
+    Then the running observation and reward statistics (--obs-norm, --reward-norm; ours) take in
+    the batch, so a batch is acted on and learned from with the same statistics. Logs one line of
+    updates.jsonl: each module's PPO diagnostics, and the Master's deterministic z on the batch.
+    """
+    cfg = t.cfg
+    kwargs = dict(n_epochs=cfg.n_epochs, batch_size=cfg.batch_size, clip_range=cfg.clip_range,
+                  vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
+                  generator=t.generator)
+    t.progress["updates"] += 1
+    row = {"update": t.progress["updates"], "episode": t.progress["episode"], "phase": phase, "cycle": cycle}
+    if buffers["master"] is not None:
+        batch = buffers["master"].get()
+        master_kwargs = dict(kwargs, ent_coef=cfg.ent_coef if cfg.master_ent_coef < 0 else cfg.master_ent_coef)
+        with torch.no_grad():
+            z_mean = t.master(batch["obs"])                          # (N, d) the tanh means
+        stats = ppo_update(t.master, t.master_opt, batch, **master_kwargs)
+        if cfg.obs_norm:
+            t.master.obs_norm.update(batch["obs"])
+        t.reward_scale["master"].update()
+        row.update({f"master/{k}": v for k, v in stats.items()})
+        row["master/z_abs_mean"] = z_mean.abs().mean().item()
+        row["master/z_spread"] = z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0
+        row["master/log_std"] = t.master.log_std.mean().item()
+    if buffers["workers"] is not None:
+        batch = concat_batches([b.get() for b in buffers["workers"] if len(b)])
+        stats = ppo_update(t.worker, t.worker_opt, batch, **kwargs)
+        if cfg.obs_norm:
+            t.worker.obs_norm.update(batch["obs"][:, :4])
+        t.reward_scale["workers"].update()
+        row.update({f"worker/{k}": v for k, v in stats.items()})
+    log.update(row)
 
 
-class RunLog:
-    """episodes.csv and updates.jsonl, appended and flushed line by line; on resume they are cut
-    back to what the checkpoint had seen."""
-
-    def __init__(self, out, episodes=None, updates=None):
-        self.episodes_path, self.updates_path = f"{out}/episodes.csv", f"{out}/updates.jsonl"
-        if episodes is None:
-            atomic_write(self.episodes_path, lambda f: csv.writer(f).writerow(CSV_FIELDS))
-            atomic_write(self.updates_path, lambda f: None)
-        else:
-            self.truncate(episodes, updates)
-        self.csv_file = open(self.episodes_path, "a", newline="")
-        self.csv = csv.DictWriter(self.csv_file, CSV_FIELDS)
-        self.jsonl = open(self.updates_path, "a")
-        self.recent = []     # the last 20 episodes, for the progress bar
-        self.bar = None
-
-    def truncate(self, episodes, updates):
-        with open(self.episodes_path, "rb") as f:    # bytes: keep the csv module's line endings
-            lines = f.readlines()[:episodes + 1]
-        atomic_write(self.episodes_path, lambda f: f.writelines(lines), binary=True)
-        with open(self.updates_path) as f:
-            lines = f.readlines()[:updates]
-        atomic_write(self.updates_path, lambda f: f.writelines(lines))
-
-    def episode(self, row):
-        self.csv.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-        self.csv_file.flush()
-        self.recent = (self.recent + [row])[-20:]
-        if self.bar is not None:
-            sr = np.mean([r["success"] for r in self.recent])
-            cr = np.mean([r["collision"] for r in self.recent])
-            self.bar.set_postfix_str(f"{row['phase']} cycle {max(row['cycle'], 0)} SR20 {sr:.2f} CR20 {cr:.2f}")
-            self.bar.update()
-
-    def update(self, row):
-        self.jsonl.write(json.dumps(row) + "\n")
-        self.jsonl.flush()
-
-    def close(self):
-        self.csv_file.close()
-        self.jsonl.close()
+def which_modules_learn(cycle):
+    """(update the Master?, update the Workers?) in `cycle`: Algorithm 1, lines 13-19."""
+    if cycle == 0:
+        return True, True       # Joint
+    elif cycle % 2 == 0:
+        return True, False      # Master only
+    else:
+        return False, True      # Workers only
 
 
-def save_checkpoint(trainer):
-    state = trainer.state_dict()
-    atomic_write(f"{trainer.cfg.out}/checkpoint.pt", lambda f: torch.save(state, f), binary=True)
+def joint(cycle):
+    """Both modules learn in every cycle, like Algorithm 1's cycle 0: Phase 1 (§3.7.1), and
+    --schedule joint (ours, issue 4)."""
+    return True, True
 
 
-def read_episodes(path):
-    with open(path) as f:
-        return list(csv.DictReader(f))
+def algorithm_1(t, log, phase, cycles, episodes_per_cycle, modules=which_modules_learn, converged=None):
+    """Alternating Master-Worker training (MAPS §3.7, Algorithm 1 / alg:joint-training).
+
+    Each cycle plays `episodes_per_cycle` episodes on t.envs[phase], logs each, and runs UpdatePPO
+    on the modules that `modules(cycle)` names every cfg.episodes_per_update episodes and after
+    the cycle's last (App. A: "Every 2 Episodes"; Algorithm 1 as printed updates after every
+    episode); then writes the checkpoint. With --no-master the Master never learns.
+    cycles: the cycle numbers to run (a resumed run starts mid-way); converged(successes) ->
+    bool ends the cycle early, after an update (Phase 1's criterion). The comments give the
+    algorithm's line numbers, end-if and end-for lines counted as the algorithmic package prints
+    them. Line 20's E.Reset() opens the next run_episode.
+    """
+    cfg, env = t.cfg, t.envs[phase]
+    new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
+    for cycle in cycles:                                                        # line 5
+        learn_master, learn_workers = modules(cycle)
+        learn_master = learn_master and cfg.master         # --no-master (ours): the Master never learns
+        buffers = {"master": new_buffer() if learn_master else None,           # line 2: B_M and B_W,
+                   "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
+        successes, in_buffer = [], 0
+        for episode in range(1, episodes_per_cycle + 1):                        # line 6
+            t0 = time.perf_counter()
+            stats, _ = run_episode(env, t.master, t.worker, buffers, t.reward_scale, not cfg.master,
+                                   cfg.worker_reward == "team")                 # lines 7-8
+            t1 = time.perf_counter()
+            t.progress["sim_seconds"] += t1 - t0
+            t.progress["episode"] += 1
+            log.episode({"episode": t.progress["episode"], "phase": phase, "cycle": cycle, **stats})  # lines 9-12
+            successes.append(stats["success"])
+            in_buffer += 1
+            stop = converged is not None and converged(successes)
+            if in_buffer == cfg.episodes_per_update or episode == episodes_per_cycle or stop:
+                update_ppo(t, buffers, phase, cycle, log)                       # lines 13-19
+                in_buffer = 0
+            t.progress["learn_seconds"] += time.perf_counter() - t1
+            if stop:
+                break
+        if converged is not None:          # how long Phase 1 ran and whether it converged (summary.json)
+            t.progress.update(phase1_episodes=episode, phase1_converged=stop)
+        t.end_stage()
 
 
-def moving_average(x, window=20):
-    x = np.asarray(x, float)
-    out = np.full(len(x), np.nan)
-    for i in range(len(x)):
-        chunk = x[max(0, i - window + 1):i + 1]
-        out[i] = np.nanmean(chunk) if np.isfinite(chunk).any() else np.nan
-    return out
+def phase1(t, log):
+    """Phase 1 of the incremental protocol (MAPS §3.7.1): "Train with 1 learning agent until
+    convergence", before Phase 2 adds two more (Algorithm 1 with cfg.learners).
+
+    One cycle of joint updates with one learner (logged as cycle -1), stopped as soon as the success
+    rate over the last cfg.phase1_window episodes reaches cfg.phase1_target, or after
+    cfg.phase1_max_episodes. The paper gives neither criterion nor budget: both are ours.
+    """
+    cfg = t.cfg
+
+    def converged(successes):
+        return len(successes) >= cfg.phase1_window and bool(np.mean(successes[-cfg.phase1_window:]) >= cfg.phase1_target)
+    algorithm_1(t, log, "phase1", [-1], cfg.phase1_max_episodes, joint, converged)
 
 
-def plot_curves(out):
-    """curves.png: the paper's Fig. 4 for MAPS (SR, collision rate, reward, ATT; moving average
-    20) and the per-update diagnostics (entropies, value losses, |z|)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    rows = read_episodes(f"{out}/episodes.csv")
-    with open(f"{out}/updates.jsonl") as f:
-        updates = [json.loads(line) for line in f]
-    ep = np.arange(1, len(rows) + 1)
-    fig, axes = plt.subplots(2, 4, figsize=(16, 7))
-    panels = [("success", "success rate"), ("collision", "collision rate"), ("reward", "episode reward"),
-              ("travel_time", "travel time [steps]")]
-    phase2 = [i for i, r in enumerate(rows) if r["phase"] == "phase2"]
-    for ax, (key, label) in zip(axes[0], panels):
-        ax.plot(ep, moving_average([float(r[key]) for r in rows]))
-        if phase2:
-            ax.axvline(phase2[0] + 1, color="grey", ls="--", lw=0.8)
-        ax.set(title=f"{label} (moving average 20)", xlabel="episode")
-    diag = [("entropy", "policy entropy"), ("value_loss", "value loss"), ("approx_kl", "approx KL")]
-    for ax, (key, label) in zip(axes[1], diag):
-        for module in ("master", "worker"):
-            pts = [(u["episode"], u[f"{module}/{key}"]) for u in updates if f"{module}/{key}" in u]
-            if pts:
-                ax.plot(*zip(*pts), ".", ms=2, label=module)
-        ax.set(title=label, xlabel="episode", yscale="log" if key == "value_loss" else "linear")
-        if ax.lines:
-            ax.legend()
-    pts = [(u["episode"], u["master/z_abs_mean"], u["master/z_spread"]) for u in updates if "master/z_abs_mean" in u]
-    if pts:
-        e, a, s = zip(*pts)
-        axes[1, 3].plot(e, a, ".", ms=2, label="|z| mean")
-        axes[1, 3].plot(e, s, ".", ms=2, label="z spread over states")
-        axes[1, 3].legend()
-    axes[1, 3].set(title="proto-plan (deterministic z)", xlabel="episode")
-    fig.tight_layout()
-    fig.savefig(f"{out}/curves.png", dpi=80)
-    plt.close(fig)
-
-
-def summarize(out, progress):
-    rows = read_episodes(f"{out}/episodes.csv")
-    p1 = [r for r in rows if r["phase"] == "phase1"]
-    p2 = [r for r in rows if r["phase"] != "phase1"]      # Phase 2, or the imitation episodes
-    last = p2[-100:] or p1[-100:]
-    return {"train_episodes": len(p2), "train_collisions": sum(int(r["collision"]) for r in p2),
-            "train_successes": sum(int(r["success"]) for r in p2),
-            "phase1_episodes": len(p1), "phase1_collisions": sum(int(r["collision"]) for r in p1),
-            "phase1_converged": progress["phase1_converged"],
-            "last100_success_rate": float(np.mean([int(r["success"]) for r in last])) if last else None,
-            "wall_seconds": round(progress["wall_seconds"], 2),
-            "sim_seconds": round(progress["sim_seconds"], 2),
-            "learn_seconds": round(progress["learn_seconds"], 2)}
-
-
-# --- main -------------------------------------------------------------------------------------------
+# --- the whole run ---------------------------------------------------------------------------------
 def train(cfg, resume=False):
-    """Run (or continue) the whole protocol; returns summary.json's content."""
+    """Run the protocol: Phase 1 (if cfg.phase1), then Algorithm 1 with cfg.learners learners,
+    or the imitation diagnostic instead (--imitate). resume=True continues cfg.out's checkpoint
+    from its first unfinished stage. Writes the run folder; returns summary.json's content."""
     torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
-    trainer = Trainer(cfg)
+    t = Trainer(cfg)
     os.makedirs(cfg.out, exist_ok=True)
     if resume:
-        state = torch.load(f"{cfg.out}/checkpoint.pt", weights_only=True)
-        trainer.load_state_dict(state)
-        log = RunLog(cfg.out, trainer.progress["episode"], trainer.progress["updates"])
+        t.load_state_dict(load_checkpoint(cfg.out))
+        log = RunLog(cfg.out, t.progress["episode"], t.progress["updates"])
     else:
         atomic_write(f"{cfg.out}/config.json", lambda f: json.dump(dataclasses.asdict(cfg), f, indent=1))
         log = RunLog(cfg.out)
-        save_checkpoint(trainer)
-    stages = trainer.stages()
-    total = sum(s[2] for s in stages)
-    if cfg.phase1 and trainer.progress["stage"] > 0:     # Phase 1 done: it may have stopped early
-        total -= cfg.phase1_max_episodes - trainer.progress["phase1_episodes"]
-    bar = tqdm(total=total, initial=trainer.progress["episode"], disable=not cfg.progress, dynamic_ncols=True)
-    log.bar = bar
-    start = time.perf_counter() - trainer.progress["wall_seconds"]
+        save_checkpoint(cfg.out, t.state_dict())
+    done = t.progress["stage"]
+    phase1_episodes = t.progress["phase1_episodes"] if done else cfg.phase1_max_episodes   # it may stop early
+    total = cfg.imitate_episodes if cfg.imitate else cfg.phase1 * phase1_episodes + cfg.cycles * cfg.episodes_per_cycle
+    log.bar = tqdm(total=total, initial=t.progress["episode"], disable=not cfg.progress, dynamic_ncols=True)
     try:
-        for index in range(trainer.progress["stage"], len(stages)):
-            phase, cycle, max_episodes, learn_master, learn_workers = stages[index]
-            trainer.run_stage(phase, cycle, max_episodes, learn_master, learn_workers, log)
-            if phase == "phase1":    # converged early: the bar's total shrinks
-                bar.total -= max_episodes - trainer.progress["phase1_episodes"]
-            trainer.progress["stage"] = index + 1
-            trainer.progress["wall_seconds"] = time.perf_counter() - start
-            save_checkpoint(trainer)
+        if cfg.imitate and done == 0:
+            imitate(t, log)
+            t.end_stage()
+        elif not cfg.imitate:
+            if cfg.phase1 and done == 0:
+                phase1(t, log)
+                log.bar.total -= cfg.phase1_max_episodes - t.progress["phase1_episodes"]
+            schedule = which_modules_learn if cfg.schedule == "alternate" else joint
+            first_cycle = t.progress["stage"] - int(cfg.phase1)
+            algorithm_1(t, log, "phase2", range(first_cycle, cfg.cycles), cfg.episodes_per_cycle, schedule)
     except KeyboardInterrupt:
-        bar.close()
+        log.bar.close()
         log.close()
         print(f"\ninterrupted: {cfg.out}/checkpoint.pt holds the last finished stage; "
               f"continue with --resume {cfg.out}", file=sys.stderr)
         raise SystemExit(130)
-    bar.close()
+    log.bar.close()
     log.close()
-    summary = summarize(cfg.out, trainer.progress)
+    summary = summarize(cfg.out, t.progress)
     atomic_write(f"{cfg.out}/summary.json", lambda f: json.dump(summary, f, indent=1))
     plot_curves(cfg.out)
     return summary
 
 
-def add_config_flags(parser, cls):
-    """One --kebab-case flag per field of the dataclass `cls`, default None (= not given); a bool
-    field gets --flag / --no-flag."""
-    for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
-        if isinstance(f.default, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=f.metadata["help"])
-        else:
-            parser.add_argument(flag, type=type(f.default), default=None, help=f"{f.metadata['help']} [{f.default}]")
-
-
+# --- the command line ------------------------------------------------------------------------------
 def parse_args(argv):
-    """The CLI over Config: one --kebab-case flag per field, plus --preset and --resume."""
-    parser = argparse.ArgumentParser(description="Train MAPS (Algorithm 1 with the incremental protocol).",
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    """The CLI over Config: one --kebab-case flag per field, on top of --preset; plus --resume and
+    --json. Returns (config, resume?, json?); a bad value is one argparse error line (exit 2)."""
+    first = argparse.ArgumentParser(add_help=False)      # the preset first, so --help shows its values
+    first.add_argument("--preset", default=DEFAULT_PRESET)
+    preset = PRESETS.get(first.parse_known_args(argv)[0].preset, {})
+    parser = argparse.ArgumentParser(description="Train MAPS (Algorithm 1 with the incremental protocol).")
     parser.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                         help="starting values: the recipe that learns, the paper's configuration (paper), "
-                             "the prototype's recipe, or a tiny smoke run (on the paper's values)")
+                             f"the prototype's recipe, or a tiny smoke run (on the paper's values) "
+                             f"(default: {DEFAULT_PRESET})")
     parser.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
-    add_config_flags(parser, Config)
-    args = parser.parse_args(argv)
-    given = [f.name for f in dataclasses.fields(Config) if getattr(args, f.name) is not None]
-    if args.resume:
+    parser.add_argument("--json", action="store_true",
+                        help="print the config and the summary as two JSON lines instead of the human summary")
+    add_config_flags(parser, Config, preset)
+    given = vars(parser.parse_args(argv))
+    preset_name, resume, as_json = given.pop("preset"), given.pop("resume"), given.pop("json")
+    if resume:
         if given:
-            parser.error(f"--resume continues a run with its own config; drop --{given[0].replace('_', '-')}")
-        path = f"{args.resume}/checkpoint.pt"
-        if not os.path.isfile(path):
-            parser.error(f"--resume: no checkpoint at {path}")
+            parser.error(f"--resume continues a run with its own config; drop --{next(iter(given)).replace('_', '-')}")
         try:
-            values = torch.load(path, weights_only=True)["config"]
-        except (RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as e:
-            parser.error(f"--resume: {path} is not a usable checkpoint ({type(e).__name__})")
-        values["out"] = args.resume
-        return Config(**values), True
-    values = dict(PRESETS[args.preset])
-    values.update({name: getattr(args, name) for name in given})
+            values = load_checkpoint(resume)["config"]
+        except CheckpointError as e:
+            parser.error(f"--resume: {e.reason}")
+        return Config(**{**values, "out": resume}), True, as_json
     try:
-        return Config(**values), False
+        return Config(**{**PRESETS[preset_name], **given}), False, as_json
     except ValueError as e:
         parser.error(str(e))
 
 
+def report(cfg, summary):
+    """The lines a run ends with: what was trained, how well, where it is and what to run next."""
+    episodes = summary["phase1_episodes"] + summary["train_episodes"]
+    phases = f" (Phase 1: {summary['phase1_episodes']})" if summary["phase1_episodes"] else ""
+    last = min(500, summary["train_episodes"] or summary["phase1_episodes"])
+    rate = success_rate(read_episodes(f"{cfg.out}/episodes.csv"), 500)
+    return (f"trained {episodes} episodes{phases} in {summary['wall_seconds']:.0f} s\n"
+            f"training success rate over the last {last} episodes: {rate:.1%}\n"
+            f"run folder: {cfg.out}\n"
+            f"next: python evaluate.py {shlex.quote(cfg.out)}")
+
+
 def main(argv=None):
-    cfg, resume = parse_args(argv)
-    print(json.dumps(dataclasses.asdict(cfg)))
+    cfg, resume, as_json = parse_args(argv)
+    print(json.dumps(dataclasses.asdict(cfg)) if as_json else
+          f"{'resuming' if resume else 'training'} {cfg.out} (every setting is in its config.json)", flush=True)
     summary = train(cfg, resume)
-    print(json.dumps(summary))
+    print(json.dumps(summary) if as_json else report(cfg, summary))
     return 0
 
 

@@ -11,14 +11,13 @@ import csv
 import dataclasses
 import json
 import os
-import pickle
 import time
 
 import numpy as np
 import torch
 
 import env as E
-from train import CSV_FIELDS, RunLog, add_config_flags, atomic_write
+from runfolder import CSV_FIELDS, RunLog, add_config_flags, atomic_write, save_checkpoint
 
 
 # --- one episode as padded arrays ----------------------------------------------------------------
@@ -57,22 +56,19 @@ def play_episode(env, act):
 
 # --- the CLI over a Config dataclass ---------------------------------------------------------------
 def parse_config(cls, argv, description):
-    """The CLI over the dataclass `cls` (train.add_config_flags); a bad value gives one `error:`
-    line and exit status 2."""
-    parser = argparse.ArgumentParser(description=description,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    """The CLI over the dataclass `cls` (runfolder.add_config_flags); a bad value gives one
+    `error:` line and exit status 2."""
+    parser = argparse.ArgumentParser(description=description)
     add_config_flags(parser, cls)
-    args = parser.parse_args(argv)
     try:
-        return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
-                      if getattr(args, f.name) is not None})
+        return cls(**vars(parser.parse_args(argv)))
     except ValueError as e:
         parser.error(str(e))
 
 
 # --- the run folder --------------------------------------------------------------------------------
 class RunFolder:
-    """config.json, episodes.csv and updates.jsonl (train.RunLog), checkpoint.pt and summary.json.
+    """config.json, episodes.csv and updates.jsonl (runfolder.RunLog), checkpoint.pt and summary.json.
 
     Training episodes are logged as phase "phase2", cycle 0, so the columns match MAPS's Phase 2.
     Episodes that are not part of the training budget (QMIXwD's demonstration stage) go to
@@ -97,8 +93,7 @@ class RunFolder:
 
     def save(self, state):
         """checkpoint.pt, written atomically; `state` gets the config added."""
-        state = {"config": self.config, **state}
-        atomic_write(f"{self.out}/checkpoint.pt", lambda f: torch.save(state, f), binary=True)
+        save_checkpoint(self.out, {"config": self.config, **state})
 
     def finish(self, state):
         self.save(state)
@@ -121,20 +116,6 @@ class RunFolder:
                    "wall_seconds": round(time.perf_counter() - self.start, 2)}
         atomic_write(f"{self.out}/summary.json", lambda f: json.dump(summary, f, indent=1))
         return summary
-
-
-def load_checkpoint(run_dir, algo):
-    """The checkpoint dict of a run folder written by `algo`; SystemExit with one line otherwise."""
-    path = os.path.join(run_dir, "checkpoint.pt")
-    if not os.path.isfile(path):
-        raise SystemExit(f"error: no checkpoint at {path}")
-    try:
-        state = torch.load(path, weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError) as e:
-        raise SystemExit(f"error: {path} is not a usable checkpoint ({type(e).__name__})")
-    if not isinstance(state, dict) or state.get("config", {}).get("algo") != algo:
-        raise SystemExit(f"error: {path} is not a {algo} checkpoint")
-    return state
 
 
 def greedy_policy(network):

@@ -29,9 +29,9 @@ from tqdm import tqdm
 import env as E
 import scenarios as S
 from baselines import common
-from baselines.common import RunFolder, greedy_policy, load_checkpoint, play_episode
+from baselines.common import RunFolder, greedy_policy, play_episode
 from maps import mlp
-from train import check, option, seed_everything
+from runfolder import check, load_checkpoint, option, seed_everything
 
 
 @dataclass

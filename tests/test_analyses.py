@@ -15,7 +15,7 @@ import analyses as A
 import env as E
 import scenarios as S
 import train
-from evaluate import make_networks
+from runfolder import make_networks
 from scenarios import Scenario, V
 
 

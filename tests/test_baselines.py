@@ -15,7 +15,7 @@ import torch
 import env as E
 import evaluate
 import scenarios as S
-import train
+import runfolder
 from baselines import qmixwd, vn_maddpg
 from baselines.common import play_episode
 
@@ -163,7 +163,7 @@ def test_smoke_run_writes_a_run_folder_that_evaluate_reads(module, tmp_path):
     assert config["algo"] == ("qmixwd" if module is qmixwd else "vn-maddpg") and config["learners"] == 3
     with open(runs[0] / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == train.CSV_FIELDS and len(rows) == 4
+    assert list(rows[0]) == runfolder.CSV_FIELDS and len(rows) == 4
     assert {r["phase"] for r in rows} == {"phase2"} and {r["cycle"] for r in rows} == {"0"}
     # same seed, same numbers
     assert (runs[0] / "episodes.csv").read_text() == (runs[1] / "episodes.csv").read_text()

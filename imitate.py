@@ -1,0 +1,85 @@
+"""The imitation diagnostic (`python train.py --imitate`): not the paper's method, a ceiling for it.
+
+    python train.py --preset paper --imitate              # 600 episodes of DAgger, seed 42
+    python train.py --preset paper --imitate --no-master  # the same for a Worker that sees z = 0
+
+Instead of PPO, the Master and the Workers are trained end to end, by supervised learning, to
+copy the rule-based reference policy (scenarios.rule_policy) with DAgger (Ross et al. 2011): the
+gradient of the Worker's cross-entropy flows through z into the Master. What it reaches is what
+these networks can represent when the learning signal is not the problem (README "Investigation",
+issue 4). The run folder is train.py's: episodes are logged as phase "imitate", each fit as one
+line of updates.jsonl, and evaluate.py reads the result like any MAPS run. Constants are ours.
+"""
+import numpy as np
+import torch
+
+import env as E
+import scenarios as S
+from evaluate import maps_policy
+from maps import proto_plan
+
+IMITATE_ROUND = 20     # episodes per DAgger round: the first round is the rule's, then a fit
+IMITATE_EPOCHS = 5     # passes over all labels so far, per fit
+IMITATE_BATCH = 256    # minibatch size of the fit
+IMITATE_LR = 1e-3      # Adam step size of the fit
+
+
+def imitate(trainer, log):
+    """DAgger on the rule-based reference policy, gradient through z (Master -> Worker).
+
+    The first IMITATE_ROUND episodes are driven by the rule policy; after that by the learned
+    deterministic MAPS policy, while every visited state is labelled with the rule's action.
+    After each round the Master's policy net and the Worker's policy net are fitted together on
+    all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z] (z = 0
+    with --no-master: the ceiling of a Worker that sees only its own state).
+    trainer: train.Trainer (its networks, 3-learner env, progress counters and PPO generator,
+    which shuffles the labels); log: its runfolder.RunLog. Plays cfg.imitate_episodes episodes.
+    """
+    cfg, env, progress = trainer.cfg, trainer.envs["phase2"], trainer.progress
+    master, worker = trainer.master, trainer.worker
+    params = list(master.policy_net.parameters()) + list(worker.policy_net.parameters())
+    optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
+    data = {"master": [], "kinematics": [], "label": []}
+    for n in range(cfg.imitate_episodes):
+        policy = S.rule_policy if n < IMITATE_ROUND else maps_policy(master, worker, use_master=cfg.master)
+        obs, info = env.reset()
+        done = False
+        while not done:
+            label = S.rule_policy(obs, env)
+            for i in np.flatnonzero([c.on_road for c in env.learners]):
+                data["master"].append(obs["master"])
+                data["kinematics"].append(obs["workers"][i])
+                data["label"].append(label[i])
+            with torch.no_grad():
+                obs, _, terminated, truncated, info = env.step(policy(obs, env))
+            done = terminated or truncated
+        progress["episode"] += 1
+        log.episode({"episode": progress["episode"], "phase": "imitate", "cycle": n // IMITATE_ROUND,
+                     **E.episode_stats(info)})
+        if (n + 1) % IMITATE_ROUND == 0 or n == cfg.imitate_episodes - 1:
+            stats = fit(master, worker, data, optimizer, trainer.generator, cfg.master)
+            log.update({"update": progress["updates"] + 1, "episode": progress["episode"], "phase": "imitate",
+                        **stats})
+            progress["updates"] += 1
+
+
+def fit(master, worker, data, optimizer, generator, use_master):
+    """IMITATE_EPOCHS passes of cross-entropy over all labelled states; returns the diagnostics
+    (the last minibatch's loss, the accuracy over all labels, their number)."""
+    m_obs = torch.as_tensor(np.stack(data["master"]))               # (N, 4 * N_max)
+    kinematics = torch.as_tensor(np.stack(data["kinematics"]))      # (N, 4)
+    labels = torch.as_tensor(np.array(data["label"]))               # (N,)
+    for _ in range(IMITATE_EPOCHS):
+        permutation = torch.randperm(len(labels), generator=generator)
+        for start in range(0, len(labels), IMITATE_BATCH):
+            mb = permutation[start:start + IMITATE_BATCH]
+            z = proto_plan(master, m_obs[mb], use_master)            # (b, d), with gradient
+            logits = worker(torch.cat([kinematics[mb], z], -1))
+            loss = torch.nn.functional.cross_entropy(logits, labels[mb])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    with torch.no_grad():
+        logits = worker(torch.cat([kinematics, proto_plan(master, m_obs, use_master)], -1))
+        accuracy = (logits.argmax(-1) == labels).float().mean().item()
+    return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy, "imitate/samples": len(labels)}
