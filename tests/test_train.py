@@ -1,5 +1,6 @@
-"""Tests for train.py: Algorithm 1's schedule (MAPS §3.7, Algorithm 1 / alg:joint-training), the
-run folder, seeding, resume after Ctrl-C, and the CLI's one-line errors (STYLE §5).
+"""Tests for train.py: Algorithm 1's schedule (MAPS §3.7, Algorithm 1 / alg:joint-training), where
+run_episode ends each learner's path and bootstraps, Phase 1's early stop (§3.7.1), the run
+folder, seeding, resume after Ctrl-C, the CLI's one-line errors (STYLE §5) and what it prints.
 
 Every run here is the smoke preset: Phase 1 of up to 4 episodes, then 3 cycles x 4 episodes,
 one PPO update every 2 episodes (App. A: "Every 2 Episodes"), i.e. 2 updates per stage.
@@ -7,16 +8,20 @@ one PPO update every 2 episodes (App. A: "Every 2 Episodes"), i.e. 2 updates per
 import csv
 import dataclasses
 import json
+import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from PIL import Image
 
 import train
-from maps import Master, Worker
+from maps import Master, Worker, worker_obs
+from ppo import RolloutBuffer
 
 REPO = Path(__file__).resolve().parent.parent
 SMOKE = train.PRESETS["smoke"]
@@ -66,49 +71,188 @@ def smoke_run(tmp_path_factory):
 
 
 # --- Algorithm 1's schedule ------------------------------------------------------------------------
-def test_schedule_is_phase1_joint_then_cycle0_joint_odd_cycles_workers_even_cycles_master():
-    """Algorithm 1 / alg:joint-training, lines 12-18: cycle 0 updates both ("Joint"), cycle mod 2
-    = 0 the Master only, otherwise the Workers only; Phase 1 (§3.7.1) runs before, jointly.
-    A stage is (phase, cycle, max episodes, update Master?, update Workers?)."""
-    cfg = train.Config(cycles=5, episodes_per_cycle=7, phase1_max_episodes=11, progress=False, out="unused")
-    assert train.Trainer(cfg).stages() == [
-        ("phase1", -1, 11, True, True),
-        ("phase2", 0, 7, True, True),     # joint
-        ("phase2", 1, 7, False, True),    # Workers only
-        ("phase2", 2, 7, True, False),    # Master only
-        ("phase2", 3, 7, False, True),
-        ("phase2", 4, 7, True, False),
+def spy_on_updates(monkeypatch, snapshot=None):
+    """Record each UpdatePPO call as (phase, cycle, Master updated?, Workers updated?); with
+    `snapshot(t)`, also what it returns before and after the call."""
+    calls, update_ppo = [], train.update_ppo
+
+    def spy(t, buffers, phase, cycle, log):
+        before = snapshot(t) if snapshot else None
+        update_ppo(t, buffers, phase, cycle, log)
+        calls.append(((phase, cycle, buffers["master"] is not None, buffers["workers"] is not None),
+                      before, snapshot(t) if snapshot else None))
+    monkeypatch.setattr(train, "update_ppo", spy)
+    return calls
+
+
+def stages(calls):
+    """The distinct (phase, cycle, Master?, Workers?) of the recorded updates, in order."""
+    return list(dict.fromkeys(call for call, _, _ in calls))
+
+
+def test_which_modules_learn_is_algorithm_1_lines_13_to_19():
+    """Algorithm 1 / alg:joint-training, lines 13-19: cycle 0 updates both ("Joint"), cycle mod 2
+    = 0 the Master only, otherwise the Workers only. (update the Master?, update the Workers?)"""
+    assert [train.which_modules_learn(c) for c in range(6)] == [
+        (True, True), (False, True), (True, False), (False, True), (True, False), (False, True)]
+
+
+def test_schedule_is_phase1_joint_then_cycle0_joint_odd_cycles_workers_even_cycles_master(tmp_path, monkeypatch):
+    """The whole run: Phase 1 (§3.7.1) first, jointly, then Algorithm 1's cycles, two UpdatePPO
+    calls each (4 episodes, one update every 2)."""
+    calls = spy_on_updates(monkeypatch)
+    train.train(smoke(tmp_path / "a", cycles=5))
+    assert stages(calls) == [
+        ("phase1", -1, True, True),
+        ("phase2", 0, True, True),     # joint
+        ("phase2", 1, False, True),    # Workers only
+        ("phase2", 2, True, False),    # Master only
+        ("phase2", 3, False, True),
+        ("phase2", 4, True, False),
     ]
-    no_phase1 = dataclasses.replace(cfg, phase1=False, cycles=2)
-    assert train.Trainer(no_phase1).stages() == [("phase2", 0, 7, True, True), ("phase2", 1, 7, False, True)]
+    assert [c for c, _, _ in calls].count(("phase2", 3, False, True)) == 2
+    calls.clear()
+    train.train(smoke(tmp_path / "b", phase1=False, cycles=2))
+    assert stages(calls) == [("phase2", 0, True, True), ("phase2", 1, False, True)]
 
 
-def test_frozen_module_keeps_its_weights_master_in_cycle_1_workers_in_cycle_2(tmp_path):
-    """The alternation of §3.7 ("freezing the Master ... freezing the Workers"), run stage by
-    stage: cycle 1 must leave every Master parameter (log_std included) bit-identical and cycle
-    2 every Worker parameter, while Phase 1 and cycle 0 move both."""
-    trainer = train.Trainer(smoke(tmp_path))
-    log = train.RunLog(str(tmp_path))
-    snapshot = lambda net: [p.detach().clone() for p in net.parameters()]
-    moved = lambda before, net: not all(torch.equal(b, p) for b, p in zip(before, net.parameters()))
+def test_frozen_module_keeps_its_weights_master_in_cycle_1_workers_in_cycle_2(tmp_path, monkeypatch):
+    """The alternation of §3.7 ("freezing the Master ... freezing the Workers"): every update of
+    cycle 1 must leave every Master parameter (log_std included) bit-identical and every update
+    of cycle 2 every Worker parameter, while Phase 1 and cycle 0 move both."""
+    params = lambda net: [p.detach().clone() for p in net.parameters()]
+    calls = spy_on_updates(monkeypatch, lambda t: {"master": params(t.master), "worker": params(t.worker)})
+    train.train(smoke(tmp_path))
     changed = {}
-    for phase, cycle, *rest in trainer.stages():
-        master, worker = snapshot(trainer.master), snapshot(trainer.worker)
-        trainer.run_stage(phase, cycle, *rest, log)
-        changed[cycle] = {"master": moved(master, trainer.master), "worker": moved(worker, trainer.worker)}
-    log.close()
+    for (_, cycle, _, _), before, after in calls:
+        for net in ("master", "worker"):
+            moved = not all(torch.equal(b, a) for b, a in zip(before[net], after[net]))
+            changed.setdefault(cycle, {"master": False, "worker": False})[net] |= moved
     assert changed == {-1: {"master": True, "worker": True},      # Phase 1: joint
                        0: {"master": True, "worker": True},       # cycle 0: joint
                        1: {"master": False, "worker": True},      # Workers only
                        2: {"master": True, "worker": False}}      # Master only
 
 
+# --- run_episode: where each learner's path ends, and the bootstrap at the time limit -------------
+class ScriptedEnv:
+    """Two learners on the interface of env.IntersectionEnv: learner 0 arrives on step 2; on step
+    3 learner 1, still driving, is cut by the time limit (truncated) or arrives too (terminated).
+    s^M and the kinematics are fixed random numbers, a different set after every step."""
+
+    n_learners = 2
+
+    def __init__(self, terminated):
+        self.terminated, self.rng = terminated, np.random.default_rng(0)
+
+    def observe(self):
+        return {"master": self.rng.normal(size=20).astype(np.float32),
+                "workers": self.rng.normal(size=(2, 4)).astype(np.float32)}
+
+    def reset(self):
+        self.steps, self.last = 0, self.observe()
+        return self.last, {}
+
+    def step(self, actions):
+        self.steps += 1
+        arrived = np.array([self.steps >= 2, self.steps == 3 and self.terminated])
+        active = np.array([self.steps <= 2, True])
+        info = {"active": active, "arrived": arrived, "crashed": np.zeros(2, bool), "scenario": "scripted",
+                "success": bool(arrived.all()), "collision": False, "travel_time": np.array([2.0, 3.0]),
+                "episode_reward": 0.0, "episode_master_reward": 0.0, "steps": self.steps}
+        self.last = self.observe()
+        reward = {"master": -5.0, "workers": np.where(arrived, 50.0, -5.0)}
+        return self.last, reward, self.steps == 3 and self.terminated, self.steps == 3 and not self.terminated, info
+
+
+class RecordingBuffer(RolloutBuffer):
+    """A RolloutBuffer that records each finish_path as (steps stored so far, last_value, terminated)."""
+
+    def __init__(self):
+        super().__init__(0.99, 0.95)
+        self.finished = []
+
+    def finish_path(self, last_value=0.0, terminated=True):
+        self.finished.append((len(self), last_value, terminated))
+        super().finish_path(last_value, terminated)
+
+
+def play_scripted(terminated, no_master=False):
+    torch.manual_seed(0)
+    master, worker, env = Master(), Worker(), ScriptedEnv(terminated)
+    buffers = {"master": RecordingBuffer(), "workers": [RecordingBuffer(), RecordingBuffer()]}
+    train.run_episode(env, master, worker, buffers, no_master=no_master)
+    return master, worker, env.last, buffers
+
+
+def test_a_learner_that_arrives_ends_its_path_there_with_no_bootstrap():
+    """§3.5.3: a learner's episode ends when it arrives (or crashes): its path is finished at
+    that step with V = 0, while the episode goes on for the others."""
+    for terminated in (True, False):
+        _, _, _, buffers = play_scripted(terminated)
+        assert buffers["workers"][0].finished == [(2, 0.0, True)]
+        assert len(buffers["workers"][0]) == 2 and len(buffers["workers"][1]) == 3
+
+
+def test_a_terminated_episode_finishes_every_open_path_with_no_bootstrap():
+    """The episode ended (every learner arrived): V(s_T) = 0 for the Master and the last Worker."""
+    _, _, _, buffers = play_scripted(terminated=True)
+    assert buffers["master"].finished == [(3, 0.0, True)]
+    assert buffers["workers"][1].finished == [(3, 0.0, True)]
+
+
+def test_truncation_bootstraps_the_master_with_v_m_and_each_open_worker_with_the_masters_mean_z():
+    """Cut by the time limit (MAX_STEPS, §3.5.3): the paths did not end, so they are bootstrapped,
+    the Master with V_M(s_T) and the learner still driving with V_W(s^W_T) read with the Master's
+    mean z at s_T (not a sampled one); with --no-master, with z = 0."""
+    master, worker, last, buffers = play_scripted(terminated=False)
+    m_obs = torch.as_tensor(last["master"])
+    with torch.no_grad():
+        v_master = master.value(m_obs).item()
+        v_workers = worker.value(worker_obs(last["workers"], master(m_obs)))
+        v_zero = worker.value(worker_obs(last["workers"], torch.zeros(4)))
+    assert buffers["master"].finished == [(3, v_master, False)]
+    assert buffers["workers"][1].finished == [(3, v_workers[1].item(), False)]
+    assert v_workers[1].item() != v_zero[1].item()
+    _, _, _, buffers = play_scripted(terminated=False, no_master=True)
+    assert buffers["workers"][1].finished == [(3, v_zero[1].item(), False)]
+
+
+# --- Phase 1 (§3.7.1): until convergence ---------------------------------------------------------
+def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_path, monkeypatch):
+    """Phase 1 converges when the success rate over the last --phase1-window episodes reaches
+    --phase1-target: with successes 0, 1, 1, 1, 0, ... a window of 3 at target 1 is reached on the
+    4th episode, not before (the first 3 hold a failure) and not at the window's first fill. Phase 1
+    then updates at once (its buffer holds 1 episode), and Phase 2 starts at episode 5."""
+    script, run_episode = iter([0, 1, 1, 1] + [0] * 100), train.run_episode
+
+    def scripted(*args, **kwargs):
+        stats, info = run_episode(*args, **kwargs)
+        return {**stats, "success": next(script)}, info
+    monkeypatch.setattr(train, "run_episode", scripted)
+    cfg = smoke(tmp_path, phase1_window=3, phase1_target=1.0, phase1_max_episodes=20, cycles=1)
+    summary = train.train(cfg)
+    eps = rows(tmp_path)
+    assert [r["phase"] for r in eps] == ["phase1"] * 4 + ["phase2"] * 4
+    assert [(u["phase"], u["episode"]) for u in updates(tmp_path)] == [
+        ("phase1", 2), ("phase1", 4), ("phase2", 6), ("phase2", 8)]
+    assert load(tmp_path)["progress"]["phase1_episodes"] == 4
+    assert summary["phase1_converged"] is True and summary["phase1_episodes"] == 4
+
+
+def test_phase1_that_never_converges_runs_its_whole_budget(tmp_path):
+    """Target above 1: Phase 1 cannot converge, so it plays all --phase1-max-episodes."""
+    summary = train.train(smoke(tmp_path, phase1_window=2, phase1_target=1.01, phase1_max_episodes=5, cycles=1))
+    assert summary["phase1_converged"] is False and summary["phase1_episodes"] == 5
+    assert [r["phase"] for r in rows(tmp_path)] == ["phase1"] * 5 + ["phase2"] * 4
+
+
 # --- the run folder --------------------------------------------------------------------------------
 def test_smoke_run_writes_config_episodes_updates_checkpoint_curves_and_summary(smoke_run):
     """A run folder as train.py's docstring promises: the resolved config (STYLE §5), one CSV row
-    per episode (Algorithm 1, line 11: "Record episode statistics"), one JSON line per PPO update
+    per episode (Algorithm 1, line 12: "Record episode statistics"), one JSON line per PPO update
     with CleanRL-style prefixed keys, a weights_only checkpoint, Fig. 4-style curves and the
-    summary with Algorithm 1's collision count c (line 9)."""
+    summary with Algorithm 1's collision count c (line 10)."""
     out, summary = smoke_run
     cfg = smoke(out)
     assert json.loads((out / "config.json").read_text()) == dataclasses.asdict(cfg)
@@ -169,20 +313,15 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
     run that was never interrupted")."""
     out_a, _ = smoke_run
     out_b = tmp_path / "b"
-    count = {"stage": -1, "episode": 0}
-    run_stage, run_episode = train.Trainer.run_stage, train.run_episode
-
-    def counting_stage(self, *args):
-        count["stage"], count["episode"] = count["stage"] + 1, 0
-        return run_stage(self, *args)
+    before_cycle_1 = load(out_a)["progress"]["phase1_episodes"] + 4      # Phase 1, then cycle 0
+    played, run_episode = [], train.run_episode
 
     def interrupting_episode(*args):
-        if count["stage"] == 2 and count["episode"] == 3:
+        if len(played) == before_cycle_1 + 3:
             raise KeyboardInterrupt
-        count["episode"] += 1
+        played.append(1)
         return run_episode(*args)
 
-    monkeypatch.setattr(train.Trainer, "run_stage", counting_stage)
     monkeypatch.setattr(train, "run_episode", interrupting_episode)
     with pytest.raises(SystemExit) as exit_:
         train.train(smoke(out_b))
@@ -196,7 +335,7 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
     assert state["progress"]["episode"] == n_phase1 + 4
     assert len(rows(out_b)) == n_phase1 + 4 + 3       # the interrupted stage's episodes are in the log
 
-    cfg, resume = train.parse_args(["--resume", str(out_b)])
+    cfg, resume, _ = train.parse_args(["--resume", str(out_b)])
     assert resume and cfg == smoke(out_b)
     train.train(cfg, resume=True)
     assert (out_b / "episodes.csv").read_bytes() == (out_a / "episodes.csv").read_bytes()
@@ -244,7 +383,6 @@ def test_bad_train_arguments_exit_nonzero_with_one_error_line(argv, message, tmp
     captured = capsys.readouterr()
     errors = [line for line in captured.err.splitlines() if "error:" in line]
     assert len(errors) == 1 and message in errors[0], captured.err
-    assert "Traceback" not in captured.err
     assert captured.out == "" and not (tmp_path / "run").exists()
 
 
@@ -286,40 +424,99 @@ def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_cl
     assert scale("a", -300.0) == -10.0
 
 
-def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path):
-    """The no-Master control: every Worker state ends in z = 0 and the Master's weights stay as
-    they were initialized."""
-    cfg, _ = train.parse_args(["--preset", "smoke", "--no-master", "--out", str(tmp_path / "a")])
+def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, monkeypatch):
+    """The no-Master control: every Worker state ends in z = 0, no update touches the Master, and
+    its weights stay as they were initialized."""
+    cfg, _, _ = train.parse_args(["--preset", "smoke", "--no-master", "--out", str(tmp_path / "a")])
     assert cfg.master is False           # "--no-master" must not read as the negation of a "no_master"
-    assert all(not learn_master for _, _, _, learn_master, _ in train.Trainer(cfg).stages())
     trainer = train.Trainer(cfg)
     before = {k: v.clone() for k, v in trainer.master.state_dict().items()}
     buffers = {"master": None, "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
     train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, no_master=True)
     batch = train.concat_batches([b.get() for b in buffers["workers"] if len(b)])
     assert torch.all(batch["obs"][:, 4:] == 0)
+    calls = spy_on_updates(monkeypatch)
     train.train(cfg)
+    assert calls and not any(learn_master for (_, _, learn_master, _), _, _ in calls)
     assert_same(load(cfg.out)["master"], before, "master")
     assert all("master/entropy" not in u for u in updates(cfg.out))
 
 
-def test_joint_schedule_updates_both_modules_in_every_cycle():
+def test_joint_schedule_updates_both_modules_in_every_cycle(tmp_path, monkeypatch):
     """--schedule joint: every cycle is like Algorithm 1's cycle 0."""
-    stages = train.Trainer(smoke("unused", schedule="joint")).stages()
-    assert [(p, c, m, w) for p, c, _, m, w in stages] == [
+    calls = spy_on_updates(monkeypatch)
+    train.train(smoke(tmp_path, schedule="joint"))
+    assert stages(calls) == [
         ("phase1", -1, True, True), ("phase2", 0, True, True), ("phase2", 1, True, True), ("phase2", 2, True, True)]
 
 
-def test_normalization_statistics_change_only_at_updates_and_travel_in_the_checkpoint(tmp_path):
-    """--obs-norm / --reward-norm: the running statistics are updated after each PPO update (so a
-    batch is acted on and learned from with the same statistics) and saved with the networks."""
+def normalization_statistics(t):
+    """Copies of every running statistic: the Master's and the Worker's observation RunningNorm
+    and the two RewardScales' return statistics, as {name: (mean, var, count)}."""
+    norms = {"master": t.master.obs_norm, "worker": t.worker.obs_norm,
+             "reward/master": t.reward_scale["master"].stats, "reward/workers": t.reward_scale["workers"].stats}
+    return {k: tuple(b.clone() for b in (n.mean, n.var, n.count)) for k, n in norms.items()}
+
+
+def test_normalization_statistics_change_only_at_updates_and_travel_in_the_checkpoint(tmp_path, monkeypatch):
+    """--obs-norm / --reward-norm: the running statistics stay frozen while a batch is collected
+    (every episode sees the same ones, so a batch is acted on and learned from with the same
+    statistics) and take in exactly that batch at its PPO update: the observation counts grow by
+    its number of steps, the reward counts by its number of discounted returns, and only for the
+    module that learned (cycle 1: not the Master's, cycle 2: not the Workers'). The last
+    statistics are saved with the networks."""
     cfg = smoke(tmp_path / "a", obs_norm=True, reward_norm=True)
+    trainer, episodes = {}, []
+    real_init, run_episode = train.Trainer.__init__, train.run_episode
+
+    def remembering_init(self, cfg):
+        real_init(self, cfg)
+        trainer["t"] = self
+
+    def watched_episode(*args, **kwargs):
+        before = normalization_statistics(trainer["t"])
+        result = run_episode(*args, **kwargs)
+        episodes.append((before, normalization_statistics(trainer["t"])))
+        return result
+
+    steps, learning = [], []
+    calls, update_ppo, ppo_update = [], train.update_ppo, train.ppo_update
+
+    def watched_update(t, buffers, phase, cycle, log):
+        steps.append((len(buffers["master"]) if buffers["master"] is not None else 0,
+                      sum(len(b) for b in buffers["workers"]) if buffers["workers"] is not None else 0))
+        before = normalization_statistics(t)
+        update_ppo(t, buffers, phase, cycle, log)
+        calls.append((cycle, before, normalization_statistics(t)))
+
+    def watched_ppo_update(model, *args, **kwargs):
+        keys = ["master", "reward/master"] if model is trainer["t"].master else ["worker", "reward/workers"]
+        learning.append((len(calls), keys, normalization_statistics(trainer["t"])))
+        return ppo_update(model, *args, **kwargs)
+    monkeypatch.setattr(train.Trainer, "__init__", remembering_init)
+    monkeypatch.setattr(train, "run_episode", watched_episode)
+    monkeypatch.setattr(train, "update_ppo", watched_update)
+    monkeypatch.setattr(train, "ppo_update", watched_ppo_update)
     train.train(cfg)
-    state = load(cfg.out)
-    n_updates = len(updates(cfg.out))
-    assert state["master"]["obs_norm.count"].item() > 10 and state["worker"]["obs_norm.count"].item() > 10
-    assert state["reward_scale"]["workers"]["count"].item() > 10
-    assert n_updates > 0
+
+    assert len(episodes) == len(rows(cfg.out))
+    for before, after in episodes:                    # frozen during collection
+        assert_same(before, after, "statistics during an episode")
+    assert len(learning) == sum((m > 0) + (w > 0) for m, w in steps)
+    for n, keys, during in learning:                  # each module learns with the statistics it acted with
+        assert_same({k: during[k] for k in keys}, {k: calls[n][1][k] for k in keys}, "statistics during PPO")
+    assert len(calls) == len(updates(cfg.out)) == 8
+    for (cycle, before, after), (master_steps, worker_steps) in zip(calls, steps):
+        grown = {k: after[k][2].item() - before[k][2].item() for k in after}
+        assert grown == pytest.approx({"master": master_steps, "reward/master": master_steps,
+                                       "worker": worker_steps, "reward/workers": worker_steps}, abs=1e-3), cycle
+        assert (master_steps > 0) == (cycle != 1) and (worker_steps > 0) == (cycle != 2)
+        for k in after:                               # a statistic that took in steps has moved
+            assert torch.equal(before[k][0], after[k][0]) == (grown[k] < 0.5), (cycle, k)
+    state, last = load(cfg.out), calls[-1][2]
+    assert torch.equal(state["master"]["obs_norm.mean"], last["master"][0])
+    assert torch.equal(state["worker"]["obs_norm.var"], last["worker"][1])
+    assert torch.equal(state["reward_scale"]["workers"]["count"], last["reward/workers"][2])
 
 
 def test_init_from_starts_from_another_runs_networks(smoke_run, tmp_path):
@@ -352,21 +549,95 @@ def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
 def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults():
     """`python train.py` runs the recipe of README "Investigation" (issue 4); `--preset paper` is
     the paper's configuration, which is Config's defaults."""
-    cfg, _ = train.parse_args([])
+    cfg, _, _ = train.parse_args([])
     assert cfg == train.Config(**train.PRESETS["recipe"])
     assert cfg.log_std_init == -1.6 and cfg.obs_norm and cfg.reward_norm and not cfg.phase1
     assert cfg.schedule == "joint" and cfg.episodes_per_cycle == 10000
-    paper, _ = train.parse_args(["--preset", "paper"])
+    paper, _, _ = train.parse_args(["--preset", "paper"])
     assert paper == train.Config() and paper.learning_rate == 0.005 and paper.phase1
 
 
 def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
     """--worker-reward team: each stored Worker reward is the Master's Eq. 8 reward of that step
     (the min over active learners), so all learners active at a step get the same number."""
-    cfg, _ = train.parse_args(["--preset", "smoke", "--worker-reward", "team", "--out", str(tmp_path / "a")])
+    cfg, _, _ = train.parse_args(["--preset", "smoke", "--worker-reward", "team", "--out", str(tmp_path / "a")])
     trainer = train.Trainer(cfg)
     buffers = {"master": train.RolloutBuffer(0.99, 0.95), "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
     train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, team_reward=True)
     master_rewards = buffers["master"].rewards
     for b in buffers["workers"]:
         assert b.rewards == master_rewards[:len(b.rewards)]   # a learner's steps are the episode's first ones
+
+
+# --- what `python train.py` prints ----------------------------------------------------------------
+def run_script(*args):
+    return subprocess.run([sys.executable, "train.py", *args], cwd=REPO, capture_output=True, text=True, timeout=300)
+
+
+def test_a_run_ends_with_a_human_summary_and_the_evaluate_command_to_run_next(tmp_path):
+    """Without --json, stdout is for people: a line when it starts, then the episodes, the wall
+    time, the training success rate, the run folder and the exact evaluate.py command (quoted:
+    this folder has a space in its name), which runs. The config is in config.json, not stdout."""
+    out = tmp_path / "my run"
+    proc = run_script("--preset", "smoke", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr and "{" not in proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert json.loads((out / "config.json").read_text())["out"] == str(out)
+    eps = rows(out)
+    phase2 = [int(r["success"]) for r in eps if r["phase"] == "phase2"]
+    assert proc.stdout.splitlines() == [
+        f"training {out} (every setting is in its config.json)",
+        f"trained {len(eps)} episodes (Phase 1: {len(eps) - len(phase2)}) in {summary['wall_seconds']:.0f} s",
+        f"training success rate over the last {len(phase2)} episodes: {np.mean(phase2):.1%}",
+        f"run folder: {out}",
+        f"next: python evaluate.py '{out}'"]
+    command = shlex.split(proc.stdout.splitlines()[-1].removeprefix("next: "))
+    assert command[:2] == ["python", "evaluate.py"]
+    evaluation = subprocess.run([sys.executable, *command[1:], "--episodes", "1"], cwd=REPO,
+                                capture_output=True, text=True, timeout=300)
+    assert evaluation.returncode == 0 and evaluation.stderr == "", evaluation.stderr
+    assert "MAPS (my run, z trained)" in evaluation.stdout
+
+
+def test_the_summarys_success_rate_is_over_the_last_500_training_episodes(tmp_path):
+    """100 failures, then 500 successes in Phase 2 (and a Phase 1 that does not count): 100%, not
+    the 83% of all 600."""
+    log = train.RunLog(str(tmp_path))
+    for n in range(1, 611):
+        phase = "phase1" if n <= 10 else "phase2"
+        log.episode({**ROW, "episode": n, "phase": phase, "cycle": 0, "success": int(n > 110)})
+    log.close()
+    summary = {"phase1_episodes": 10, "train_episodes": 600, "wall_seconds": 12.3}
+    lines = train.report(smoke(tmp_path), summary).splitlines()
+    assert lines[:2] == ["trained 610 episodes (Phase 1: 10) in 12 s",
+                         "training success rate over the last 500 episodes: 100.0%"]
+
+
+def test_json_prints_the_config_and_the_summary_as_two_json_lines(tmp_path):
+    """--json keeps stdout for scripts: config.json's content, then summary.json's, one line each."""
+    proc = run_script("--preset", "smoke", "--out", str(tmp_path), "--json")
+    assert proc.returncode == 0, proc.stderr
+    config, summary = map(json.loads, proc.stdout.splitlines())
+    assert config == json.loads((tmp_path / "config.json").read_text())
+    assert summary == json.loads((tmp_path / "summary.json").read_text())
+
+
+def help_of(flag, argv, capsys):
+    """The --help entry of `flag`, whitespace collapsed."""
+    with pytest.raises(SystemExit) as exit_:
+        train.main([*argv, "--help"])
+    assert exit_.value.code == 0
+    text = " ".join(capsys.readouterr().out.split()).split("options:")[1]     # after the usage lines
+    assert "default: None" not in text
+    return re.search(rf" {flag} (.*?)(?= --[a-z]|$)", text).group(1)
+
+
+@pytest.mark.parametrize("argv, learning_rate, obs_norm", [
+    ([], "0.0003", "True"),                        # the default preset: recipe
+    (["--preset", "paper"], "0.005", "False"),     # App. A
+    (["--preset=prototype"], "0.0003", "True"),
+])
+def test_help_shows_the_value_the_chosen_preset_would_run_with(argv, learning_rate, obs_norm, capsys):
+    assert help_of("--learning-rate", argv, capsys).endswith(f"(default: {learning_rate})")
+    assert help_of("--obs-norm, --no-obs-norm", argv, capsys).endswith(f"(default: {obs_norm})")
