@@ -1,34 +1,30 @@
 """Train MAPS: Algorithm 1 (alternating Master-Worker PPO) inside the incremental protocol (§3.7).
 
-    python train.py                       # the recipe that learns (--preset recipe, README
-                                          # "Investigation"): 10,000 episodes, seed 42, ~5 min
-    python train.py --preset paper        # the paper's configuration, literally: Phase 1 (1 learner),
-                                          # then Phase 2 (3 learners, 3 cycles x 300 episodes)
-    python train.py --preset smoke        # a few episodes, for a quick look
-    python train.py --help                # every Config field, its source and the preset's value
-    python train.py --resume DIR          # continue an interrupted run
+    python train.py                   # the recipe that learns (--preset recipe, README
+                                      # "Investigation"): 10,000 episodes, seed 42, ~5 min
+    python train.py --preset paper    # the paper's configuration, literally: Phase 1 (1 learner),
+                                      # then Phase 2 (3 learners, 3 cycles x 300 episodes)
+    python train.py --preset smoke    # a few episodes, for a quick look
+    python train.py --help            # every Config field, its source and the preset's value
+    python train.py --resume DIR      # continue an interrupted run (the same numbers as if it was not)
 
-Read beside the paper, top to bottom: `run_episode` is Algorithm 1's ExecuteEpisode, `update_ppo`
-its UpdatePPO, `which_modules_learn` its lines 13-19, `algorithm_1` the whole loop (MAPS §3.7,
-Algorithm 1 / alg:joint-training: cycle 0 updates the Master and the Workers jointly, odd cycles
-the Workers only, even cycles the Master only), `phase1` Phase 1 of the incremental protocol
-(§3.7.1: one learner until it converges, before Phase 2 with three), and `train` puts them
-together. Hyperparameters: MAPS App. A (tab:hyperparameters); where it is silent, Stable-Baselines3's
-PPO defaults.
+Beside the paper (MAPS §3.7, Algorithm 1 / alg:joint-training): `run_episode` is ExecuteEpisode,
+`update_ppo` UpdatePPO, `which_modules_learn` lines 13-19 (cycle 0 both modules, odd cycles the
+Workers, even cycles the Master), `algorithm_1` the loop, `phase1` Phase 1 of the incremental
+protocol (§3.7.1: one learner until it converges; Phase 2 is Algorithm 1 with three) and `train`
+the whole run. Hyperparameters: MAPS App. A (tab:hyperparameters), else Stable-Baselines3's PPO
+defaults.
 
-Config's defaults are the paper's values; a preset overrides some of them, flags override the
-preset. The paper's recipe taken literally does not learn (README "Results"), so the CLI starts
-from the recipe preset: its changes are deviations, each ablated in the README. The switches of
-the investigation (issue 4) are Config fields that are off by default; the imitation diagnostic
-(--imitate) lives in imitate.py.
+Config's defaults are the paper's values; a preset overrides some, flags override the preset. The
+paper's recipe taken literally does not learn (README "Results"), so the CLI starts from the recipe
+preset, whose changes are deviations, each ablated in the README; the investigation's switches
+(issue 4) are Config fields, off by default. --imitate runs imitate.py's diagnostic instead.
 
-The run folder (runfolder.py) holds config.json, episodes.csv (one row per training episode),
-updates.jsonl (one line per PPO update: the diagnostics), checkpoint.pt (networks, optimizers,
-config, RNG states; written atomically after Phase 1, after every cycle and at the end),
-curves.png and summary.json. Ctrl-C keeps the last checkpoint; `--resume DIR` continues from it
-and gives the same numbers as a run that was never interrupted. The run ends with a short
-summary and the `python evaluate.py` command to run next (--json: the config and summary.json's
-content as two JSON lines instead).
+The run folder (runfolder.py): config.json, episodes.csv (a row per episode), updates.jsonl (a
+line per PPO update), checkpoint.pt (networks, optimizers, config, RNG states; written atomically
+after Phase 1, after every cycle and at the end: Ctrl-C keeps the last), curves.png, summary.json.
+stdout ends with a short summary and the `python evaluate.py` command to run next (--json: the
+config and the summary as two JSON lines instead).
 """
 import argparse
 import dataclasses
@@ -103,7 +99,7 @@ class Config:
     progress: bool = option(True, "show a tqdm progress bar")
 
     def __post_init__(self):
-        checks = [
+        check([
             (1 <= self.learners <= E.N_MAX, f"--learners must be in 1..{E.N_MAX}"),
             (self.master_reward in ("min", "mean"), "--master-reward must be min or mean"),
             (self.worker_reward in ("own", "team"), "--worker-reward must be own or team"),
@@ -118,8 +114,7 @@ class Config:
             (self.batch_size >= 1 and self.n_epochs >= 1, "--batch-size and --n-epochs must be >= 1"),
             (self.learning_rate > 0, "--learning-rate must be > 0"),
             (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "--gamma and --gae-lambda must be in [0, 1]"),
-        ]
-        check(checks)
+        ])
         self.out = self.out or f"runs/seed{self.seed}"
 
 
@@ -186,7 +181,7 @@ def run_episode(env, master, worker, buffers, reward_scale=None, no_master=False
     scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
     for s in scale.values():
         s.start_episode()
-    obs, info = env.reset()                                          # line 20: E.Reset()
+    obs, info = env.reset()                                          # Algorithm 1, line 20
     open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
     while True:
         m_obs = torch.as_tensor(obs["master"])
@@ -279,7 +274,7 @@ class Trainer:
 
 
 # --- Algorithm 1 -----------------------------------------------------------------------------------
-def update_ppo(t, buffers, phase, cycle, log):
+def update_ppo(trainer, buffers, phase, cycle, log):
     """UpdatePPO (Algorithm 1, lines 14, 16, 18) for each module whose buffer is in `buffers`:
     PPO on the Master's batch, and on the Workers' batches merged (one shared network, §3.6).
 
@@ -287,31 +282,32 @@ def update_ppo(t, buffers, phase, cycle, log):
     the batch, so a batch is acted on and learned from with the same statistics. Logs one line of
     updates.jsonl: each module's PPO diagnostics, and the Master's deterministic z on the batch.
     """
-    cfg = t.cfg
+    cfg = trainer.cfg
     kwargs = dict(n_epochs=cfg.n_epochs, batch_size=cfg.batch_size, clip_range=cfg.clip_range,
                   vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-                  generator=t.generator)
-    t.progress["updates"] += 1
-    row = {"update": t.progress["updates"], "episode": t.progress["episode"], "phase": phase, "cycle": cycle}
+                  generator=trainer.generator)
+    progress = trainer.progress
+    progress["updates"] += 1
+    row = {"update": progress["updates"], "episode": progress["episode"], "phase": phase, "cycle": cycle}
     if buffers["master"] is not None:
         batch = buffers["master"].get()
         master_kwargs = dict(kwargs, ent_coef=cfg.ent_coef if cfg.master_ent_coef < 0 else cfg.master_ent_coef)
         with torch.no_grad():
-            z_mean = t.master(batch["obs"])                          # (N, d) the tanh means
-        stats = ppo_update(t.master, t.master_opt, batch, **master_kwargs)
+            z_mean = trainer.master(batch["obs"])                # (N, d) the tanh means
+        stats = ppo_update(trainer.master, trainer.master_opt, batch, **master_kwargs)
         if cfg.obs_norm:
-            t.master.obs_norm.update(batch["obs"])
-        t.reward_scale["master"].update()
+            trainer.master.obs_norm.update(batch["obs"])
+        trainer.reward_scale["master"].update()
         row.update({f"master/{k}": v for k, v in stats.items()})
         row["master/z_abs_mean"] = z_mean.abs().mean().item()
         row["master/z_spread"] = z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0
-        row["master/log_std"] = t.master.log_std.mean().item()
+        row["master/log_std"] = trainer.master.log_std.mean().item()
     if buffers["workers"] is not None:
         batch = concat_batches([b.get() for b in buffers["workers"] if len(b)])
-        stats = ppo_update(t.worker, t.worker_opt, batch, **kwargs)
+        stats = ppo_update(trainer.worker, trainer.worker_opt, batch, **kwargs)
         if cfg.obs_norm:
-            t.worker.obs_norm.update(batch["obs"][:, :4])
-        t.reward_scale["workers"].update()
+            trainer.worker.obs_norm.update(batch["obs"][:, :4])
+        trainer.reward_scale["workers"].update()
         row.update({f"worker/{k}": v for k, v in stats.items()})
     log.update(row)
 
@@ -332,61 +328,63 @@ def joint(cycle):
     return True, True
 
 
-def algorithm_1(t, log, phase, cycles, episodes_per_cycle, modules=which_modules_learn, converged=None):
+def algorithm_1(trainer, log, phase, cycles, episodes_per_cycle, schedule=which_modules_learn, converged=None):
     """Alternating Master-Worker training (MAPS §3.7, Algorithm 1 / alg:joint-training).
 
-    Each cycle plays `episodes_per_cycle` episodes on t.envs[phase], logs each, and runs UpdatePPO
-    on the modules that `modules(cycle)` names every cfg.episodes_per_update episodes and after
-    the cycle's last (App. A: "Every 2 Episodes"; Algorithm 1 as printed updates after every
-    episode); then writes the checkpoint. With --no-master the Master never learns.
-    cycles: the cycle numbers to run (a resumed run starts mid-way); converged(successes) ->
-    bool ends the cycle early, after an update (Phase 1's criterion). The comments give the
-    algorithm's line numbers, end-if and end-for lines counted as the algorithmic package prints
-    them. Line 20's E.Reset() opens the next run_episode.
+    Each cycle plays `episodes_per_cycle` episodes on trainer.envs[phase] ("phase1": one learner,
+    "phase2": cfg.learners), logs each, and runs UpdatePPO on the modules `schedule(cycle)` names
+    every cfg.episodes_per_update episodes and after the cycle's last (App. A: "Every 2 Episodes";
+    Algorithm 1 as printed updates after every episode); then it writes the checkpoint.
+    cycles: the cycle numbers to run (a resumed run starts mid-way). converged(successes) -> bool:
+    ends the cycle early, after an update (Phase 1's criterion). The comments are Algorithm 1's
+    line numbers, counted as the algorithmic package prints them (end-if and end-for lines too);
+    lines 1-4 are the Trainer's, line 20's E.Reset() opens each run_episode.
     """
-    cfg, env = t.cfg, t.envs[phase]
+    cfg, env = trainer.cfg, trainer.envs[phase]
     new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
     for cycle in cycles:                                                        # line 5
-        learn_master, learn_workers = modules(cycle)
+        learn_master, learn_workers = schedule(cycle)
         learn_master = learn_master and cfg.master         # --no-master (ours): the Master never learns
-        buffers = {"master": new_buffer() if learn_master else None,           # line 2: B_M and B_W,
+        buffers = {"master": new_buffer() if learn_master else None,           # line 2, for the modules
                    "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
         successes, in_buffer = [], 0
         for episode in range(1, episodes_per_cycle + 1):                        # line 6
             t0 = time.perf_counter()
-            stats, _ = run_episode(env, t.master, t.worker, buffers, t.reward_scale, not cfg.master,
-                                   cfg.worker_reward == "team")                 # lines 7-8
+            stats, _ = run_episode(env, trainer.master, trainer.worker, buffers, trainer.reward_scale,
+                                   not cfg.master, cfg.worker_reward == "team")  # lines 7-8
             t1 = time.perf_counter()
-            t.progress["sim_seconds"] += t1 - t0
-            t.progress["episode"] += 1
-            log.episode({"episode": t.progress["episode"], "phase": phase, "cycle": cycle, **stats})  # lines 9-12
+            trainer.progress["sim_seconds"] += t1 - t0
+            trainer.progress["episode"] += 1
+            log.episode({"episode": trainer.progress["episode"], "phase": phase, "cycle": cycle,
+                         **stats})                                              # lines 9-12: c and S
             successes.append(stats["success"])
             in_buffer += 1
             stop = converged is not None and converged(successes)
             if in_buffer == cfg.episodes_per_update or episode == episodes_per_cycle or stop:
-                update_ppo(t, buffers, phase, cycle, log)                       # lines 13-19
+                update_ppo(trainer, buffers, phase, cycle, log)                 # lines 13-19
                 in_buffer = 0
-            t.progress["learn_seconds"] += time.perf_counter() - t1
+            trainer.progress["learn_seconds"] += time.perf_counter() - t1
             if stop:
                 break
         if converged is not None:          # how long Phase 1 ran and whether it converged (summary.json)
-            t.progress.update(phase1_episodes=episode, phase1_converged=stop)
-        t.end_stage()
+            trainer.progress.update(phase1_episodes=episode, phase1_converged=stop)
+        trainer.end_stage()
 
 
-def phase1(t, log):
+def phase1(trainer, log):
     """Phase 1 of the incremental protocol (MAPS §3.7.1): "Train with 1 learning agent until
     convergence", before Phase 2 adds two more (Algorithm 1 with cfg.learners).
 
-    One cycle of joint updates with one learner (logged as cycle -1), stopped as soon as the success
-    rate over the last cfg.phase1_window episodes reaches cfg.phase1_target, or after
+    One cycle of joint updates with one learner (logged as cycle -1), stopped as soon as the
+    success rate over the last cfg.phase1_window episodes reaches cfg.phase1_target, or after
     cfg.phase1_max_episodes. The paper gives neither criterion nor budget: both are ours.
     """
-    cfg = t.cfg
+    cfg = trainer.cfg
 
     def converged(successes):
-        return len(successes) >= cfg.phase1_window and bool(np.mean(successes[-cfg.phase1_window:]) >= cfg.phase1_target)
-    algorithm_1(t, log, "phase1", [-1], cfg.phase1_max_episodes, joint, converged)
+        window = successes[-cfg.phase1_window:]
+        return len(successes) >= cfg.phase1_window and bool(np.mean(window) >= cfg.phase1_target)
+    algorithm_1(trainer, log, "phase1", [-1], cfg.phase1_max_episodes, joint, converged)
 
 
 # --- the whole run ---------------------------------------------------------------------------------
@@ -395,30 +393,31 @@ def train(cfg, resume=False):
     or the imitation diagnostic instead (--imitate). resume=True continues cfg.out's checkpoint
     from its first unfinished stage. Writes the run folder; returns summary.json's content."""
     torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
-    t = Trainer(cfg)
+    trainer = Trainer(cfg)
     os.makedirs(cfg.out, exist_ok=True)
     if resume:
-        t.load_state_dict(load_checkpoint(cfg.out))
-        log = RunLog(cfg.out, t.progress["episode"], t.progress["updates"])
+        trainer.load_state_dict(load_checkpoint(cfg.out))
+        log = RunLog(cfg.out, trainer.progress["episode"], trainer.progress["updates"])
     else:
         atomic_write(f"{cfg.out}/config.json", lambda f: json.dump(dataclasses.asdict(cfg), f, indent=1))
         log = RunLog(cfg.out)
-        save_checkpoint(cfg.out, t.state_dict())
-    done = t.progress["stage"]
-    phase1_episodes = t.progress["phase1_episodes"] if done else cfg.phase1_max_episodes   # it may stop early
+        save_checkpoint(cfg.out, trainer.state_dict())
+    done = trainer.progress["stage"]          # stages finished: Phase 1, then one per cycle
+    phase1_episodes = trainer.progress["phase1_episodes"] if done else cfg.phase1_max_episodes   # may stop early
     total = cfg.imitate_episodes if cfg.imitate else cfg.phase1 * phase1_episodes + cfg.cycles * cfg.episodes_per_cycle
-    log.bar = tqdm(total=total, initial=t.progress["episode"], disable=not cfg.progress, dynamic_ncols=True)
+    log.bar = tqdm(total=total, initial=trainer.progress["episode"], disable=not cfg.progress, dynamic_ncols=True)
     try:
-        if cfg.imitate and done == 0:
-            imitate(t, log)
-            t.end_stage()
-        elif not cfg.imitate:
+        if cfg.imitate:                       # the diagnostic instead of the method: one stage
+            if done == 0:
+                imitate(trainer, log)
+                trainer.end_stage()
+        else:
             if cfg.phase1 and done == 0:
-                phase1(t, log)
-                log.bar.total -= cfg.phase1_max_episodes - t.progress["phase1_episodes"]
+                phase1(trainer, log)
+                log.bar.total -= cfg.phase1_max_episodes - trainer.progress["phase1_episodes"]
             schedule = which_modules_learn if cfg.schedule == "alternate" else joint
-            first_cycle = t.progress["stage"] - int(cfg.phase1)
-            algorithm_1(t, log, "phase2", range(first_cycle, cfg.cycles), cfg.episodes_per_cycle, schedule)
+            cycles = range(trainer.progress["stage"] - int(cfg.phase1), cfg.cycles)
+            algorithm_1(trainer, log, "phase2", cycles, cfg.episodes_per_cycle, schedule)
     except KeyboardInterrupt:
         log.bar.close()
         log.close()
@@ -427,7 +426,7 @@ def train(cfg, resume=False):
         raise SystemExit(130)
     log.bar.close()
     log.close()
-    summary = summarize(cfg.out, t.progress)
+    summary = summarize(cfg.out, trainer.progress)
     atomic_write(f"{cfg.out}/summary.json", lambda f: json.dump(summary, f, indent=1))
     plot_curves(cfg.out)
     return summary
