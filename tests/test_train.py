@@ -47,6 +47,11 @@ def load(run):
     return torch.load(Path(run) / "checkpoint.pt", weights_only=True)
 
 
+def run_script(*args):
+    """`python train.py ARGS` from the repository root, as a user runs it."""
+    return subprocess.run([sys.executable, "train.py", *args], cwd=REPO, capture_output=True, text=True, timeout=300)
+
+
 def assert_same(a, b, where="checkpoint"):
     """Recursive equality of checkpoint pieces: tensors bit for bit, dicts key by key."""
     if isinstance(a, torch.Tensor):
@@ -396,14 +401,14 @@ def test_train_script_with_9_learners_exits_2_with_one_error_line_and_no_traceba
     assert proc.stdout == ""
 
 
-def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_path, capsys):
-    """--resume on a folder whose checkpoint.pt is garbage (not a torch zip file) should be a
-    one-line argparse error like a missing one, not an UnpicklingError traceback."""
+def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_path):
+    """`python train.py --resume DIR` on a folder whose checkpoint.pt is garbage (not a torch zip
+    file) is a one-line argparse error like a missing one, not an UnpicklingError traceback."""
     (tmp_path / "checkpoint.pt").write_text("garbage\n")
-    with pytest.raises(SystemExit) as exit_:
-        train.parse_args(["--resume", str(tmp_path)])
-    assert exit_.value.code == 2
-    assert "error:" in capsys.readouterr().err
+    proc = run_script("--resume", str(tmp_path))
+    assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == (
+        f"train.py: error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError")
 
 
 # --- the investigation's switches (issue 4; all off by default) -----------------------------------
@@ -570,10 +575,6 @@ def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
 
 
 # --- what `python train.py` prints ----------------------------------------------------------------
-def run_script(*args):
-    return subprocess.run([sys.executable, "train.py", *args], cwd=REPO, capture_output=True, text=True, timeout=300)
-
-
 def test_a_run_ends_with_a_human_summary_and_the_evaluate_command_to_run_next(tmp_path):
     """Without --json, stdout is for people: a line when it starts, then the episodes, the wall
     time, the training success rate, the run folder and the exact evaluate.py command (quoted:
