@@ -580,7 +580,7 @@ def test_a_run_ends_with_a_human_summary_and_the_evaluate_command_to_run_next(tm
     time, the training success rate, the run folder and the exact evaluate.py command (quoted:
     this folder has a space in its name), which runs. The config is in config.json, not stdout."""
     out = tmp_path / "my run"
-    proc = run_script("--preset", "smoke", "--out", str(out))
+    proc = run_script("--preset", "smoke", "--cycles", "1", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr and "{" not in proc.stdout
     summary = json.loads((out / "summary.json").read_text())
@@ -617,7 +617,7 @@ def test_the_summarys_success_rate_is_over_the_last_500_training_episodes(tmp_pa
 
 def test_json_prints_the_config_and_the_summary_as_two_json_lines(tmp_path):
     """--json keeps stdout for scripts: config.json's content, then summary.json's, one line each."""
-    proc = run_script("--preset", "smoke", "--out", str(tmp_path), "--json")
+    proc = run_script("--preset", "smoke", "--cycles", "1", "--out", str(tmp_path), "--json")
     assert proc.returncode == 0, proc.stderr
     config, summary = map(json.loads, proc.stdout.splitlines())
     assert config == json.loads((tmp_path / "config.json").read_text())
