@@ -1,33 +1,60 @@
-"""The 72 intersection configurations of MAPS (§4.2): 18 base scenarios x 4 rotations.
+"""The intersection configurations of MAPS (§4.2): the paper's 72 (18 base scenarios x 4
+rotations) and configurations drawn at random in the paper's ranges (issue 10). Needs env.py and
+planner.py beside it.
 
 A scenario lists five vehicles (approach N/E/S/W, distance in metres back from the intersection
 entry, turn, learner or background). The paper hand-designed its 18 scenarios and published none,
-so ours are our own: drawn at random (`python scenarios.py --search`, seed 0) and kept only where
-the checks below hold, then frozen in the table with the conflict each poses.
+so ours are our own: drawn at random (`python scenarios.py --search 18 --seed 0`) and kept only
+where the checks below held under the rule of that time (solvable by the rule policy, the old
+non-triviality), then frozen in the table with the conflict each poses.
 
     python scenarios.py          # one row per configuration; exit 1 if any is unsolvable or trivial
     python scenarios.py --json   # the 72 configurations in the JSON shape load_scenarios() reads
+    python scenarios.py --generate 200 --seed 1000 --out splits/test.json   # the test split
 
 Checks (§4.2.2), run on every configuration, with 3 learners (the main setting), 1 (Phase 1) and
 5 (the zero-shot test):
-- solvable: the rule-based reference policy (rule_policy) gets every learner across with no
-  collision within 50 steps;
-- non-trivial: learners that only keep their speed (alternating accelerate/decelerate) collide,
-  and learners that only accelerate collide or fail, with 3 learners and (our addition, so that
-  Phase 1 is no "always accelerate" task either) with 1. A fixed-yield rule is reported.
+- solvable: some joint plan gets every learner across with no collision within 50 steps. The
+  rule-based reference policy (rule_policy) finding one is enough; the search (solve()) decides
+  without it: every combination of per-learner open-loop plans "decelerate n times, then
+  accelerate" (n = 0..8, 9^k combinations, predicted by planner.search and played in the env),
+  then the receding-horizon planner of planner.py;
+- non-trivial, as the 72 were frozen (the exit status): learners that only keep their speed
+  (alternating accelerate/decelerate) collide, and learners that only accelerate collide or fail,
+  with 3 learners and (our addition, so that Phase 1 is no "always accelerate" task either) with 1;
+- non-trivial, the generator's rule (reported in the table, not enforced on the 72): keep-speed,
+  always-accelerate and fixed-yield (§4.2.2's "simple reactive behaviors such as fixed yielding")
+  all fail;
+- background vehicles alone do not collide (reported; enforced by the generator).
+
+Generated configurations (`--generate N --seed S [--learners K] [--out FILE]`, ours). Draw d of
+seed S comes from np.random.default_rng([S, d]): five vehicles, each with an approach uniform over
+N, E, S, W, a turn uniform over straight, left, right and a distance uniform on 0.0, 0.1, ..., 75.0 m
+(§4.2.3); the first K (default 3) are learners, the rest constant-speed background. Draws d = 0,
+1, 2, ... are kept in order while they pass, for k = K learners, the filters in this order:
+  gap         two vehicles on one approach less than 10 m apart (validate(): they would overlap);
+  background  background vehicles collide when they drive alone;
+  trivial     keep-speed, always-accelerate or fixed-yield succeeds;
+  unsolvable  the search finds no joint plan.
+Same seed, same file, byte for byte; the first m configurations of N are those of --generate m.
+Each entry also records its draw index and what solved it ("open-loop" or "planner").
 
 JSON shape: [{"name": str, "vehicles": [{"approach": "N|E|S|W", "distance": metres,
-"turn": "straight|left|right", "learner": bool}, ...]}, ...]
+"turn": "straight|left|right", "learner": bool}, ...]}, ...]; --generate writes one configuration
+a line.
 """
 import argparse
 import json
+import os
 import sys
+import time
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 import env as E
+import planner as P
 
 
 @dataclass(frozen=True)
@@ -298,26 +325,61 @@ def outcome(info):
     return "success" if info["success"] else ("collision" if info["collision"] else "timeout")
 
 
+# --- the checks of §4.2.2 ------------------------------------------------------------------------
+NAIVE = (("keep_speed", keep_speed), ("always_accelerate", always_accelerate), ("fixed_yield", fixed_yield))
+
+
+def open_loop(decelerations):
+    """The joint open-loop plan "learner i decelerates decelerations[i] times, then accelerates"
+    as a policy (planner.py's plans, played from the start of an episode)."""
+    return lambda obs, env: np.array([P.plan_action(n, env.steps) for n in decelerations])
+
+
+def solve(env, scenario):
+    """Solvable by search (§4.2.2, decided without the rule policy): 'open-loop' when some joint
+    plan "decelerate n, then accelerate" (n = 0..8 per learner, all 9^k combinations, predicted by
+    planner.search) succeeds when played in the env, else 'planner' when the receding-horizon
+    planner (re-planning every decision) succeeds, else None."""
+    env.reset(options={"scenario": scenario})
+    plan = P.search(env)
+    if plan.success and run_episode(env, open_loop(plan.decelerations), scenario)["success"]:
+        return "open-loop"
+    return "planner" if run_episode(env, P.planner_policy, scenario)["success"] else None
+
+
+def background_collides(env, scenario):
+    """Two background vehicles collide when they drive alone (each holds 20 m/s to its exit)."""
+    env.reset(options={"scenario": scenario})
+    cars = [c for c in env.cars if not c.learner]
+    tracks = [P.drive(c, P.clone(c.body), None, E.MAX_STEPS) for c in cars]
+    return any(P.contact_table([tracks[u]], [tracks[w]], cars[u].body, cars[w].body)[0, 0] < np.inf
+               for u in range(len(cars)) for w in range(u + 1, len(cars)))
+
+
 def check(scenarios, n_learners):
-    """Outcome of each scripted policy and of the rule policy on each scenario, for k learners."""
+    """Outcome of each scripted policy, of the rule policy and of the search, for k learners."""
     env = E.IntersectionEnv(scenarios, n_learners)
     rows = []
     for sc in scenarios:
         row = {"name": sc.name, "base": sc.base or sc.name, "rotation": 90 * sc.rotation}
-        for label, policy in (("keep_speed", keep_speed), ("always_accelerate", always_accelerate),
-                              ("fixed_yield", fixed_yield), ("rule", rule_policy)):
+        for label, policy in (*NAIVE, ("rule", rule_policy)):
             info = run_episode(env, policy, sc)
             row[label] = outcome(info)
             if label == "rule":
                 row["rule_travel_time"] = float(info["travel_time"].mean())
-        row["solvable"] = row["rule"] == "success"
+        row["search"] = solve(env, sc)
+        row["background_collides"] = background_collides(env, sc)
+        row["solvable"] = row["rule"] == "success" or row["search"] is not None
+        # the rule the 72 were frozen under, and the generator's (module docstring)
         row["trivial"] = row["keep_speed"] != "collision" or row["always_accelerate"] == "success"
+        row["trivial_any_naive"] = any(row[label] == "success" for label, _ in NAIVE)
         rows.append(row)
     return rows
 
 
-def search(seed, count, tries=20000):
-    """Draw random base scenarios and keep those whose 4 rotations pass every check (see docstring)."""
+def search_bases(seed, count, tries=20000):
+    """Draw random base scenarios and keep those whose 4 rotations pass every check under the rule
+    the 72 were frozen under (rule policy solvable, old non-triviality): how BASE_SCENARIOS was found."""
     rng = np.random.default_rng(seed)
     kept = []
     for _ in range(tries):
@@ -330,21 +392,137 @@ def search(seed, count, tries=20000):
         except ScenarioError:
             continue
         rows = {k: check(configurations([base]), k) for k in (1, 3, 5)}
-        if all(r["solvable"] for rs in rows.values() for r in rs) and all(
+        if all(r["rule"] == "success" for rs in rows.values() for r in rs) and all(
                 not r["trivial"] for k in (1, 3) for r in rows[k]):
             kept.append(base)
             print(base, flush=True)
     return kept
 
 
+# --- generated configurations (issue 10) ----------------------------------------------------------
+FILTERS = ("gap", "background", "trivial", "unsolvable")   # in the order generate() applies them
+
+
+def draw(seed, index, n_learners):
+    """Draw `index` of stream `seed`, from its own generator (so any draw is cheap to redo): five
+    vehicles, each with an approach and a turn uniform over their values and a distance uniform on
+    0.0, 0.1, ..., 75.0 m; the first n_learners learn, the rest are background."""
+    rng = np.random.default_rng([seed, index])
+    vehicles = tuple(V(str(rng.choice(E.APPROACHES)), int(rng.integers(0, 10 * E.MAX_DISTANCE + 1)) / 10,
+                       str(rng.choice(E.TURNS)), n < n_learners) for n in range(5))
+    return Scenario(f"g{seed}-{index:06d}", vehicles)
+
+
+def rejection(env, scenario):
+    """The first filter a drawn scenario fails (FILTERS) and, if none, how it was solved:
+    (None, 'open-loop' | 'planner'). `env` is an IntersectionEnv with the generator's k."""
+    try:
+        validate(scenario)
+    except ScenarioError:
+        return "gap", None
+    if background_collides(env, scenario):
+        return "background", None
+    if any(run_episode(env, policy, scenario)["success"] for _, policy in NAIVE):
+        return "trivial", None
+    solved = solve(env, scenario)
+    return ("unsolvable", None) if solved is None else (None, solved)
+
+
+def generate(count, seed, n_learners=3):
+    """The first `count` draws of stream `seed` that pass every filter (module docstring).
+
+    Returns (kept, rejected, draws): JSON entries in to_json's shape with the draw index and how the
+    configuration was solved, the number of draws each filter rejected, and the draws made. Draws
+    are taken in order, so the first m of `generate(n, seed)` are `generate(m, seed)`."""
+    env = E.IntersectionEnv([draw(seed, 0, n_learners)], n_learners)
+    kept, rejected, index = [], dict.fromkeys(FILTERS, 0), 0
+    while len(kept) < count:
+        scenario = draw(seed, index, n_learners)
+        failed, solved = rejection(env, scenario)
+        if failed:
+            rejected[failed] += 1
+        else:
+            kept.append(to_json(scenario, draw=index, solved_by=solved))
+        index += 1
+    return kept, rejected, index
+
+
+def write_generated(args):
+    """--generate: draw, filter, write the JSON (stdout without --out), report on stderr."""
+    start = time.perf_counter()
+    kept, rejected, draws = generate(args.generate, args.seed, args.learners)
+    seconds = time.perf_counter() - start
+    text = "[\n" + ",\n".join(json.dumps(entry) for entry in kept) + "\n]\n"   # one configuration a line
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text)
+    else:
+        sys.stdout.write(text)
+    solved = {how: sum(e["solved_by"] == how for e in kept) for how in ("open-loop", "planner")}
+    print(f"kept {len(kept)} of {draws} draws (seed {args.seed}, {args.learners} learners) in {seconds:.0f} s: "
+          f"{len(kept) / seconds:.2f} configurations/s, {draws / seconds:.1f} draws/s; rejected: "
+          + ", ".join(f"{n} {name}" for name, n in rejected.items())
+          + f"; solved by open-loop plans {solved['open-loop']}, by the planner only {solved['planner']}",
+          file=sys.stderr)
+
+
+def argument_error(message):
+    """One line on stderr and exit 2, for argparse's errors and ours."""
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def check_generate_args(args):
+    if args.generate < 1:
+        argument_error(f"--generate N must be >= 1, got {args.generate}")
+    if not 0 <= args.seed < 2 ** 32:
+        argument_error(f"--seed must be in 0..2**32-1, got {args.seed}")
+    if not 1 <= args.learners <= E.N_MAX:
+        argument_error(f"--learners must be in 1..{E.N_MAX}, got {args.learners}")
+    if args.out:
+        folder = os.path.dirname(os.path.abspath(args.out))
+        if os.path.isdir(args.out) or not os.path.isdir(folder) or not os.access(folder, os.W_OK):
+            argument_error(f"--out {args.out}: cannot write there")
+
+
+# --- the check table ------------------------------------------------------------------------------
+def print_table(rows):
+    print(f"{'configuration':15} {'rot':>4} {'keep-speed':>10} {'always-acc':>10} {'fixed-yield':>11}"
+          f" {'rule':>9} {'ATT':>5} {'search':>9} {'non-trivial':>11} | {'k=1 rule':>9} {'k=5 rule':>9}")
+    for r, r1, r5 in zip(rows[3], rows[1], rows[5]):
+        print(f"{r['name']:15} {r['rotation']:4d} {r['keep_speed']:>10} {r['always_accelerate']:>10}"
+              f" {r['fixed_yield']:>11} {r['rule']:>9} {r['rule_travel_time']:5.1f} {r['search'] or '-':>9}"
+              f" {'no' if r['trivial_any_naive'] else 'yes':>11} | {r1['rule']:>9} {r5['rule']:>9}")
+    for k, rs in rows.items():
+        n = len(rs)
+        print(f"k={k}: solvable {sum(r['solvable'] for r in rs)}/{n}, non-trivial "
+              f"{sum(not r['trivial'] for r in rs)}/{n}, keep-speed successes "
+              f"{sum(r['keep_speed'] == 'success' for r in rs)}, always-accelerate successes "
+              f"{sum(r['always_accelerate'] == 'success' for r in rs)}, fixed-yield successes "
+              f"{sum(r['fixed_yield'] == 'success' for r in rs)}")
+        print(f"     search solves {sum(r['search'] is not None for r in rs)}/{n} (open-loop "
+              f"{sum(r['search'] == 'open-loop' for r in rs)}, planner only {sum(r['search'] == 'planner' for r in rs)}),"
+              f" rule policy {sum(r['rule'] == 'success' for r in rs)}/{n}; background collides alone in "
+              f"{sum(r['background_collides'] for r in rs)}; non-trivial by the generator's rule "
+              f"(keep-speed, always-accelerate and fixed-yield all fail) {sum(not r['trivial_any_naive'] for r in rs)}/{n}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.error = argument_error
     parser.add_argument("--json", action="store_true", help="print the 72 configurations as JSON")
-    parser.add_argument("--search", type=int, metavar="N", help="draw N new base scenarios")
-    parser.add_argument("--seed", type=int, default=0, help="seed of --search")
+    parser.add_argument("--search", type=int, metavar="N", help="draw N new base scenarios (how the 18 were found)")
+    parser.add_argument("--generate", type=int, metavar="N", help="draw configurations until N pass every filter")
+    parser.add_argument("--seed", type=int, default=0, help="seed of --search and --generate")
+    parser.add_argument("--learners", type=int, default=3, help="learners of --generate (the rest: background)")
+    parser.add_argument("--out", metavar="FILE", help="where --generate writes its JSON (default: stdout)")
     args = parser.parse_args(argv)
+    if args.generate is not None:
+        check_generate_args(args)
+        write_generated(args)
+        return 0
     if args.search:
-        search(args.seed, args.search)
+        search_bases(args.seed, args.search)
         return 0
     scenarios = configurations()
     rows = {k: check(scenarios, k) for k in (3, 1, 5)}
@@ -352,19 +530,7 @@ def main(argv=None):
         print(json.dumps([to_json(s, base=r["base"], rotation=r["rotation"], solvable=r["solvable"],
                                   trivial=r["trivial"]) for s, r in zip(scenarios, rows[3])], indent=1))
     else:
-        print(f"{'configuration':15} {'rot':>4} {'keep-speed':>10} {'always-acc':>10} {'fixed-yield':>11}"
-              f" {'rule':>9} {'ATT':>5} | {'k=1 rule':>9} {'k=5 rule':>9}")
-        for r, r1, r5 in zip(rows[3], rows[1], rows[5]):
-            print(f"{r['name']:15} {r['rotation']:4d} {r['keep_speed']:>10} {r['always_accelerate']:>10}"
-                  f" {r['fixed_yield']:>11} {r['rule']:>9} {r['rule_travel_time']:5.1f} |"
-                  f" {r1['rule']:>9} {r5['rule']:>9}")
-        for k, rs in rows.items():
-            n = len(rs)
-            print(f"k={k}: solvable {sum(r['solvable'] for r in rs)}/{n}, non-trivial "
-                  f"{sum(not r['trivial'] for r in rs)}/{n}, keep-speed successes "
-                  f"{sum(r['keep_speed'] == 'success' for r in rs)}, always-accelerate successes "
-                  f"{sum(r['always_accelerate'] == 'success' for r in rs)}, fixed-yield successes "
-                  f"{sum(r['fixed_yield'] == 'success' for r in rs)}")
+        print_table(rows)
     bad = [f"{r['name']} (k={k})" for k, rs in rows.items() for r in rs
            if not r["solvable"] or (r["trivial"] and k != 5)]
     if bad:
