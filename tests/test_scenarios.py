@@ -1,7 +1,11 @@
 """Tests for scenarios.py: the 72 configurations of MAPS §4.2 (18 bases x 4 rotations), their
-geometry in the env, scenario files, and the solvable / non-trivial checks of §4.2.2."""
+geometry in the env, scenario files, the solvable / non-trivial checks of §4.2.2, and the
+generated configurations and test split of issue 10."""
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -188,10 +192,19 @@ def test_keep_speed_alternates_accelerate_and_decelerate():
     assert seen == [[1, 1, 1], [0, 0, 0], [1, 1, 1], [0, 0, 0]]
 
 
-def test_every_configuration_is_solvable_and_non_trivial_for_1_3_and_5_learners(capsys):
-    """§4.2.2 on all 72 configurations, k = 3, 1 and 5 (`python scenarios.py`, ~10 s)."""
+def test_every_configuration_is_solvable_for_1_3_and_5_learners_and_non_trivial_for_1_and_3(capsys):
+    """§4.2.2 on all 72 configurations, k = 3, 1 and 5 (`python scenarios.py`): solvable for every
+    k, by the rule policy and by the search; non-trivial (the rule the 72 were frozen under) for
+    k = 1 and 3, not for 5 (every vehicle learns: keep-speed or always-accelerate often succeeds).
+    The generator's stricter rule (fixed-yield must fail too) is reported: fixed-yield solves 12."""
     assert S.main([]) == 0
-    assert "k=3: solvable 72/72, non-trivial 72/72" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "k=3: solvable 72/72, non-trivial 72/72" in out
+    assert "k=1: solvable 72/72, non-trivial 72/72" in out
+    assert "k=5: solvable 72/72, non-trivial 32/72" in out
+    assert out.count("search solves 72/72") == 3
+    assert out.count("non-trivial by the generator's rule (keep-speed, always-accelerate and "
+                     "fixed-yield all fail) 60/72") == 2
 
 
 def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
@@ -204,3 +217,99 @@ def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
         for info in runs[1:]:
             assert info["success"] == runs[0]["success"], base.name
             assert info["travel_time"].tolist() == runs[0]["travel_time"].tolist(), base.name
+
+
+# --- generated configurations and the test split (issue 10) ----------------------------------------
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TEST_SPLIT = os.path.join(ROOT, "splits", "test.json")
+TEST_SEED = 1000        # splits/test.json: python scenarios.py --generate 200 --seed 1000 --out splits/test.json
+
+
+def scenarios_cli(*args):
+    return subprocess.run([sys.executable, os.path.join(ROOT, "scenarios.py"), *args],
+                          capture_output=True, text=True, cwd=ROOT)
+
+
+def split_lines():
+    with open(TEST_SPLIT) as f:
+        return f.read().splitlines()
+
+
+def test_a_draw_is_five_vehicles_in_the_paper_ranges_with_the_first_k_learning():
+    """Module docstring (§4.2.3 ranges): approach N/E/S/W, a turn, 0-75 m on a 0.1 m grid; draws
+    of one seed differ, and each draw is the same every time."""
+    draws = [S.draw(7, d, 2) for d in range(50)]
+    assert S.draw(7, 3, 2) == draws[3] and len({d.vehicles for d in draws}) == 50
+    for d in draws:
+        assert [v.learner for v in d.vehicles] == [True, True, False, False, False]
+        for v in d.vehicles:
+            assert v.approach in E.APPROACHES and v.turn in E.TURNS
+            assert 0 <= v.distance <= 75 and round(v.distance * 10) == v.distance * 10
+
+
+def test_the_same_seed_generates_the_same_configurations():
+    """Module docstring: same seed, same configurations (two runs in one process); another seed
+    gives others. Every kept draw passed every filter, so it comes after the rejected ones."""
+    kept, rejected, draws = S.generate(2, 5)
+    again, rejected_again, _ = S.generate(2, 5)
+    assert kept == again and rejected == rejected_again
+    assert draws == kept[-1]["draw"] + 1 == sum(rejected.values()) + 2
+    assert {e["name"] for e in S.generate(2, 6)[0]}.isdisjoint(e["name"] for e in kept)
+
+
+@pytest.mark.parametrize("entry", [0, 1, 99, 199])
+def test_a_configuration_of_the_test_split_passes_every_filter_when_re_checked_from_its_json(tmp_path, entry):
+    """Every accepted configuration, read back through load_scenarios: it is the draw it names,
+    no vehicles closer than 10 m on one approach, background alone safe, keep-speed,
+    always-accelerate and fixed-yield fail, and the search solves it as the file says."""
+    record = json.loads(split_lines()[1 + entry].rstrip(","))
+    scenario = S.load_scenarios(write(tmp_path, [record]))[0]
+    assert scenario.vehicles == S.draw(TEST_SEED, record["draw"], 3).vehicles
+    env = E.IntersectionEnv([scenario], 3)
+    assert not S.background_collides(env, scenario)
+    for _, policy in S.NAIVE:
+        assert not S.run_episode(env, policy, scenario)["success"]
+    assert S.solve(env, scenario) == record["solved_by"]
+    assert S.rejection(env, scenario) == (None, record["solved_by"])
+
+
+def test_the_test_split_file_is_the_output_of_its_command_on_a_prefix():
+    """splits/test.json holds 200 configurations with 3 learners; `--generate 3 --seed 1000` prints
+    its first 3 lines byte for byte (the generator keeps draws in order, so a prefix is cheap)."""
+    lines = split_lines()
+    assert lines[0] == "[" and lines[-1] == "]" and len(lines) == 202
+    records = [json.loads(line.rstrip(",")) for line in lines[1:-1]]
+    assert len({r["name"] for r in records}) == 200
+    assert all(sum(v["learner"] for v in r["vehicles"]) == 3 for r in records)
+    run = scenarios_cli("--generate", "3", "--seed", str(TEST_SEED))
+    assert run.returncode == 0, run.stderr
+    assert run.stdout == "\n".join(lines[:3] + [lines[3].rstrip(","), "]"]) + "\n"
+    assert "kept 3 of" in run.stderr and "rejected:" in run.stderr
+
+
+@pytest.mark.parametrize("args", [
+    ["--generate", "0"], ["--generate", "2", "--seed", "-1"], ["--generate", "2", "--seed", str(2 ** 32)],
+    ["--generate", "2", "--learners", "6"], ["--generate", "2", "--out", "/no/such/folder/split.json"],
+    ["--generate", "two"]],
+    ids=["N-0", "seed-minus-1", "seed-2-32", "learners-6", "out-no-folder", "N-not-a-number"])
+def test_bad_generate_arguments_give_one_error_line_and_exit_2(args):
+    """`python scenarios.py --generate ...` with a bad argument: exit 2, one `error: ...` line on
+    stderr, nothing on stdout, no traceback, before any draw."""
+    run = scenarios_cli(*args)
+    assert run.returncode == 2 and run.stdout == ""
+    assert len(run.stderr.splitlines()) == 1 and run.stderr.startswith("error: ")
+
+
+def test_the_filters_reject_close_vehicles_colliding_background_and_trivial_draws():
+    """rejection(): the first filter a scenario fails, in the module docstring's order."""
+    env = E.IntersectionEnv([S.BASE_SCENARIOS[0]], 1)
+    close = S.Scenario("close", (S.V("S", 20, "straight", True), S.V("S", 25, "left", False)))
+    assert S.rejection(env, close) == ("gap", None)
+    # two background cars from S and W going straight reach the centre at the same moment
+    crash = S.Scenario("crash", (S.V("E", 70, "right", True), S.V("S", 30, "straight", False),
+                                 S.V("W", 30, "straight", False)))
+    assert S.background_collides(env, crash) and S.rejection(env, crash) == ("background", None)
+    alone = S.Scenario("alone", (S.V("E", 30, "straight", True), S.V("W", 60, "right", False)))
+    assert S.rejection(env, alone) == ("trivial", None)
+    from test_planner import MERGE
+    assert S.rejection(env, MERGE) == (None, "open-loop")
