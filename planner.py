@@ -111,51 +111,66 @@ def learner_tracks(car, decisions):
 
 
 # --- pairs of vehicles --------------------------------------------------------------------------
-def corners(track, steps, body):
-    """(len(steps), 4, 2) corners of the body's rectangle at those sub-steps, as RoadObject.polygon."""
-    c, s = np.cos(track.heading[steps])[:, None], np.sin(track.heading[steps])[:, None]
+def stack(tracks, length):
+    """Position (P, length, 2), heading and speed (P, length) of P tracks, NaN once one has ended."""
+    out = [np.full((len(tracks), length, 2), np.nan), np.full((len(tracks), length), np.nan),
+           np.full((len(tracks), length), np.nan)]
+    for p, t in enumerate(tracks):
+        out[0][p, :len(t.speed)], out[1][p, :len(t.speed)], out[2][p, :len(t.speed)] = t.position, t.heading, t.speed
+    return out
+
+
+def corners(position, heading, body):
+    """(n, 4, 2) corners of the body's rectangle at n states, as RoadObject.polygon."""
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
     x = np.array([-1, -1, 1, 1]) * body.LENGTH / 2
     y = np.array([-1, 1, 1, -1]) * body.WIDTH / 2
-    return np.stack([c * x - s * y, s * x + c * y], axis=-1) + track.position[steps][:, None]
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1) + position[:, None]
 
 
-def may_touch(a, b, steps, body_a, body_b):
-    """Where highway-env's separating-axis test (utils.are_polygons_intersecting) could find the
-    rectangles of a and b intersecting now or within DT (a swept by its relative displacement),
-    widened by REACH_SLACK: a vectorized filter, confirmed exactly by first_contact."""
-    pa, pb = corners(a, steps, body_a), corners(b, steps, body_b)
-    velocity = lambda t: t.speed[steps, None] * np.stack([np.cos(t.heading[steps]), np.sin(t.heading[steps])], -1)
+def may_touch(a, b, body_a, body_b):
+    """Which of n state pairs highway-env's separating-axis test (utils.are_polygons_intersecting)
+    could find intersecting now or within DT (a swept by the relative displacement), widened by
+    REACH_SLACK: a vectorized filter, confirmed exactly by contact_table. a, b: (position (n, 2),
+    heading (n,), speed (n,))."""
+    pa, pb = corners(a[0], a[1], body_a), corners(b[0], b[1], body_b)
+    velocity = lambda t: t[2][:, None] * np.stack([np.cos(t[1]), np.sin(t[1])], -1)
     sweep = (velocity(a) - velocity(b)) * DT                        # (n, 2) [m]
-    apart = np.zeros(len(steps), bool)
+    apart = np.zeros(len(sweep), bool)
     for edge in (pa[:, 1] - pa[:, 0], pa[:, 2] - pa[:, 1], pb[:, 1] - pb[:, 0], pb[:, 2] - pb[:, 1]):
         normal = np.stack([-edge[:, 1], edge[:, 0]], -1) / np.linalg.norm(edge, axis=1, keepdims=True)
         on_a, on_b = np.einsum("nck,nk->nc", pa, normal), np.einsum("nck,nk->nc", pb, normal)
         shift = np.einsum("nk,nk->n", sweep, normal)
         low_a, high_a = on_a.min(1) + np.minimum(shift, 0), on_a.max(1) + np.maximum(shift, 0)
         apart |= np.maximum(on_b.min(1) - high_a, low_a - on_b.max(1)) > REACH_SLACK
-    return steps[~apart]
-
-
-def first_contact(a, b, body_a, body_b):
-    """First sub-step at which tracks a and b touch (np.inf if never), by highway-env's test with
-    the vehicle earlier on the road (a) checking the later one (b), as Road.step does."""
-    n = min(len(a.speed), len(b.speed))
-    gap = np.linalg.norm(b.position[:n] - a.position[:n], axis=1)
-    reach = (body_a.diagonal + body_b.diagonal) / 2 + a.speed[:n] * DT   # _is_colliding's pre-check
-    for s in may_touch(a, b, np.flatnonzero(gap <= reach + REACH_SLACK), body_a, body_b):
-        for body, track in ((body_a, a), (body_b, b)):
-            body.position, body.heading, body.speed = track.position[s], track.heading[s], track.speed[s]
-            body.crashed, body.impact = False, None
-        body_a.handle_collisions(body_b, DT)
-        if body_a.crashed or body_a.impact is not None:
-            return s
-    return np.inf
+    return ~apart
 
 
 def contact_table(tracks_a, tracks_b, body_a, body_b):
-    """(len(tracks_a), len(tracks_b)) first-contact sub-steps of every pair of plans."""
+    """(len(tracks_a), len(tracks_b)): the first sub-step at which each pair of tracks touches
+    (np.inf: never while both are on the road), by highway-env's own test with the vehicle earlier
+    on the road (a) checking the later one (b), as Road.step does. Two vectorized filters (the
+    spherical pre-check of RoadObject._is_colliding, then may_touch) leave few states for the
+    exact RoadObject.handle_collisions on scratch copies of the bodies."""
+    length = max(len(t.speed) for t in (*tracks_a, *tracks_b))
+    a, b = stack(tracks_a, length), stack(tracks_b, length)
+    with np.errstate(invalid="ignore"):     # NaN: one of the two has left the road
+        gap = np.linalg.norm(b[0][None] - a[0][:, None], axis=-1)                 # (Pa, Pb, S) [m]
+        near = gap <= (body_a.diagonal + body_b.diagonal) / 2 + a[2][:, None] * DT + REACH_SLACK
+    i, j, s = np.nonzero(near)                                                     # in (i, j, s) order
+    keep = may_touch([x[i, s] for x in a], [x[j, s] for x in b], body_a, body_b)
+    table = np.full((len(tracks_a), len(tracks_b)), np.inf)
     scratch_a, scratch_b = clone(body_a), clone(body_b)
-    return np.array([[first_contact(a, b, scratch_a, scratch_b) for b in tracks_b] for a in tracks_a])
+    for i, j, s in zip(i[keep], j[keep], s[keep]):
+        if table[i, j] < np.inf:
+            continue
+        for body, x, n in ((scratch_a, a, i), (scratch_b, b, j)):
+            body.position, body.heading, body.speed = x[0][n, s], x[1][n, s], x[2][n, s]
+            body.crashed, body.impact = False, None
+        scratch_a.handle_collisions(scratch_b, DT)
+        if scratch_a.crashed or scratch_a.impact is not None:
+            table[i, j] = s
+    return table
 
 
 # --- the joint plan -----------------------------------------------------------------------------

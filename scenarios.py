@@ -473,6 +473,7 @@ def argument_error(message):
 
 
 def check_generate_args(args):
+    """Every --generate argument checked before the first draw."""
     if args.generate < 1:
         argument_error(f"--generate N must be >= 1, got {args.generate}")
     if not 0 <= args.seed < 2 ** 32:
@@ -487,6 +488,8 @@ def check_generate_args(args):
 
 # --- the check table ------------------------------------------------------------------------------
 def print_table(rows):
+    """One row per configuration (k = 3, with the rule policy's outcome for k = 1 and 5), then
+    the counts per k: the rule the 72 were frozen under, then the search and the generator's rule."""
     print(f"{'configuration':15} {'rot':>4} {'keep-speed':>10} {'always-acc':>10} {'fixed-yield':>11}"
           f" {'rule':>9} {'ATT':>5} {'search':>9} {'non-trivial':>11} | {'k=1 rule':>9} {'k=5 rule':>9}")
     for r, r1, r5 in zip(rows[3], rows[1], rows[5]):

@@ -221,8 +221,9 @@ def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
 
 # --- generated configurations and the test split (issue 10) ----------------------------------------
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TEST_SPLIT = os.path.join(ROOT, "splits", "test.json")
-TEST_SEED = 1000        # splits/test.json: python scenarios.py --generate 200 --seed 1000 --out splits/test.json
+# the committed splits and their commands: python scenarios.py --generate N --seed S --out FILE
+SPLITS = {"test": ("splits/test.json", 200, 1000), "train": ("splits/train.json", 1000, 0)}
+TEST_SEED = SPLITS["test"][2]
 
 
 def scenarios_cli(*args):
@@ -230,8 +231,8 @@ def scenarios_cli(*args):
                           capture_output=True, text=True, cwd=ROOT)
 
 
-def split_lines():
-    with open(TEST_SPLIT) as f:
+def split_lines(split="test"):
+    with open(os.path.join(ROOT, SPLITS[split][0])) as f:
         return f.read().splitlines()
 
 
@@ -273,18 +274,28 @@ def test_a_configuration_of_the_test_split_passes_every_filter_when_re_checked_f
     assert S.rejection(env, scenario) == (None, record["solved_by"])
 
 
-def test_the_test_split_file_is_the_output_of_its_command_on_a_prefix():
-    """splits/test.json holds 200 configurations with 3 learners; `--generate 3 --seed 1000` prints
-    its first 3 lines byte for byte (the generator keeps draws in order, so a prefix is cheap)."""
-    lines = split_lines()
-    assert lines[0] == "[" and lines[-1] == "]" and len(lines) == 202
+@pytest.mark.parametrize("split", SPLITS)
+def test_a_split_file_is_the_output_of_its_command_on_a_prefix(split):
+    """splits/test.json holds 200 configurations with 3 learners (seed 1000), splits/train.json 1000
+    (seed 0); `--generate 2 --seed S` prints the file's first 2 lines byte for byte (the generator
+    keeps draws in order, so a prefix is cheap to redo)."""
+    path, size, seed = SPLITS[split]
+    lines = split_lines(split)
+    assert lines[0] == "[" and lines[-1] == "]" and len(lines) == size + 2
     records = [json.loads(line.rstrip(",")) for line in lines[1:-1]]
-    assert len({r["name"] for r in records}) == 200
+    assert len({r["name"] for r in records}) == size and all(r["name"].startswith(f"g{seed}-") for r in records)
     assert all(sum(v["learner"] for v in r["vehicles"]) == 3 for r in records)
-    run = scenarios_cli("--generate", "3", "--seed", str(TEST_SEED))
+    run = scenarios_cli("--generate", "2", "--seed", str(seed))
     assert run.returncode == 0, run.stderr
-    assert run.stdout == "\n".join(lines[:3] + [lines[3].rstrip(","), "]"]) + "\n"
-    assert "kept 3 of" in run.stderr and "rejected:" in run.stderr
+    assert run.stdout == "\n".join(lines[:2] + [lines[2].rstrip(","), "]"]) + "\n"
+    assert "kept 2 of" in run.stderr and "rejected:" in run.stderr
+
+
+def test_the_test_split_shares_no_configuration_with_the_train_pool():
+    """Issue 10 item 2: the test split is never trained on; the train pool is its own seed's draws."""
+    vehicles = {split: {json.dumps(json.loads(line.rstrip(","))["vehicles"]) for line in split_lines(split)[1:-1]}
+                for split in SPLITS}
+    assert vehicles["test"].isdisjoint(vehicles["train"])
 
 
 @pytest.mark.parametrize("args", [
