@@ -22,13 +22,13 @@ a joint plan succeeds iff every learner arrives within the step limit and no two
 while both are on the road. So each vehicle is simulated alone (a copy of its body, stepped as
 IntersectionEnv._simulate steps it) under each of its plans, and each pair of trajectories is
 checked with highway-env's own collision test (RoadObject.handle_collisions, as Road.step calls
-it): 9k single-vehicle rollouts and 81 k(k-1)/2 pair checks stand for 9^k joint rollouts, with
-the same floating-point trajectories. One conservative difference: a pair about to touch within
+it): 9 single-vehicle rollouts per learner (sharing their deceleration prefix) and 81 plan pairs
+per pair of learners stand for 9^k joint rollouts, with the same floating-point trajectories. One conservative difference: a pair about to touch within
 the next 1/15 s ("will intersect") counts as a collision even when the simulator would have
 removed an arriving vehicle first. tests/test_planner.py checks the prediction against env.step.
 
 Objective. Among joint plans that succeed, the smallest sum of learner travel times [steps] (ties:
-the least deceleration, in plan order); when none succeeds, the one whose first collision comes
+the first in plan order, fewest decelerations for the first learner, then the second, ...); when none succeeds, the one whose first collision comes
 latest, so that the next re-plan starts from the most room. Needs env.py beside it.
 """
 import copy
