@@ -6,15 +6,15 @@
     python analyses.py --no-train                     # only the runs that exist
     python analyses.py --ray HOST:6379                # on a Ray cluster (pip install ray; shared storage)
 
-1. master:   the Master's contribution (§5.2.1, Eqs. 9-11, Fig. 5): Workers fixed, z trained /
+1. master:   the Master's contribution (§5.2.1, Eqs. 9-11, Fig. 4): Workers fixed, z trained /
              U(-1, 1)^d / zero at inference; SR and the mean cumulative episode reward R.
-2. pca:      the proto-plan embedding (§5.2.2, Fig. 7): z of every evaluation step, labelled
+2. pca:      the proto-plan embedding (§5.2.2, Fig. 5): z of every evaluation step, labelled
              dangerous when two vehicles are closer than 5 m; PCA to 2-D, explained variance, and a
              linear probe's held-out accuracy (how separable the labels are in z).
-3. dim:      the embedding dimension d in {2, 4, 8, 16} (§5.2.3, Figs. 6, 8, 9), single-phase
+3. dim:      the embedding dimension d in {2, 4, 8, 16} (§5.2.3, Figs. 6-8), single-phase
              training (experiments.VARIANTS d2..d16): SR, value-loss curves, reward distribution.
 4. reward:   min (Eq. 8) against mean aggregation of the Master's reward (§3.5.2).
-5. dynamics: training curves (Fig. 4): SR, collision rate, R and ATT, moving average 20, the mean
+5. dynamics: training curves (Fig. 3): SR, collision rate, R and ATT, moving average 20, the mean
              over seeds and a 95% band.
 
 Runs live in runs/analyses/<variant>-seed<S> and are trained by experiments.train_run: "recipe"
@@ -273,7 +273,7 @@ def reward_analysis(root, seeds, episodes, map_jobs):
 
 def dynamics_analysis(groups):
     counts = ", ".join(f"{label}: {len(outs)} seeds" for label, outs in groups.items())
-    return ["## 5. Training dynamics (Fig. 4)", "",
+    return ["## 5. Training dynamics (Fig. 3)", "",
             f"Every training episode (Phase 1 and 2) in order, moving average 20, the mean over seeds and a 95% band "
             f"({counts}). The paper's configuration stops at 1,800 episodes (Phase 1's 900-episode budget, never "
             "converged, then 900)."], {}, plot_dynamics(groups)
@@ -306,7 +306,7 @@ def main(argv=None):
         lines = ["# The paper's analyses over seeds (issue 5)", "",
                  f"`python analyses.py --only {' '.join(args.only)} --seeds {' '.join(map(str, args.seeds))} "
                  f"--episodes {args.episodes}`. Paper numbers are one seed; ours are the mean ± 95% CI over seeds, "
-                 "then every seed. The write-up is in the README.", ""]
+                 "then every seed. The write-up is in docs/analyses.md.", ""]
         data = {}
         os.makedirs(f"{args.results}/figures", exist_ok=True)
         for name in args.only:

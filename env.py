@@ -13,8 +13,8 @@ traffic that holds 20 m/s along its route and reacts to nobody.
 Frame and scaling (§3.3). highway-env's own frame, centred on the intersection: x points east, y
 points south (screen-down), in metres. Observations divide positions by POSITION_SCALE = 100 m
 and velocities by VELOCITY_SCALE = 20 m/s, the `features_range` of highway-env's intersection
-Kinematics observation, but are not clipped (a 30 m/s vehicle reads 1.5): see the README's
-deviations table.
+Kinematics observation, but are not clipped (a 30 m/s vehicle reads 1.5): see the deviations table
+(docs/deviations.md).
 
 Learners for each k (1 <= k <= 5). A scenario lists its learners in order: k smaller than that
 number keeps the first k learners and leaves the other learner slots empty (those vehicles are

@@ -239,7 +239,7 @@ def moving_average(x, window=20):
 
 
 def plot_curves(out):
-    """curves.png: the paper's Fig. 4 for MAPS (SR, collision rate, reward, ATT; moving average
+    """curves.png: the paper's Fig. 3 for MAPS (SR, collision rate, reward, ATT; moving average
     20) and the per-update diagnostics (entropies, value losses, |z|)."""
     import matplotlib
     matplotlib.use("Agg")

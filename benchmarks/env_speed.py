@@ -1,6 +1,6 @@
 """How fast env.py steps, and proof that its shortcut changes nothing (env.py, RouteVehicle).
 
-    python benchmarks/env_speed.py               # 5 repeats, prints a markdown table for the README
+    python benchmarks/env_speed.py               # 5 repeats, prints a markdown table for docs/speed.md
     python benchmarks/env_speed.py --repeats 1   # quicker
 
 Times env.step over all 72 configurations (MAPS §4.2), 3 learners, one fixed random action

@@ -59,7 +59,7 @@ def test_accelerate_raises_target_speed_by_5_and_speed_follows_the_controller():
 
 
 def test_target_speed_is_clipped_at_30_m_s():
-    """SPEED_RANGE = (0, 30) m/s (ours; README deviations): a third accelerate keeps v* = 30."""
+    """SPEED_RANGE = (0, 30) m/s (ours; docs/deviations.md): a third accelerate keeps v* = 30."""
     env = make_env(V("S", 75, "straight", L))
     targets = [info["target_speed"][0] for *_, info in run(env, [E.ACCELERATE], 3)]
     assert targets == [25.0, 30.0, 30.0]
