@@ -16,7 +16,8 @@ entropies from `evaluate_actions(obs, actions)`, so categorical (Worker) and dia
 names (MAPS App. A): value targets = advantages + values, per-minibatch advantage
 normalization, unclipped value loss.
 
-Run `python ppo.py` to train CartPole-v1 with nothing but this module (needs gymnasium).
+Run `python ppo.py` to train CartPole-v1 with nothing but this module (needs gymnasium; its
+flags are checked by cli.py, as every entry point's are).
 """
 import argparse
 import random
@@ -182,7 +183,8 @@ def ppo_update(model, optimizer, batch, *, n_epochs, batch_size, clip_range, vf_
     batch: dict from RolloutBuffer.get() or concat_batches().
     generator: torch.Generator for the shuffles (None: torch's global RNG).
     Returns diagnostics averaged over minibatches (policy_loss, value_loss, entropy, approx_kl,
-    clip_fraction) and explained_variance of the rollout values against the returns.
+    clip_fraction) and explained_variance of the rollout values against the returns. A loss that
+    is not finite raises FloatingPointError before any step is taken on it.
 
     Where the settings come from (MAPS App. A, else the SB3 PPO default the paper leaves open):
         learning rate        0.005   App. A (set on the optimizer)
@@ -208,7 +210,7 @@ def ppo_update(model, optimizer, batch, *, n_epochs, batch_size, clip_range, vf_
     advantages, returns = batch["advantages"], batch["returns"]
     n = len(obs)
     sums, n_minibatches = defaultdict(float), 0
-    for _ in range(n_epochs):
+    for epoch in range(n_epochs):
         permutation = torch.randperm(n, generator=generator)
         for start in range(0, n, batch_size):
             mb = permutation[start:start + batch_size]  # (b,) indices, b <= batch_size
@@ -221,6 +223,8 @@ def ppo_update(model, optimizer, batch, *, n_epochs, batch_size, clip_range, vf_
                                  f"{[tuple(x.shape) for x in (new_log_prob, entropy, values)]}")
             loss, info = ppo_loss(new_log_prob, old_log_probs[mb], mb_adv, entropy, values,
                                   returns[mb], clip_range, vf_coef, ent_coef)
+            if not torch.isfinite(loss):        # stop before a NaN reaches the weights
+                raise FloatingPointError(f"the PPO loss is {loss.item()} (epoch {epoch + 1}, minibatch at {start})")
             optimizer.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
@@ -280,17 +284,19 @@ def evaluate(model, env, n_episodes, seed):
     return float(np.mean(returns))
 
 
-def main():
+def main(argv=None):
     """Train and evaluate on CartPole-v1 with SB3's PPO defaults (listed in ppo_update)."""
     import gymnasium as gym  # only the demonstration needs it
+    from cli import SEEDS, Parser, number  # ... and the flag checks every entry point shares
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--seed", type=int, default=1, help="seeds random, numpy, torch, env")
-    parser.add_argument("--total-steps", type=int, default=80_000, help="environment steps")
-    parser.add_argument("--n-steps", type=int, default=2048, help="steps per rollout (SB3)")
-    parser.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (SB3)")
-    args = parser.parse_args()
+    parser = Parser(description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--seed", type=number(int, SEEDS), default=1, help="seeds random, numpy, torch, env")
+    parser.add_argument("--total-steps", type=number(int, "[1, inf)"), default=80_000, help="environment steps")
+    parser.add_argument("--n-steps", type=number(int, "[1, inf)"), default=2048, help="steps per rollout (SB3)")
+    parser.add_argument("--lr", type=number(float, "(0, 1]"), default=3e-4, help="Adam learning rate (SB3)")
+    args = parser.parse_args(argv)
+    if args.total_steps < args.n_steps:
+        parser.error("--total-steps must be >= --n-steps (one rollout)")
 
     random.seed(args.seed)
     np.random.seed(args.seed)
@@ -330,4 +336,5 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    from cli import entry_point
+    entry_point(main)()

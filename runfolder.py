@@ -3,65 +3,77 @@
 Nothing here is the paper's method; it is what every method writes and reads the same way. In
 the order a run uses it:
 
-    option, check, add_config_flags   a Config dataclass whose fields carry their help, its
-                                      validation, and the CLI over it (one --kebab-case flag a field)
+    check_out, start_run              before a run writes: a folder that holds a run is refused
+                                      unless --force, and a run being written has no summary.json
     seed_everything                   Python's, NumPy's and torch's global RNGs
     atomic_write, RunLog, CSV_FIELDS  the run folder's files: episodes.csv (one row per training
                                       episode), updates.jsonl (one line per update), written so
                                       that Ctrl-C never leaves half a file
     save_checkpoint, load_checkpoint  checkpoint.pt, written atomically, loaded with weights_only:
-                                      the one loader, whose errors are one line (CheckpointError)
+                                      the one loader, whose errors are one line (CheckpointError),
+    resumed_config                    ... the config --resume continues with,
+    checkpoint_fits                   ... and the same line when its tensors do not fit
+    stops_cleanly                     Ctrl-C or a non-finite loss in a run: one line, the checkpoint kept
     make_networks, load_run           a MAPS run's Master and Worker rebuilt from its checkpoint alone;
     copy_networks                     ... or copied into another run's (train.py --init-from)
     summarize, plot_curves            summary.json and curves.png, after the run
     read_episodes, moving_average     for the reports that read run folders (experiments, analyses)
+
+The command line itself (flags from a Config, their ranges, one-line errors) is cli.py's.
 """
-import argparse
+import contextlib
 import csv
 import dataclasses
+import importlib
 import json
 import os
 import pickle
 import random
+import sys
 
 import numpy as np
 import torch
 
 import env as E
+from cli import ConfigError, InputError, fail
 from maps import Master, Worker
 
 
-# --- a config dataclass and the CLI over it --------------------------------------------------------
-def option(default, help):
-    """A dataclass field with its one-line help (which names the value's source, STYLE §1.8)."""
-    return dataclasses.field(default=default, metadata={"help": help})
+# --- before a run writes ---------------------------------------------------------------------------
+# what a run writes into its folder; summary.json first, for a run that has none is unfinished
+RUN_FILES = ("summary.json", "evaluation.json", "curves.png", "pretrain.csv", "checkpoint.pt", "config.json",
+             "episodes.csv", "updates.jsonl")
 
 
-def check(checks):
-    """Raise ValueError with the message of the first (ok, message) pair that failed (for a
-    Config's __post_init__; the CLI turns it into one `error:` line)."""
-    for ok, message in checks:
-        if not ok:
-            raise ValueError(message)
+def check_out(out, force=False):
+    """InputError unless a new run can be written into `out`, checked before any work: a folder
+    that is not empty (a finished run, an unfinished one, anything) is refused unless `force`;
+    `out`, or the folder it would be made in, must be a writable folder. Writes nothing."""
+    if os.path.isdir(out):
+        if os.listdir(out) and not force:
+            finished, started = (os.path.isfile(os.path.join(out, f)) for f in ("summary.json", "checkpoint.pt"))
+            held = "a finished run" if finished else "an unfinished run" if started else "files"
+            resume = f", --resume {out} continues it" if started and not finished else ""
+            fail(f"--out {out} already holds {held} (--force overwrites it{resume})")
+        where = out
+    else:
+        where = os.path.dirname(os.path.abspath(out))
+        while not os.path.exists(where):
+            where = os.path.dirname(where)
+        if os.path.exists(out) or not os.path.isdir(where):
+            fail(f"--out {out}: {out if os.path.exists(out) else where} is a file, not a folder")
+    if not os.access(where, os.W_OK | os.X_OK):
+        fail(f"--out {out}: {where} is not writable")
 
 
-def add_config_flags(parser, cls, defaults=None):
-    """One --kebab-case flag per field of the dataclass `cls`; a bool field gets --flag / --no-flag.
-
-    A flag that is not given is absent from the parsed namespace, so `vars(args)` holds exactly
-    the values the user gave. --help shows the value a run would use: `defaults` (a preset's
-    values) where it names the field, else the field's default.
-    """
-    defaults = defaults or {}
-    for f in dataclasses.fields(cls):
-        value = defaults.get(f.name, f.default)
-        shown = f" (default: {value})" if value != "" else ""
-        kwargs = dict(default=argparse.SUPPRESS, help=(f.metadata["help"] + shown).replace("%", "%%"))
-        if isinstance(f.default, bool):
-            kwargs["action"] = argparse.BooleanOptionalAction
-        else:
-            kwargs["type"] = type(f.default)
-        parser.add_argument("--" + f.name.replace("_", "-"), **kwargs)
+def start_run(out, resume=False):
+    """Mark `out` unfinished before a run writes into it (after check_out): its summary.json goes,
+    and for a new run every file an earlier run wrote there (summary.json first, so an overwrite
+    that is interrupted is never taken for a finished run)."""
+    os.makedirs(out, exist_ok=True)
+    for name in RUN_FILES[:1] if resume else RUN_FILES:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(os.path.join(out, name))
 
 
 def seed_everything(seed):
@@ -85,8 +97,9 @@ def atomic_write(path, write, binary=False):
 
 class RunLog:
     """episodes.csv and updates.jsonl, appended and flushed line by line; on resume they are cut
-    back to what the checkpoint had seen. `bar`, when set, is a tqdm bar that each episode
-    advances, showing the success and collision rates of the last 20."""
+    back to what the checkpoint had seen (`episodes` rows, `updates` lines; InputError if they
+    hold fewer). n_episodes and n_updates count what they hold. `bar`, when set, is a tqdm bar
+    that each episode advances, showing the success and collision rates of the last 20."""
 
     def __init__(self, out, episodes=None, updates=None):
         self.episodes_path, self.updates_path = f"{out}/episodes.csv", f"{out}/updates.jsonl"
@@ -95,6 +108,7 @@ class RunLog:
             atomic_write(self.updates_path, lambda f: None)
         else:
             self.truncate(episodes, updates)
+        self.n_episodes, self.n_updates = episodes or 0, updates or 0
         self.csv_file = open(self.episodes_path, "a", newline="")
         self.csv = csv.DictWriter(self.csv_file, CSV_FIELDS)
         self.jsonl = open(self.updates_path, "a")
@@ -102,16 +116,24 @@ class RunLog:
         self.bar = None
 
     def truncate(self, episodes, updates):
-        with open(self.episodes_path, "rb") as f:    # bytes: keep the csv module's line endings
-            lines = f.readlines()[:episodes + 1]
-        atomic_write(self.episodes_path, lambda f: f.writelines(lines), binary=True)
-        with open(self.updates_path) as f:
-            lines = f.readlines()[:updates]
-        atomic_write(self.updates_path, lambda f: f.writelines(lines))
+        logs = []
+        for path, keep in ((self.episodes_path, episodes + 1), (self.updates_path, updates)):   # + the header
+            try:
+                with open(path, "rb") as f:    # bytes: keep the csv module's line endings
+                    lines = f.readlines()
+            except OSError as e:
+                fail(f"cannot resume: {path}: {e.strerror}")
+            if len(lines) < keep:
+                fail(f"cannot resume: {path} holds {len(lines)} lines, fewer than the {keep} its checkpoint "
+                     "has seen (--force starts the run over)")
+            logs.append((path, lines[:keep]))
+        for path, lines in logs:
+            atomic_write(path, lambda f: f.writelines(lines), binary=True)
 
     def episode(self, row):
         self.csv.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
         self.csv_file.flush()
+        self.n_episodes += 1
         self.recent = (self.recent + [row])[-20:]
         if self.bar is not None:
             sr = np.mean([r["success"] for r in self.recent])
@@ -122,6 +144,7 @@ class RunLog:
     def update(self, row):
         self.jsonl.write(json.dumps(row) + "\n")
         self.jsonl.flush()
+        self.n_updates += 1
 
     def close(self):
         self.csv_file.close()
@@ -135,33 +158,87 @@ def save_checkpoint(out, state):
     atomic_write(f"{out}/checkpoint.pt", lambda f: torch.save(state, f), binary=True)
 
 
-class CheckpointError(SystemExit):
-    """A run folder without a usable checkpoint. A SystemExit, so a script that does not catch it
-    ends with one line, `error: <reason>`, and exit status 1, not a traceback; `reason` is the
-    line without the `error: ` (train.py's --resume shows it as an argparse error)."""
-
-    def __init__(self, reason):
-        super().__init__(f"error: {reason}")
-        self.reason = reason
+class CheckpointError(InputError):
+    """A run folder without a usable checkpoint: one line, `error: <reason>` (cli.InputError)."""
 
 
-def load_checkpoint(run_dir, algo="maps"):
-    """The checkpoint dict of a run folder written by `algo` (config["algo"]; a MAPS config names
-    none), loaded with weights_only. CheckpointError if it is missing, unreadable or another's."""
+METHODS = {"maps": "train", "qmixwd": "baselines.qmixwd", "vn-maddpg": "baselines.vn_maddpg"}   # config's "algo":
+# the module whose Config the run's config is; a MAPS config names no algo
+
+
+def load_checkpoint(run_dir, algo="maps", needs=()):
+    """The checkpoint dict of a run folder written by `algo`, loaded with weights_only, whose
+    config is a valid Config of that method (missing settings take their defaults, except the
+    ones in `needs`). CheckpointError, one line naming the problem, for anything else."""
     path = os.path.join(run_dir, "checkpoint.pt")
     name = "MAPS" if algo == "maps" else algo
+    unusable = lambda why: CheckpointError(f"{path} is not a usable {name} checkpoint: {why}")
     if not os.path.isfile(path):
         raise CheckpointError(f"no checkpoint at {path}")
     try:
         state = torch.load(path, weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError) as e:
-        raise CheckpointError(f"{path} is not a usable {name} checkpoint: {type(e).__name__}") from None
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as e:   # never torch's advice on pickles
+        raise unusable(type(e).__name__) from None
     if not isinstance(state, dict) or not isinstance(state.get("config"), dict):
-        raise CheckpointError(f"{path} is not a usable {name} checkpoint: it holds no config")
-    found = state["config"].get("algo", "maps")
+        raise unusable("it holds no config")
+    config = state["config"]
+    found = config.get("algo", "maps")
     if found != algo:
         raise CheckpointError(f"{path} is not a {name} checkpoint (its config says {found})")
+    cls = importlib.import_module(METHODS[algo]).Config
+    unknown = [k for k in config if k not in {f.name for f in dataclasses.fields(cls)} | {"algo"}]
+    missing = [k for k in needs if k not in config]
+    if unknown or missing:
+        raise unusable(f"its config has an unknown setting {unknown[0]!r}" if unknown else f"its config has no {missing[0]!r}")
+    try:
+        cls(**{k: v for k, v in config.items() if k != "algo"})
+    except ConfigError as e:
+        raise unusable(f"its config's {e.field} {e.problem}" if e.field else e.problem) from None
     return state
+
+
+def resumed_config(run_dir, cls, algo="maps", given=()):
+    """The Config of the run in run_dir, for `--resume DIR`, with out = run_dir. `given`: the
+    other flags on the command line; --resume takes none (InputError naming the first)."""
+    if given:
+        fail(f"--resume continues a run with its own config; drop --{next(iter(given)).replace('_', '-')}")
+    try:
+        config = load_checkpoint(run_dir, algo)["config"]
+    except CheckpointError as e:
+        fail(f"--resume: {e.reason}")
+    return cls(**{**{k: v for k, v in config.items() if k != "algo"}, "out": run_dir})
+
+
+@contextlib.contextmanager
+def checkpoint_fits(run_dir, what="is not a usable MAPS checkpoint"):
+    """Around loading a checkpoint's pieces into networks, optimizers, buffers: a piece that is
+    missing or does not fit is a CheckpointError, `<path> <what>: <the telling line>`."""
+    try:
+        yield
+    except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as e:
+        if isinstance(e, KeyError):
+            reason = f"it holds no {e.args[0]!r}"
+        else:
+            lines = str(e).strip().splitlines() or [type(e).__name__]
+            reason = next((l.strip() for l in lines if "size mismatch" in l), lines[0].strip())
+        raise CheckpointError(f"{os.path.join(run_dir, 'checkpoint.pt')} {what}: {reason}") from None
+
+
+@contextlib.contextmanager
+def stops_cleanly(out, log):
+    """Around a run's training loop: Ctrl-C closes the logs and ends the run with one line naming
+    its checkpoint and exit status 130; a non-finite loss (FloatingPointError) with one error line
+    (exit status 2). Either way summary.json is not written: the run is visibly unfinished."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        log.close()
+        print(f"\ninterrupted: {out}/checkpoint.pt holds the last checkpoint; continue with --resume {out}",
+              file=sys.stderr)
+        raise SystemExit(130) from None
+    except FloatingPointError as e:
+        log.close()
+        fail(f"{e}: the run stopped; {out}/checkpoint.pt holds its last checkpoint")
 
 
 def make_networks(cfg):
@@ -174,16 +251,11 @@ def make_networks(cfg):
 def load_run(run_dir):
     """(config dict, Master, Worker) of a MAPS run folder, rebuilt from its checkpoint alone
     (STYLE §5), in eval mode. CheckpointError if the networks do not fit the config."""
-    state = load_checkpoint(run_dir)
-    try:
+    state = load_checkpoint(run_dir, needs=("learners", "proto_dim"))
+    with checkpoint_fits(run_dir):
         master, worker = make_networks(state["config"])
         master.load_state_dict(state["master"])
         worker.load_state_dict(state["worker"])
-    except (RuntimeError, KeyError, TypeError) as e:
-        lines = str(e).strip().splitlines() or [type(e).__name__]
-        reason = next((l.strip() for l in lines if "size mismatch" in l), lines[0])   # the telling line
-        raise CheckpointError(f"{os.path.join(run_dir, 'checkpoint.pt')} is not a usable MAPS checkpoint: "
-                              f"{reason}") from None
     return state["config"], master.eval(), worker.eval()
 
 
@@ -195,8 +267,7 @@ def copy_networks(run_dir, master, worker):
         master.load_state_dict(source_master.state_dict())
         worker.load_state_dict(source_worker.state_dict())
     except RuntimeError:
-        raise SystemExit(f"error: --init-from {run_dir}: its networks do not fit this config "
-                         "(proto-dim, obs-norm and squash must match)") from None
+        fail(f"--init-from {run_dir}: its networks do not fit this config (proto-dim, obs-norm and squash must match)")
 
 
 # --- after the run: summary.json and curves.png ----------------------------------------------------

@@ -29,7 +29,6 @@ config and the summary as two JSON lines instead).
 import argparse
 import dataclasses
 import json
-import os
 import shlex
 import sys
 import time
@@ -44,8 +43,9 @@ import scenarios as S
 from imitate import imitate
 from maps import RunningNorm, proto_plan, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
-from runfolder import (CheckpointError, RunLog, add_config_flags, atomic_write, check, copy_networks, load_checkpoint,
-                       make_networks, option, plot_curves, read_episodes, save_checkpoint, seed_everything,
+from cli import SEEDS, ConfigError, InputError, Parser, add_config_flags, entry_point, option, validate
+from runfolder import (RunLog, atomic_write, check_out, checkpoint_fits, copy_networks, load_checkpoint, make_networks,
+                       plot_curves, read_episodes, resumed_config, save_checkpoint, seed_everything, start_run,
                        success_rate, summarize)
 
 
@@ -53,68 +53,59 @@ from runfolder import (CheckpointError, RunLog, add_config_flags, atomic_write, 
 class Config:
     """Every setting of a run; the defaults are the paper's (App. A), each help names its source."""
     # environment (MAPS §3.5, §4.2)
-    learners: int = option(3, "learning vehicles in Phase 2 (§4.2.3: 3 of the 5)")
-    master_reward: str = option("min", "Master reward aggregation: min (Eq. 8) or mean (§3.5.2 ablation)")
-    worker_reward: str = option("own", "Worker reward: own (Eq. 7) or team (the Master's, Eq. 8; ours, issue 4)")
+    learners: int = option(3, "learning vehicles in Phase 2 (§4.2.3: 3 of the 5)", f"[1, {E.N_MAX}]")
+    master_reward: str = option("min", "Master reward aggregation: min (Eq. 8) or mean (§3.5.2 ablation)",
+                                choices=("min", "mean"))
+    worker_reward: str = option("own", "Worker reward: own (Eq. 7) or team (the Master's, Eq. 8; ours, issue 4)",
+                                choices=("own", "team"))
     # networks (MAPS §3.6)
-    proto_dim: int = option(4, "d, the proto-plan size (App. A: Embedding Dimension 4)")
-    log_std_init: float = option(0.0, "initial log-std of the Master's Gaussian (SB3 default)")
+    proto_dim: int = option(4, "d, the proto-plan size (App. A: Embedding Dimension 4)", "[1, inf)")
+    log_std_init: float = option(0.0, "initial log-std of the Master's Gaussian (SB3 default)",
+                                 "[-20, 2]")                  # SAC's clamp of log-stds
     # PPO (App. A; SB3 defaults where it is silent)
-    learning_rate: float = option(0.005, "Adam step size, Master and Workers (App. A)")
-    adam_eps: float = option(1e-5, "Adam epsilon (SB3 ActorCriticPolicy default)")
-    batch_size: int = option(32, "PPO minibatch size (App. A: Batch Size)")
-    n_epochs: int = option(10, "PPO epochs per update (SB3 default)")
-    clip_range: float = option(0.2, "PPO clip epsilon (App. A)")
-    gamma: float = option(0.99, "discount (App. A)")
-    gae_lambda: float = option(0.95, "GAE lambda (SB3 default)")
-    ent_coef: float = option(0.0, "entropy bonus (SB3 default)")
-    master_ent_coef: float = option(-1.0, "the Master's own entropy bonus; < 0: the same as --ent-coef (ours)")
-    vf_coef: float = option(0.5, "value-loss weight (SB3 default)")
-    max_grad_norm: float = option(0.5, "gradient clipping norm (SB3 default)")
-    episodes_per_update: int = option(2, "episodes collected per PPO update (App. A: Every 2 Episodes)")
+    learning_rate: float = option(0.005, "Adam step size, Master and Workers (App. A)", "(0, 1]")
+    adam_eps: float = option(1e-5, "Adam epsilon (SB3 ActorCriticPolicy default)", "(0, 1]")
+    batch_size: int = option(32, "PPO minibatch size (App. A: Batch Size)", "[1, inf)")
+    n_epochs: int = option(10, "PPO epochs per update (SB3 default)", "[1, inf)")
+    clip_range: float = option(0.2, "PPO clip epsilon (App. A)", "(0, 1]")
+    gamma: float = option(0.99, "discount (App. A)", "[0, 1]")
+    gae_lambda: float = option(0.95, "GAE lambda (SB3 default)", "[0, 1]")
+    ent_coef: float = option(0.0, "entropy bonus (SB3 default)", "[0, inf)")
+    master_ent_coef: float = option(-1.0, "the Master's own entropy bonus; < 0: the same as --ent-coef (ours)",
+                                    "(-inf, inf)")
+    vf_coef: float = option(0.5, "value-loss weight (SB3 default)", "[0, inf)")
+    max_grad_norm: float = option(0.5, "gradient clipping norm (SB3 default)", "(0, inf)")
+    episodes_per_update: int = option(2, "episodes collected per PPO update (App. A: Every 2 Episodes)", "[1, inf)")
     # Algorithm 1 (App. A)
-    cycles: int = option(3, "Algorithm 1 cycles (App. A: Total Cycles)")
-    episodes_per_cycle: int = option(300, "episodes per cycle (App. A)")
+    cycles: int = option(3, "Algorithm 1 cycles (App. A: Total Cycles)", "[1, inf)")
+    episodes_per_cycle: int = option(300, "episodes per cycle (App. A)", "[1, inf)")
     # incremental protocol (§3.7.1); the convergence criterion is ours
     phase1: bool = option(True, "run Phase 1 (1 learner) before Phase 2 (§3.7.1)")
-    phase1_window: int = option(50, "Phase 1 converges when the success rate over this many episodes ...")
-    phase1_target: float = option(0.9, "... reaches this (ours)")
-    phase1_max_episodes: int = option(900, "Phase 1 budget in episodes (ours)")
+    phase1_window: int = option(50, "Phase 1 converges when the success rate over this many episodes ...", "[1, inf)")
+    phase1_target: float = option(0.9, "... reaches this (ours)", "[0, 1]")
+    phase1_max_episodes: int = option(900, "Phase 1 budget in episodes (ours)", "[1, inf)")
     # the investigation (issue 4): deviations, each off by default (README deviations table)
     obs_norm: bool = option(False, "standardize observations by running mean/std (SB3 VecNormalize; ours)")
     reward_norm: bool = option(False, "scale rewards by the running std of the discounted return (VecNormalize; ours)")
-    schedule: str = option("alternate", "alternate: Algorithm 1; joint: both modules learn in every cycle (ours)")
+    schedule: str = option("alternate", "alternate: Algorithm 1; joint: both modules learn in every cycle (ours)",
+                           choices=("alternate", "joint"))
     master: bool = option(True, "use the Master; --no-master is the control: Workers get z = 0 and the "
                           "Master never learns (ours)")
     squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
     # diagnostic, not the paper's method
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
                            "rule-based reference policy (DAgger): the architecture's ceiling (ours)")
-    imitate_episodes: int = option(600, "episodes of --imitate (ours)")
+    imitate_episodes: int = option(600, "episodes of --imitate (ours)", "[1, inf)")
     init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
                             "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
     # I/O
-    seed: int = option(42, "random seed (App. A)")
+    seed: int = option(42, "random seed (App. A)", SEEDS)
     out: str = option("", "run folder (default runs/seed<SEED>)")
+    force: bool = option(False, "overwrite --out if it already holds a run (its summary.json goes first)")
     progress: bool = option(True, "show a tqdm progress bar")
 
     def __post_init__(self):
-        check([
-            (1 <= self.learners <= E.N_MAX, f"--learners must be in 1..{E.N_MAX}"),
-            (self.master_reward in ("min", "mean"), "--master-reward must be min or mean"),
-            (self.worker_reward in ("own", "team"), "--worker-reward must be own or team"),
-            (self.schedule in ("alternate", "joint"), "--schedule must be alternate or joint"),
-            (self.proto_dim >= 1, "--proto-dim must be >= 1"),
-            (self.cycles >= 1, "--cycles must be >= 1"),
-            (self.episodes_per_cycle >= 1, "--episodes-per-cycle must be >= 1"),
-            (self.episodes_per_update >= 1, "--episodes-per-update must be >= 1"),
-            (self.phase1_max_episodes >= 1, "--phase1-max-episodes must be >= 1"),
-            (self.phase1_window >= 1, "--phase1-window must be >= 1"),
-            (self.imitate_episodes >= 1, "--imitate-episodes must be >= 1"),
-            (self.batch_size >= 1 and self.n_epochs >= 1, "--batch-size and --n-epochs must be >= 1"),
-            (self.learning_rate > 0, "--learning-rate must be > 0"),
-            (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "--gamma and --gae-lambda must be in [0, 1]"),
-        ])
+        validate(self)      # each field's type and range, from its option()
         self.out = self.out or f"runs/seed{self.seed}"
 
 
@@ -391,14 +382,21 @@ def phase1(trainer, log):
 def train(cfg, resume=False):
     """Run the protocol: Phase 1 (if cfg.phase1), then Algorithm 1 with cfg.learners learners,
     or the imitation diagnostic instead (--imitate). resume=True continues cfg.out's checkpoint
-    from its first unfinished stage. Writes the run folder; returns summary.json's content."""
+    from its first unfinished stage. Writes the run folder; returns summary.json's content.
+    A folder that already holds a run is refused (InputError) unless cfg.force; while a run
+    writes, its folder has no summary.json (runfolder.start_run)."""
     torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
+    if not resume:
+        check_out(cfg.out, cfg.force)
     trainer = Trainer(cfg)
-    os.makedirs(cfg.out, exist_ok=True)
     if resume:
-        trainer.load_state_dict(load_checkpoint(cfg.out))
+        state = load_checkpoint(cfg.out)
+        with checkpoint_fits(cfg.out, "cannot be resumed"):
+            trainer.load_state_dict(state)
+        start_run(cfg.out, resume=True)
         log = RunLog(cfg.out, trainer.progress["episode"], trainer.progress["updates"])
     else:
+        start_run(cfg.out)
         atomic_write(f"{cfg.out}/config.json", lambda f: json.dump(dataclasses.asdict(cfg), f, indent=1))
         log = RunLog(cfg.out)
         save_checkpoint(cfg.out, trainer.state_dict())
@@ -435,11 +433,12 @@ def train(cfg, resume=False):
 # --- the command line ------------------------------------------------------------------------------
 def parse_args(argv):
     """The CLI over Config: one --kebab-case flag per field, on top of --preset; plus --resume and
-    --json. Returns (config, resume?, json?); a bad value is one argparse error line (exit 2)."""
-    first = argparse.ArgumentParser(add_help=False)      # the preset first, so --help shows its values
+    --json. Returns (config, resume?, json?). Bad input, a --resume folder without a usable
+    checkpoint or an --out that holds a run (without --force) is an InputError: one line."""
+    first = Parser(add_help=False)      # the preset first, so --help shows its values
     first.add_argument("--preset", default=DEFAULT_PRESET)
     preset = PRESETS.get(first.parse_known_args(argv)[0].preset, {})
-    parser = argparse.ArgumentParser(description="Train MAPS (Algorithm 1 with the incremental protocol).")
+    parser = Parser(description="Train MAPS (Algorithm 1 with the incremental protocol).")
     parser.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                         help="starting values: the recipe that learns, the paper's configuration (paper), "
                              f"the prototype's recipe, or a tiny smoke run (on the paper's values) "
@@ -451,17 +450,13 @@ def parse_args(argv):
     given = vars(parser.parse_args(argv))
     preset_name, resume, as_json = given.pop("preset"), given.pop("resume"), given.pop("json")
     if resume:
-        if given:
-            parser.error(f"--resume continues a run with its own config; drop --{next(iter(given)).replace('_', '-')}")
-        try:
-            values = load_checkpoint(resume)["config"]
-        except CheckpointError as e:
-            parser.error(f"--resume: {e.reason}")
-        return Config(**{**values, "out": resume}), True, as_json
+        return resumed_config(resume, Config, given=given), True, as_json
     try:
-        return Config(**{**PRESETS[preset_name], **given}), False, as_json
-    except ValueError as e:
+        cfg = Config(**{**PRESETS[preset_name], **given})
+    except ConfigError as e:
         parser.error(str(e))
+    check_out(cfg.out, cfg.force)
+    return cfg, False, as_json
 
 
 def report(cfg, summary):
@@ -476,11 +471,15 @@ def report(cfg, summary):
             f"next: python evaluate.py {shlex.quote(cfg.out)}")
 
 
+@entry_point
 def main(argv=None):
     cfg, resume, as_json = parse_args(argv)
     print(json.dumps(dataclasses.asdict(cfg)) if as_json else
           f"{'resuming' if resume else 'training'} {cfg.out} (every setting is in its config.json)", flush=True)
-    summary = train(cfg, resume)
+    try:
+        summary = train(cfg, resume)
+    except FloatingPointError as e:          # ppo_update's non-finite loss: stop, keep the checkpoint
+        raise InputError(f"{e}: the run stopped; {cfg.out}/checkpoint.pt holds the last checkpoint") from None
     print(json.dumps(summary) if as_json else report(cfg, summary))
     return 0
 

@@ -1,23 +1,24 @@
 """What both baselines share: playing one episode into padded arrays, the CLI over a Config
 dataclass, and the run folder (the same files train.py writes, so evaluate.py and the Fig. 4 plot
-read every method alike).
+read every method alike), with train.py's contract: a checkpoint every few episodes, Ctrl-C keeps
+the last one, `--resume DIR` continues from it with the numbers of a run never interrupted.
 
 Observations are the ones the paper gives every method (MAPS §4.3, "Fair comparison"): each agent
 its own kinematics s^{W_i} without z (obs["workers"][i], Eq. 4), the centralized parts the Master's
 s^M (obs["master"], Eqs. 2-3) as the global state. Rewards are Eq. 7, per learner.
 """
-import argparse
 import csv
 import dataclasses
 import json
-import os
 import time
 
 import numpy as np
 import torch
 
 import env as E
-from runfolder import CSV_FIELDS, RunLog, add_config_flags, atomic_write, save_checkpoint
+from cli import Parser, add_config_flags, entry_point
+from runfolder import (CSV_FIELDS, RunLog, atomic_write, check_out, checkpoint_fits, load_checkpoint, resumed_config,
+                       save_checkpoint, start_run)
 
 
 # --- one episode as padded arrays ----------------------------------------------------------------
@@ -55,15 +56,23 @@ def play_episode(env, act):
 
 
 # --- the CLI over a Config dataclass ---------------------------------------------------------------
-def parse_config(cls, argv, description):
-    """The CLI over the dataclass `cls` (runfolder.add_config_flags); a bad value gives one
-    `error:` line and exit status 2."""
-    parser = argparse.ArgumentParser(description=description)
+def parse_config(cls, algo, argv, description):
+    """The CLI over the dataclass `cls` (cli.add_config_flags), plus --resume DIR. Returns
+    (config, resume?); bad input, a --resume folder without a usable `algo` checkpoint or an
+    --out that holds a run (without --force) is one `error:` line."""
+    parser = Parser(description=description)
+    parser.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     add_config_flags(parser, cls)
+    given = vars(parser.parse_args(argv))
+    resume = given.pop("resume")
+    if resume:
+        return resumed_config(resume, cls, algo, given), True
     try:
-        return cls(**vars(parser.parse_args(argv)))
+        cfg = cls(**given)
     except ValueError as e:
         parser.error(str(e))
+    check_out(cfg.out, cfg.force)
+    return cfg, False
 
 
 # --- the run folder --------------------------------------------------------------------------------
@@ -72,31 +81,63 @@ class RunFolder:
 
     Training episodes are logged as phase "phase2", cycle 0, so the columns match MAPS's Phase 2.
     Episodes that are not part of the training budget (QMIXwD's demonstration stage) go to
-    `pretrain.csv` with the same columns and count in summary.json as pretrain_*."""
+    `pretrain.csv` with the same columns and count in summary.json as pretrain_*.
 
-    def __init__(self, cfg, algo):
-        self.out = cfg.out
-        os.makedirs(self.out, exist_ok=True)
+    checkpoint.pt holds the learner's state_dict() (networks, optimizers, counters), the replay's,
+    the RNG streams (`rng`, a NumPy Generator; the env's scenario sampler; torch's global RNG)
+    and this folder's own: written at the start, every cfg.checkpoint_every episodes (both
+    stages counted) and at the end. `resume` loads all of them back; `episodes` is then how many
+    were played, so the training loop continues at the next one.
+    """
+
+    def __init__(self, cfg, algo, learner, replay, rng, env, resume=False):
+        self.out, self.every = cfg.out, cfg.checkpoint_every
+        self.learner, self.replay, self.rng, self.env = learner, replay, rng, env
         self.config = {"algo": algo, **dataclasses.asdict(cfg)}
-        atomic_write(f"{self.out}/config.json", lambda f: json.dump(self.config, f, indent=1))
-        self.log = RunLog(self.out)
-        self.pretrain = []
-        self.train = []
-        self.start = time.perf_counter()
+        self.pretrain, self.train, self.episodes, self.start = [], [], 0, time.perf_counter()
+        if resume:
+            state = load_checkpoint(self.out, algo)
+            with checkpoint_fits(self.out, "cannot be resumed"):
+                learner.load_state_dict(state)
+                replay.load_state_dict(state["replay"])
+                rng.bit_generator.state = state["rng"]["numpy"]
+                env.np_random.bit_generator.state = state["rng"]["env"]
+                torch.set_rng_state(state["rng"]["torch"])
+                run = state["run"]
+                self.pretrain, self.train, self.episodes = run["pretrain"], run["train"], run["episodes"]
+                self.start -= run["wall_seconds"]
+                updates = run["updates"]
+            start_run(self.out, resume=True)
+            self.log = RunLog(self.out, len(self.train), updates)
+        else:
+            check_out(self.out, cfg.force)
+            start_run(self.out)
+            atomic_write(f"{self.out}/config.json", lambda f: json.dump(self.config, f, indent=1))
+            self.log = RunLog(self.out)
+            self.save()
 
     def episode(self, stats, pretrain=False):
+        """Log one finished episode (after its learning step); every cfg.checkpoint_every, save."""
         if pretrain:
             self.pretrain.append(stats)
-            return
-        self.train.append(stats)
-        self.log.episode({"episode": len(self.train), "phase": "phase2", "cycle": 0, **stats})
+        else:
+            self.train.append(stats)
+            self.log.episode({"episode": len(self.train), "phase": "phase2", "cycle": 0, **stats})
+        self.episodes += 1
+        if self.episodes % self.every == 0:
+            self.save()
 
-    def save(self, state):
-        """checkpoint.pt, written atomically; `state` gets the config added."""
-        save_checkpoint(self.out, {"config": self.config, **state})
+    def save(self):
+        """checkpoint.pt, written atomically."""
+        rng = {"numpy": self.rng.bit_generator.state, "env": self.env.np_random.bit_generator.state,
+               "torch": torch.get_rng_state()}
+        run = {"pretrain": self.pretrain, "train": self.train, "episodes": self.episodes,
+               "updates": self.log.n_updates, "wall_seconds": time.perf_counter() - self.start}
+        save_checkpoint(self.out, {"config": self.config, **self.learner.state_dict(),
+                                   "replay": self.replay.state_dict(), "rng": rng, "run": run})
 
-    def finish(self, state):
-        self.save(state)
+    def finish(self):
+        self.save()
         self.log.close()
         if self.pretrain:
             def write(f):
@@ -129,9 +170,23 @@ def greedy_policy(network):
     return policy
 
 
-def main(cls, train, description, argv=None):
-    """`python -m baselines.<algo>`: parse the flags into `cls`, train, print the summary."""
-    cfg = parse_config(cls, argv, description)
+def replay_state(data, size, **counters):
+    """A replay's state_dict: its first `size` entries as tensors (weights_only loads them) and its counters."""
+    return {"data": {k: torch.from_numpy(v[:size].copy()) for k, v in data.items()}, "size": size, **counters}
+
+
+def load_replay(data, state):
+    """Put replay_state's entries back into the preallocated arrays `data`; returns its counters."""
+    for k, v in data.items():
+        v[:] = 0
+        v[:state["size"]] = state["data"][k].numpy()
+    return {k: v for k, v in state.items() if k != "data"}
+
+
+@entry_point
+def main(cls, algo, train, description, argv=None):
+    """`python -m baselines.<algo>`: parse the flags into `cls`, train (or resume), print the summary."""
+    cfg, resume = parse_config(cls, algo, argv, description)
     print(dataclasses.asdict(cfg))
-    print(train(cfg))
+    print(train(cfg, resume))
     return 0

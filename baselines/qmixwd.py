@@ -2,6 +2,7 @@
 §4.3 / Table 2, in plain PyTorch.
 
     python -m baselines.qmixwd --seed 42 --out runs/baselines/qmixwd-seed42
+    python -m baselines.qmixwd --resume runs/baselines/qmixwd-seed42   # after Ctrl-C: the same numbers
     python -m baselines.qmixwd --help          # every Config field with its source
 
 Parts, each from its original paper:
@@ -29,60 +30,57 @@ from tqdm import tqdm
 import env as E
 import scenarios as S
 from baselines import common
-from baselines.common import RunFolder, greedy_policy, play_episode
+from baselines.common import RunFolder, greedy_policy, load_replay, play_episode, replay_state
+from cli import SEEDS, option, validate
 from maps import mlp
-from runfolder import check, load_checkpoint, option, seed_everything
+from runfolder import checkpoint_fits, load_checkpoint, seed_everything, stops_cleanly
+
+ALGO = "qmixwd"      # config.json's "algo"
 
 
 @dataclass
 class Config:
     # environment (MAPS §4.2-4.3)
-    learners: int = option(3, "learning vehicles (MAPS §4.2.3: 3 of the 5)")
-    episodes: int = option(900, "RL episodes, the training budget (MAPS §4.3: 900); the demonstration stage is extra")
+    learners: int = option(3, "learning vehicles (MAPS §4.2.3: 3 of the 5)", f"[1, {E.N_MAX}]")
+    episodes: int = option(900, "RL episodes, the training budget (MAPS §4.3: 900); the demonstration stage is extra",
+                           "[1, inf)")
     # networks (pymarl's QMIX)
-    hidden: int = option(64, "width of the agent's two hidden layers (pymarl: 64; an MLP, not pymarl's GRU)")
-    mixing_embed: int = option(32, "mixing network width (pymarl mixing_embed_dim)")
-    hypernet_embed: int = option(64, "hypernetwork hidden width (pymarl hypernet_embed)")
+    hidden: int = option(64, "width of the agent's two hidden layers (pymarl: 64; an MLP, not pymarl's GRU)", "[1, inf)")
+    mixing_embed: int = option(32, "mixing network width (pymarl mixing_embed_dim)", "[1, inf)")
+    hypernet_embed: int = option(64, "hypernetwork hidden width (pymarl hypernet_embed)", "[1, inf)")
     # learning (pymarl / pymarl2 where the papers are silent)
-    learning_rate: float = option(5e-4, "Adam step size (pymarl lr)")
-    gamma: float = option(0.99, "discount (pymarl; MAPS App. A)")
-    td_lambda: float = option(0.6, "lambda of the TD(lambda) targets (pymarl2)")
-    batch_episodes: int = option(32, "episodes per minibatch (pymarl batch_size)")
-    buffer_episodes: int = option(5000, "replay capacity in episodes (pymarl buffer_size)")
-    updates_per_episode: int = option(1, "gradient steps per RL episode (pymarl: 1)")
-    target_update_interval: int = option(200, "gradient steps between target-network copies (pymarl: 200 episodes x 1)")
-    grad_norm_clip: float = option(10.0, "gradient clipping norm (pymarl)")
-    reward_scale: float = option(0.01, "team reward multiplier, so Q is O(1) as DQfD's clipped rewards make it (ours)")
-    epsilon_start: float = option(0.5, "epsilon at the start of RL, and of the self-generated demonstrations (ours)")
-    epsilon_finish: float = option(0.05, "final epsilon (pymarl)")
-    epsilon_anneal_episodes: int = option(450, "RL episodes over which epsilon falls linearly (ours: half the budget)")
+    learning_rate: float = option(5e-4, "Adam step size (pymarl lr)", "(0, 1]")
+    gamma: float = option(0.99, "discount (pymarl; MAPS App. A)", "[0, 1]")
+    td_lambda: float = option(0.6, "lambda of the TD(lambda) targets (pymarl2)", "[0, 1]")
+    batch_episodes: int = option(32, "episodes per minibatch (pymarl batch_size)", "[1, inf)")
+    buffer_episodes: int = option(5000, "replay capacity in episodes (pymarl buffer_size)", "[1, inf)")
+    updates_per_episode: int = option(1, "gradient steps per RL episode (pymarl: 1)", "[0, inf)")
+    target_update_interval: int = option(200, "gradient steps between target-network copies (pymarl: 200 episodes x 1)",
+                                         "[1, inf)")
+    grad_norm_clip: float = option(10.0, "gradient clipping norm (pymarl)", "(0, inf)")
+    reward_scale: float = option(0.01, "team reward multiplier, so Q is O(1) as DQfD's clipped rewards make it (ours)",
+                                 "(0, inf)")
+    epsilon_start: float = option(0.5, "epsilon at the start of RL, and of the self-generated demonstrations (ours)",
+                                  "[0, 1]")
+    epsilon_finish: float = option(0.05, "final epsilon (pymarl)", "[0, 1]")
+    epsilon_anneal_episodes: int = option(450, "RL episodes over which epsilon falls linearly (ours: half the budget)",
+                                          "[1, inf)")
     # demonstrations (DQfD; MAPS §4.3)
-    demo_episodes: int = option(100, "episodes of the demonstration stage (ours)")
-    expert_fraction: float = option(0.1, "share of them from the expert greedy policy (MAPS §4.3: 10%)")
-    pretrain_updates_per_episode: int = option(10, "gradient steps after each demonstration episode (ours)")
-    margin: float = option(0.8, "large-margin l(a_E, a) for a != a_E (DQfD: 0.8)")
-    margin_weight: float = option(1.0, "weight of the supervised margin loss (DQfD lambda_2 = 1)")
-    l2_weight: float = option(1e-5, "weight of the L2 regularization (DQfD lambda_3 = 1e-5)")
+    demo_episodes: int = option(100, "episodes of the demonstration stage (ours)", "[0, inf)")
+    expert_fraction: float = option(0.1, "share of them from the expert greedy policy (MAPS §4.3: 10%)", "[0, 1]")
+    pretrain_updates_per_episode: int = option(10, "gradient steps after each demonstration episode (ours)", "[0, inf)")
+    margin: float = option(0.8, "large-margin l(a_E, a) for a != a_E (DQfD: 0.8)", "[0, inf)")
+    margin_weight: float = option(1.0, "weight of the supervised margin loss (DQfD lambda_2 = 1)", "[0, inf)")
+    l2_weight: float = option(1e-5, "weight of the L2 regularization (DQfD lambda_3 = 1e-5)", "[0, inf)")
     # I/O
-    seed: int = option(42, "random seed (MAPS App. A)")
+    seed: int = option(42, "random seed (MAPS App. A)", SEEDS)
     out: str = option("", "run folder (default runs/baselines/qmixwd-seed<SEED>)")
+    force: bool = option(False, "overwrite --out if it already holds a run (its summary.json goes first)")
+    checkpoint_every: int = option(100, "episodes between checkpoints, both stages counted (ours)", "[1, inf)")
     progress: bool = option(True, "show a tqdm progress bar")
 
     def __post_init__(self):
-        check([
-            (1 <= self.learners <= E.N_MAX, f"--learners must be in 1..{E.N_MAX}"),
-            (self.episodes >= 1, "--episodes must be >= 1"),
-            (self.demo_episodes >= 0, "--demo-episodes must be >= 0"),
-            (0 <= self.expert_fraction <= 1, "--expert-fraction must be in [0, 1]"),
-            (min(self.hidden, self.mixing_embed, self.hypernet_embed) >= 1, "network widths must be >= 1"),
-            (self.batch_episodes >= 1 and self.buffer_episodes >= 1, "--batch-episodes and --buffer-episodes must be >= 1"),
-            (self.target_update_interval >= 1, "--target-update-interval must be >= 1"),
-            (self.learning_rate > 0, "--learning-rate must be > 0"),
-            (0 <= self.gamma <= 1 and 0 <= self.td_lambda <= 1, "--gamma and --td-lambda must be in [0, 1]"),
-            (0 <= self.epsilon_finish <= 1 and 0 <= self.epsilon_start <= 1, "epsilons must be in [0, 1]"),
-            (self.epsilon_anneal_episodes >= 1, "--epsilon-anneal-episodes must be >= 1"),
-            (self.margin >= 0 and self.margin_weight >= 0 and self.l2_weight >= 0, "margin and weights must be >= 0"),
-        ])
+        validate(self)      # each field's type and range, from its option()
         self.out = self.out or f"runs/baselines/qmixwd-seed{self.seed}"
 
 
@@ -188,6 +186,8 @@ class QMIXwD:
 
     def update(self, batch):
         loss, info = self.loss(batch)
+        if not torch.isfinite(loss):           # stop before a NaN reaches the weights
+            raise FloatingPointError(f"the QMIXwD loss is {loss.item()} (update {self.updates + 1})")
         self.optimizer.zero_grad()
         loss.backward()
         info["grad_norm"] = nn.utils.clip_grad_norm_(self.params, self.cfg.grad_norm_clip).item()
@@ -206,7 +206,13 @@ class QMIXwD:
 
     def state_dict(self):
         return {"agent": self.agent.state_dict(), "mixer": self.mixer.state_dict(),
+                "target_agent": self.target_agent.state_dict(), "target_mixer": self.target_mixer.state_dict(),
                 "optimizer": self.optimizer.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state):
+        for key in ("agent", "mixer", "target_agent", "target_mixer", "optimizer"):
+            getattr(self, key).load_state_dict(state[key])
+        self.updates = state["updates"]
 
 
 class EpisodeReplay:
@@ -242,6 +248,13 @@ class EpisodeReplay:
         idx = rng.choice(self.size, size=min(batch, self.size), replace=False)
         return {k: torch.as_tensor(v[idx]) for k, v in self.data.items()}
 
+    def state_dict(self):
+        return replay_state(self.data, self.size, next=self.next)
+
+    def load_state_dict(self, state):
+        counters = load_replay(self.data, state)
+        self.size, self.next = counters["size"], counters["next"]
+
 
 # --- training ----------------------------------------------------------------------------------------
 def epsilon_at(cfg, episode):
@@ -250,8 +263,9 @@ def epsilon_at(cfg, episode):
     return cfg.epsilon_start + frac * (cfg.epsilon_finish - cfg.epsilon_start)
 
 
-def train(cfg):
-    """The demonstration stage, then cfg.episodes of RL; returns summary.json's content."""
+def train(cfg, resume=False):
+    """The demonstration stage, then cfg.episodes of RL; returns summary.json's content.
+    resume=True continues cfg.out's checkpoint (common.RunFolder)."""
     torch.set_num_threads(1)
     seed_everything(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -259,9 +273,10 @@ def train(cfg):
     env.reset(seed=cfg.seed)           # seeds the scenario sampler (uniform over the 72)
     learner = QMIXwD(cfg)
     replay = EpisodeReplay(cfg.buffer_episodes, cfg.learners, cfg.reward_scale)
-    run = RunFolder(cfg, "qmixwd")
+    run = RunFolder(cfg, ALGO, learner, replay, rng, env, resume)
     n_expert = round(cfg.demo_episodes * cfg.expert_fraction)
-    bar = tqdm(total=cfg.demo_episodes + cfg.episodes, disable=not cfg.progress, dynamic_ncols=True)
+    bar = tqdm(total=cfg.demo_episodes + cfg.episodes, initial=run.episodes, disable=not cfg.progress,
+               dynamic_ncols=True)
 
     def learn(n_updates, episode, stage):
         infos = [learner.update(replay.sample(cfg.batch_episodes, rng)) for _ in range(n_updates)]
@@ -270,39 +285,39 @@ def train(cfg):
             run.log.update({"update": learner.updates, "episode": episode, "phase": stage,
                             **{f"qmix/{k}": v for k, v in mean.items()}})
 
-    # demonstration stage: expert episodes first, then self-generated ones (MAPS §4.3)
-    for n in range(cfg.demo_episodes):
-        expert = n < n_expert
-        act = (lambda obs: S.rule_policy(obs, env)) if expert else (lambda obs: learner.act(obs, cfg.epsilon_start, rng))
-        ep = play_episode(env, act)
-        replay.add(ep, expert)
-        run.episode(ep["stats"], pretrain=True)
-        learn(cfg.pretrain_updates_per_episode, n + 1, "pretrain")
-        bar.update()
-    # RL stage (the 900-episode budget)
-    for n in range(cfg.episodes):
-        epsilon = epsilon_at(cfg, n)
-        ep = play_episode(env, lambda obs: learner.act(obs, epsilon, rng))
-        replay.add(ep, expert=False)
-        run.episode(ep["stats"])
-        learn(cfg.updates_per_episode, n + 1, "phase2")
-        bar.update()
-        bar.set_postfix_str(f"eps {epsilon:.2f} SR20 {np.mean([s['success'] for s in run.train[-20:]]):.2f}")
+    with stops_cleanly(cfg.out, run.log):
+        for n in range(run.episodes, cfg.demo_episodes + cfg.episodes):
+            if n < cfg.demo_episodes:   # demonstration stage: expert episodes first, then self-generated (MAPS §4.3)
+                expert = n < n_expert
+                act = (lambda obs: S.rule_policy(obs, env)) if expert else (lambda obs: learner.act(obs, cfg.epsilon_start, rng))
+                ep = play_episode(env, act)
+                replay.add(ep, expert)
+                learn(cfg.pretrain_updates_per_episode, n + 1, "pretrain")
+                run.episode(ep["stats"], pretrain=True)
+            else:                       # RL stage (the 900-episode budget)
+                epsilon = epsilon_at(cfg, n - cfg.demo_episodes)
+                ep = play_episode(env, lambda obs: learner.act(obs, epsilon, rng))
+                replay.add(ep, expert=False)
+                learn(cfg.updates_per_episode, n - cfg.demo_episodes + 1, "phase2")
+                run.episode(ep["stats"])
+                bar.set_postfix_str(f"eps {epsilon:.2f} SR20 {np.mean([s['success'] for s in run.train[-20:]]):.2f}")
+            bar.update()
     bar.close()
-    return run.finish(learner.state_dict())
+    return run.finish()
 
 
 def load_policy(run_dir):
     """(config dict, policy): the greedy decentralized policy, argmax_u Q_i(o_i, u) per learner,
     for any number of learners (shared weights)."""
-    state = load_checkpoint(run_dir, "qmixwd")
-    agent = agent_network(state["config"]["hidden"])
-    agent.load_state_dict(state["agent"])
+    state = load_checkpoint(run_dir, ALGO, needs=("learners", "hidden"))
+    with checkpoint_fits(run_dir, f"is not a usable {ALGO} checkpoint"):
+        agent = agent_network(state["config"]["hidden"])
+        agent.load_state_dict(state["agent"])
     return state["config"], greedy_policy(agent)
 
 
 def main(argv=None):
-    return common.main(Config, train, "Train QMIXwD (QMIX with demonstrations), a MAPS Table 2 baseline.", argv)
+    return common.main(Config, ALGO, train, "Train QMIXwD (QMIX with demonstrations), a MAPS Table 2 baseline.", argv)
 
 
 if __name__ == "__main__":

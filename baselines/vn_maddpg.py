@@ -2,6 +2,7 @@
 Electronics 13(16):3180), the actor-critic baseline of MAPS §4.3 / Table 2, in plain PyTorch.
 
     python -m baselines.vn_maddpg --seed 42 --out runs/baselines/vn-maddpg-seed42
+    python -m baselines.vn_maddpg --resume runs/baselines/vn-maddpg-seed42   # after Ctrl-C: the same numbers
     python -m baselines.vn_maddpg --help       # every Config field with its source
 
 Parts, each from its original paper:
@@ -29,57 +30,52 @@ from tqdm import tqdm
 import env as E
 import scenarios as S
 from baselines import common
-from baselines.common import RunFolder, greedy_policy, play_episode
+from baselines.common import RunFolder, greedy_policy, load_replay, play_episode, replay_state
+from cli import SEEDS, option, validate
 from maps import mlp
-from runfolder import check, load_checkpoint, option, seed_everything
+from runfolder import checkpoint_fits, load_checkpoint, seed_everything, stops_cleanly
+
+ALGO = "vn-maddpg"   # config.json's "algo"
 
 
 @dataclass
 class Config:
     # environment (MAPS §4.2-4.3)
-    learners: int = option(3, "learning vehicles (MAPS §4.2.3: 3 of the 5)")
-    episodes: int = option(900, "training episodes (MAPS §4.3: 900)")
+    learners: int = option(3, "learning vehicles (MAPS §4.2.3: 3 of the 5)", f"[1, {E.N_MAX}]")
+    episodes: int = option(900, "training episodes (MAPS §4.3: 900)", "[1, inf)")
     # networks (MADDPG: two hidden layers of 64)
-    hidden: int = option(64, "width of the actor's and critics' two hidden layers (MADDPG)")
+    hidden: int = option(64, "width of the actor's and critics' two hidden layers (MADDPG)", "[1, inf)")
     # learning (MADDPG where Zhang et al. are silent)
-    actor_lr: float = option(1e-3, "actor Adam step size (MADDPG: 1e-2 with 1 update per 100 steps; ours: 1 per step)")
-    critic_lr: float = option(1e-3, "critic Adam step size (as actor_lr)")
-    gamma: float = option(0.95, "discount (MADDPG)")
-    tau: float = option(0.01, "soft target update rate (MADDPG)")
-    batch_size: int = option(256, "minibatch of transitions (MADDPG: 1024; ours, for a CPU)")
-    buffer_size: int = option(100_000, "replay capacity in transitions (MADDPG: 1e6; every run fits)")
-    learning_starts: int = option(256, "transitions stored before the first update (ours)")
-    grad_norm_clip: float = option(0.5, "gradient clipping norm (MADDPG code)")
-    logit_reg: float = option(1e-3, "weight of the actor's mean squared logits (MADDPG code)")
-    gumbel_tau: float = option(1.0, "Gumbel-softmax temperature (MADDPG code)")
-    reward_scale: float = option(0.01, "Eq. 7 reward multiplier for the critics, so Q is O(1) (ours)")
+    actor_lr: float = option(1e-3, "actor Adam step size (MADDPG: 1e-2 with 1 update per 100 steps; ours: 1 per step)",
+                             "(0, 1]")
+    critic_lr: float = option(1e-3, "critic Adam step size (as actor_lr)", "(0, 1]")
+    gamma: float = option(0.95, "discount (MADDPG)", "[0, 1]")
+    tau: float = option(0.01, "soft target update rate (MADDPG)", "(0, 1]")
+    batch_size: int = option(256, "minibatch of transitions (MADDPG: 1024; ours, for a CPU)", "[1, inf)")
+    buffer_size: int = option(100_000, "replay capacity in transitions (MADDPG: 1e6; every run fits)", "[1, inf)")
+    learning_starts: int = option(256, "transitions stored before the first update (ours)", "[1, inf)")
+    grad_norm_clip: float = option(0.5, "gradient clipping norm (MADDPG code)", "(0, inf)")
+    logit_reg: float = option(1e-3, "weight of the actor's mean squared logits (MADDPG code)", "[0, inf)")
+    gumbel_tau: float = option(1.0, "Gumbel-softmax temperature (MADDPG code)", "(0, inf)")
+    reward_scale: float = option(0.01, "Eq. 7 reward multiplier for the critics, so Q is O(1) (ours)", "(0, inf)")
     # variable noise (Zhang et al.; schedule ours)
-    noise_start: float = option(0.5, "initial std of the Gaussian noise on the action vector (ours)")
-    noise_decay: float = option(0.995, "noise std multiplier per episode (ours)")
-    noise_min: float = option(0.05, "floor of the noise std (ours)")
+    noise_start: float = option(0.5, "initial std of the Gaussian noise on the action vector (ours)", "[0, inf)")
+    noise_decay: float = option(0.995, "noise std multiplier per episode (ours)", "(0, 1]")
+    noise_min: float = option(0.05, "floor of the noise std (ours)", "[0, inf)")
     # prioritized replay (Schaul et al. 2016, proportional)
-    per_alpha: float = option(0.6, "priority exponent alpha (Schaul et al.)")
-    per_beta_start: float = option(0.4, "importance-weight exponent beta at the start, annealed to 1 (Schaul et al.)")
-    per_eps: float = option(1e-6, "added to |TD error| so no priority is 0 (Schaul et al.)")
+    per_alpha: float = option(0.6, "priority exponent alpha (Schaul et al.)", "[0, inf)")
+    per_beta_start: float = option(0.4, "importance-weight exponent beta at the start, annealed to 1 (Schaul et al.)",
+                                   "[0, 1]")
+    per_eps: float = option(1e-6, "added to |TD error| so no priority is 0 (Schaul et al.)", "(0, inf)")
     # I/O
-    seed: int = option(42, "random seed (MAPS App. A)")
+    seed: int = option(42, "random seed (MAPS App. A)", SEEDS)
     out: str = option("", "run folder (default runs/baselines/vn-maddpg-seed<SEED>)")
+    force: bool = option(False, "overwrite --out if it already holds a run (its summary.json goes first)")
+    checkpoint_every: int = option(100, "episodes between checkpoints (ours)", "[1, inf)")
     progress: bool = option(True, "show a tqdm progress bar")
 
     def __post_init__(self):
-        check([
-            (1 <= self.learners <= E.N_MAX, f"--learners must be in 1..{E.N_MAX}"),
-            (self.episodes >= 1, "--episodes must be >= 1"),
-            (self.hidden >= 1, "--hidden must be >= 1"),
-            (self.actor_lr > 0 and self.critic_lr > 0, "learning rates must be > 0"),
-            (0 <= self.gamma <= 1 and 0 < self.tau <= 1, "--gamma must be in [0, 1] and --tau in (0, 1]"),
-            (self.batch_size >= 1 and self.buffer_size >= self.batch_size, "need 1 <= --batch-size <= --buffer-size"),
-            (self.learning_starts >= 1, "--learning-starts must be >= 1"),
-            (self.gumbel_tau > 0, "--gumbel-tau must be > 0"),
-            (self.noise_start >= 0 and self.noise_min >= 0 and 0 < self.noise_decay <= 1,
-             "noise stds must be >= 0 and --noise-decay in (0, 1]"),
-            (self.per_alpha >= 0 and 0 <= self.per_beta_start <= 1, "--per-alpha >= 0, --per-beta-start in [0, 1]"),
-        ])
+        validate(self, [(self.buffer_size >= self.batch_size, "--buffer-size must be >= --batch-size")])
         self.out = self.out or f"runs/baselines/vn-maddpg-seed{self.seed}"
 
 
@@ -129,6 +125,13 @@ class PrioritizedReplay:
 
     def update_priorities(self, idx, td_errors):
         self.priorities[idx] = np.abs(td_errors) + self.eps
+
+    def state_dict(self):
+        return replay_state({**self.data, "priorities": self.priorities}, self.size, next=self.next)
+
+    def load_state_dict(self, state):
+        counters = load_replay({**self.data, "priorities": self.priorities}, state)
+        self.size, self.next = counters["size"], counters["next"]
 
 
 # --- the learner -------------------------------------------------------------------------------------------
@@ -182,6 +185,8 @@ class VNMADDPG:
         q = self.q_values(self.critics, b["state"], b["obs"], actions)
         td = (y - q) * alive                                                     # (B, k)
         critic_loss = (w.unsqueeze(-1) * td ** 2).sum() / alive.sum()             # importance-weighted
+        if not torch.isfinite(critic_loss):    # stop before a NaN reaches the weights
+            raise FloatingPointError(f"the VN-MADDPG critic loss is {critic_loss.item()} (update {self.updates + 1})")
         self.critic_opt.zero_grad()
         critic_loss.backward()
         nn.utils.clip_grad_norm_(self.critics.parameters(), cfg.grad_norm_clip)
@@ -197,6 +202,8 @@ class VNMADDPG:
             q_pi.append(self.critics[i](self.critic_input(b["state"], b["obs"], joint)))
         q_pi = torch.cat(q_pi, -1)
         actor_loss = -(q_pi * alive).sum() / alive.sum() + cfg.logit_reg * (logits ** 2).mean()
+        if not torch.isfinite(actor_loss):
+            raise FloatingPointError(f"the VN-MADDPG actor loss is {actor_loss.item()} (update {self.updates + 1})")
         self.actor_opt.zero_grad()
         actor_loss.backward()
         nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_norm_clip)
@@ -213,6 +220,11 @@ class VNMADDPG:
                 "target_actor": self.target_actor.state_dict(), "target_critics": self.target_critics.state_dict(),
                 "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
                 "updates": self.updates}
+
+    def load_state_dict(self, state):
+        for key in ("actor", "critics", "target_actor", "target_critics", "actor_opt", "critic_opt"):
+            getattr(self, key).load_state_dict(state[key])
+        self.updates = state["updates"]
 
 
 def transitions(ep):
@@ -237,8 +249,9 @@ def noise_at(cfg, episode):
     return max(cfg.noise_min, cfg.noise_start * cfg.noise_decay ** episode)
 
 
-def train(cfg):
-    """cfg.episodes of MADDPG, one gradient step per environment step; returns summary.json's content."""
+def train(cfg, resume=False):
+    """cfg.episodes of MADDPG, one gradient step per environment step; returns summary.json's
+    content. resume=True continues cfg.out's checkpoint (common.RunFolder)."""
     torch.set_num_threads(1)
     seed_everything(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -246,38 +259,40 @@ def train(cfg):
     env.reset(seed=cfg.seed)           # seeds the scenario sampler (uniform over the 72)
     learner = VNMADDPG(cfg)
     replay = PrioritizedReplay(cfg.buffer_size, replay_shapes(cfg.learners), cfg.per_alpha, cfg.per_eps)
-    run = RunFolder(cfg, "vn-maddpg")
-    bar = tqdm(total=cfg.episodes, disable=not cfg.progress, dynamic_ncols=True)
-    for n in range(cfg.episodes):
-        noise = noise_at(cfg, n)
-        beta = cfg.per_beta_start + (1.0 - cfg.per_beta_start) * n / max(cfg.episodes - 1, 1)   # annealed to 1
-        ep = play_episode(env, lambda obs: learner.act(obs, noise, rng))
-        infos = []
-        for transition in transitions(ep):
-            replay.add(transition)
-            if len(replay) >= cfg.learning_starts:
-                infos.append(learner.update(replay, beta, rng))
-        run.episode(ep["stats"])
-        if infos and (n + 1) % 10 == 0:
-            run.log.update({"update": learner.updates, "episode": n + 1, "phase": "phase2", "noise_std": noise,
-                            "per_beta": beta, **{f"maddpg/{k}": float(np.mean([i[k] for i in infos])) for k in infos[0]}})
-        bar.update()
-        bar.set_postfix_str(f"noise {noise:.2f} SR20 {np.mean([s['success'] for s in run.train[-20:]]):.2f}")
+    run = RunFolder(cfg, ALGO, learner, replay, rng, env, resume)
+    bar = tqdm(total=cfg.episodes, initial=run.episodes, disable=not cfg.progress, dynamic_ncols=True)
+    with stops_cleanly(cfg.out, run.log):
+        for n in range(run.episodes, cfg.episodes):
+            noise = noise_at(cfg, n)
+            beta = cfg.per_beta_start + (1.0 - cfg.per_beta_start) * n / max(cfg.episodes - 1, 1)   # annealed to 1
+            ep = play_episode(env, lambda obs: learner.act(obs, noise, rng))
+            infos = []
+            for transition in transitions(ep):
+                replay.add(transition)
+                if len(replay) >= cfg.learning_starts:
+                    infos.append(learner.update(replay, beta, rng))
+            if infos and (n + 1) % 10 == 0:
+                run.log.update({"update": learner.updates, "episode": n + 1, "phase": "phase2", "noise_std": noise,
+                                "per_beta": beta, **{f"maddpg/{k}": float(np.mean([i[k] for i in infos])) for k in infos[0]}})
+            run.episode(ep["stats"])
+            bar.update()
+            bar.set_postfix_str(f"noise {noise:.2f} SR20 {np.mean([s['success'] for s in run.train[-20:]]):.2f}")
     bar.close()
-    return run.finish(learner.state_dict())
+    return run.finish()
 
 
 def load_policy(run_dir):
     """(config dict, policy): the deterministic decentralized policy, argmax of mu(o_i) per learner,
     for any number of learners (shared weights)."""
-    state = load_checkpoint(run_dir, "vn-maddpg")
-    actor = actor_network(state["config"]["hidden"])
-    actor.load_state_dict(state["actor"])
+    state = load_checkpoint(run_dir, ALGO, needs=("learners", "hidden"))
+    with checkpoint_fits(run_dir, f"is not a usable {ALGO} checkpoint"):
+        actor = actor_network(state["config"]["hidden"])
+        actor.load_state_dict(state["actor"])
     return state["config"], greedy_policy(actor)
 
 
 def main(argv=None):
-    return common.main(Config, train, "Train VN-MADDPG (variable-noise MADDPG), a MAPS Table 2 baseline.", argv)
+    return common.main(Config, ALGO, train, "Train VN-MADDPG (variable-noise MADDPG), a MAPS Table 2 baseline.", argv)
 
 
 if __name__ == "__main__":

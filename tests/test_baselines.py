@@ -224,11 +224,11 @@ def test_qmixwd_demonstration_stage_is_logged_apart_from_the_budget(tmp_path):
     assert rows[0]["success"] == "1"           # the first is the expert's (rule policy) episode
 
 
-@pytest.mark.parametrize("module,flag", [("baselines.qmixwd", "--expert-fraction 2"),
-                                         ("baselines.vn_maddpg", "--episodes 0")])
-def test_bad_input_gives_one_error_line(module, flag):
-    """As train.py: argparse usage, then one `error:` line, exit status 2, no traceback."""
+@pytest.mark.parametrize("module,flag,line", [
+    ("baselines.qmixwd", "--expert-fraction 2", "error: --expert-fraction must be in [0, 1], got 2.0"),
+    ("baselines.vn_maddpg", "--episodes 0", "error: --episodes must be >= 1, got 0")])
+def test_bad_input_gives_one_error_line(module, flag, line):
+    """As train.py: the whole of stderr is one `error:` line, exit status 2, no traceback
+    (tests/test_cli.py has every entry point's bad input)."""
     result = subprocess.run([sys.executable, "-m", module, *flag.split()], cwd=REPO, capture_output=True, text=True)
-    assert result.returncode == 2
-    assert result.stderr.strip().splitlines()[-1].startswith(f"{module.split('.')[1]}.py: error: ")   # argparse's form
-    assert "Traceback" not in result.stderr
+    assert (result.returncode, result.stderr, result.stdout) == (2, line + "\n", "")

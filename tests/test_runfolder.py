@@ -1,44 +1,15 @@
-"""Tests for runfolder.py: the CLI over a dataclass, the one checkpoint loader and its one-line
-errors, and the success rate the summaries report."""
-import argparse
-from dataclasses import dataclass
-
+"""Tests for runfolder.py: the run-folder guard (a run is never overwritten without --force, and a
+run being written has no summary.json), the one checkpoint loader and its one-line errors,
+resuming only a consistent folder, and the success rate the summaries report."""
 import pytest
 import torch
 
 import runfolder as R
-from runfolder import option
-
-
-@dataclass
-class Toy:
-    rate: float = option(0.5, "a rate (ours)")
-    name: str = option("", "a name")
-    on: bool = option(True, "a switch")
-
-
-def parser_for(defaults=None):
-    parser = argparse.ArgumentParser(prog="toy")
-    R.add_config_flags(parser, Toy, defaults)
-    return parser
-
-
-def test_config_flags_hold_only_what_was_given():
-    """A flag not given is absent, so a preset underneath is not overwritten by a default."""
-    parser = parser_for()
-    assert vars(parser.parse_args([])) == {}
-    assert vars(parser.parse_args(["--no-on", "--rate", "2"])) == {"on": False, "rate": 2.0}
-
-
-def test_config_flags_help_shows_the_given_defaults_else_the_fields():
-    text = " ".join(parser_for({"rate": 0.25}).format_help().split())
-    assert "--rate RATE a rate (ours) (default: 0.25)" in text
-    assert "--on, --no-on a switch (default: True)" in text
-    assert "--name NAME a name" in text and "default: None" not in text and "(default: )" not in text
 
 
 def test_a_missing_checkpoint_is_one_error_line_as_a_system_exit(tmp_path):
-    """CheckpointError is a SystemExit: a script that does not catch it prints `error: ...`, exit 1."""
+    """CheckpointError is a SystemExit (cli.InputError), never a traceback: an entry point prints
+    its `error: ...` line and exits 2 (tests/test_cli.py runs them)."""
     with pytest.raises(SystemExit) as exit_:
         R.load_checkpoint(tmp_path)
     assert exit_.value.code == f"error: no checkpoint at {tmp_path / 'checkpoint.pt'}"

@@ -246,8 +246,9 @@ def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_p
 
 
 def test_phase1_that_never_converges_runs_its_whole_budget(tmp_path):
-    """Target above 1: Phase 1 cannot converge, so it plays all --phase1-max-episodes."""
-    summary = train.train(smoke(tmp_path, phase1_window=2, phase1_target=1.01, phase1_max_episodes=5, cycles=1))
+    """A window longer than the budget: Phase 1 cannot converge, so it plays all
+    --phase1-max-episodes (a target above 1, which the audit used, is now refused: issue 14 row 6)."""
+    summary = train.train(smoke(tmp_path, phase1_window=6, phase1_target=0.0, phase1_max_episodes=5, cycles=1))
     assert summary["phase1_converged"] is False and summary["phase1_episodes"] == 5
     assert [r["phase"] for r in rows(tmp_path)] == ["phase1"] * 5 + ["phase2"] * 4
 
@@ -372,8 +373,8 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     (["--proto-dim", "0"], "--proto-dim must be >= 1"),
     (["--proto-dim", "four"], "argument --proto-dim: invalid int value: 'four'"),
-    (["--learners", "0"], "--learners must be in 1..5"),
-    (["--learners", "6"], "--learners must be in 1..5"),          # N_max = 5 (§3.7.1)
+    (["--learners", "0"], "--learners must be in [1, 5], got 0"),
+    (["--learners", "6"], "--learners must be in [1, 5], got 6"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
@@ -396,19 +397,18 @@ def test_train_script_with_9_learners_exits_2_with_one_error_line_and_no_traceba
     proc = subprocess.run([sys.executable, "train.py", "--learners", "9"], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
-    assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == "train.py: error: --learners must be in 1..5"
+    assert proc.stderr == "error: --learners must be in [1, 5], got 9\n"     # the whole of it: one line
     assert proc.stdout == ""
 
 
 def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_path):
     """`python train.py --resume DIR` on a folder whose checkpoint.pt is garbage (not a torch zip
-    file) is a one-line argparse error like a missing one, not an UnpicklingError traceback."""
+    file) is one error line like a missing one, not an UnpicklingError traceback."""
     (tmp_path / "checkpoint.pt").write_text("garbage\n")
     proc = run_script("--resume", str(tmp_path))
     assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == (
-        f"train.py: error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError")
+    assert proc.stderr == (
+        f"error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError\n")
 
 
 # --- the investigation's switches (issue 4; all off by default) -----------------------------------
