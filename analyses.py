@@ -22,7 +22,6 @@ Runs live in runs/analyses/<variant>-seed<S> and are trained by experiments.trai
 policy is run on the recipe and, where the paper's configuration gives anything to look at, on it
 too. Numbers are the mean ± 95% CI over seeds (t distribution), then every seed.
 """
-import argparse
 import json
 import os
 import sys
@@ -32,6 +31,7 @@ import torch
 
 import env as E
 import scenarios as S
+from cli import SEEDS, Parser, check_folder, entry_point, number
 from evaluate import evaluate, load_policy, maps_policy
 from experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, pyplot, train_run
 from runfolder import load_run, moving_average, read_episodes
@@ -279,19 +279,20 @@ def dynamics_analysis(groups):
             "converged, then 900)."], {}, plot_dynamics(groups)
 
 
+@entry_point
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = Parser(description=__doc__.split("\n")[0])
     parser.add_argument("--only", nargs="+", choices=ANALYSES, default=ANALYSES, help="which analyses")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2, 3, 4])
-    parser.add_argument("--episodes", type=int, default=400, help="evaluation episodes per run and condition")
-    parser.add_argument("--jobs", type=int, default=2, help="parallel processes")
+    parser.add_argument("--seeds", type=number(int, SEEDS), nargs="+", default=[42, 1, 2, 3, 4])
+    parser.add_argument("--episodes", type=number(int, "[10, inf)"), default=400,
+                        help="evaluation episodes per run and condition")
+    parser.add_argument("--jobs", type=number(int, "[1, inf)"), default=2, help="parallel processes")
     parser.add_argument("--root", default="runs/analyses", help="where the run folders go")
     parser.add_argument("--no-train", action="store_true", help="only use the runs that exist")
     parser.add_argument("--results", default="results", help="where analyses.md and figures/ go")
     add_ray_argument(parser)
     args = parser.parse_args(argv)
-    if args.episodes < 10 or args.jobs < 1:
-        parser.error("--episodes must be >= 10 and --jobs >= 1")
+    check_folder(args.results, "--results")      # before hours of work, not after
     needed = {"master": ["recipe", "paper"], "pca": ["recipe", "paper"], "dim": [f"d{d}" for d in DIMS],
               "reward": ["recipe", "mean"], "dynamics": ["recipe", "paper"]}
     variants = list(dict.fromkeys(v for a in args.only for v in needed[a]))

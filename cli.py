@@ -12,6 +12,7 @@ and ppo.py's CartPole demonstration do alike with what a user types:
     validate          a Config's __post_init__: every field's type and range, then the checks
                       between fields (ConfigError names the first that fails)
     number            an argparse type that applies the same range check to a plain flag
+    check_folder      a folder flag (--out, --results) checked before any work
     add_config_flags  one --kebab-case flag per field of a Config
 
 A range is written as an interval, "[0, 1]", "(0, inf)", "[1, 5]": a float must be finite and
@@ -21,6 +22,7 @@ import argparse
 import dataclasses
 import functools
 import math
+import os
 import re
 import sys
 
@@ -165,6 +167,18 @@ def nonempty(text):
     if text == "":
         raise argparse.ArgumentTypeError("must not be empty")
     return text
+
+
+def check_folder(path, flag):
+    """`flag PATH` names a folder that is, or can be made, writable: PATH and the folders above it
+    are folders, and the nearest that exists is writable. Writes nothing."""
+    where = os.path.abspath(path)
+    while not os.path.exists(where):
+        where = os.path.dirname(where)
+    if not os.path.isdir(where):
+        fail(f"{flag} {path}: {where} is a file, not a folder")
+    if not os.access(where, os.W_OK | os.X_OK):
+        fail(f"{flag} {path}: {where} is not writable")
 
 
 # --- the CLI over a Config dataclass ---------------------------------------------------------------

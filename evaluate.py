@@ -15,6 +15,7 @@ steps of the learners that crossed.
 import argparse
 import importlib
 import json
+import math
 import os
 import sys
 
@@ -23,8 +24,9 @@ import torch
 
 import env as E
 import scenarios as S
+from cli import SEEDS, Parser, entry_point, fail, number
 from maps import proto_plan, worker_obs
-from runfolder import load_run
+from runfolder import METHODS, load_run
 
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained")   # committed
 
@@ -43,9 +45,6 @@ def maps_policy(master, worker, proto="trained", rng=None, use_master=True):
     return policy
 
 
-BASELINES = {"qmixwd": "baselines.qmixwd", "vn-maddpg": "baselines.vn_maddpg"}   # config.json's "algo"
-
-
 def run_algo(run_dir):
     """The method that trained a run folder: config.json's "algo"; MAPS when it names none (or
     when there is no readable config.json: load_run then says what is wrong)."""
@@ -54,8 +53,8 @@ def run_algo(run_dir):
             algo = json.load(f).get("algo", "maps")
     except (OSError, ValueError, AttributeError):
         return "maps"
-    if algo != "maps" and algo not in BASELINES:
-        raise SystemExit(f"error: {run_dir}: unknown algo {algo!r} in config.json")
+    if not isinstance(algo, str) or algo not in METHODS:
+        fail(f"{run_dir}: unknown algo {algo!r} in config.json")
     return algo
 
 
@@ -65,8 +64,8 @@ def load_policy(run_dir, proto="trained", seed=0):
     algo = run_algo(run_dir)
     if algo != "maps":
         if proto != "trained":
-            raise SystemExit(f"error: --proto {proto}: {algo} has no proto-plan")
-        return importlib.import_module(BASELINES[algo]).load_policy(run_dir)
+            fail(f"--proto {proto}: {algo} has no proto-plan")
+        return importlib.import_module(METHODS[algo]).load_policy(run_dir)
     cfg, master, worker = load_run(run_dir)
     return cfg, maps_policy(master, worker, proto, np.random.default_rng(seed), cfg.get("master", True))
 
@@ -99,13 +98,44 @@ def format_table(name, m):
     return f"{head}\n{row}"
 
 
+def as_json(metrics):
+    """One JSON object; a metric that is not a number (no learner crossed: ATT is NaN) is null."""
+    return json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in metrics.items()})
+
+
+def check_gif(path):
+    """--gif PATH, checked before any episode is played: a .gif file in a writable folder."""
+    folder = os.path.dirname(path) or "."
+    if not path.lower().endswith(".gif"):
+        fail(f"--gif {path}: the file name must end in .gif")
+    if not os.path.isdir(folder):
+        fail(f"--gif {path}: no folder {folder}")
+    if os.path.isdir(path) or not os.access(folder, os.W_OK | os.X_OK):
+        fail(f"--gif {path}: cannot write {'a folder' if os.path.isdir(path) else 'into ' + folder}")
+
+
+def read_scenarios(path):
+    """--scenarios FILE (scenarios.load_scenarios), each scenario marking at least one learner:
+    one error line otherwise."""
+    try:
+        scenarios = S.load_scenarios(path)
+    except S.ScenarioError as e:
+        fail(str(e))
+    except UnicodeDecodeError:
+        fail(f"{path}: cannot read scenarios: not UTF-8 text")
+    unmarked = [s.name for s in scenarios if not any(v.learner for v in s.vehicles)]
+    if unmarked:     # select_learners would promote background vehicles without a word
+        fail(f"{path}: scenario {unmarked[0]!r} marks no vehicle as a learner")
+    return scenarios
+
+
+@entry_point
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = Parser(description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("run_dir", nargs="?", default=PRETRAINED, help="run folder with checkpoint.pt")
-    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes (§4.2.4)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the scenario draws")
-    parser.add_argument("--learners", type=int, default=None,
+    parser.add_argument("--episodes", type=number(int, "[1, inf)"), default=100, help="evaluation episodes (§4.2.4)")
+    parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of the scenario draws")
+    parser.add_argument("--learners", type=number(int, f"[1, {E.N_MAX}]"), default=None,
                         help="learning vehicles (default: the run's; 5 = zero-shot test of §5.3)")
     parser.add_argument("--scenarios", metavar="FILE", help="scenario JSON file instead of the 72 configurations")
     parser.add_argument("--proto", choices=["trained", "random", "zero"], default="trained",
@@ -114,14 +144,9 @@ def main(argv=None):
     parser.add_argument("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args(argv)
-    if args.episodes <= 0:
-        parser.error("--episodes must be > 0")
-    if args.learners is not None and not 1 <= args.learners <= E.N_MAX:
-        parser.error(f"--learners must be in 1..{E.N_MAX}")
-    try:
-        scenarios = S.load_scenarios(args.scenarios) if args.scenarios else S.configurations()
-    except S.ScenarioError as e:
-        parser.error(str(e))
+    if args.gif:
+        check_gif(args.gif)
+    scenarios = read_scenarios(args.scenarios) if args.scenarios else S.configurations()
     torch.set_num_threads(1)
 
     if args.rule:
@@ -135,13 +160,14 @@ def main(argv=None):
             name = name.replace("z trained", "no Master: z zero")
         learners = args.learners or cfg["learners"]
     if any(len(s.vehicles) < learners for s in scenarios):
-        parser.error(f"--learners {learners}: some scenarios have fewer vehicles")
+        given = "--learners" if args.learners else "the rule's default" if args.rule else "the run's"
+        fail(f"{learners} learners ({given}): some scenarios have fewer vehicles")
     env = E.IntersectionEnv(scenarios, learners)
     with torch.no_grad():
         metrics = evaluate(env, policy, args.episodes, args.seed)
         if args.gif:
             E.record_episode(E.IntersectionEnv(scenarios, learners), policy, args.gif, seed=args.seed)
-    print(json.dumps(metrics) if args.json else format_table(name, metrics))
+    print(as_json(metrics) if args.json else format_table(name, metrics))
     return 0
 
 

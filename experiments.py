@@ -13,10 +13,10 @@ evaluated deterministically (evaluate.py: 100 episodes, seed 0) with 3 learners,
 (zero-shot, §5.3) and, for MAPS, with z replaced by random and zero (§5.2.1). Writes
 results/<command>.md (every seed, then the mean and a 95% confidence interval over seeds) and .json.
 """
-import argparse
 import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -26,8 +26,11 @@ import torch
 
 import env as E
 import scenarios as S
+from cli import SEEDS, Parser, entry_point, fail, number
 from evaluate import evaluate, load_policy, run_algo
 from runfolder import atomic_write, moving_average, read_episodes
+
+HERE = os.path.dirname(os.path.abspath(__file__))     # train.py and baselines/, wherever the sweep runs from
 
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
 VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"
@@ -101,10 +104,17 @@ def train_run(args):
     flags = list(VARIANTS[variant][1])
     if variant.startswith("imitate-then-rl"):    # starts from the imitation run of the same seed
         flags += ["--init-from", train_run(("imitate", seed, f"{os.path.dirname(out)}/imitate-seed{seed}"))]
-    if not os.path.isfile(f"{out}/summary.json"):
-        cmd = [sys.executable, *ENTRY.get(variant, ["train.py"]), "--seed", str(seed), "--out", out, "--no-progress",
-               *flags]
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    if not os.path.isfile(f"{out}/summary.json"):    # --force: an unfinished run starts over
+        cmd = [sys.executable, *ENTRY.get(variant, [os.path.join(HERE, "train.py")]), "--seed", str(seed), "--out", out,
+               "--no-progress", "--force", *flags]
+        path = os.pathsep.join(p for p in (HERE, os.environ.get("PYTHONPATH")) if p)
+        proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": path})
+        if proc.returncode in (130, -signal.SIGINT):
+            raise KeyboardInterrupt
+        if proc.returncode:
+            last = (proc.stderr.strip().splitlines() or ["no message"])[-1]
+            fail(f"the run {out} failed (exit status {proc.returncode}): {last}")
     return out
 
 
@@ -169,12 +179,6 @@ COLUMNS = [("training episodes (Phase 2)", lambda r: r["train"]["train_episodes"
            ("train wall [s]", lambda r: r["train"]["wall_seconds"])]
 
 
-def exit_error(message):
-    """Bad input: one `error:` line and exit 2, like argparse's parser.error."""
-    print(f"error: {message}", file=sys.stderr)
-    raise SystemExit(2)
-
-
 def in_directory(cwd, fn, item):
     """fn(item) in the driver's working directory cwd, where the relative run folders and train.py are."""
     os.chdir(cwd)
@@ -188,19 +192,36 @@ def job_pool(jobs, ray_address=None):
     per item on the cluster that ray.init(address=ray_address) joins ("": ray.init(), this machine's Ray,
     started if there is none). ray is optional and imported only then. Ray puts the driver's script
     folder and working directory on the tasks' sys.path, and each task runs in the driver's working
-    directory: every node must see the repository and the run folders at the same paths."""
-    if ray_address is None:
-        with ProcessPoolExecutor(jobs) as pool:
-            yield lambda fn, items: list(pool.map(fn, items))
-        return
+    directory: every node must see the repository and the run folders at the same paths.
+    Ctrl-C ends the sweep with one line and exit status 130: the finished runs are kept, and no
+    queued run starts."""
+    try:
+        if ray_address is None:
+            pool = ProcessPoolExecutor(jobs, initializer=signal.signal, initargs=(signal.SIGINT, signal.SIG_DFL))
+            try:      # Ctrl-C ends a worker at once and silently; its train.py says nothing either (train_run)
+                yield lambda fn, items: list(pool.map(fn, items))
+            finally:
+                pool.shutdown(cancel_futures=True)
+        else:
+            with ray_tasks(ray_address) as map_jobs:
+                yield map_jobs
+    except KeyboardInterrupt:
+        print("\ninterrupted: the finished runs are kept; the same command trains the rest", file=sys.stderr)
+        raise SystemExit(130) from None
+
+
+@contextlib.contextmanager
+def ray_tasks(ray_address):
+    """job_pool's map_jobs on Ray (ray.init(address=ray_address or None)); one error line without ray
+    or for a bad address."""
     try:
         import ray
     except ImportError:
-        exit_error("--ray needs the ray package (pip install ray)")
+        fail("--ray needs the ray package (pip install ray)")
     try:
         ray.init(address=ray_address or None)
     except (ConnectionError, ValueError, RuntimeError) as e:    # a bad address, or no cluster there
-        exit_error(f"--ray {ray_address}: {str(e).splitlines()[0]}")
+        fail(f"--ray {ray_address}: {str(e).splitlines()[0]}")
     task = ray.remote(in_directory)
     try:
         yield lambda fn, items: ray.get([task.remote(os.getcwd(), fn, item) for item in items])
@@ -223,6 +244,9 @@ def run_variants(variants, seeds, jobs, root, train=True, ray_address=None):
     runs = [(v, s, f"{root}/{v}-seed{s}") for v in variants for s in seeds]
     if not train:
         runs = [r for r in runs if os.path.isfile(f"{r[2]}/summary.json")]
+        missing = [v for v in variants if v not in {r[0] for r in runs}]
+        if missing:
+            fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
     with job_pool(jobs, ray_address) as map_jobs:
         outs = map_jobs(train_run, runs)
         evaluations = map_jobs(evaluate_run, outs)
@@ -639,18 +663,20 @@ def write_docs(root=".", check=False):
     return stale
 
 
+@entry_point
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = Parser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    seeds, jobs = dict(type=number(int, SEEDS), nargs="+"), dict(type=number(int, "[1, inf)"), default=2)
     t2 = sub.add_parser("table2", help="Table 2 side by side: every method over seeds")
-    t2.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2, 3, 4])
-    t2.add_argument("--jobs", type=int, default=2, help="parallel training processes")
+    t2.add_argument("--seeds", **seeds, default=[42, 1, 2, 3, 4])
+    t2.add_argument("--jobs", **jobs, help="parallel training processes")
     t2.add_argument("--root", default="runs/table2", help="where the run folders go")
     add_ray_argument(t2)
     inv = sub.add_parser("investigate", help="the recipe variants of issue 4 over seeds")
     inv.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=INVESTIGATION)
-    inv.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2])
-    inv.add_argument("--jobs", type=int, default=2, help="parallel training processes")
+    inv.add_argument("--seeds", **seeds, default=[42, 1, 2])
+    inv.add_argument("--jobs", **jobs, help="parallel training processes")
     inv.add_argument("--root", default="runs/investigation", help="where the run folders go")
     inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
     add_ray_argument(inv)
@@ -658,11 +684,9 @@ def main(argv=None):
     docs.add_argument("--check", action="store_true", help="write nothing; exit 1 if a table is stale")
     args = parser.parse_args(argv)
     if args.command == "docs":
-        stale = write_docs(check=args.check)
+        stale = write_docs(HERE, check=args.check)
         print(("stale: " if args.check else "rewritten: ") + ", ".join(stale) if stale else "the doc tables are up to date")
         return 1 if stale and args.check else 0
-    if args.jobs < 1:
-        parser.error("--jobs must be >= 1")
     if args.command == "table2":
         table2(args.seeds, args.jobs, args.root, args.ray)
     else:

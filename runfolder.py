@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 import env as E
-from cli import ConfigError, InputError, fail
+from cli import ConfigError, InputError, check_folder, fail
 from maps import Master, Worker
 
 
@@ -48,22 +48,13 @@ RUN_FILES = ("summary.json", "evaluation.json", "curves.png", "pretrain.csv", "c
 def check_out(out, force=False):
     """InputError unless a new run can be written into `out`, checked before any work: a folder
     that is not empty (a finished run, an unfinished one, anything) is refused unless `force`;
-    `out`, or the folder it would be made in, must be a writable folder. Writes nothing."""
-    if os.path.isdir(out):
-        if os.listdir(out) and not force:
-            finished, started = (os.path.isfile(os.path.join(out, f)) for f in ("summary.json", "checkpoint.pt"))
-            held = "a finished run" if finished else "an unfinished run" if started else "files"
-            resume = f", --resume {out} continues it" if started and not finished else ""
-            fail(f"--out {out} already holds {held} (--force overwrites it{resume})")
-        where = out
-    else:
-        where = os.path.dirname(os.path.abspath(out))
-        while not os.path.exists(where):
-            where = os.path.dirname(where)
-        if os.path.exists(out) or not os.path.isdir(where):
-            fail(f"--out {out}: {out if os.path.exists(out) else where} is a file, not a folder")
-    if not os.access(where, os.W_OK | os.X_OK):
-        fail(f"--out {out}: {where} is not writable")
+    `out` must be, or be made in, a writable folder (cli.check_folder). Writes nothing."""
+    if os.path.isdir(out) and os.listdir(out) and not force:
+        finished, started = (os.path.isfile(os.path.join(out, f)) for f in ("summary.json", "checkpoint.pt"))
+        held = "a finished run" if finished else "an unfinished run" if started else "files"
+        resume = f", --resume {out} continues it" if started and not finished else ""
+        fail(f"--out {out} already holds {held} (--force overwrites it{resume})")
+    check_folder(out, "--out")
 
 
 def start_run(out, resume=False):
@@ -117,16 +108,17 @@ class RunLog:
 
     def truncate(self, episodes, updates):
         logs = []
-        for path, keep in ((self.episodes_path, episodes + 1), (self.updates_path, updates)):   # + the header
+        for path, header, keep, what in ((self.episodes_path, 1, episodes, "episodes"),
+                                         (self.updates_path, 0, updates, "updates")):
             try:
                 with open(path, "rb") as f:    # bytes: keep the csv module's line endings
                     lines = f.readlines()
             except OSError as e:
                 fail(f"cannot resume: {path}: {e.strerror}")
-            if len(lines) < keep:
-                fail(f"cannot resume: {path} holds {len(lines)} lines, fewer than the {keep} its checkpoint "
-                     "has seen (--force starts the run over)")
-            logs.append((path, lines[:keep]))
+            if len(lines) < header + keep:
+                fail(f"cannot resume: {path} holds {max(len(lines) - header, 0)} {what}, fewer than the {keep} "
+                     "its checkpoint has seen (--force starts the run over)")
+            logs.append((path, lines[:header + keep]))
         for path, lines in logs:
             atomic_write(path, lambda f: f.writelines(lines), binary=True)
 

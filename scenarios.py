@@ -19,7 +19,6 @@ Checks (§4.2.2), run on every configuration, with 3 learners (the main setting)
 JSON shape: [{"name": str, "vehicles": [{"approach": "N|E|S|W", "distance": metres,
 "turn": "straight|left|right", "learner": bool}, ...]}, ...]
 """
-import argparse
 import json
 import sys
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from functools import lru_cache
 import numpy as np
 
 import env as E
+from cli import SEEDS, Parser, entry_point, number
 
 
 @dataclass(frozen=True)
@@ -337,13 +337,14 @@ def search(seed, count, tries=20000):
     return kept
 
 
+@entry_point
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = Parser(description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print the 72 configurations as JSON")
-    parser.add_argument("--search", type=int, metavar="N", help="draw N new base scenarios")
-    parser.add_argument("--seed", type=int, default=0, help="seed of --search")
+    parser.add_argument("--search", type=number(int, "[1, inf)"), metavar="N", help="draw N new base scenarios")
+    parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of --search")
     args = parser.parse_args(argv)
-    if args.search:
+    if args.search is not None:
         search(args.seed, args.search)
         return 0
     scenarios = configurations()
