@@ -244,10 +244,10 @@ def run_variants(variants, seeds, jobs, root, train=True, ray_address=None):
     runs = [(v, s, f"{root}/{v}-seed{s}") for v in variants for s in seeds]
     if not train:
         runs = [r for r in runs if os.path.isfile(f"{r[2]}/summary.json")]
-        missing = [v for v in variants if v not in {r[0] for r in runs}]
-        if missing:
-            fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
     with job_pool(jobs, ray_address) as map_jobs:
+        missing = [v for v in variants if v not in {r[0] for r in runs}]
+        if missing:        # as analyses.py: no report of runs that are not there
+            fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
         outs = map_jobs(train_run, runs)
         evaluations = map_jobs(evaluate_run, outs)
     return dict(zip(outs, evaluations))

@@ -115,15 +115,12 @@ def test_report_end_to_end_on_smoke_runs(tmp_path, capsys):
 
 def test_missing_runs_with_no_train_is_one_error_line(tmp_path):
     """`python analyses.py --no-train` with no finished runs, from a shell (where a traceback
-    would really show): argparse's usage, then one `analyses.py: error:` line naming the missing
-    variants, exit status 2, nothing on stdout and no report written."""
+    would really show): the whole of stderr is one `error:` line naming the missing variants,
+    exit status 2, nothing on stdout and no report written."""
     proc = subprocess.run([sys.executable, "analyses.py", "--no-train", "--only", "dim", "--root", str(tmp_path),
                            "--results", str(tmp_path / "results")], cwd=REPO, capture_output=True, text=True,
                           timeout=120)
-    lines = proc.stderr.splitlines()
     assert proc.returncode == 2 and proc.stdout == "", proc.stderr
-    assert "Traceback" not in proc.stderr and lines[0].startswith("usage: analyses.py ")
-    assert lines[-1] == (f"analyses.py: error: no finished runs of d2, d4, d8, d16 under {tmp_path} "
-                         "(run without --no-train)")
-    assert len([line for line in lines if "error:" in line]) == 1
+    assert proc.stderr == (f"error: no finished runs of d2, d4, d8, d16 under {tmp_path} "
+                           "(run without --no-train)\n")
     assert not (tmp_path / "results").exists()

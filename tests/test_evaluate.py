@@ -44,19 +44,14 @@ def run_json(argv, capsys):
 
 
 def error_line(argv, capsys):
-    """Run evaluate.main on bad input; return its one error line, checking the exit code."""
+    """Run evaluate.main on bad input; return its one error line, checking the exit code (2) and
+    that the line is the whole of stderr (tests/test_cli.py runs the same from a shell)."""
     with pytest.raises(SystemExit) as exit_:
         evaluate.main(argv)
-    code, err = exit_.value.code, capsys.readouterr().err
-    if isinstance(code, str):             # raise SystemExit("error: ..."): Python prints it, exits 1
-        assert err == "", err             # nothing else was printed, so the shell sees this one line
-        lines = [code]
-    else:                                 # argparse's parser.error: usage, then "prog: error: ...", exit 2
-        assert code == 2
-        assert err.startswith("usage: "), err
-        lines = [line for line in err.splitlines() if "error:" in line]
-        assert err.splitlines()[-1] == lines[0], err        # the error line comes last
-    assert len(lines) == 1 and "\n" not in lines[0], (code, err)
+    captured = capsys.readouterr()
+    assert exit_.value.code == 2 and captured.out == "", captured
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and captured.err.endswith("\n"), captured.err
     return lines[0]
 
 
@@ -193,33 +188,24 @@ def test_missing_run_folder_is_one_error_line(tmp_path, capsys):
 @pytest.mark.parametrize("case", ["missing run folder", "not a checkpoint", "bad argument"])
 def test_bad_input_from_a_shell_is_one_error_line_on_stderr_and_no_traceback(case, tmp_path):
     """The same as `python evaluate.py ...` in a shell, where a traceback would really show: a
-    missing or unusable checkpoint exits 1 and the whole of stderr is the one error line; a bad
-    argument exits 2 with argparse's usage and then one `evaluate.py: error:` line."""
+    missing or unusable checkpoint and a bad argument alike exit 2, and the whole of stderr is
+    the one error line (issue 14, row 20: one style, no usage block)."""
     (tmp_path / "checkpoint.pt").write_text("garbage\n")
-    argv, code, first, last = {
-        "missing run folder": ([str(tmp_path / "nope")], 1, None,
-                               f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"),
-        "not a checkpoint": ([str(tmp_path)], 1, None,
-                             f"error: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: "),
-        "bad argument": (["--rule", "--episodes", "0"], 2, "usage: evaluate.py ",
-                         "evaluate.py: error: --episodes must be > 0"),
+    argv, line = {
+        "missing run folder": ([str(tmp_path / "nope")], f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"),
+        "not a checkpoint": ([str(tmp_path)],
+                             f"error: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError"),
+        "bad argument": (["--rule", "--episodes", "0"], "error: argument --episodes: must be >= 1, got 0"),
     }[case]
     proc = subprocess.run([sys.executable, "evaluate.py", *argv], cwd=REPO, capture_output=True, text=True,
                           timeout=120)
-    lines = proc.stderr.splitlines()
-    assert proc.returncode == code and proc.stdout == "", proc.stderr
-    assert "Traceback" not in proc.stderr and proc.stderr.endswith("\n")
-    assert lines[-1].startswith(last) and len([line for line in lines if "error:" in line]) == 1
-    if first is None:
-        assert len(lines) == 1
-    else:
-        assert lines[0].startswith(first)
+    assert (proc.returncode, proc.stdout, proc.stderr) == (2, "", line + "\n")
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--episodes", "0"], "--episodes must be > 0"),
-    (["--learners", "6"], "--learners must be in 1..5"),
-    (["--learners", "0"], "--learners must be in 1..5"),
+    (["--episodes", "0"], "argument --episodes: must be >= 1, got 0"),
+    (["--learners", "6"], "argument --learners: must be in [1, 5], got 6"),
+    (["--learners", "0"], "argument --learners: must be in [1, 5], got 0"),
     (["--proto", "half"], "argument --proto: invalid choice: 'half'"),
 ])
 def test_bad_evaluate_arguments_give_one_argparse_error_line(argv, message, capsys):
@@ -255,7 +241,7 @@ def vehicle(approach="N", distance=10, turn="left", learner=True):
     ([{"name": "no-turn", "vehicles": [{"approach": "N", "distance": 10, "learner": True}]}],
      "scenario 'no-turn', vehicle 0: field 'turn' missing"),
     ([{"name": "two-cars", "vehicles": [vehicle(), vehicle("S")]}],
-     "--learners 3: some scenarios have fewer vehicles"),
+     "3 learners (the rule's default): some scenarios have fewer vehicles"),
 ])
 def test_bad_scenarios_file_gives_one_error_line_naming_the_scenario(scenarios, message, tmp_path, capsys):
     path = tmp_path / "scenarios.json"
@@ -292,5 +278,5 @@ def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_
     m = run_json([str(out), "--episodes", "2"], capsys)
     assert m.keys() == METRICS and m["learners"] == 3
     _, policy = qmixwd.load_policy(str(out))          # the QMIXwD greedy policy, not a MAPS one
-    assert json.dumps(m) == json.dumps(recount(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0))
+    assert m == json.loads(evaluate.as_json(recount(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)))
     assert "has no proto-plan" in error_line([str(out), "--proto", "zero"], capsys)
