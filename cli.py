@@ -6,8 +6,8 @@ and ppo.py's CartPole demonstration do alike with what a user types:
     Parser            argparse with whole flag names only (no --proto for --proto-dim) and an
                       error that is one line, `error: <why>`, with no usage block before it
     InputError, fail  bad input found past the flags (a run folder, a checkpoint, a file)
-    entry_point       main(argv) as a script: an InputError is its one line and exit status 2;
-                      Ctrl-C is one line and exit status 130
+    entry_point       main(argv) as a script: an InputError (or OSError) is its one line and exit
+                      status 2; Ctrl-C is one line and exit status 130
     option            a Config dataclass field with its help and the values it may take
     validate          a Config's __post_init__: every field's type and range, then the checks
                       between fields (ConfigError names the first that fails)
@@ -60,15 +60,19 @@ class Parser(argparse.ArgumentParser):
 
 
 def entry_point(main):
-    """`main(..., argv=None)` as a command: an InputError ends it with its one line on stderr and
-    exit status 2, Ctrl-C with one line and exit status 130 (a run that keeps a checkpoint says so
-    itself first). Any other exception is a bug and keeps its traceback."""
+    """`main(..., argv=None)` as a command: an InputError, or an OSError (a full disk, a file
+    that cannot be written), ends it with one line on stderr and exit status 2; Ctrl-C with one
+    line and exit status 130 (a run that keeps a checkpoint says so itself first). Any other
+    exception is a bug and keeps its traceback."""
     @functools.wraps(main)
     def run(*args, **kwargs):
         try:
             return main(*args, **kwargs)
         except InputError as e:
             print(e.code, file=sys.stderr)
+            raise SystemExit(2) from None
+        except OSError as e:          # a full disk, a folder that went away: the system's one line
+            print(f"error: {e.strerror or e}{': ' + str(e.filename) if e.filename else ''}", file=sys.stderr)
             raise SystemExit(2) from None
         except KeyboardInterrupt:
             print("\ninterrupted", file=sys.stderr)

@@ -25,6 +25,7 @@ import contextlib
 import csv
 import dataclasses
 import importlib
+import io
 import json
 import os
 import pickle
@@ -79,11 +80,19 @@ CSV_FIELDS = ["episode", "phase", "cycle", "scenario", "success", "collision", "
 
 
 def atomic_write(path, write, binary=False):
-    """Write via a temporary file and os.replace, so `path` is never half written."""
+    """Write via a temporary file and os.replace, so `path` is never half written; a write that
+    fails (a full disk: OSError) leaves `path` as it was and no temporary file behind."""
     tmp = f"{path}.tmp"
-    with open(tmp, "wb" if binary else "w") as f:
-        write(f)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb" if binary else "w") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        if isinstance(e, OSError) and not e.filename:
+            raise OSError(e.errno, e.strerror, path) from None      # say which file could not be written
+        raise
 
 
 class RunLog:
@@ -147,7 +156,9 @@ class RunLog:
 def save_checkpoint(out, state):
     """out/checkpoint.pt, written atomically. `state` holds only tensors, numbers, strings and
     containers of them (and a "config" dict), so it loads with weights_only."""
-    atomic_write(f"{out}/checkpoint.pt", lambda f: torch.save(state, f), binary=True)
+    data = io.BytesIO()           # serialized first, so a full disk is an OSError, not torch's RuntimeError
+    torch.save(state, data)
+    atomic_write(f"{out}/checkpoint.pt", lambda f: f.write(data.getbuffer()), binary=True)
 
 
 class CheckpointError(InputError):

@@ -393,8 +393,8 @@ def train(cfg, resume=False):
         state = load_checkpoint(cfg.out)
         with checkpoint_fits(cfg.out, "cannot be resumed"):
             trainer.load_state_dict(state)
+        log = RunLog(cfg.out, trainer.progress["episode"], trainer.progress["updates"])   # refuses cut logs
         start_run(cfg.out, resume=True)
-        log = RunLog(cfg.out, trainer.progress["episode"], trainer.progress["updates"])
     else:
         start_run(cfg.out)
         atomic_write(f"{cfg.out}/config.json", lambda f: json.dump(dataclasses.asdict(cfg), f, indent=1))

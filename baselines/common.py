@@ -107,8 +107,8 @@ class RunFolder:
                 self.pretrain, self.train, self.episodes = run["pretrain"], run["train"], run["episodes"]
                 self.start -= run["wall_seconds"]
                 updates = run["updates"]
+            self.log = RunLog(self.out, len(self.train), updates)     # refuses cut logs
             start_run(self.out, resume=True)
-            self.log = RunLog(self.out, len(self.train), updates)
         else:
             check_out(self.out, cfg.force)
             start_run(self.out)
