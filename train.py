@@ -479,7 +479,7 @@ def main(argv=None):
     try:
         summary = train(cfg, resume)
     except FloatingPointError as e:          # ppo_update's non-finite loss: stop, keep the checkpoint
-        raise InputError(f"{e}: the run stopped; {cfg.out}/checkpoint.pt holds the last checkpoint") from None
+        raise InputError(f"{e}: the run stopped; {cfg.out}/checkpoint.pt holds its last checkpoint") from None
     print(json.dumps(summary) if as_json else report(cfg, summary))
     return 0
 

@@ -1,6 +1,8 @@
 """Tests for baselines/: QMIXwD's mixer, margin loss and TD(lambda) targets, VN-MADDPG's
-Gumbel-softmax and prioritized replay, the episode arrays both learn from, and a smoke run of each
-that evaluate.evaluate can read (MAPS §4.3, Table 2)."""
+Gumbel-softmax and prioritized replay, the episode arrays both learn from, a smoke run of each
+that evaluate.evaluate can read (MAPS §4.3, Table 2), and train.py's contract for both: Ctrl-C
+keeps a checkpoint, --resume gives the numbers of a run never interrupted, a finished run is not
+overwritten without --force, a non-finite loss stops the run."""
 import csv
 import json
 import math
@@ -232,3 +234,102 @@ def test_bad_input_gives_one_error_line(module, flag, line):
     (tests/test_cli.py has every entry point's bad input)."""
     result = subprocess.run([sys.executable, "-m", module, *flag.split()], cwd=REPO, capture_output=True, text=True)
     assert (result.returncode, result.stderr, result.stdout) == (2, line + "\n", "")
+
+
+# --- train.py's contract: checkpoints, Ctrl-C, --resume, --force, a non-finite loss ----------------------
+RESUMABLE = {   # 15 and 12 episodes, a checkpoint every 4, one line of updates.jsonl each (every 10 episodes)
+    qmixwd: dict(SMOKE[qmixwd], episodes=12, checkpoint_every=4),
+    vn_maddpg: dict(SMOKE[vn_maddpg], episodes=12, checkpoint_every=4, hidden=16),
+}
+
+
+def assert_same(a, b, where="checkpoint"):
+    """Recursive equality of checkpoint pieces: tensors bit for bit, dicts key by key."""
+    if isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            assert_same(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for n, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{n}]")
+    else:
+        assert a == b or (a != a and b != b), where        # NaN == NaN (a travel time with no arrival)
+
+
+@pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
+def test_ctrl_c_keeps_a_checkpoint_and_resume_equals_the_uninterrupted_run(module, tmp_path, monkeypatch, capsys):
+    """Issue 14, row 10: Ctrl-C in the 10th episode (the last checkpoint is after the 8th) ends the
+    run with one line naming --resume and exit status 130, checkpoint.pt loads with weights_only;
+    `--resume DIR` replays from it and gives the uninterrupted run's logs byte for byte and its
+    networks, optimizers, targets, replay and RNG streams bit for bit."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    module.train(module.Config(**RESUMABLE[module], out=str(a)))
+    played, play = [], module.play_episode
+
+    def interrupting(*args):
+        if len(played) == 9:
+            raise KeyboardInterrupt
+        played.append(1)
+        return play(*args)
+    monkeypatch.setattr(module, "play_episode", interrupting)
+    with pytest.raises(SystemExit) as exit_:
+        module.main(["--out", str(b), *[f"--{k.replace('_', '-')}={v}" for k, v in RESUMABLE[module].items()
+                                         if k != "progress"], "--no-progress"])
+    monkeypatch.undo()
+    assert exit_.value.code == 130
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"interrupted: {b}/checkpoint.pt holds the last checkpoint; continue with --resume {b}")
+    assert torch.load(b / "checkpoint.pt", weights_only=True)["run"]["episodes"] == 8
+    assert not (b / "summary.json").exists()
+
+    assert module.main(["--resume", str(b)]) == 0
+    for name in ("episodes.csv", "updates.jsonl", "pretrain.csv"):
+        assert (a / name).exists() == (b / name).exists() and (not (a / name).exists() or
+                                                             (a / name).read_bytes() == (b / name).read_bytes()), name
+    assert len((a / "updates.jsonl").read_text().splitlines()) >= 1
+    state_a, state_b = (torch.load(r / "checkpoint.pt", weights_only=True) for r in (a, b))
+    for state in (state_a, state_b):
+        state["run"].pop("wall_seconds")
+    state_b["config"]["out"] = str(a)
+    assert_same(state_a, state_b)
+
+
+@pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
+def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_unfinished(module, tmp_path, monkeypatch,
+                                                                                  capsys):
+    """Issue 14, rows 1-2: without --force a finished run is refused (tests/test_cli.py); with it,
+    summary.json (and the old evaluation.json) go before anything is written, so an overwrite that
+    is interrupted leaves a folder that no report takes for finished."""
+    out = tmp_path / "run"
+    cfg = dict(SMOKE[module], out=str(out))
+    module.train(module.Config(**cfg))
+    (out / "evaluation.json").write_text("{}")
+    monkeypatch.setattr(module, "play_episode", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(SystemExit) as exit_:
+        module.train(module.Config(**cfg, force=True))
+    assert exit_.value.code == 130
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt", "config.json", "episodes.csv", "updates.jsonl"]
+    assert (out / "episodes.csv").read_text().splitlines() == [",".join(EPISODES_CSV)]
+    monkeypatch.undo()
+    assert module.train(module.Config(**cfg, force=True))["train_episodes"] == 4
+
+
+@pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
+def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(module, tmp_path, capsys):
+    """Issue 14, row 7: rewards scaled by 1e35 (a finite, in-range setting) make the TD loss
+    overflow. The run stops at that update, before the weights take it in: one error line, exit
+    status 2, the checkpoint before it kept, no summary.json."""
+    out = tmp_path / "run"
+    argv = [f"--{k.replace('_', '-')}={v}" for k, v in SMOKE[module].items() if k != "progress"]
+    with pytest.raises(SystemExit) as exit_:
+        module.main([*argv, "--no-progress", "--reward-scale", "1e35", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert exit_.value.code == 2 and captured.err.count("\n") == 1, captured.err
+    assert captured.err.startswith("error: the ") and "loss is " in captured.err
+    assert captured.err.endswith(f"(update 1): the run stopped; {out}/checkpoint.pt holds its last checkpoint\n")
+    assert not (out / "summary.json").exists()
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert all(torch.isfinite(v).all() for v in state["agent" if module is qmixwd else "actor"].values())
