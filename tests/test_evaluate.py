@@ -280,3 +280,15 @@ def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_
     _, policy = qmixwd.load_policy(str(out))          # the QMIXwD greedy policy, not a MAPS one
     assert m == json.loads(evaluate.as_json(recount(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)))
     assert "has no proto-plan" in error_line([str(out), "--proto", "zero"], capsys)
+
+
+def test_json_gives_null_for_the_travel_time_when_no_learner_crossed(monkeypatch, capsys):
+    """Issue 14, row 18: with every learner braking throughout, nobody crosses, so ATT is no
+    number; --json prints null there (NaN is not JSON: a strict parser refuses it)."""
+    monkeypatch.setattr(S, "rule_policy", lambda obs, env: np.full(env.n_learners, E.DECELERATE))
+    assert evaluate.main(["--rule", "--episodes", "1", "--json"]) == 0
+
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+    m = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert m["avg_travel_time"] is None and m["success_rate"] == 0.0 and m["collisions"] + m["timeouts"] == 1

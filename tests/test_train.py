@@ -10,6 +10,7 @@ import dataclasses
 import json
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -409,6 +410,47 @@ def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_pa
     assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
     assert proc.stderr == (
         f"error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError\n")
+
+
+def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_visibly_unfinished(smoke_run, tmp_path,
+                                                                                          monkeypatch, capsys):
+    """Issue 14, rows 1-2: a finished run is refused without --force (tests/test_cli.py); with it,
+    summary.json and the old run's other files go before anything is written. Ctrl-C during the
+    overwrite leaves a folder with no summary.json, which `experiments.py --no-train` does not
+    report (it says there is no finished run); the overwrite run to its end is the run itself."""
+    import experiments
+    src, _ = smoke_run
+    out = tmp_path / "recipe-seed42"
+    shutil.copytree(src, out)
+    (out / "evaluation.json").write_text("{}")          # experiments.py's cache of the old run's evaluation
+    with pytest.raises(SystemExit, match="already holds a finished run"):
+        train.train(smoke(out))
+    monkeypatch.setattr(train, "run_episode", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", "--out", str(out), "--force"])
+    monkeypatch.undo()
+    assert exit_.value.code == 130
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt", "config.json", "episodes.csv", "updates.jsonl"]
+    with pytest.raises(SystemExit, match="no finished runs of recipe under"):
+        experiments.run_variants(["recipe"], [42], 1, str(tmp_path), train=False)
+    capsys.readouterr()
+    assert train.main(["--preset", "smoke", "--out", str(out), "--force", "--json"]) == 0
+    assert (out / "episodes.csv").read_bytes() == (src / "episodes.csv").read_bytes()
+    assert json.loads((out / "config.json").read_text())["force"] is True
+
+
+def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(tmp_path, capsys):
+    """Issue 14, row 7: a value-loss weight of 1e308 (finite, in range) makes the first PPO loss
+    infinite. ppo_update stops before the weights take it in: one error line, exit status 2, the
+    checkpoint written at the start kept (finite), no summary.json."""
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", "--vf-coef", "1e308", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err == (f"error: the PPO loss is inf (epoch 1, minibatch at 0): the run stopped; "
+                                             f"{out}/checkpoint.pt holds its last checkpoint\n")
+    assert not (out / "summary.json").exists()
+    assert all(torch.isfinite(v).all() for v in load(out)["master"].values())
 
 
 # --- the investigation's switches (issue 4; all off by default) -----------------------------------
