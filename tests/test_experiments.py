@@ -1,11 +1,16 @@
 """Tests for experiments.py: the statistics of the reports, the evaluation cache, Table 2's
-training-collision count CC, and the sweep backends."""
+training-collision count CC, the sweep backends, and a sweep run from another folder, whose
+failed run or Ctrl-C is one line."""
 import csv
 import functools
 import json
 import os
 import shutil
+import signal
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -145,3 +150,60 @@ def test_ray_with_a_bad_address_is_one_error_line(tmp_path, capsys):
     assert [line for line in err.splitlines() if "error" in line] == [
         "error: --ray no-such-address: Invalid address format: no-such-address"], err
     assert list(tmp_path.iterdir()) == []
+
+
+# --- a sweep from another folder; a failed run and Ctrl-C are one line ------------------------------
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_a_sweep_trains_from_any_folder_and_a_failed_run_is_one_line(tmp_path, monkeypatch):
+    """Issue 14, row 20: train_run starts the repository's train.py (and baselines/) wherever the
+    sweep runs from; the run folders go under the working directory. A run that fails is one
+    error line naming it and the run's own last line (not a CalledProcessError traceback)."""
+    monkeypatch.setitem(X.VARIANTS, "smoke", ("the smoke preset", ["--preset", "smoke", "--cycles", "1"]))
+    monkeypatch.setitem(X.VARIANTS, "bad", ("a bad flag", ["--preset", "smoke", "--clip-range", "nan"]))
+    monkeypatch.chdir(tmp_path)
+    assert X.train_run(("smoke", 1, "runs/smoke-seed1")) == "runs/smoke-seed1"
+    assert (tmp_path / "runs" / "smoke-seed1" / "summary.json").is_file()
+    with pytest.raises(SystemExit) as error:
+        X.train_run(("bad", 1, "runs/bad-seed1"))
+    assert error.value.code == ("error: the run runs/bad-seed1 failed (exit status 2): "
+                                "error: --clip-range must be a finite number, got nan")
+
+
+def processes_naming(text):
+    """The pids of the processes whose command line holds `text`."""
+    pids = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if text in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace"):
+                pids.append(pid)
+        except OSError:
+            pass
+    return pids
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_ctrl_c_ends_a_sweep_with_one_line_and_exit_130(backend, tmp_path):
+    """Ctrl-C (SIGINT to the terminal's process group) while the sweep's first runs train: exit
+    status 130 and one line, no traceback from the driver, its workers or their train.py; the
+    interrupted runs have no summary.json and no process of the sweep is left."""
+    if backend == "ray":
+        pytest.importorskip("ray")
+    root = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, str(REPO / "experiments.py"), "investigate", "--variants", "paper",
+                             "--seeds", "1", "2", "3", "--root", str(root), *(["--ray"] if backend == "ray" else [])],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    started = time.time()
+    while not (root / "paper-seed1" / "checkpoint.pt").exists() and time.time() - started < 120:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    lines = [line for line in err.splitlines() if line and "INFO" not in line.split()]     # Ray logs its start
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert lines == ["interrupted: the finished runs are kept; the same command trains the rest"], err
+    assert not (root / "paper-seed1" / "summary.json").exists() and not (tmp_path / "results").exists()
+    while processes_naming(str(root)) and time.time() - started < 180:
+        time.sleep(0.5)
+    assert processes_naming(str(root)) == []

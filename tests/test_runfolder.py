@@ -45,3 +45,62 @@ def test_success_rate_is_over_the_last_training_episodes_phase1_only_without_pha
     rows = [{"phase": "phase1", "success": "1"}] * 3 + [{"phase": "phase2", "success": s} for s in "0011"]
     assert R.success_rate(rows, 2) == 1.0 and R.success_rate(rows, 100) == 0.5
     assert R.success_rate(rows[:3], 100) == 1.0 and R.success_rate([], 100) is None
+
+
+# --- the run-folder guard -------------------------------------------------------------------------
+def test_check_out_takes_a_new_or_empty_folder_and_refuses_one_that_holds_anything(tmp_path):
+    """Issue 14, row 1: a new run never writes over a finished one (or anything else) unless
+    --force; a folder to be made is checked where it would be made. Nothing is written."""
+    R.check_out(str(tmp_path / "new" / "run"))
+    R.check_out(str(tmp_path))                               # empty
+    (tmp_path / "summary.json").write_text("{}")
+    with pytest.raises(R.InputError, match="already holds a finished run"):
+        R.check_out(str(tmp_path))
+    R.check_out(str(tmp_path), force=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_start_run_removes_the_old_runs_files_summary_first_and_keeps_the_rest(tmp_path, monkeypatch):
+    """Issue 14, row 2: the first file to go is summary.json, so a run cut short at any point of
+    the overwrite is not taken for finished; files that are not a run's stay."""
+    for name in R.RUN_FILES + ("notes.txt",):
+        (tmp_path / name).write_text("old")
+    removed, remove = [], R.os.remove
+    monkeypatch.setattr(R.os, "remove", lambda path: (removed.append(path), remove(path)))
+    R.start_run(str(tmp_path))
+    assert removed[0] == str(tmp_path / "summary.json") and len(removed) == len(R.RUN_FILES)
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+    (tmp_path / "summary.json").write_text("old")
+    (tmp_path / "checkpoint.pt").write_text("old")
+    R.start_run(str(tmp_path), resume=True)                  # a resumed run: only summary.json goes
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt", "notes.txt"]
+
+
+def test_a_write_that_fails_leaves_the_old_file_and_no_temporary_one(tmp_path):
+    """A full disk (here: a write that raises OSError) never leaves half a file, names the file,
+    and does not leave checkpoint.pt.tmp to fill the disk further."""
+    path = tmp_path / "summary.json"
+    path.write_text("old")
+
+    def full(f):
+        f.write("new, half")
+        raise OSError(28, "No space left on device")
+    with pytest.raises(OSError) as error:
+        R.atomic_write(str(path), full)
+    assert error.value.filename == str(path) and error.value.strerror == "No space left on device"
+    assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["summary.json"]
+
+
+def test_the_loader_checks_the_config_against_the_methods_config(tmp_path):
+    """Issue 14, rows 16 and 20: a config with a setting the method does not have, or a value it
+    does not take, is one line that names the setting, not the flag."""
+    R.save_checkpoint(tmp_path, {"config": {"learners": 3, "proto_dim": 4, "speed": 9}})
+    with pytest.raises(R.CheckpointError, match="its config has an unknown setting 'speed'"):
+        R.load_checkpoint(tmp_path)
+    R.save_checkpoint(tmp_path, {"config": {"learners": 3, "clip_range": float("nan")}})
+    with pytest.raises(R.CheckpointError, match="its config's clip_range must be a finite number, got nan"):
+        R.load_checkpoint(tmp_path)
+    R.save_checkpoint(tmp_path, {"config": {"proto_dim": 4}})
+    assert R.load_checkpoint(tmp_path)["config"] == {"proto_dim": 4}        # the rest: Config's defaults
+    with pytest.raises(R.CheckpointError, match="its config has no 'learners'"):
+        R.load_checkpoint(tmp_path, needs=("learners",))
