@@ -26,7 +26,6 @@ after Phase 1, after every cycle and at the end: Ctrl-C keeps the last), curves.
 stdout ends with a short summary and the `python evaluate.py` command to run next (--json: the
 config and the summary as two JSON lines instead).
 """
-import argparse
 import dataclasses
 import json
 import shlex

@@ -249,12 +249,18 @@ ANNOUNCED = {"9-resume-networks-only", "9-resume-does-not-fit", "15-resume-episo
              "15-resume-episodes-csv-cut", "20-init-from-does-not-fit"}
 
 DRIVER = r"""
-import contextlib, io, json, os, runpy, sys, traceback, warnings
+import contextlib, io, json, os, runpy, signal, sys, traceback, warnings
 sys.path.insert(0, sys.argv[1])
 warnings.filterwarnings("ignore", message=".*found in sys.modules after import of package")  # runpy, run twice
 scripts, cases, home = json.loads(sys.argv[2]), json.loads(sys.argv[3]), sys.argv[4]
+
+
+def too_long(*_):
+    raise TimeoutError("bad input must fail at once; this case ran for 60 s")
+signal.signal(signal.SIGALRM, too_long)
 results = []
 for name, entry, argv in cases:
+    signal.alarm(60)
     os.makedirs(os.path.join(home, name))
     os.chdir(os.path.join(home, name))                    # an empty working directory of its own
     script = scripts[entry]
@@ -274,6 +280,7 @@ for name, entry, argv in cases:
             code = "traceback"
     results.append({"code": code, "stdout": out.getvalue(), "stderr": err.getvalue(),
                     "cwd": sorted(os.listdir("."))})
+signal.alarm(0)
 print(json.dumps(results))
 """
 
