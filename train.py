@@ -7,6 +7,7 @@
     python train.py --preset smoke    # a few episodes, for a quick look
     python train.py --help            # every Config field, its source and the preset's value
     python train.py --resume DIR      # continue an interrupted run (the same numbers as if it was not)
+    python train.py --out DIR --force # start DIR over (a folder that holds a run is refused)
 
 Beside the paper (MAPS §3.7, Algorithm 1 / alg:joint-training): `run_episode` is ExecuteEpisode,
 `update_ppo` UpdatePPO, `which_modules_learn` lines 13-19 (cycle 0 both modules, odd cycles the
@@ -39,10 +40,10 @@ from tqdm import tqdm
 
 import env as E
 import scenarios as S
+from cli import SEEDS, ConfigError, InputError, Parser, add_config_flags, entry_point, option, validate
 from imitate import imitate
 from maps import RunningNorm, proto_plan, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
-from cli import SEEDS, ConfigError, InputError, Parser, add_config_flags, entry_point, option, validate
 from runfolder import (RunLog, atomic_write, check_out, checkpoint_fits, copy_networks, load_checkpoint, make_networks,
                        plot_curves, read_episodes, resumed_config, save_checkpoint, seed_everything, start_run,
                        success_rate, summarize)
