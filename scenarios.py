@@ -43,7 +43,6 @@ JSON shape: [{"name": str, "vehicles": [{"approach": "N|E|S|W", "distance": metr
 "turn": "straight|left|right", "learner": bool}, ...]}, ...]; --generate writes one configuration
 a line.
 """
-import argparse
 import json
 import os
 import sys
@@ -55,6 +54,7 @@ import numpy as np
 
 import env as E
 import planner as P
+from cli import SEEDS, Parser, entry_point, fail, number
 
 
 @dataclass(frozen=True)
@@ -466,24 +466,11 @@ def write_generated(args):
           file=sys.stderr)
 
 
-def argument_error(message):
-    """One line on stderr and exit 2, for argparse's errors and ours."""
-    print(f"error: {message}", file=sys.stderr)
-    raise SystemExit(2)
-
-
-def check_generate_args(args):
-    """Every --generate argument checked before the first draw."""
-    if args.generate < 1:
-        argument_error(f"--generate N must be >= 1, got {args.generate}")
-    if not 0 <= args.seed < 2 ** 32:
-        argument_error(f"--seed must be in 0..2**32-1, got {args.seed}")
-    if not 1 <= args.learners <= E.N_MAX:
-        argument_error(f"--learners must be in 1..{E.N_MAX}, got {args.learners}")
-    if args.out:
-        folder = os.path.dirname(os.path.abspath(args.out))
-        if os.path.isdir(args.out) or not os.path.isdir(folder) or not os.access(folder, os.W_OK):
-            argument_error(f"--out {args.out}: cannot write there")
+def check_out(path):
+    """--generate's --out FILE can be written: checked before the first draw."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path) or not os.path.isdir(folder) or not os.access(folder, os.W_OK):
+        fail(f"--out {path}: cannot write there")
 
 
 # --- the check table ------------------------------------------------------------------------------
@@ -510,21 +497,25 @@ def print_table(rows):
               f"(keep-speed, always-accelerate and fixed-yield all fail) {sum(not r['trivial_any_naive'] for r in rs)}/{n}")
 
 
+@entry_point
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.error = argument_error
+    parser = Parser(description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print the 72 configurations as JSON")
-    parser.add_argument("--search", type=int, metavar="N", help="draw N new base scenarios (how the 18 were found)")
-    parser.add_argument("--generate", type=int, metavar="N", help="draw configurations until N pass every filter")
-    parser.add_argument("--seed", type=int, default=0, help="seed of --search and --generate")
-    parser.add_argument("--learners", type=int, default=3, help="learners of --generate (the rest: background)")
+    parser.add_argument("--search", type=number(int, "[1, inf)"), metavar="N",
+                        help="draw N new base scenarios (how the 18 were found)")
+    parser.add_argument("--generate", type=number(int, "[1, inf)"), metavar="N",
+                        help="draw configurations until N pass every filter")
+    parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of --search and --generate")
+    parser.add_argument("--learners", type=number(int, f"[1, {E.N_MAX}]"), default=3,
+                        help="learners of --generate (the rest: background)")
     parser.add_argument("--out", metavar="FILE", help="where --generate writes its JSON (default: stdout)")
     args = parser.parse_args(argv)
     if args.generate is not None:
-        check_generate_args(args)
+        if args.out:
+            check_out(args.out)
         write_generated(args)
         return 0
-    if args.search:
+    if args.search is not None:
         search_bases(args.seed, args.search)
         return 0
     scenarios = configurations()

@@ -10,6 +10,7 @@ import dataclasses
 import json
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -246,8 +247,9 @@ def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_p
 
 
 def test_phase1_that_never_converges_runs_its_whole_budget(tmp_path):
-    """Target above 1: Phase 1 cannot converge, so it plays all --phase1-max-episodes."""
-    summary = train.train(smoke(tmp_path, phase1_window=2, phase1_target=1.01, phase1_max_episodes=5, cycles=1))
+    """A window longer than the budget: Phase 1 cannot converge, so it plays all
+    --phase1-max-episodes (a target above 1, which the audit used, is now refused: issue 14 row 6)."""
+    summary = train.train(smoke(tmp_path, phase1_window=6, phase1_target=0.0, phase1_max_episodes=5, cycles=1))
     assert summary["phase1_converged"] is False and summary["phase1_episodes"] == 5
     assert [r["phase"] for r in rows(tmp_path)] == ["phase1"] * 5 + ["phase2"] * 4
 
@@ -372,8 +374,8 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     (["--proto-dim", "0"], "--proto-dim must be >= 1"),
     (["--proto-dim", "four"], "argument --proto-dim: invalid int value: 'four'"),
-    (["--learners", "0"], "--learners must be in 1..5"),
-    (["--learners", "6"], "--learners must be in 1..5"),          # N_max = 5 (§3.7.1)
+    (["--learners", "0"], "--learners must be in [1, 5], got 0"),
+    (["--learners", "6"], "--learners must be in [1, 5], got 6"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
@@ -396,19 +398,59 @@ def test_train_script_with_9_learners_exits_2_with_one_error_line_and_no_traceba
     proc = subprocess.run([sys.executable, "train.py", "--learners", "9"], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
-    assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == "train.py: error: --learners must be in 1..5"
+    assert proc.stderr == "error: --learners must be in [1, 5], got 9\n"     # the whole of it: one line
     assert proc.stdout == ""
 
 
 def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_path):
     """`python train.py --resume DIR` on a folder whose checkpoint.pt is garbage (not a torch zip
-    file) is a one-line argparse error like a missing one, not an UnpicklingError traceback."""
+    file) is one error line like a missing one, not an UnpicklingError traceback."""
     (tmp_path / "checkpoint.pt").write_text("garbage\n")
     proc = run_script("--resume", str(tmp_path))
     assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == (
-        f"train.py: error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError")
+    assert proc.stderr == (
+        f"error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError\n")
+
+
+def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_visibly_unfinished(smoke_run, tmp_path,
+                                                                                          monkeypatch, capsys):
+    """Issue 14, rows 1-2: a finished run is refused without --force (tests/test_cli.py); with it,
+    summary.json and the old run's other files go before anything is written. Ctrl-C during the
+    overwrite leaves a folder with no summary.json, which `experiments.py --no-train` does not
+    report (it says there is no finished run); the overwrite run to its end is the run itself."""
+    import experiments
+    src, _ = smoke_run
+    out = tmp_path / "recipe-seed42"
+    shutil.copytree(src, out)
+    (out / "evaluation.json").write_text("{}")          # experiments.py's cache of the old run's evaluation
+    with pytest.raises(SystemExit, match="already holds a finished run"):
+        train.train(smoke(out))
+    monkeypatch.setattr(train, "run_episode", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", "--out", str(out), "--force"])
+    monkeypatch.undo()
+    assert exit_.value.code == 130
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt", "config.json", "episodes.csv", "updates.jsonl"]
+    with pytest.raises(SystemExit, match="no finished runs of recipe under"):
+        experiments.run_variants(["recipe"], [42], 1, str(tmp_path), train=False)
+    capsys.readouterr()
+    assert train.main(["--preset", "smoke", "--out", str(out), "--force", "--json"]) == 0
+    assert (out / "episodes.csv").read_bytes() == (src / "episodes.csv").read_bytes()
+    assert json.loads((out / "config.json").read_text())["force"] is True
+
+
+def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(tmp_path, capsys):
+    """Issue 14, row 7: a value-loss weight of 1e308 (finite, in range) makes the first PPO loss
+    infinite. ppo_update stops before the weights take it in: one error line, exit status 2, the
+    checkpoint written at the start kept (finite), no summary.json."""
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", "--vf-coef", "1e308", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err == (f"error: the PPO loss is inf (epoch 1, minibatch at 0): the run stopped; "
+                                             f"{out}/checkpoint.pt holds its last checkpoint\n")
+    assert not (out / "summary.json").exists()
+    assert all(torch.isfinite(v).all() for v in load(out)["master"].values())
 
 
 # --- the investigation's switches (issue 4; all off by default) -----------------------------------
