@@ -146,14 +146,16 @@ class Master(nn.Module):
         return self.value_net(self.obs_norm(master_obs)).squeeze(-1)
 
     @torch.no_grad()
-    def act(self, master_obs, deterministic=False):
+    def act(self, master_obs, deterministic=False, generator=None):
         """Pick a proto-plan for rollout or evaluation: returns (action, log_prob, value).
 
         The action is z itself (squashed: the pre-tanh u; to_proto_plan gives z). deterministic=True
-        gives the mean (Eq. 9). log_prob is summed over the d dims. Shapes: (B, d), (B,), (B,).
+        gives the mean (Eq. 9); otherwise it is sampled with `generator` (a torch.Generator: train.py
+        gives each episode its own; None: torch's global RNG, the draws of Normal.sample()).
+        log_prob is summed over the d dims. Shapes: (B, d), (B,), (B,).
         """
         dist = self.distribution(master_obs)
-        action = dist.mean if deterministic else dist.sample()
+        action = dist.mean if deterministic else torch.normal(dist.mean, dist.stddev, generator=generator)
         return action, self._log_prob(dist, action), self.value(master_obs)
 
     def evaluate_actions(self, master_obs, actions):
@@ -228,13 +230,18 @@ class Worker(nn.Module):
         return self.value_net(self.normalized(obs)).squeeze(-1)
 
     @torch.no_grad()
-    def act(self, obs, deterministic=False):
+    def act(self, obs, deterministic=False, generator=None):
         """Pick actions: returns (action (B,) long, log_prob (B,), value (B,)).
 
-        deterministic=True takes the argmax of the logits (evaluation, MAPS §4.2.4).
+        deterministic=True takes the argmax of the logits (evaluation, MAPS §4.2.4); otherwise
+        each row is sampled from its softmax with `generator` (as Master.act; None: torch's global
+        RNG, the draws of Categorical.sample()).
         """
         dist = self.distribution(obs)
-        action = dist.logits.argmax(-1) if deterministic else dist.sample()
+        if deterministic:
+            action = dist.logits.argmax(-1)
+        else:
+            action = torch.multinomial(dist.probs.reshape(-1, 2), 1, True, generator=generator).reshape(dist.batch_shape)
         return action, dist.log_prob(action), self.value(obs)
 
     def evaluate_actions(self, obs, actions):

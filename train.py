@@ -28,6 +28,7 @@ config and the summary as two JSON lines instead).
 """
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import shlex
@@ -41,6 +42,7 @@ from tqdm import tqdm
 
 import env as E
 import scenarios as S
+from collect import ProcessPool
 from imitate import imitate
 from maps import RunningNorm, proto_plan, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
@@ -94,9 +96,13 @@ class Config:
     init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
                             "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
     # I/O
-    seed: int = option(42, "random seed (App. A)")
+    seed: int = option(42, "random seed (App. A); episode n draws from its own streams, seeded by (seed, n)")
     out: str = option("", "run folder (default runs/seed<SEED>)")
     progress: bool = option(True, "show a tqdm progress bar")
+    workers: int = option(0, "processes that play each batch's episodes; 0: one per core this process may use. "
+                          "The numbers do not depend on it (ours, issue 13)")
+    checkpoint_seconds: float = option(60.0, "write checkpoint.pt after a PPO update once this many seconds "
+                                       "have passed since the last one (and after every stage; ours)")
 
     def __post_init__(self):
         check([
@@ -114,8 +120,16 @@ class Config:
             (self.batch_size >= 1 and self.n_epochs >= 1, "--batch-size and --n-epochs must be >= 1"),
             (self.learning_rate > 0, "--learning-rate must be > 0"),
             (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "--gamma and --gae-lambda must be in [0, 1]"),
+            (self.workers >= 0, "--workers must be >= 0"),
+            (self.checkpoint_seconds >= 0, "--checkpoint-seconds must be >= 0"),
         ])
         self.out = self.out or f"runs/seed{self.seed}"
+        self.workers = self.workers or available_cores()
+
+
+def available_cores():
+    """The CPU cores this process may run on (its affinity mask where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 # the throwaway prototype's best (issue 4): normalization, entropy bonus, large batches, no Phase 1,
@@ -126,7 +140,8 @@ PRESETS = {
     "paper": {},                                               # Config's defaults: the paper's recipe
     "recipe": dict(PROTOTYPE, log_std_init=-1.6),              # the CLI's default: + proto-plan std 0.2
     "prototype": PROTOTYPE,
-    "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False),
+    "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False,
+                  workers=1),                                  # a pool would take longer to start
 }
 DEFAULT_PRESET = "recipe"
 
@@ -135,7 +150,8 @@ class RewardScale:
     """Rewards divided by the running std of their discounted return, clipped to +-10: SB3
     VecNormalize's reward normalization (ours, issue 4; the paper forgoes reward normalization,
     §3.5.1). Disabled, it passes rewards through. Its statistics are frozen while a batch is
-    collected and updated after the batch's PPO update, like the observation statistics."""
+    collected and take in the batch's returns (`seen`, kept per episode) after its PPO update,
+    like the observation statistics."""
 
     def __init__(self, gamma=0.99, enabled=False):
         self.gamma, self.enabled = gamma, enabled
@@ -143,7 +159,7 @@ class RewardScale:
         self.returns, self.seen = {}, []
 
     def start_episode(self):
-        self.returns = {}
+        self.returns, self.seen = {}, []
 
     def __call__(self, key, reward):
         if not self.enabled:
@@ -152,14 +168,22 @@ class RewardScale:
         self.seen.append(self.returns[key])
         return float(np.clip(reward / np.sqrt(self.stats.var.item() + self.stats.eps), -10.0, 10.0))
 
-    def update(self):
-        if self.seen:
-            self.stats.update(torch.tensor(self.seen, dtype=torch.float32))
-            self.seen = []
+    def update(self, seen):
+        if seen:
+            self.stats.update(torch.tensor(seen, dtype=torch.float32))
 
 
 # --- one episode (Algorithm 1, lines 7-8: ExecuteEpisode, and the trajectory into the buffers) ----
-def run_episode(env, master, worker, buffers, reward_scale=None, no_master=False, team_reward=False):
+def episode_streams(seed, episode):
+    """The random streams of episode number `episode` of a run (ours, issue 13): the env's reset
+    seed, which draws the scenario (uniform over the 72), and a torch.Generator for every action
+    the Master and the Workers sample, both from np.random.SeedSequence([seed, episode]). An
+    episode's draws depend on nothing else, so any process can play it (--workers)."""
+    env_seed, torch_seed = np.random.SeedSequence([seed, episode]).generate_state(2, np.uint64)
+    return int(env_seed), torch.Generator().manual_seed(int(torch_seed))
+
+
+def run_episode(env, master, worker, buffers, streams, reward_scale=None, no_master=False, team_reward=False):
     """Play one episode with both modules stochastic; store the Master's and each learner's steps.
 
     Each step the Master samples a proto-plan (Eq. 5) from s^M, every learner's Worker reads
@@ -172,23 +196,25 @@ def run_episode(env, master, worker, buffers, reward_scale=None, no_master=False
 
     buffers: {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or None}; None is a
         module that is not learning now. evaluate.py has the deterministic policy.
+    streams: (env seed, torch.Generator), from episode_streams: every random draw of the episode.
     reward_scale: {"master": RewardScale, "workers": RewardScale}, or None for the raw rewards.
     no_master: the control of issue 4: the Workers get z = 0 (the Master still samples, unused).
     team_reward: every active Worker is paid the Master's reward (Eq. 8) instead of its own Eq. 7
         (a credit-assignment variant of issue 4).
     Returns the episode's statistics (one row of episodes.csv) and the last info.
     """
+    env_seed, generator = streams
     scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
     for s in scale.values():
         s.start_episode()
-    obs, info = env.reset()                                          # Algorithm 1, line 20
+    obs, info = env.reset(seed=env_seed)                            # Algorithm 1, line 20
     open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
     while True:
         m_obs = torch.as_tensor(obs["master"])
-        m_action, m_log_prob, m_value = master.act(m_obs)            # (d,) sampled, Eq. 5
+        m_action, m_log_prob, m_value = master.act(m_obs, generator=generator)   # (d,) sampled, Eq. 5
         z = proto_plan(master, m_obs, not no_master, action=m_action)
         w_obs = worker_obs(obs["workers"], z)                        # (k, 4 + d), Eq. 4
-        actions, w_log_probs, w_values = worker.act(w_obs)           # (k,), Eq. 6
+        actions, w_log_probs, w_values = worker.act(w_obs, generator=generator)  # (k,), Eq. 6
         obs, reward, terminated, truncated, info = env.step(actions.numpy())
         if buffers["master"] is not None:
             buffers["master"].store(m_obs, m_action, scale["master"]("master", reward["master"]), m_value, m_log_prob)
@@ -214,69 +240,145 @@ def run_episode(env, master, worker, buffers, reward_scale=None, no_master=False
     return E.episode_stats(info), info
 
 
+class Player:
+    """What playing an episode needs: the networks, the reward scales and the two envs (Phase 1:
+    one learner; Phase 2: cfg.learners). The Trainer's player plays with the run's own networks
+    (--workers 1); with --workers N each worker process builds one (collect.py) and loads the
+    Trainer's networks and reward statistics (`state`) before every batch."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.master, self.worker = make_networks(dataclasses.asdict(cfg))
+        self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
+                             "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
+        configs = S.configurations()
+        self.envs = {"phase1": E.IntersectionEnv(configs, 1, cfg.master_reward),
+                     "phase2": E.IntersectionEnv(configs, cfg.learners, cfg.master_reward)}
+
+    def state(self):
+        """The networks (the observation statistics with them) and the reward statistics."""
+        return {"master": self.master.state_dict(), "worker": self.worker.state_dict(),
+                "reward_scale": {k: v.stats.state_dict() for k, v in self.reward_scale.items()}}
+
+    def load(self, state):
+        self.master.load_state_dict(state["master"])
+        self.worker.load_state_dict(state["worker"])
+        for k, v in self.reward_scale.items():
+            v.stats.load_state_dict(state["reward_scale"][k])
+
+    def play(self, job):
+        """Play episode number `episode` on envs[phase] with its own streams, storing the steps of
+        the modules that learn. job: (phase, episode, learn the Master?, learn the Workers?).
+        Returns its episodes.csv statistics, a batch per learning module (RolloutBuffer.get; the
+        Workers' learner by learner) or None, and the discounted returns each RewardScale saw."""
+        phase, episode, learn_master, learn_workers = job
+        cfg, env = self.cfg, self.envs[phase]
+        new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
+        buffers = {"master": new_buffer() if learn_master else None,                # line 2, for the modules
+                   "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
+        stats, _ = run_episode(env, self.master, self.worker, buffers, episode_streams(cfg.seed, episode),
+                               self.reward_scale, not cfg.master, cfg.worker_reward == "team")
+        master, workers = buffers["master"], buffers["workers"]
+        return {"stats": stats, "master": None if master is None else master.get(),
+                "workers": None if workers is None else concat_batches([b.get() for b in workers if len(b)]),
+                "seen": {k: v.seen for k, v in self.reward_scale.items()}}
+
+
+def worker_player(cfg):
+    """A worker process's Player (collect.ProcessPool's make_player)."""
+    torch.set_num_threads(1)
+    return Player(cfg)
+
+
+def play_batch(trainer, phase, episodes, learn_master, learn_workers):
+    """Algorithm 1, lines 6-8, for the episode numbers of one batch: ExecuteEpisode for each, here
+    with the run's networks (--workers 1) or in the worker processes with copies of them. The
+    results are the same either way and come in episode order."""
+    jobs = [(phase, episode, learn_master, learn_workers) for episode in episodes]
+    if trainer.pool is None:
+        return [trainer.player.play(job) for job in jobs]
+    return trainer.pool.map(trainer.player.state(), jobs)
+
+
+def collate(episodes):
+    """A batch's episodes as what UpdatePPO takes: each learning module's steps, episode after
+    episode (None for a module that is not learning), and the returns each RewardScale saw."""
+    batch = {}
+    for module in ("master", "workers"):
+        batches = [e[module] for e in episodes]
+        batch[module] = None if batches[0] is None else concat_batches(batches)
+    batch["seen"] = {k: [g for e in episodes for g in e["seen"][k]] for k in ("master", "workers")}
+    return batch
+
+
 # --- the run's state -------------------------------------------------------------------------------
 class Trainer:
-    """What a run carries from episode to episode and saves in checkpoint.pt: the networks and
-    their Adam optimizers, the reward scales, the two envs (Phase 1: one learner; Phase 2:
-    cfg.learners), every RNG stream and the progress counters. Algorithm 1, lines 1-4: N is the
-    env's, the buffers are made per cycle, c and S are episodes.csv."""
+    """What a run carries from batch to batch and saves in checkpoint.pt: the networks and their
+    Adam optimizers, the reward scales, the PPO shuffle generator and the progress counters (each
+    episode's random streams are its own: episode_streams). Algorithm 1, lines 1-4: N is the
+    env's, the buffers are made per episode (Player.play), c and S are episodes.csv. `pool`: the
+    worker processes that play the episodes (train sets it with --workers > 1), else None."""
 
     def __init__(self, cfg):
         self.cfg = cfg
         seed_everything(cfg.seed)
-        self.master, self.worker = make_networks(dataclasses.asdict(cfg))
+        self.player = Player(cfg)
+        self.master, self.worker = self.player.master, self.player.worker
         if cfg.init_from:           # ours: demonstrations (an --imitate run) followed by RL
             copy_networks(cfg.init_from, self.master, self.worker)
             with torch.no_grad():   # exploration restarts from --log-std-init (imitation never trains it)
                 self.master.log_std.fill_(cfg.log_std_init)
-        self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
-                             "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
+        self.reward_scale, self.envs = self.player.reward_scale, self.player.envs
+        self.envs["phase2"].reset(seed=cfg.seed + 1)     # the scenario draws of --imitate (imitate.py)
         adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
         self.generator = torch.Generator().manual_seed(cfg.seed)     # the PPO minibatch shuffles
-        configs = S.configurations()
-        self.envs = {"phase1": E.IntersectionEnv(configs, 1, cfg.master_reward),
-                     "phase2": E.IntersectionEnv(configs, cfg.learners, cfg.master_reward)}
-        for n, e in enumerate(self.envs.values()):
-            e.reset(seed=cfg.seed + n)    # seeds the scenario sampler (uniform over the 72)
-        # stage: how many of Phase 1 (if any), the cycles (or the imitation) are done
-        self.progress = {"stage": 0, "episode": 0, "phase1_episodes": 0, "phase1_converged": False,
-                         "updates": 0, "sim_seconds": 0.0, "learn_seconds": 0.0, "wall_seconds": 0.0}
-        self.started = time.perf_counter()
+        self.pool = None
+        # stage: how many of Phase 1 (if any), the cycles (or the imitation) are done; stage_episodes:
+        # how many episodes of the next are; successes: theirs, in Phase 1 (its criterion reads them)
+        self.progress = {"stage": 0, "stage_episodes": 0, "successes": [], "episode": 0, "phase1_episodes": 0,
+                         "phase1_converged": False, "updates": 0, "sim_seconds": 0.0, "learn_seconds": 0.0,
+                         "wall_seconds": 0.0}
+        self.started = self.saved = time.perf_counter()
+        self.saved_episode = 0
 
     def state_dict(self):
-        """checkpoint.pt's content. Python's and NumPy's global RNGs are seeded but never drawn."""
-        rng = {"torch": torch.get_rng_state(), "ppo": self.generator.get_state(),
-               "envs": {k: e.np_random.bit_generator.state for k, e in self.envs.items()}}
-        return {"config": dataclasses.asdict(self.cfg), "master": self.master.state_dict(),
-                "worker": self.worker.state_dict(), "master_opt": self.master_opt.state_dict(),
-                "worker_opt": self.worker_opt.state_dict(), "progress": dict(self.progress),
-                "reward_scale": {k: v.stats.state_dict() for k, v in self.reward_scale.items()}, "rng": rng}
+        """checkpoint.pt's content. Python's, NumPy's and torch's global RNGs are seeded (torch's
+        draws the initial weights) but never drawn in training."""
+        return {"config": dataclasses.asdict(self.cfg), **self.player.state(),
+                "master_opt": self.master_opt.state_dict(), "worker_opt": self.worker_opt.state_dict(),
+                "progress": dict(self.progress), "rng": {"ppo": self.generator.get_state()}}
 
     def load_state_dict(self, state):
-        for key in ("master", "worker", "master_opt", "worker_opt"):
-            getattr(self, key).load_state_dict(state[key])
+        self.player.load(state)
+        self.master_opt.load_state_dict(state["master_opt"])
+        self.worker_opt.load_state_dict(state["worker_opt"])
         self.progress = dict(state["progress"])
-        for k, v in self.reward_scale.items():
-            v.stats.load_state_dict(state["reward_scale"][k])
-        torch.set_rng_state(state["rng"]["torch"])
         self.generator.set_state(state["rng"]["ppo"])
-        for k, e in self.envs.items():
-            e.np_random.bit_generator.state = state["rng"]["envs"][k]
         self.started = time.perf_counter() - self.progress["wall_seconds"]
+        self.saved_episode = self.progress["episode"]
 
-    def end_stage(self):
-        """Phase 1, a cycle or the imitation is done: count it and write checkpoint.pt (ours, for
-        --resume: a run resumes at the start of its first unfinished stage)."""
-        self.progress["stage"] += 1
+    def save(self):
+        """Write checkpoint.pt (ours, for --resume: a run resumes after its last PPO update saved)."""
         self.progress["wall_seconds"] = time.perf_counter() - self.started
         save_checkpoint(self.cfg.out, self.state_dict())
+        self.saved, self.saved_episode = time.perf_counter(), self.progress["episode"]
+
+    def save_if_due(self):
+        """Save if cfg.checkpoint_seconds have passed since the last save (between two batches)."""
+        if time.perf_counter() - self.saved >= self.cfg.checkpoint_seconds:
+            self.save()
+
+    def end_stage(self):
+        """Phase 1, a cycle or the imitation is done: count it and save."""
+        self.progress.update(stage=self.progress["stage"] + 1, stage_episodes=0, successes=[])
+        self.save()
 
 
 # --- Algorithm 1 -----------------------------------------------------------------------------------
-def update_ppo(trainer, buffers, phase, cycle, log):
-    """UpdatePPO (Algorithm 1, lines 14, 16, 18) for each module whose buffer is in `buffers`:
-    PPO on the Master's batch, and on the Workers' batches merged (one shared network, §3.6).
+def update_ppo(trainer, batch, phase, cycle, log):
+    """UpdatePPO (Algorithm 1, lines 14, 16, 18) for each module that has a batch in `batch`
+    (collate's): PPO on the Master's, and on the Workers' steps merged (one shared network, §3.6).
 
     Then the running observation and reward statistics (--obs-norm, --reward-norm; ours) take in
     the batch, so a batch is acted on and learned from with the same statistics. Logs one line of
@@ -289,25 +391,23 @@ def update_ppo(trainer, buffers, phase, cycle, log):
     progress = trainer.progress
     progress["updates"] += 1
     row = {"update": progress["updates"], "episode": progress["episode"], "phase": phase, "cycle": cycle}
-    if buffers["master"] is not None:
-        batch = buffers["master"].get()
+    if batch["master"] is not None:
         master_kwargs = dict(kwargs, ent_coef=cfg.ent_coef if cfg.master_ent_coef < 0 else cfg.master_ent_coef)
         with torch.no_grad():
-            z_mean = trainer.master(batch["obs"])                # (N, d) the tanh means
-        stats = ppo_update(trainer.master, trainer.master_opt, batch, **master_kwargs)
+            z_mean = trainer.master(batch["master"]["obs"])      # (N, d) the tanh means
+        stats = ppo_update(trainer.master, trainer.master_opt, batch["master"], **master_kwargs)
         if cfg.obs_norm:
-            trainer.master.obs_norm.update(batch["obs"])
-        trainer.reward_scale["master"].update()
+            trainer.master.obs_norm.update(batch["master"]["obs"])
+        trainer.reward_scale["master"].update(batch["seen"]["master"])
         row.update({f"master/{k}": v for k, v in stats.items()})
         row["master/z_abs_mean"] = z_mean.abs().mean().item()
         row["master/z_spread"] = z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0
         row["master/log_std"] = trainer.master.log_std.mean().item()
-    if buffers["workers"] is not None:
-        batch = concat_batches([b.get() for b in buffers["workers"] if len(b)])
-        stats = ppo_update(trainer.worker, trainer.worker_opt, batch, **kwargs)
+    if batch["workers"] is not None:
+        stats = ppo_update(trainer.worker, trainer.worker_opt, batch["workers"], **kwargs)
         if cfg.obs_norm:
-            trainer.worker.obs_norm.update(batch["obs"][:, :4])
-        trainer.reward_scale["workers"].update()
+            trainer.worker.obs_norm.update(batch["workers"]["obs"][:, :4])
+        trainer.reward_scale["workers"].update(batch["seen"]["workers"])
         row.update({f"worker/{k}": v for k, v in stats.items()})
     log.update(row)
 
@@ -331,43 +431,48 @@ def joint(cycle):
 def algorithm_1(trainer, log, phase, cycles, episodes_per_cycle, schedule=which_modules_learn, converged=None):
     """Alternating Master-Worker training (MAPS §3.7, Algorithm 1 / alg:joint-training).
 
-    Each cycle plays `episodes_per_cycle` episodes on trainer.envs[phase] ("phase1": one learner,
-    "phase2": cfg.learners), logs each, and runs UpdatePPO on the modules `schedule(cycle)` names
-    every cfg.episodes_per_update episodes and after the cycle's last (App. A: "Every 2 Episodes";
-    Algorithm 1 as printed updates after every episode); then it writes the checkpoint.
-    cycles: the cycle numbers to run (a resumed run starts mid-way). converged(successes) -> bool:
-    ends the cycle early, after an update (Phase 1's criterion). The comments are Algorithm 1's
-    line numbers, counted as the algorithmic package prints them (end-if and end-for lines too);
-    lines 1-4 are the Trainer's, line 20's E.Reset() opens each run_episode.
+    Each cycle plays `episodes_per_cycle` episodes on the "phase1" env (one learner) or the
+    "phase2" one (cfg.learners), a batch of cfg.episodes_per_update at a time (App. A: "Every 2
+    Episodes"; Algorithm 1 as printed updates after every episode; a cycle's last batch may be
+    smaller), logs each episode and runs UpdatePPO on the modules `schedule(cycle)` names after
+    every batch; then it writes the checkpoint (and after an update, every cfg.checkpoint_seconds).
+    cycles: the cycle numbers to run (a resumed run starts mid-way, mid-cycle too).
+    converged(successes) -> bool: Phase 1's criterion, on the stage's successes so far. It is
+    checked after each episode in episode order once the batch is back; the episodes after the
+    first one that satisfies it are dropped, unlogged and unlearned from, and the stage ends
+    after the update on the rest, as if it had been checked while playing (so the result does
+    not depend on --workers). The comments are Algorithm 1's line numbers, counted as the
+    algorithmic package prints them (end-if and end-for lines too); lines 1-4 are the Trainer's,
+    line 20's E.Reset() opens each run_episode.
     """
-    cfg, env = trainer.cfg, trainer.envs[phase]
-    new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
+    cfg, progress = trainer.cfg, trainer.progress
     for cycle in cycles:                                                        # line 5
         learn_master, learn_workers = schedule(cycle)
         learn_master = learn_master and cfg.master         # --no-master (ours): the Master never learns
-        buffers = {"master": new_buffer() if learn_master else None,           # line 2, for the modules
-                   "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
-        successes, in_buffer = [], 0
-        for episode in range(1, episodes_per_cycle + 1):                        # line 6
+        stop = False
+        while progress["stage_episodes"] < episodes_per_cycle and not stop:     # line 6, a batch at a time
+            trainer.save_if_due()                       # between two batches (ours, for --resume)
+            first = progress["episode"] + 1
+            size = min(cfg.episodes_per_update, episodes_per_cycle - progress["stage_episodes"])
             t0 = time.perf_counter()
-            stats, _ = run_episode(env, trainer.master, trainer.worker, buffers, trainer.reward_scale,
-                                   not cfg.master, cfg.worker_reward == "team")  # lines 7-8
+            episodes = play_batch(trainer, phase, range(first, first + size), learn_master, learn_workers)  # 7-8
             t1 = time.perf_counter()
-            trainer.progress["sim_seconds"] += t1 - t0
-            trainer.progress["episode"] += 1
-            log.episode({"episode": trainer.progress["episode"], "phase": phase, "cycle": cycle,
-                         **stats})                                              # lines 9-12: c and S
-            successes.append(stats["success"])
-            in_buffer += 1
-            stop = converged is not None and converged(successes)
-            if in_buffer == cfg.episodes_per_update or episode == episodes_per_cycle or stop:
-                update_ppo(trainer, buffers, phase, cycle, log)                 # lines 13-19
-                in_buffer = 0
-            trainer.progress["learn_seconds"] += time.perf_counter() - t1
-            if stop:
-                break
+            for n, episode in enumerate(episodes):
+                progress["episode"] += 1
+                progress["stage_episodes"] += 1
+                log.episode({"episode": progress["episode"], "phase": phase, "cycle": cycle,
+                             **episode["stats"]})                               # lines 9-12: c and S
+                if converged is not None:
+                    progress["successes"].append(episode["stats"]["success"])
+                    stop = converged(progress["successes"])
+                    if stop:
+                        episodes = episodes[:n + 1]
+                        break
+            update_ppo(trainer, collate(episodes), phase, cycle, log)          # lines 13-19
+            progress["sim_seconds"] += t1 - t0
+            progress["learn_seconds"] += time.perf_counter() - t1
         if converged is not None:          # how long Phase 1 ran and whether it converged (summary.json)
-            trainer.progress.update(phase1_episodes=episode, phase1_converged=stop)
+            progress.update(phase1_episodes=progress["stage_episodes"], phase1_converged=stop)
         trainer.end_stage()
 
 
@@ -391,7 +496,9 @@ def phase1(trainer, log):
 def train(cfg, resume=False):
     """Run the protocol: Phase 1 (if cfg.phase1), then Algorithm 1 with cfg.learners learners,
     or the imitation diagnostic instead (--imitate). resume=True continues cfg.out's checkpoint
-    from its first unfinished stage. Writes the run folder; returns summary.json's content."""
+    from its last save. With cfg.workers > 1 the episodes are played by that many worker processes
+    (collect.py), started before anything else. Writes the run folder; returns summary.json's
+    content."""
     torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
     trainer = Trainer(cfg)
     os.makedirs(cfg.out, exist_ok=True)
@@ -401,7 +508,9 @@ def train(cfg, resume=False):
     else:
         atomic_write(f"{cfg.out}/config.json", lambda f: json.dump(dataclasses.asdict(cfg), f, indent=1))
         log = RunLog(cfg.out)
-        save_checkpoint(cfg.out, trainer.state_dict())
+        trainer.save()
+    if cfg.workers > 1 and not cfg.imitate:      # forked before tqdm starts its thread
+        trainer.pool = ProcessPool(cfg.workers, functools.partial(worker_player, cfg))
     done = trainer.progress["stage"]          # stages finished: Phase 1, then one per cycle
     phase1_episodes = trainer.progress["phase1_episodes"] if done else cfg.phase1_max_episodes   # may stop early
     total = cfg.imitate_episodes if cfg.imitate else cfg.phase1 * phase1_episodes + cfg.cycles * cfg.episodes_per_cycle
@@ -421,9 +530,12 @@ def train(cfg, resume=False):
     except KeyboardInterrupt:
         log.bar.close()
         log.close()
-        print(f"\ninterrupted: {cfg.out}/checkpoint.pt holds the last finished stage; "
+        print(f"\ninterrupted: {cfg.out}/checkpoint.pt holds the first {trainer.saved_episode} episodes; "
               f"continue with --resume {cfg.out}", file=sys.stderr)
         raise SystemExit(130)
+    finally:
+        if trainer.pool is not None:
+            trainer.pool.close()
     log.bar.close()
     log.close()
     summary = summarize(cfg.out, trainer.progress)

@@ -81,10 +81,10 @@ def spy_on_updates(monkeypatch, snapshot=None):
     `snapshot(t)`, also what it returns before and after the call."""
     calls, update_ppo = [], train.update_ppo
 
-    def spy(t, buffers, phase, cycle, log):
+    def spy(t, batch, phase, cycle, log):
         before = snapshot(t) if snapshot else None
-        update_ppo(t, buffers, phase, cycle, log)
-        calls.append(((phase, cycle, buffers["master"] is not None, buffers["workers"] is not None),
+        update_ppo(t, batch, phase, cycle, log)
+        calls.append(((phase, cycle, batch["master"] is not None, batch["workers"] is not None),
                       before, snapshot(t) if snapshot else None))
     monkeypatch.setattr(train, "update_ppo", spy)
     return calls
@@ -154,7 +154,7 @@ class ScriptedEnv:
         return {"master": self.rng.normal(size=20).astype(np.float32),
                 "workers": self.rng.normal(size=(2, 4)).astype(np.float32)}
 
-    def reset(self):
+    def reset(self, seed=None):
         self.steps, self.last = 0, self.observe()
         return self.last, {}
 
@@ -186,7 +186,7 @@ def play_scripted(terminated, no_master=False):
     torch.manual_seed(0)
     master, worker, env = Master(), Worker(), ScriptedEnv(terminated)
     buffers = {"master": RecordingBuffer(), "workers": [RecordingBuffer(), RecordingBuffer()]}
-    train.run_episode(env, master, worker, buffers, no_master=no_master)
+    train.run_episode(env, master, worker, buffers, train.episode_streams(0, 1), no_master=no_master)
     return master, worker, env.last, buffers
 
 
@@ -311,7 +311,8 @@ def test_same_seed_gives_byte_identical_episodes_csv_and_another_seed_does_not(s
 
 def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_uninterrupted_run(
         smoke_run, tmp_path, monkeypatch, capsys):
-    """Ctrl-C three episodes into cycle 1 (stage index 2, after one of its updates): exit 130,
+    """Ctrl-C in the fourth episode of cycle 1 (stage index 2, after one of its updates; episodes are
+    logged when their batch of 2 is back, so its first 2 are in the log): exit 130,
     checkpoint.pt still loads with weights_only and holds the last finished stage; --resume cuts
     the logs back to it and replays, giving the uninterrupted run's episodes and updates and its
     networks, optimizers and RNG streams bit for bit (train.py docstring: "the same numbers as a
@@ -321,11 +322,11 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
     before_cycle_1 = load(out_a)["progress"]["phase1_episodes"] + 4      # Phase 1, then cycle 0
     played, run_episode = [], train.run_episode
 
-    def interrupting_episode(*args):
+    def interrupting_episode(*args, **kwargs):
         if len(played) == before_cycle_1 + 3:
             raise KeyboardInterrupt
         played.append(1)
-        return run_episode(*args)
+        return run_episode(*args, **kwargs)
 
     monkeypatch.setattr(train, "run_episode", interrupting_episode)
     with pytest.raises(SystemExit) as exit_:
@@ -338,7 +339,7 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
     assert state["progress"]["stage"] == 2
     n_phase1 = state["progress"]["phase1_episodes"]
     assert state["progress"]["episode"] == n_phase1 + 4
-    assert len(rows(out_b)) == n_phase1 + 4 + 3       # the interrupted stage's episodes are in the log
+    assert len(rows(out_b)) == n_phase1 + 4 + 2       # the interrupted stage's first batch is in the log
 
     cfg, resume, _ = train.parse_args(["--resume", str(out_b)])
     assert resume and cfg == smoke(out_b)
@@ -423,7 +424,7 @@ def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_cl
     assert scale("a", 2.0) == pytest.approx(2.0)                          # G: 4, then 0.5 * 4 + 2 = 4
     assert scale.seen == [4.0, 4.0]
     scale("b", 0.0)                                                       # G = 0 for another trajectory
-    scale.update()                                                        # G seen: 4, 4, 0 -> var 32/9
+    scale.update(scale.seen)                                              # G seen: 4, 4, 0 -> var 32/9
     assert scale.stats.var.item() == pytest.approx(32 / 9, rel=1e-3)
     assert scale("a", 3.0) == pytest.approx(3.0 / (32 / 9) ** 0.5, rel=1e-3)
     assert scale("a", -300.0) == -10.0
@@ -437,7 +438,8 @@ def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, 
     trainer = train.Trainer(cfg)
     before = {k: v.clone() for k, v in trainer.master.state_dict().items()}
     buffers = {"master": None, "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
-    train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, no_master=True)
+    train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, train.episode_streams(42, 1),
+                      no_master=True)
     batch = train.concat_batches([b.get() for b in buffers["workers"] if len(b)])
     assert torch.all(batch["obs"][:, 4:] == 0)
     calls = spy_on_updates(monkeypatch)
@@ -487,11 +489,10 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
     steps, learning = [], []
     calls, update_ppo, ppo_update = [], train.update_ppo, train.ppo_update
 
-    def watched_update(t, buffers, phase, cycle, log):
-        steps.append((len(buffers["master"]) if buffers["master"] is not None else 0,
-                      sum(len(b) for b in buffers["workers"]) if buffers["workers"] is not None else 0))
+    def watched_update(t, batch, phase, cycle, log):
+        steps.append(tuple(0 if batch[m] is None else len(batch[m]["obs"]) for m in ("master", "workers")))
         before = normalization_statistics(t)
-        update_ppo(t, buffers, phase, cycle, log)
+        update_ppo(t, batch, phase, cycle, log)
         calls.append((cycle, before, normalization_statistics(t)))
 
     def watched_ppo_update(model, *args, **kwargs):
@@ -568,7 +569,8 @@ def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
     cfg, _, _ = train.parse_args(["--preset", "smoke", "--worker-reward", "team", "--out", str(tmp_path / "a")])
     trainer = train.Trainer(cfg)
     buffers = {"master": train.RolloutBuffer(0.99, 0.95), "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
-    train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, team_reward=True)
+    train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, train.episode_streams(42, 1),
+                      team_reward=True)
     master_rewards = buffers["master"].rewards
     for b in buffers["workers"]:
         assert b.rewards == master_rewards[:len(b.rewards)]   # a learner's steps are the episode's first ones

@@ -1,0 +1,106 @@
+"""A pool of worker processes that play jobs with their own copy of a player (train.py --workers N).
+
+    pool = ProcessPool(2, make_player)      # each process calls make_player() once
+    results = pool.map(state, jobs)         # every process loads `state`, then plays jobs
+    pool.close()
+
+train.py hands it the episodes of one PPO batch (issue 13): each process builds its own player
+(its envs and networks) once, loads the current networks before every batch (`state`: a few
+hundred KB) and is given one job at a time, the next as soon as it returns the last, so a long
+episode does not hold the others up. The results come back in the order of `jobs`, whichever
+process played which: a caller whose jobs carry their own random streams cannot tell how many
+processes there were. A player is any object with `load(state)` and `play(job)`; nothing here
+knows about cars or PPO, and nothing here is the paper's (MAPS trains on one process).
+
+Messages are pickled by the standard pickle (tensors travel by value), not by multiprocessing's
+ForkingPickler, which would pass tensors through shared memory. The workers ignore SIGINT: Ctrl-C
+reaches the whole process group, and only the main process decides what happens (train.py keeps
+its checkpoint and closes the pool). A worker whose main process is gone sees its pipe close and
+exits; one whose player raises sends the traceback, and map raises it as a RuntimeError.
+"""
+import multiprocessing
+import pickle
+import signal
+import traceback
+from multiprocessing.connection import wait
+
+
+def send(conn, message):
+    conn.send_bytes(pickle.dumps(message))
+
+
+def serve(conn, make_player):
+    """A worker process: build the player, then load states and play jobs until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        player = make_player()
+    except Exception:
+        send(conn, ("failed", traceback.format_exc()))
+        return
+    while True:
+        try:
+            kind, payload = pickle.loads(conn.recv_bytes())
+        except EOFError:             # the main process is gone
+            return
+        if kind == "stop":
+            return
+        try:
+            if kind == "load":       # no reply: a failure is the answer to the next job
+                player.load(payload)
+            else:
+                send(conn, ("done", player.play(payload)))
+        except Exception:
+            send(conn, ("failed", traceback.format_exc()))
+
+
+class ProcessPool:
+    """n worker processes, each with the player that make_player() builds in it (forked where the
+    platform can, else spawned: then make_player must be picklable)."""
+
+    def __init__(self, n, make_player):
+        methods = multiprocessing.get_all_start_methods()
+        context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+        self.conns, self.processes = [], []
+        for _ in range(n):
+            parent, child = context.Pipe()
+            process = context.Process(target=serve, args=(child, make_player), daemon=True)
+            process.start()
+            child.close()
+            self.conns.append(parent)
+            self.processes.append(process)
+
+    def map(self, state, jobs):
+        """[player.play(job) for job in jobs], played by the workers after each loaded `state`."""
+        for conn in self.conns:
+            send(conn, ("load", state))
+        results, todo, busy, idle = [None] * len(jobs), list(enumerate(jobs))[::-1], {}, list(self.conns)
+        while todo or busy:
+            while todo and idle:
+                conn, (n, job) = idle.pop(), todo.pop()
+                send(conn, ("play", job))
+                busy[conn] = n
+            for conn in wait(list(busy)):
+                try:
+                    kind, value = pickle.loads(conn.recv_bytes())
+                except EOFError:
+                    raise RuntimeError("a worker process died") from None
+                if kind == "failed":
+                    raise RuntimeError(f"a worker process failed:\n{value}")
+                results[busy.pop(conn)] = value
+                idle.append(conn)
+        return results
+
+    def close(self):
+        """Stop every worker (one busy with a job finishes it first; after 5 s it is terminated)."""
+        for conn in self.conns:
+            try:
+                send(conn, ("stop", None))
+            except OSError:          # already gone
+                pass
+        for process in self.processes:
+            process.join(5)
+            if process.is_alive():
+                process.terminate()
+                process.join()
+        for conn in self.conns:
+            conn.close()
