@@ -1,11 +1,15 @@
-"""How long `python train.py` takes, and where the time goes (MAPS App. A: "~20m" on a CPU).
+"""How fast `python train.py` trains with --workers 1 and with more, side by side (issue 13).
 
-    python benchmarks/train_speed.py                  # `python train.py`'s default (the recipe), seed 42
-    python benchmarks/train_speed.py --preset paper   # the paper's configuration
+    python benchmarks/train_speed.py                    # `python train.py`'s default (the recipe), N = 1 and 2
+    python benchmarks/train_speed.py --episodes 2000    # the same, 2,000 episodes (a couple of minutes)
+    python benchmarks/train_speed.py --preset paper --workers 1 2 4
 
-Runs train.train on a preset in a temporary folder and reports wall seconds, the share spent
-playing episodes (simulation and acting: env.step plus the networks' forward passes) and the
-share spent in PPO updates, and episodes per second.
+Trains the preset once per N in a temporary folder, one after the other, and reports the wall
+seconds, episodes per second, the share of the wall time spent playing episodes (collection:
+env.step and the networks' forward passes, in N processes) and in PPO updates (in the main
+process; with logging and checkpoints), and each N's speed-up over the first. It also checks
+that every N wrote the same episodes.csv, as the numbers must not depend on N. The machine's
+load average is printed before and after: timings taken beside other jobs are upper bounds.
 """
 import os
 import sys
@@ -19,21 +23,43 @@ import tempfile  # noqa: E402
 import train  # noqa: E402
 
 
+def load():
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seed", type=int, default=42)
     parser.add_argument("--preset", choices=sorted(train.PRESETS), default=train.DEFAULT_PRESET)
+    parser.add_argument("--episodes", type=int, help="episodes per cycle instead of the preset's")
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="the N to compare")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as out:
-        s = train.train(train.Config(**train.PRESETS[args.preset], seed=args.seed, out=out, progress=False))
-    episodes = s["train_episodes"] + s["phase1_episodes"]
-    print(f"machine: {platform.platform()}, {os.cpu_count()} CPUs, torch threads 1")
-    print(f"preset {args.preset}")
-    print("| seed | episodes (Phase 1 + 2) | wall [s] | episodes: sim + acting | PPO updates | episodes / s |")
-    print("|---|---:|---:|---:|---:|---:|")
-    print(f"| {args.seed} | {episodes} | {s['wall_seconds']:.1f} | {s['sim_seconds'] / s['wall_seconds']:.0%} "
-          f"| {s['learn_seconds'] / s['wall_seconds']:.0%} | {episodes / s['wall_seconds']:.1f} |")
+    if any(n < 1 for n in args.workers) or (args.episodes is not None and args.episodes < 1):
+        parser.error("--workers and --episodes must be >= 1")
+    overrides = {"episodes_per_cycle": args.episodes} if args.episodes else {}
+    print(f"machine: {platform.platform()}, {train.available_cores()} cores for this process, torch threads 1")
+    print(f"preset {args.preset} {overrides or ''}, seed {args.seed}; load average (1, 5, 15 min) before: {load()}")
+    print("| workers | episodes | wall [s] | episodes / s | playing episodes | PPO updates | speed-up |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    first_rate, first_log = None, None
+    for n in args.workers:
+        with tempfile.TemporaryDirectory() as out:
+            cfg = train.Config(**{**train.PRESETS[args.preset], **overrides, "seed": args.seed, "out": out,
+                                  "progress": False, "workers": n})
+            s = train.train(cfg)
+            with open(f"{out}/episodes.csv", "rb") as f:
+                log = f.read()
+        episodes, wall = s["train_episodes"] + s["phase1_episodes"], s["wall_seconds"]
+        rate = episodes / wall
+        first_rate, first_log = first_rate or rate, first_log or log
+        print(f"| {n} | {episodes:,} | {wall:.1f} | {rate:.1f} | {s['sim_seconds'] / wall:.0%} "
+              f"| {s['learn_seconds'] / wall:.0%} | {rate / first_rate:.2f}x |", flush=True)
+        if log != first_log:
+            print(f"error: --workers {n} wrote another episodes.csv than --workers {args.workers[0]}")
+            return 1
+    print(f"every N wrote the same episodes.csv; load average after: {load()}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -8,10 +8,13 @@ one PPO update every 2 episodes (App. A: "Every 2 Episodes"), i.e. 2 updates per
 import csv
 import dataclasses
 import json
+import os
 import re
 import shlex
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -349,6 +352,176 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
     a, b = load(out_a), load(out_b)
     for key in ("master", "worker", "master_opt", "worker_opt", "rng"):
         assert_same(a[key], b[key], key)
+
+
+# --- the random streams of an episode and the worker processes (issue 13) ---------------------------
+def test_an_episodes_streams_depend_on_the_seed_and_its_number_alone():
+    """episode_streams(seed, n): the same pair for the same (seed, n), another for another n or
+    seed; a Generator, not torch's global RNG, so drawing elsewhere changes nothing."""
+    def draws(seed, n):
+        env_seed, generator = train.episode_streams(seed, n)
+        torch.rand(5)                               # the global RNG moves; the episode's does not care
+        return env_seed, torch.rand(3, generator=generator).tolist()
+    assert draws(42, 7) == draws(42, 7)
+    assert len({str(draws(42, 7)), str(draws(42, 8)), str(draws(43, 7))}) == 3
+
+
+def test_master_and_worker_sample_from_the_generator_they_are_given():
+    """Master.act / Worker.act(generator=g): two generators in the same state give the same
+    samples, and the global RNG's state plays no part."""
+    master, worker, m_obs = Master(), Worker(), torch.randn(20)
+    samples = []
+    for global_seed in (0, 1):
+        torch.manual_seed(global_seed)
+        g = torch.Generator().manual_seed(5)
+        z = master.act(m_obs, generator=g)[0]
+        a = worker.act(worker_obs(torch.randn(3, 4), z), generator=g)[0]
+        samples.append((z, a, torch.rand(1, generator=g)))
+    assert_same(samples[0], samples[1], "samples")
+
+
+def without_seconds(progress):
+    return {k: v for k, v in progress.items() if not k.endswith("seconds")}
+
+
+def assert_same_run(a, b):
+    """Two run folders hold the same run: episodes.csv and updates.jsonl byte for byte, and the
+    checkpoint's networks, optimizers, statistics, PPO generator and counters bit for bit."""
+    for name in ("episodes.csv", "updates.jsonl"):
+        assert (Path(a) / name).read_bytes() == (Path(b) / name).read_bytes(), name
+    state_a, state_b = load(a), load(b)
+    assert state_a.keys() == state_b.keys() == {"config", "master", "worker", "reward_scale", "master_opt",
+                                                "worker_opt", "progress", "rng"}
+    for key in ("master", "worker", "reward_scale", "master_opt", "worker_opt", "rng"):
+        assert_same(state_a[key], state_b[key], key)
+    assert without_seconds(state_a["progress"]) == without_seconds(state_b["progress"])
+
+
+# batches of 3 episodes and a cycle's last of 2, both normalizations, the alternating schedule
+BATCHES = dict(episodes_per_update=3, episodes_per_cycle=5, obs_norm=True, reward_norm=True)
+
+
+def test_two_worker_processes_train_the_run_that_one_process_trains(tmp_path, monkeypatch):
+    """--workers 2 (issue 13): each batch's episodes are played by two processes (both play some),
+    but every episode draws from its own streams and comes back in episode order, so the run is
+    --workers 1's: the same episodes.csv, updates.jsonl and final weights. Phase 1 converges on
+    its first episode (window 1, target 0), in the middle of a batch whose other two episodes are
+    dropped, by either."""
+    played_by, play = [], train.Player.play
+
+    def recording_play(self, job):                       # forked: the workers inherit it
+        return {**play(self, job), "pid": os.getpid()}
+
+    def recording_collate(episodes):
+        played_by.extend(e["pid"] for e in episodes)
+        return collate(episodes)
+    collate = train.collate
+    monkeypatch.setattr(train.Player, "play", recording_play)
+    monkeypatch.setattr(train, "collate", recording_collate)
+    runs = {n: smoke(tmp_path / str(n), workers=n, phase1_window=1, phase1_target=0.0, **BATCHES) for n in (1, 2)}
+    for n, cfg in runs.items():
+        played_by.clear()
+        train.train(cfg)
+        assert len(set(played_by)) == n and (n == 1) == (played_by[0] == os.getpid())
+    assert_same_run(runs[1].out, runs[2].out)
+    eps = rows(runs[2].out)
+    assert [r["phase"] for r in eps] == ["phase1"] + ["phase2"] * 15
+    assert [u["episode"] for u in updates(runs[2].out)] == [1, 4, 6, 9, 11, 14, 16]
+
+
+def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_path, monkeypatch, capsys):
+    """Issue 14 row 3: a checkpoint between batches within a stage (--checkpoint-seconds 0: after
+    every update), so Ctrl-C in a long stage (the recipe is one of 10,000 episodes) loses at most
+    a batch. One stage of 12 episodes in batches of 3, with 2 worker processes: Ctrl-C during its
+    third update leaves a checkpoint of the first 6 episodes, and --resume gives the run that
+    was never interrupted (played in one process), byte for byte."""
+    base = dict(BATCHES, phase1=False, cycles=1, episodes_per_cycle=12, checkpoint_seconds=0.0)
+    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", workers=2, **base)
+    train.train(reference)
+    calls, update_ppo = [], train.update_ppo
+
+    def interrupting_update(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return update_ppo(*args)
+    monkeypatch.setattr(train, "update_ppo", interrupting_update)
+    with pytest.raises(SystemExit) as exit_:
+        train.train(cfg)
+    monkeypatch.undo()
+    assert exit_.value.code == 130
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"interrupted: {cfg.out}/checkpoint.pt holds the first 6 episodes; continue with --resume {cfg.out}"]
+    progress = load(cfg.out)["progress"]
+    assert (progress["stage"], progress["stage_episodes"], progress["episode"], progress["updates"]) == (0, 6, 6, 2)
+    assert len(rows(cfg.out)) == 9 and len(updates(cfg.out)) == 2      # the third batch was logged
+    train.train(train.parse_args(["--resume", cfg.out])[0], resume=True)
+    assert_same_run(reference.out, cfg.out)
+
+
+def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_path, monkeypatch):
+    """Phase 1's window spans the checkpoint: with successes 0, 1, 1 | 1, 0, ... (episode by
+    episode; '|' is the checkpoint after the first batch of 3) a window of 3 at target 1 is
+    reached at episode 4, only if episodes 2 and 3 still count after --resume."""
+    script = {1: 0, 2: 1, 3: 1, 4: 1}
+    play = train.Player.play
+
+    def scripted_play(self, job):
+        result = play(self, job)
+        return {**result, "stats": {**result["stats"], "success": script.get(job[1], 0)}}
+    monkeypatch.setattr(train.Player, "play", scripted_play)
+    base = dict(phase1_window=3, phase1_target=1.0, phase1_max_episodes=12, episodes_per_update=3, cycles=1,
+                checkpoint_seconds=0.0)
+    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", **base)
+    train.train(reference)
+    assert [r["phase"] for r in rows(reference.out)] == ["phase1"] * 4 + ["phase2"] * 4
+    calls, update_ppo = [], train.update_ppo
+
+    def interrupting_update(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return update_ppo(*args)
+    monkeypatch.setattr(train, "update_ppo", interrupting_update)
+    with pytest.raises(SystemExit):
+        train.train(cfg)
+    monkeypatch.setattr(train, "update_ppo", update_ppo)
+    assert load(cfg.out)["progress"]["successes"] == [0, 1, 1]
+    train.train(train.parse_args(["--resume", cfg.out])[0], resume=True)
+    assert_same_run(reference.out, cfg.out)
+
+
+def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_run(tmp_path):
+    """`python train.py --workers 2`, and Ctrl-C (SIGINT to the whole process group, as a terminal
+    sends it) after its second update: exit 130 with one line and no traceback, the workers are
+    gone too, and --resume (with its two workers) finishes the run the uninterrupted one-process
+    run trains."""
+    flags = ["--preset", "smoke", "--no-phase1", "--cycles", "1", "--episodes-per-cycle", "24",
+             "--episodes-per-update", "4", "--checkpoint-seconds", "0"]
+    out = tmp_path / "b"
+    proc = subprocess.Popen([sys.executable, "train.py", *flags, "--workers", "2", "--out", str(out)], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    while not (out / "updates.jsonl").exists() or len(updates(out)) < 2:
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    err = proc.stderr.read()
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith(f"interrupted: {out}/checkpoint.pt")
+    for _ in range(100):            # the group is empty once every worker has exited
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError("worker processes outlived their main process")
+    assert load(out)["progress"]["episode"] < 24
+    train.train(train.parse_args(["--resume", str(out)])[0], resume=True)
+    reference = smoke(tmp_path / "a", phase1=False, cycles=1, episodes_per_cycle=24, episodes_per_update=4,
+                      checkpoint_seconds=0.0)
+    train.train(reference)
+    assert_same_run(reference.out, out)
 
 
 ROW = {"episode": 1, "phase": "phase1", "cycle": -1, "scenario": "s01-r0", "success": 1, "collision": 0,
