@@ -20,11 +20,16 @@ paper's recipe taken literally does not learn (README "Results"), so the CLI sta
 preset, whose changes are deviations, each ablated in the README; the investigation's switches
 (issue 4) are Config fields, off by default. --imitate runs imitate.py's diagnostic instead.
 
+Episode n of a run draws its scenario and every action sample from its own streams, seeded by
+(seed, n) (episode_streams), so any process can play it: --workers N (default: one per core)
+plays each batch's episodes in N processes (collect.py), and the numbers are the same for every N.
+
 The run folder (runfolder.py): config.json, episodes.csv (a row per episode), updates.jsonl (a
-line per PPO update), checkpoint.pt (networks, optimizers, config, RNG states; written atomically
-after Phase 1, after every cycle and at the end: Ctrl-C keeps the last), curves.png, summary.json.
-stdout ends with a short summary and the `python evaluate.py` command to run next (--json: the
-config and the summary as two JSON lines instead).
+line per PPO update), checkpoint.pt (networks, optimizers, statistics, PPO generator, counters;
+written atomically after Phase 1, after every cycle, at the end and between two batches every
+--checkpoint-seconds: Ctrl-C keeps the last), curves.png, summary.json. stdout ends with a short
+summary and the `python evaluate.py` command to run next (--json: the config and the summary as
+two JSON lines instead).
 """
 import argparse
 import dataclasses
