@@ -380,9 +380,13 @@ def investigate(variants, seeds, jobs, root, train=True, ray_address=None):
 # --- the doc tables (`python experiments.py docs`) ------------------------------------------------
 # Every table of README.md and docs/ whose numbers can be read from results/*.json is rendered here
 # and written between `<!-- NAME:start -->` and `<!-- NAME:end -->` in the file of DOC_TABLES;
-# tests/test_docs.py fails when a committed table differs from its rendering.
+# tests/test_docs.py fails when a committed table differs from its rendering. A results JSON that
+# says who made it ("made_by": the results made before issue 13's per-episode random streams) has
+# that said under every table drawn from it, and in a `made-by` block of its results/NAME.md.
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md"}
+SOURCES = {"table2": ["table2"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
+           "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"]}   # their JSONs
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
 HEADLINE = [   # (variant, name, note on its training episodes); the rows of the README's table
@@ -596,15 +600,32 @@ def rule_line(table2):
             f"steps and mean episode reward {k3['mean_reward']:.1f}; with 5 learners, {k5['success_rate']:.0%}."]
 
 
-def doc_tables(results="results"):
-    """{name: markdown} of every generated doc table, from results/*.json."""
-    def load(name):
+def load_results(results):
+    """{name: content} of results/table2.json, investigation.json and analyses.json."""
+    data = {}
+    for name in ("table2", "investigation", "analyses"):
         with open(f"{results}/{name}.json") as f:
-            return json.load(f)
-    table2, investigation, analyses = load("table2"), load("investigation"), load("analyses")
+            data[name] = json.load(f)
+    return data
+
+
+def made_by(*data):
+    """The line that says who made these results JSONs ("made_by"), or [] when none says."""
+    said = list(dict.fromkeys(d["made_by"] for d in data if "made_by" in d))
+    return [f"_Made by {'; and by '.join(said)}._"] if said else []
+
+
+def doc_tables(results="results"):
+    """{name: markdown} of every generated doc table, from results/*.json, each followed by the
+    line saying who made its results (if they say)."""
+    data = load_results(results)
+    table2, investigation, analyses = data["table2"], data["investigation"], data["analyses"]
     tables = {"table2": headline_table(table2), "ablations": ablation_table(investigation, analyses),
               "variants": variants_table(investigation, table2), "analyses": analyses_table(analyses, table2),
               "training-speed": speed_table(table2), "rule": rule_line(table2)}
+    for name, lines in tables.items():
+        label = made_by(*(data[source] for source in SOURCES[name]))
+        tables[name] = lines + [""] + label if label else lines
     return {name: "\n".join(lines) for name, lines in tables.items()}
 
 
@@ -621,16 +642,21 @@ def render_doc(text, tables):
 
 
 def write_docs(root=".", check=False):
-    """Render every generated table into its file (check=True: write nothing). Returns the files
-    whose committed text differs from the rendering."""
+    """Render every generated table into its file, and the made-by line into results/NAME.md for
+    each results JSON that says who made it (check=True: write nothing). Returns the files whose
+    committed text differs from the rendering."""
     tables, stale = doc_tables(f"{root}/results"), []
-    for path in sorted(set(DOC_TABLES.values())):
+    files = {path: (tables, [n for n, p in DOC_TABLES.items() if p == path]) for path in set(DOC_TABLES.values())}
+    for name, data in load_results(f"{root}/results").items():       # the made-by line of results/NAME.md
+        block = {"made-by": "\n".join(made_by(data))} if made_by(data) else {}
+        files[f"results/{name}.md"] = (block, list(block))
+    for path, (blocks, names) in sorted(files.items()):
         with open(f"{root}/{path}") as f:
             text = f.read()
-        for name in (n for n, p in DOC_TABLES.items() if p == path):
+        for name in names:
             if f"<!-- {name}:start -->" not in text:
                 raise KeyError(f"{path} has no <!-- {name}:start --> marker")
-        new = render_doc(text, tables)
+        new = render_doc(text, blocks)
         if new != text:
             stale.append(path)
             if not check:
