@@ -440,8 +440,9 @@ def algorithm_1(trainer, log, phase, cycles, episodes_per_cycle, schedule=which_
     "phase2" one (cfg.learners), a batch of cfg.episodes_per_update at a time (App. A: "Every 2
     Episodes"; Algorithm 1 as printed updates after every episode; a cycle's last batch may be
     smaller), logs each episode and runs UpdatePPO on the modules `schedule(cycle)` names after
-    every batch; then it writes the checkpoint (and after an update, every cfg.checkpoint_seconds).
-    cycles: the cycle numbers to run (a resumed run starts mid-way, mid-cycle too).
+    every batch; then it writes the checkpoint (and between two batches, once
+    cfg.checkpoint_seconds have passed since the last). cycles: the cycle numbers to run (a
+    resumed run starts mid-way, mid-cycle too, at progress["stage_episodes"]).
     converged(successes) -> bool: Phase 1's criterion, on the stage's successes so far. It is
     checked after each episode in episode order once the batch is back; the episodes after the
     first one that satisfies it are dropped, unlogged and unlearned from, and the stage ends
