@@ -15,8 +15,10 @@ knows about cars or PPO, and nothing here is the paper's (MAPS trains on one pro
 Messages are pickled by the standard pickle (tensors travel by value), not by multiprocessing's
 ForkingPickler, which would pass tensors through shared memory. The workers ignore SIGINT: Ctrl-C
 reaches the whole process group, and only the main process decides what happens (train.py keeps
-its checkpoint and closes the pool). A worker whose main process is gone sees its pipe close and
-exits; one whose player raises sends the traceback, and map raises it as a RuntimeError.
+its checkpoint and closes the pool). A worker stops when its pipe closes: when the pool is closed,
+or when the main process is gone, killed or not (a forked worker first closes the main process's
+ends of the pipes it inherited, or they would keep its own pipe open). One whose player raises
+sends the traceback, and map raises it as a RuntimeError.
 """
 import multiprocessing
 import pickle
@@ -29,9 +31,12 @@ def send(conn, message):
     conn.send_bytes(pickle.dumps(message))
 
 
-def serve(conn, make_player):
-    """A worker process: build the player, then load states and play jobs until told to stop."""
+def serve(conn, make_player, inherited):
+    """A worker process: build the player, then load states and play jobs until the pipe closes.
+    inherited: the main process's pipe ends that a forked worker holds copies of."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for other in inherited:
+        other.close()
     try:
         player = make_player()
     except Exception:
@@ -40,17 +45,19 @@ def serve(conn, make_player):
     while True:
         try:
             kind, payload = pickle.loads(conn.recv_bytes())
-        except EOFError:             # the main process is gone
-            return
-        if kind == "stop":
+        except Exception:            # closed (or cut mid-message by an interrupted main): done
             return
         try:
             if kind == "load":       # no reply: a failure is the answer to the next job
                 player.load(payload)
-            else:
-                send(conn, ("done", player.play(payload)))
+                continue
+            reply = ("done", player.play(payload))
         except Exception:
-            send(conn, ("failed", traceback.format_exc()))
+            reply = ("failed", traceback.format_exc())
+        try:
+            send(conn, reply)
+        except OSError:              # the main process has closed the pipe meanwhile
+            return
 
 
 class ProcessPool:
@@ -58,12 +65,13 @@ class ProcessPool:
     platform can, else spawned: then make_player must be picklable)."""
 
     def __init__(self, n, make_player):
-        methods = multiprocessing.get_all_start_methods()
-        context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        context = multiprocessing.get_context(method)
         self.conns, self.processes = [], []
         for _ in range(n):
             parent, child = context.Pipe()
-            process = context.Process(target=serve, args=(child, make_player), daemon=True)
+            inherited = self.conns + [parent] if method == "fork" else []
+            process = context.Process(target=serve, args=(child, make_player, inherited), daemon=True)
             process.start()
             child.close()
             self.conns.append(parent)
@@ -91,16 +99,12 @@ class ProcessPool:
         return results
 
     def close(self):
-        """Stop every worker (one busy with a job finishes it first; after 5 s it is terminated)."""
+        """Close the pipes, so every worker stops (one busy with a job finishes it first; after
+        5 s it is terminated)."""
         for conn in self.conns:
-            try:
-                send(conn, ("stop", None))
-            except OSError:          # already gone
-                pass
+            conn.close()
         for process in self.processes:
             process.join(5)
             if process.is_alive():
                 process.terminate()
                 process.join()
-        for conn in self.conns:
-            conn.close()
