@@ -79,8 +79,9 @@ class ProcessPool:
 
     def map(self, state, jobs):
         """[player.play(job) for job in jobs], played by the workers after each loaded `state`."""
+        message = pickle.dumps(("load", state))
         for conn in self.conns:
-            send(conn, ("load", state))
+            conn.send_bytes(message)
         results, todo, busy, idle = [None] * len(jobs), list(enumerate(jobs))[::-1], {}, list(self.conns)
         while todo or busy:
             while todo and idle:

@@ -274,8 +274,9 @@ class Player:
     def play(self, job):
         """Play episode number `episode` on envs[phase] with its own streams, storing the steps of
         the modules that learn. job: (phase, episode, learn the Master?, learn the Workers?).
-        Returns its episodes.csv statistics, a batch per learning module (RolloutBuffer.get; the
-        Workers' learner by learner) or None, and the discounted returns each RewardScale saw."""
+        Returns its episodes.csv statistics, a batch per learning module (RolloutBuffer.get's, as
+        NumPy arrays, which pickle far faster between processes than tensors; the Workers' learner
+        by learner) or None, and the discounted returns each RewardScale saw."""
         phase, episode, learn_master, learn_workers = job
         cfg, env = self.cfg, self.envs[phase]
         new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
@@ -284,8 +285,9 @@ class Player:
         stats, _ = run_episode(env, self.master, self.worker, buffers, episode_streams(cfg.seed, episode),
                                self.reward_scale, not cfg.master, cfg.worker_reward == "team")
         master, workers = buffers["master"], buffers["workers"]
-        return {"stats": stats, "master": None if master is None else master.get(),
-                "workers": None if workers is None else concat_batches([b.get() for b in workers if len(b)]),
+        arrays = lambda batch: {k: v.numpy() for k, v in batch.items()}
+        return {"stats": stats, "master": None if master is None else arrays(master.get()),
+                "workers": None if workers is None else arrays(concat_batches([b.get() for b in workers if len(b)])),
                 "seen": {k: v.seen for k, v in self.reward_scale.items()}}
 
 
@@ -311,7 +313,8 @@ def collate(episodes):
     batch = {}
     for module in ("master", "workers"):
         batches = [e[module] for e in episodes]
-        batch[module] = None if batches[0] is None else concat_batches(batches)
+        batch[module] = None if batches[0] is None else {
+            k: torch.as_tensor(np.concatenate([b[k] for b in batches])) for k in batches[0]}
     batch["seen"] = {k: [g for e in episodes for g in e["seen"][k]] for k in ("master", "workers")}
     return batch
 
