@@ -7,10 +7,17 @@
 Trains the preset once per N in a temporary folder, one after the other, and reports the wall
 seconds, episodes per second, the share of the wall time spent playing episodes (collection:
 env.step and the networks' forward passes, in N processes) and in PPO updates (in the main
-process; with logging and checkpoints), each N's speed-up over the first, and the CPU seconds
-the run used in all its processes (on a machine shared with other jobs the wall time is an upper
-bound, and the CPU time says what parallelism cost). It also checks that every N wrote the same
-episodes.csv, as the numbers must not depend on N. The load average is printed before and after.
+process, with logging and checkpoints), and each N's speed-up over the first. It also checks that
+every N wrote the same episodes.csv, as the numbers must not depend on N.
+
+On a machine shared with other jobs the wall time is an upper bound, and with Linux's autogroup
+scheduling (/proc/sys/kernel/sched_autogroup_enabled) the other sessions' jobs get the same share
+of the cores however many processes this run starts, so its N = 2 cannot show its speed-up. So
+the script also counts CPU time: in all processes, and along the critical path, which is what
+the wall time would be with N idle cores: the main process's CPU seconds (all of them: updates,
+logs, checkpoints and handing out the episodes; with N = 1 also playing them), plus, with N > 1,
+per batch the CPU seconds of the worker that played the most of it (each episode's CPU time is
+taken in the process that plays it). The load average is printed before and after.
 """
 import os
 import sys
@@ -21,6 +28,7 @@ import argparse  # noqa: E402
 import platform  # noqa: E402
 import resource  # noqa: E402
 import tempfile  # noqa: E402
+import time  # noqa: E402
 
 import train  # noqa: E402
 
@@ -33,6 +41,33 @@ def cpu_seconds():
     """User + system CPU seconds of this process and of its finished children (the workers)."""
     own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def train_timed(cfg):
+    """train.train(cfg), with each episode's CPU time taken where it is played (the workers are
+    forked, so they inherit the timing); returns (summary, CPU seconds in all processes,
+    critical-path CPU seconds)."""
+    play, play_batch, slowest = train.Player.play, train.play_batch, []
+
+    def timed_play(self, job):
+        start = time.process_time()
+        return {**play(self, job), "cpu": time.process_time() - start, "pid": os.getpid()}
+
+    def timed_play_batch(*args):
+        episodes = play_batch(*args)
+        per_process = {}
+        for e in episodes:
+            per_process[e["pid"]] = per_process.get(e["pid"], 0.0) + e["cpu"]
+        slowest.append(max(per_process.values()))
+        return episodes
+    train.Player.play, train.play_batch = timed_play, timed_play_batch
+    try:
+        main_start, total_start = time.process_time(), cpu_seconds()
+        summary = train.train(cfg)
+        main, total = time.process_time() - main_start, cpu_seconds() - total_start
+    finally:
+        train.Player.play, train.play_batch = play, play_batch
+    return summary, total, main + (sum(slowest) if cfg.workers > 1 else 0.0)
 
 
 def main():
@@ -48,23 +83,22 @@ def main():
     print(f"machine: {platform.platform()}, {train.available_cores()} cores for this process, torch threads 1")
     episodes = f", {args.episodes} episodes per cycle" if args.episodes else ""
     print(f"preset {args.preset}{episodes}, seed {args.seed}; load average (1, 5, 15 min) before: {load()}")
-    print("| workers | episodes | wall [s] | episodes / s | playing episodes | PPO updates | speed-up | CPU [s] |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
-    first_rate, first_log = None, None
+    print("| workers | episodes | wall [s] | episodes / s | playing episodes | PPO updates etc. | speed-up "
+          "| CPU, all processes [s] | CPU, critical path [s] | speed-up on idle cores (critical path) |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    first, first_log = None, None
     for n in args.workers:
         with tempfile.TemporaryDirectory() as out:
             cfg = train.Config(**{**train.PRESETS[args.preset], **overrides, "seed": args.seed, "out": out,
                                   "progress": False, "workers": n})
-            cpu = cpu_seconds()
-            s = train.train(cfg)
-            cpu = cpu_seconds() - cpu
+            s, cpu, path = train_timed(cfg)
             with open(f"{out}/episodes.csv", "rb") as f:
                 log = f.read()
         episodes, wall = s["train_episodes"] + s["phase1_episodes"], s["wall_seconds"]
-        rate = episodes / wall
-        first_rate, first_log = first_rate or rate, first_log or log
-        print(f"| {n} | {episodes:,} | {wall:.1f} | {rate:.1f} | {s['sim_seconds'] / wall:.0%} "
-              f"| {s['learn_seconds'] / wall:.0%} | {rate / first_rate:.2f}x | {cpu:.1f} |", flush=True)
+        first, first_log = first or (wall, path), first_log or log
+        print(f"| {n} | {episodes:,} | {wall:.1f} | {episodes / wall:.1f} | {s['sim_seconds'] / wall:.0%} "
+              f"| {s['learn_seconds'] / wall:.0%} | {first[0] / wall:.2f}x | {cpu:.1f} | {path:.1f} "
+              f"| {first[1] / path:.2f}x |", flush=True)
         if log != first_log:
             print(f"error: --workers {n} wrote another episodes.csv than --workers {args.workers[0]}")
             return 1
