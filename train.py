@@ -106,8 +106,8 @@ class Config:
     progress: bool = option(True, "show a tqdm progress bar")
     workers: int = option(0, "processes that play each batch's episodes; 0: one per core this process may use. "
                           "The numbers do not depend on it (ours, issue 13)")
-    checkpoint_seconds: float = option(60.0, "write checkpoint.pt after a PPO update once this many seconds "
-                                       "have passed since the last one (and after every stage; ours)")
+    checkpoint_seconds: float = option(60.0, "write checkpoint.pt between two batches once this many seconds "
+                                       "have passed since the last save (it is also written after every stage; ours)")
 
     def __post_init__(self):
         check([
@@ -358,6 +358,9 @@ class Trainer:
                 "progress": dict(self.progress), "rng": {"ppo": self.generator.get_state()}}
 
     def load_state_dict(self, state):
+        if "stage_episodes" not in state["progress"]:
+            raise CheckpointError(f"{self.cfg.out}/checkpoint.pt was written before each episode had its own random "
+                                  "streams (issue 13): it cannot be resumed, train it again")
         self.player.load(state)
         self.master_opt.load_state_dict(state["master_opt"])
         self.worker_opt.load_state_dict(state["worker_opt"])

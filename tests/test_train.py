@@ -491,6 +491,21 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
     assert_same_run(reference.out, cfg.out)
 
 
+def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error_line(smoke_run, tmp_path):
+    """A run folder written before issue 13 (its progress has no position within a stage, its
+    RNG states are the old global ones) cannot go on with the same numbers: one error line, and
+    the folder is left as it was."""
+    state = load(smoke_run[0])
+    del state["progress"]["stage_episodes"]
+    out = tmp_path / "old"
+    out.mkdir()
+    torch.save(state, out / "checkpoint.pt")
+    with pytest.raises(SystemExit, match=r"^error: .*checkpoint.pt was written before each episode had its own "
+                                         r"random streams \(issue 13\): it cannot be resumed, train it again$"):
+        train.main(["--resume", str(out)])
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]
+
+
 def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_run(tmp_path):
     """`python train.py --workers 2`, and Ctrl-C (SIGINT to the whole process group, as a terminal
     sends it) after its second update: exit 130 with one line and no traceback, the workers are
