@@ -181,7 +181,7 @@ class RewardScale:
 # --- one episode (Algorithm 1, lines 7-8: ExecuteEpisode, and the trajectory into the buffers) ----
 def episode_streams(seed, episode):
     """The random streams of episode number `episode` of a run (ours, issue 13): the env's reset
-    seed, which draws the scenario (uniform over the 72), and a torch.Generator for every action
+    seed, which draws the scenario (uniformly from the env's), and a torch.Generator for every action
     the Master and the Workers sample, both from np.random.SeedSequence([seed, episode]). An
     episode's draws depend on nothing else, so any process can play it (--workers)."""
     env_seed, torch_seed = np.random.SeedSequence([seed, episode]).generate_state(2, np.uint64)
