@@ -176,7 +176,7 @@ CASES = [
     ("8-analyses-seeds-negative", "analyses", ["--seeds", "-1"], "argument --seeds: must be in [0, 4294967295], got -1"),
     # row 9: a checkpoint that cannot be resumed
     ("9-resume-networks-only", "train", ["--resume", "{W}/networks-only"],
-     "{W}/networks-only/checkpoint.pt cannot be resumed: it holds no 'master_opt'"),
+     "{W}/networks-only/checkpoint.pt cannot be resumed: it holds no 'progress'"),
     ("9-resume-a-baseline", "train", ["--resume", "{W}/qmixwd"],
      "--resume: {W}/qmixwd/checkpoint.pt is not a MAPS checkpoint (its config says qmixwd)"),
     ("9-baseline-resume-maps", "qmixwd", ["--resume", "{W}/finished"],

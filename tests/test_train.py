@@ -493,18 +493,21 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
     assert_same_run(reference.out, cfg.out)
 
 
-def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error_line(smoke_run, tmp_path):
+def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error_line(smoke_run, tmp_path, capsys):
     """A run folder written before issue 13 (its progress has no position within a stage, its
-    RNG states are the old global ones) cannot go on with the same numbers: one error line, and
-    the folder is left as it was."""
+    RNG states are the old global ones) cannot go on with the same numbers: one error line
+    (exit 2, the one error style of cli.entry_point), and the folder is left as it was."""
     state = load(smoke_run[0])
     del state["progress"]["stage_episodes"]
     out = tmp_path / "old"
     out.mkdir()
     torch.save(state, out / "checkpoint.pt")
-    with pytest.raises(SystemExit, match=r"^error: .*checkpoint.pt was written before each episode had its own "
-                                         r"random streams \(issue 13\): it cannot be resumed, train it again$"):
+    with pytest.raises(SystemExit) as exit_info:
         train.main(["--resume", str(out)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.fullmatch(r"error: .*checkpoint.pt was written before each episode had its own "
+                                          r"random streams \(issue 13\): it cannot be resumed, train it again", err[0])
     assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]
 
 
