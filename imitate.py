@@ -2,56 +2,64 @@
 
     python train.py --preset paper --imitate              # 600 episodes of DAgger, seed 42
     python train.py --preset paper --imitate --no-master  # the same for a Worker that sees z = 0
+    python train.py --preset paper --imitate --teacher planner --scenarios splits/train.json
+                                                          # the planner's copy, on 1,000 generated
+                                                          # configurations (issue 10: the ceiling)
 
 Instead of PPO, the Master and the Workers are trained end to end, by supervised learning, to
-copy the rule-based reference policy (scenarios.rule_policy) with DAgger (Ross et al. 2011): the
-gradient of the Worker's cross-entropy flows through z into the Master. What it reaches is what
-these networks can represent when the learning signal is not the problem (README "Investigation",
-issue 4). The run folder is train.py's: episodes are logged as phase "imitate", each fit as one
-line of updates.jsonl, and evaluate.py reads the result like any MAPS run. Constants are ours.
+copy a privileged teacher with DAgger (Ross et al. 2011): the rule-based reference policy
+(scenarios.rule_policy, --teacher rule) or the receding-horizon planner (planner.planner_policy,
+--teacher planner). The gradient of the Worker's cross-entropy flows through z into the Master.
+What it reaches is what these networks can represent when the learning signal is not the problem
+(README "Investigation", issue 4). The run folder is train.py's: episodes are logged as phase
+"imitate", each fit as one line of updates.jsonl, and evaluate.py reads the result like any MAPS
+run. Constants are ours.
 """
 import numpy as np
 import torch
 
 import env as E
+import planner
 import scenarios as S
 from evaluate import maps_policy
 from maps import proto_plan
 
-IMITATE_ROUND = 20     # episodes per DAgger round: the first round is the rule's, then a fit
+IMITATE_ROUND = 20     # episodes per DAgger round: the first round is the teacher's, then a fit
 IMITATE_EPOCHS = 5     # passes over all labels so far, per fit
 IMITATE_BATCH = 256    # minibatch size of the fit
 IMITATE_LR = 1e-3      # Adam step size of the fit
+TEACHERS = {"rule": S.rule_policy, "planner": planner.planner_policy}    # Config.teacher: policy(obs, env)
 
 
 def imitate(trainer, log):
-    """DAgger on the rule-based reference policy, gradient through z (Master -> Worker).
+    """DAgger on the teacher (cfg.teacher), gradient through z (Master -> Worker).
 
-    The first IMITATE_ROUND episodes are driven by the rule policy; after that by the learned
-    deterministic MAPS policy, while every visited state is labelled with the rule's action.
+    The first IMITATE_ROUND episodes are driven by the teacher; after that by the learned
+    deterministic MAPS policy, while every visited state is labelled with the teacher's action.
     After each round the Master's policy net and the Worker's policy net are fitted together on
     all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z] (z = 0
     with --no-master: the ceiling of a Worker that sees only its own state).
-    trainer: train.Trainer (its networks, 3-learner env, progress counters and PPO generator,
-    which shuffles the labels); log: its runfolder.RunLog. Plays cfg.imitate_episodes episodes.
+    trainer: train.Trainer (its networks, 3-learner env, on the 72 or cfg.scenarios, progress
+    counters and PPO generator, which shuffles the labels); log: its runfolder.RunLog. Plays
+    cfg.imitate_episodes episodes.
     """
     cfg, env, progress = trainer.cfg, trainer.envs["phase2"], trainer.progress
     master, worker = trainer.master, trainer.worker
     params = list(master.policy_net.parameters()) + list(worker.policy_net.parameters())
     optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
-    data = {"master": [], "kinematics": [], "label": []}
+    teacher, data = TEACHERS[cfg.teacher], {"master": [], "kinematics": [], "label": []}
     for n in range(cfg.imitate_episodes):
-        policy = S.rule_policy if n < IMITATE_ROUND else maps_policy(master, worker, use_master=cfg.master)
+        learned = None if n < IMITATE_ROUND else maps_policy(master, worker, use_master=cfg.master)
         obs, info = env.reset()
         done = False
         while not done:
-            label = S.rule_policy(obs, env)
+            label = teacher(obs, env)
             for i in np.flatnonzero([c.on_road for c in env.learners]):
                 data["master"].append(obs["master"])
                 data["kinematics"].append(obs["workers"][i])
                 data["label"].append(label[i])
-            with torch.no_grad():
-                obs, _, terminated, truncated, info = env.step(policy(obs, env))
+            with torch.no_grad():   # the teacher's own round acts on its label (the planner is costly)
+                obs, _, terminated, truncated, info = env.step(label if learned is None else learned(obs, env))
             done = terminated or truncated
         progress["episode"] += 1
         log.episode({"episode": progress["episode"], "phase": "imitate", "cycle": n // IMITATE_ROUND,

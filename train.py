@@ -88,9 +88,13 @@ class Config:
                           "Master never learns (ours)")
     squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
     # diagnostic, not the paper's method
-    imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
-                           "rule-based reference policy (DAgger): the architecture's ceiling (ours)")
+    imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating a "
+                           "privileged teacher (--teacher; DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)")
+    teacher: str = option("rule", "the policy --imitate copies: rule (scenarios.rule_policy) or planner "
+                          "(planner.planner_policy, privileged receding-horizon search; issue 10) (ours)")
+    scenarios: str = option("", "train on this scenario JSON file (e.g. splits/train.json) instead of the 72 "
+                            "configurations; the test split is refused (ours, issue 10)")
     init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
                             "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
     # I/O
@@ -114,8 +118,28 @@ class Config:
             (self.batch_size >= 1 and self.n_epochs >= 1, "--batch-size and --n-epochs must be >= 1"),
             (self.learning_rate > 0, "--learning-rate must be > 0"),
             (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "--gamma and --gae-lambda must be in [0, 1]"),
+            (self.teacher in ("rule", "planner"), "--teacher must be rule or planner"),
+            (self.teacher == "rule" or self.imitate, "--teacher is the policy --imitate copies: add --imitate"),
         ])
+        if self.scenarios:
+            training_scenarios(self.scenarios)
         self.out = self.out or f"runs/seed{self.seed}"
+
+
+TEST_SPLIT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "splits", "test.json")   # never trained on
+
+
+def training_scenarios(path):
+    """The configurations of a --scenarios file; ValueError (one line) if it cannot be read or if
+    it is the test split: the same file, or any configuration of it (a copy, a subset, renamed)."""
+    scenarios = S.load_scenarios(path)          # ScenarioError is a ValueError naming the field
+    same_file = os.path.isfile(TEST_SPLIT) and os.path.samefile(path, TEST_SPLIT)
+    test = {s.vehicles for s in S.load_scenarios(TEST_SPLIT)} if os.path.isfile(TEST_SPLIT) else set()
+    shared = sum(s.vehicles in test for s in scenarios)
+    if same_file or shared:
+        raise ValueError(f"--scenarios {path}: {'is' if same_file else f'shares {shared} configurations with'} the "
+                         "test split (splits/test.json), which is never trained on")
+    return scenarios
 
 
 # the throwaway prototype's best (issue 4): normalization, entropy bonus, large batches, no Phase 1,
@@ -234,11 +258,11 @@ class Trainer:
         adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
         self.generator = torch.Generator().manual_seed(cfg.seed)     # the PPO minibatch shuffles
-        configs = S.configurations()
+        configs = training_scenarios(cfg.scenarios) if cfg.scenarios else S.configurations()
         self.envs = {"phase1": E.IntersectionEnv(configs, 1, cfg.master_reward),
                      "phase2": E.IntersectionEnv(configs, cfg.learners, cfg.master_reward)}
         for n, e in enumerate(self.envs.values()):
-            e.reset(seed=cfg.seed + n)    # seeds the scenario sampler (uniform over the 72)
+            e.reset(seed=cfg.seed + n)    # seeds the scenario sampler (uniform over the 72 or --scenarios)
         # stage: how many of Phase 1 (if any), the cycles (or the imitation) are done
         self.progress = {"stage": 0, "episode": 0, "phase1_episodes": 0, "phase1_converged": False,
                          "updates": 0, "sim_seconds": 0.0, "learn_seconds": 0.0, "wall_seconds": 0.0}
