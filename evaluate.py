@@ -4,7 +4,14 @@
     python evaluate.py RUN_DIR --learners 5    # the zero-shot test of §5.3: every vehicle learns
     python evaluate.py RUN_DIR --proto zero    # the Master ablation of §5.2.1 (Eqs. 9-11)
     python evaluate.py --rule                  # the rule-based reference policy (not MAPS)
+    python evaluate.py --planner               # the privileged planner (planner.py; not MAPS)
     python evaluate.py runs/baselines/qmixwd-seed42   # a baseline's run folder (issue 6), alike
+    python evaluate.py RUN_DIR --scenarios splits/test.json --each   # unseen configurations (issue 10):
+                                               # each of the 200 of the test split once, in file order
+
+Episodes: by default `--episodes` draws uniform over the configurations (the 72, or a --scenarios
+file) with `--seed`, the paper's protocol (§4.2.4); --each instead plays every configuration once,
+in order, so a split is measured on all of it and nothing twice (generalization, issue 10).
 
 Deterministic (§4.2.4): the Master's mean z (its tanh output) and the Workers' argmax action.
 Metrics (§4.4): SR, the share of episodes in which every learner crossed with no collision;
@@ -22,6 +29,7 @@ import numpy as np
 import torch
 
 import env as E
+import planner
 import scenarios as S
 from maps import proto_plan, worker_obs
 from runfolder import load_run
@@ -71,11 +79,16 @@ def load_policy(run_dir, proto="trained", seed=0):
     return cfg, maps_policy(master, worker, proto, np.random.default_rng(seed), cfg.get("master", True))
 
 
-def evaluate(env, policy, episodes, seed):
-    """Run `episodes` episodes, scenarios drawn uniformly with `seed`; returns the §4.4 metrics."""
+def evaluate(env, policy, episodes, seed, each=False):
+    """Run `episodes` episodes, scenarios drawn uniformly with `seed`, or with each=True every
+    scenario of env once, in order (`episodes` and `seed` unused); returns the §4.4 metrics."""
     rows, travel = [], []
+    episodes = len(env.scenarios) if each else episodes
     for n in range(episodes):
-        obs, info = env.reset(seed=seed if n == 0 else None)   # one seeded stream of draws
+        if each:
+            obs, info = env.reset(options={"scenario": env.scenarios[n]})
+        else:
+            obs, info = env.reset(seed=seed if n == 0 else None)   # one seeded stream of draws
         done = False
         while not done:
             obs, _, terminated, truncated, info = env.step(policy(obs, env))
@@ -103,18 +116,25 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("run_dir", nargs="?", default=PRETRAINED, help="run folder with checkpoint.pt")
-    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes (§4.2.4)")
+    parser.add_argument("--episodes", type=int, help="evaluation episodes, drawn uniformly (default: 100, §4.2.4)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenario draws")
     parser.add_argument("--learners", type=int, default=None,
                         help="learning vehicles (default: the run's; 5 = zero-shot test of §5.3)")
     parser.add_argument("--scenarios", metavar="FILE", help="scenario JSON file instead of the 72 configurations")
+    parser.add_argument("--each", action="store_true",
+                        help="play every configuration once, in file order, instead of --episodes uniform draws")
     parser.add_argument("--proto", choices=["trained", "random", "zero"], default="trained",
                         help="proto-plan at inference (§5.2.1, Eqs. 9-11)")
-    parser.add_argument("--rule", action="store_true", help="evaluate the rule-based reference policy instead")
+    reference = parser.add_mutually_exclusive_group()
+    reference.add_argument("--rule", action="store_true", help="evaluate the rule-based reference policy instead")
+    reference.add_argument("--planner", action="store_true",
+                           help="evaluate the privileged receding-horizon planner (planner.py) instead")
     parser.add_argument("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args(argv)
-    if args.episodes <= 0:
+    if args.each and args.episodes is not None:
+        parser.error("--each plays every configuration once: drop --episodes")
+    if args.episodes is not None and args.episodes <= 0:
         parser.error("--episodes must be > 0")
     if args.learners is not None and not 1 <= args.learners <= E.N_MAX:
         parser.error(f"--learners must be in 1..{E.N_MAX}")
@@ -126,6 +146,8 @@ def main(argv=None):
 
     if args.rule:
         name, learners, policy = "rule-based reference", args.learners or 3, S.rule_policy
+    elif args.planner:
+        name, learners, policy = "privileged planner", args.learners or 3, planner.planner_policy
     else:
         cfg, policy = load_policy(args.run_dir, args.proto, args.seed)
         run = os.path.basename(os.path.normpath(args.run_dir))
@@ -138,9 +160,10 @@ def main(argv=None):
         parser.error(f"--learners {learners}: some scenarios have fewer vehicles")
     env = E.IntersectionEnv(scenarios, learners)
     with torch.no_grad():
-        metrics = evaluate(env, policy, args.episodes, args.seed)
+        metrics = evaluate(env, policy, args.episodes or 100, args.seed, args.each)
         if args.gif:
-            E.record_episode(E.IntersectionEnv(scenarios, learners), policy, args.gif, seed=args.seed)
+            first = {"scenario": scenarios[0]} if args.each else {"seed": args.seed}
+            E.record_episode(E.IntersectionEnv(scenarios, learners), policy, args.gif, **first)
     print(json.dumps(metrics) if args.json else format_table(name, metrics))
     return 0
 

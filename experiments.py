@@ -1,10 +1,15 @@
-"""Regenerate the reported results over seeds: Table 2 side by side, the investigation (issue 4).
+"""Regenerate the reported results over seeds: Table 2 side by side, the investigation (issue 4),
+how far each method generalizes (issue 10).
 
     python experiments.py table2                  # 5 seeds x every method of Table 2, 2 processes
     python experiments.py table2 --seeds 42 1     # fewer seeds, for a quick look
     python experiments.py investigate             # the recipe variants of results/investigation.md
     python experiments.py investigate --variants prototype no-master --seeds 42
     python experiments.py table2 --ray HOST:6379  # on a Ray cluster (pip install ray; shared storage)
+    python experiments.py generalization          # Table 2's runs, the ceiling, the rule policy and the
+                                                  # planner on the 72 and on the 200 of splits/test.json
+    python experiments.py investigate --variants imitate-planner imitate-planner-no-master \
+        --root runs/ceiling --seeds 42 1 2      # trains the ceiling (issue 10) that generalization reads
     python experiments.py docs                    # the tables of README.md and docs/, from results/*.json
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (the baselines:
@@ -12,9 +17,13 @@ Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]`
 evaluated deterministically (evaluate.py: 100 episodes, seed 0) with 3 learners, with 5
 (zero-shot, §5.3) and, for MAPS, with z replaced by random and zero (§5.2.1). Writes
 results/<command>.md (every seed, then the mean and a 95% confidence interval over seeds) and .json.
+`generalization` trains nothing: it evaluates the finished runs it finds, adding to each run's
+cached evaluations (evaluation.json) every configuration of the test split once, with 3 and 5 learners.
 """
 import argparse
 import contextlib
+import functools
+import hashlib
 import json
 import os
 import subprocess
@@ -25,6 +34,7 @@ import numpy as np
 import torch
 
 import env as E
+import planner
 import scenarios as S
 from evaluate import evaluate, load_policy, run_algo
 from runfolder import atomic_write, moving_average, read_episodes
@@ -74,6 +84,13 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
                      ["--preset", "paper", "--squash"]),
     "paper-low-std": ("the paper's configuration with less proto-plan noise (`--log-std-init -1.6`)",
                       ["--preset", "paper", "--log-std-init", "-1.6"]),
+    # the ceiling on unseen configurations (issue 10): the planner's copy, trained on generated configurations
+    "imitate-planner": ("MAPS by imitation of the planner on 1,000 generated configurations (`--preset paper --imitate "
+                        "--teacher planner --scenarios splits/train.json`; not the paper's method)",
+                        ["--preset", "paper", "--imitate", "--teacher", "planner", "--scenarios", "splits/train.json"]),
+    "imitate-planner-no-master": ("the same with no Master (`--no-master`)",
+                                  ["--preset", "paper", "--imitate", "--teacher", "planner", "--scenarios",
+                                   "splits/train.json", "--no-master"]),
     # the baselines of Table 2 (issue 6), 900 episodes each
     "qmixwd": ("QMIXwD (`python -m baselines.qmixwd`; its 100 demonstration episodes are not counted)", []),
     "vn-maddpg": ("VN-MADDPG (`python -m baselines.vn_maddpg`)", []),
@@ -108,28 +125,56 @@ def train_run(args):
     return out
 
 
-def evaluate_run(out, episodes=100, seed=0):
-    """The evaluations reported for one run folder. They are kept in its evaluation.json and
-    reused while that is newer than checkpoint.pt and was made with the same episodes and seed."""
+def file_digest(path):
+    """SHA-256 of a file's bytes: what a cached evaluation on a scenario file was made with."""
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def evaluate_conditions(out, conditions, scenarios, episodes, seed, each=False):
+    """{name: §4.4 metrics} of run folder `out` under each (name, learners or None for the run's,
+    proto) condition, on `scenarios` (evaluate.evaluate's episodes, seed and each)."""
+    results = {}
+    with torch.no_grad():
+        for name, learners, proto in conditions:
+            cfg, policy = load_policy(out, proto, seed)
+            env = E.IntersectionEnv(scenarios, learners or cfg["learners"])
+            results[name] = evaluate(env, policy, episodes, seed, each)
+    return results
+
+
+K_CONDITIONS = [("k3", None, "trained"), ("k5", 5, "trained")]    # 3 learners (the run's), 5 (zero-shot)
+
+
+def evaluate_run(out, episodes=100, seed=0, split=None):
+    """The evaluations reported for one run folder: on the 72, `episodes` uniform draws with `seed`,
+    with 3 learners ("k3"), 5 ("k5", zero-shot, §5.3) and, for MAPS, z random and zero (§5.2.1);
+    with `split` (a scenario file: splits/test.json) also each of its configurations once, with 3
+    and 5 learners (results["split"]: {"k3", "k5"}; issue 10). They are kept in the run's
+    evaluation.json and reused while that is newer than checkpoint.pt and was made with the same
+    episodes and seed (the split's: the same file content, by SHA-256); what is missing is added."""
     torch.set_num_threads(1)
     cache, key = f"{out}/evaluation.json", {"episodes": episodes, "seed": seed}
-    saved = {}
+    saved, changed = {}, False
     if os.path.isfile(cache) and os.path.getmtime(cache) >= os.path.getmtime(f"{out}/checkpoint.pt"):
         with open(cache) as f:
             saved = json.load(f)
-    if saved.get("key") == key:
-        results = saved["results"]
-    else:
-        results = {}
-        conditions = [("k3", None, "trained"), ("k5", 5, "trained")]
+    if saved.get("key") != key:
+        conditions = list(K_CONDITIONS)
         if run_algo(out) == "maps":                  # the proto-plan ablation (§5.2.1)
             conditions += [("random", None, "random"), ("zero", None, "zero")]
-        with torch.no_grad():
-            for name, learners, proto in conditions:
-                cfg, policy = load_policy(out, proto, seed)
-                env = E.IntersectionEnv(S.configurations(), learners or cfg["learners"])
-                results[name] = evaluate(env, policy, episodes, seed)
-        atomic_write(cache, lambda f: json.dump({"key": key, "results": results}, f))
+        saved = {"key": key, "results": evaluate_conditions(out, conditions, S.configurations(), episodes, seed)}
+        changed = True
+    results = dict(saved["results"])
+    if split:
+        split_key = {"sha256": file_digest(split)}
+        if saved.get("split", {}).get("key") != split_key:
+            saved["split"] = {"key": split_key, "results": evaluate_conditions(
+                out, K_CONDITIONS, S.load_scenarios(split), None, seed, each=True)}
+            changed = True
+        results["split"] = saved["split"]["results"]
+    if changed:
+        atomic_write(cache, lambda f: json.dump(saved, f))
     with open(f"{out}/summary.json") as f:
         results["train"] = json.load(f)
     phase2 = [r for r in read_episodes(f"{out}/episodes.csv") if r["phase"] != "phase1"]
@@ -377,12 +422,115 @@ def investigate(variants, seeds, jobs, root, train=True, ray_address=None):
     write_report("investigation", lines, {"runs": results})
 
 
+# --- how far each method generalizes (`python experiments.py generalization`, issue 10) ----------
+TEST_SPLIT = "splits/test.json"   # 200 unseen configurations (`scenarios.py --generate 200 --seed 1000`)
+GENERALIZATION = ["recipe", "paper", "no-master", "imitate", "imitate-no-master", "qmixwd", "vn-maddpg"]  # --root
+CEILING = ["imitate-planner", "imitate-planner-no-master"]                                         # --ceiling-root
+REFERENCES = {"rule": ("the rule-based reference policy (`scenarios.rule_policy`; privileged, not learned)",
+                       S.rule_policy),
+              "planner": ("the privileged planner (`planner.py`: receding-horizon search; not learned)",
+                          planner.planner_policy)}
+GENERALIZATION_NAMES = {**TABLE2_NAMES, "imitate-planner": "the ceiling: MAPS by imitation of the planner on "
+                        "splits/train.json (`--imitate --teacher planner --scenarios splits/train.json`)",
+                        "imitate-planner-no-master": "the ceiling with no Master (the same, `--no-master`)"}
+GENERALIZATION_COLUMNS = [   # (header, metric of one run's results, shown in %)
+    ("SR, the 72", lambda r: r["k3"]["success_rate"], True),
+    ("collisions / 100, the 72", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], False),
+    ("ATT, the 72", lambda r: r["k3"]["avg_travel_time"], False),
+    ("SR, unseen", lambda r: r["split"]["k3"]["success_rate"], True),
+    ("collisions / 100, unseen", lambda r: 100 * r["split"]["k3"]["collisions"] / r["split"]["k3"]["episodes"], False),
+    ("ATT, unseen", lambda r: r["split"]["k3"]["avg_travel_time"], False),
+    ("SR unseen − SR on the 72", lambda r: r["split"]["k3"]["success_rate"] - r["k3"]["success_rate"], True),
+    ("zero-shot SR (5), the 72", lambda r: r["k5"]["success_rate"], True),
+    ("zero-shot SR (5), unseen", lambda r: r["split"]["k5"]["success_rate"], True)]
+
+
+def evaluate_reference(item):
+    """(reference, where, k) -> the §4.4 metrics of a privileged reference policy with k learners:
+    on the 72 ("72": 100 uniform draws, seed 0) or on each configuration of a split file once."""
+    name, where, k = item
+    scenarios = S.configurations() if where == "72" else S.load_scenarios(where)
+    with torch.no_grad():
+        return evaluate(E.IntersectionEnv(scenarios, k), REFERENCES[name][1], 100, 0, each=where != "72")
+
+
+def brief(metrics):
+    """An evaluation's metrics without the per-episode rewards (the summary's JSON stays small)."""
+    return {k: v for k, v in metrics.items() if k != "episode_rewards"}
+
+
+def by_variant_and_seed(runs):
+    """{variant: [(seed, results)]} from {run folder `<variant>-seed<S>`: results}, in folder order."""
+    groups = {}
+    for out, r in runs.items():
+        variant, seed = os.path.basename(out).rsplit("-seed", 1)
+        groups.setdefault(variant, []).append((seed, r))
+    return groups
+
+
+def generalization_table(generalization):
+    """One row per method, mean ± 95% CI over its seeds (named), the references once: the table of
+    results/generalization.md and docs/results.md. generalization: generalization.json's content."""
+    groups = by_variant_and_seed(generalization["runs"])
+    lines = ["| method | seeds | " + " | ".join(h for h, _, _ in GENERALIZATION_COLUMNS) + " |",
+             "|---|---|" + "---:|" * len(GENERALIZATION_COLUMNS)]
+    rows = [(GENERALIZATION_NAMES[v], ", ".join(seed for seed, _ in groups[v]), [r for _, r in groups[v]])
+            for v in GENERALIZATION + CEILING if v in groups]
+    rows += [(REFERENCES[name][0], "–", [r]) for name, r in generalization["references"].items()]
+    for name, seeds, results in rows:
+        lines.append(f"| {name} | {seeds} | " + " | ".join(cell([f(r) for r in results], percent)
+                                                         for _, f, percent in GENERALIZATION_COLUMNS) + " |")
+    return lines
+
+
+def generalization_lines(generalization, command):
+    """results/generalization.md: the table, then every seed."""
+    unseen = generalization["references"]["planner"]["split"]["k3"]["episodes"]
+    lines = [f"# How far each method generalizes: the 72 configurations and {unseen} unseen ones", "",
+             f"`{command}`. The 72: 100 deterministic episodes drawn uniformly with seed 0 (Table 2's protocol); "
+             f"unseen: each of the {unseen} configurations of {generalization['split']} once (drawn in the paper's ranges, "
+             "solvable by search, not solved by keep-speed, always-accelerate or fixed-yield; never trained on). "
+             "3 learners; zero-shot: all 5 vehicles learn. Mean ± 95% CI over seeds (Student t).", ""]
+    lines += generalization_table(generalization) + ["", "## Every seed", ""]
+    header = " | ".join(h for h, _, _ in GENERALIZATION_COLUMNS)
+    groups = by_variant_and_seed(generalization["runs"])
+    for v in (v for v in GENERALIZATION + CEILING if v in groups):
+        lines += [f"### {GENERALIZATION_NAMES[v]}", "", f"| seed | {header} |", "|---|" + "---:|" * len(GENERALIZATION_COLUMNS)]
+        lines += [f"| {seed} | " + " | ".join(cell([f(r)], percent) for _, f, percent in GENERALIZATION_COLUMNS) + " |"
+                  for seed, r in groups[v]] + [""]
+    return lines
+
+
+def generalization(root, ceiling_root, seeds, jobs=1, split=TEST_SPLIT):
+    """Every method of Table 2 (the finished runs `<variant>-seed<S>` under `root`), the ceiling
+    (under `ceiling_root`), the rule policy and the planner, on the 72 and on `split`, with 3 and 5
+    learners: results/generalization.md and .json. Trains nothing; the runs' evaluations are
+    evaluate_run's (cached in each run folder)."""
+    folders = [f"{r}/{v}-seed{s}" for variants, r in ((GENERALIZATION, root), (CEILING, ceiling_root))
+               for v in variants for s in seeds]
+    folders = [f for f in folders if os.path.isfile(f"{f}/summary.json")]
+    items = [(name, where, k) for name in REFERENCES for where in ("72", split) for k in (3, 5)]
+    with job_pool(jobs) as map_jobs:      # the references first: the planner's are the longest jobs
+        references = map_jobs(evaluate_reference, items)
+        evaluations = map_jobs(functools.partial(evaluate_run, split=split), folders)
+    runs = {f: {"k3": brief(r["k3"]), "k5": brief(r["k5"]), "split": {k: brief(m) for k, m in r["split"].items()}}
+            for f, r in zip(folders, evaluations)}
+    refs = {name: {"split": {}} for name in REFERENCES}
+    for (name, where, k), metrics in zip(items, references):
+        (refs[name] if where == "72" else refs[name]["split"])[f"k{k}"] = brief(metrics)
+    command = (f"python experiments.py generalization --root {root} --ceiling-root {ceiling_root} "
+               f"--seeds {' '.join(map(str, seeds))}")
+    data = {"split": split, "split_sha256": file_digest(split), "seeds": seeds, "runs": runs, "references": refs}
+    write_report("generalization", generalization_lines(data, command), data)
+
+
 # --- the doc tables (`python experiments.py docs`) ------------------------------------------------
 # Every table of README.md and docs/ whose numbers can be read from results/*.json is rendered here
 # and written between `<!-- NAME:start -->` and `<!-- NAME:end -->` in the file of DOC_TABLES;
 # tests/test_docs.py fails when a committed table differs from its rendering.
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
-              "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md"}
+              "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
+              "generalization": "docs/results.md", "planner": "docs/scenarios.md"}
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
 HEADLINE = [   # (variant, name, note on its training episodes); the rows of the README's table
@@ -447,13 +595,14 @@ def with_paper(text, paper):
     return text if paper is None else f"{text} ({paper})"
 
 
-def headline_table(table2):
+def headline_table(table2, generalization):
     """The README's table: every method of Table 2 on the 72 configurations, the paper's number
-    in parentheses."""
+    in parentheses, and on the unseen configurations of the test split; the references last."""
     groups, rule = by_variant(table2["runs"]), table2["rule"]
-    lines = ["| method | seeds | SR on the 72 (paper) | evaluation collisions / 100 (paper) | ATT [steps] (paper) "
-             "| CC, first 900 training episodes (paper) | zero-shot SR, 5 learners (paper) | training episodes |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    unseen, references = by_variant(generalization["runs"]), generalization["references"]
+    lines = ["| method | seeds | SR on the 72 (paper) | SR on unseen configurations | evaluation collisions / 100 "
+             "(paper) | ATT [steps] (paper) | CC, first 900 training episodes (paper) | zero-shot SR, 5 learners "
+             "(paper) | training episodes |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for variant, name, note in HEADLINE:
         runs = groups[variant]
         cc, collisions, att = PAPER_TABLE2.get(variant, (None, None, None))
@@ -461,14 +610,20 @@ def headline_table(table2):
         zero_shot = f"{PAPER_ZERO_SHOT}%" if variant in ("recipe", "paper") else None
         lines.append(" | ".join([
             f"| {name}", str(len(runs)), with_paper(cell([r["k3"]["success_rate"] for r in runs], True), sr),
+            cell([r["split"]["k3"]["success_rate"] for r in unseen.get(variant, [])], True),
             with_paper(cell([r["k3"]["collisions"] for r in runs]), collisions),
             with_paper(cell([r["k3"]["avg_travel_time"] for r in runs]), att),
             with_paper(cell([r["train"]["first900_collisions"] for r in runs]), cc),
             with_paper(cell([r["k5"]["success_rate"] for r in runs], True), zero_shot),
             cell([r["train"]["train_episodes"] + r["train"]["phase1_episodes"] for r in runs]) + note + " |"]))
-    lines.append(f"| rule-based reference policy (privileged, centralized; not learned) | – | "
-                 f"{cell([rule['3']['success_rate']], True)} | {rule['3']['collisions']} | "
-                 f"{cell([rule['3']['avg_travel_time']])} | – | {cell([rule['5']['success_rate']], True)} | – |")
+    planner = references["planner"]
+    for name, k3, k5, split in (
+            ("rule-based reference policy (privileged, centralized; not learned)", rule["3"], rule["5"],
+             references["rule"]["split"]["k3"]),
+            ("privileged planner (`planner.py`: receding-horizon search; the reference, not learned)", planner["k3"],
+             planner["k5"], planner["split"]["k3"])):
+        lines.append(f"| {name} | – | {cell([k3['success_rate']], True)} | {cell([split['success_rate']], True)} | "
+                     f"{k3['collisions']} | {cell([k3['avg_travel_time']])} | – | {cell([k5['success_rate']], True)} | – |")
     return lines
 
 
@@ -596,15 +751,30 @@ def rule_line(table2):
             f"steps and mean episode reward {k3['mean_reward']:.1f}; with 5 learners, {k5['success_rate']:.0%}."]
 
 
+def planner_line(generalization):
+    """docs/scenarios.md: the planner, and the rule policy, on the 72 and on the test split."""
+    planner, rule = generalization["references"]["planner"], generalization["references"]["rule"]["split"]["k3"]
+    k3, k5, split = planner["k3"], planner["k5"], planner["split"]["k3"]
+    return [f"On the {k3['episodes']} evaluation episodes of the 72 (`python evaluate.py --planner`, seed 0) the planner "
+            f"succeeds in {k3['success_rate']:.0%} with {k3['collisions']} collisions and ATT {k3['avg_travel_time']:.2f} "
+            f"steps; with 5 learners, {k5['success_rate']:.0%}. On the {split['episodes']} configurations of "
+            f"{generalization['split']}, each once (`python evaluate.py --planner --scenarios {generalization['split']} "
+            f"--each`), it succeeds in {split['success_rate']:.1%} with ATT {split['avg_travel_time']:.2f} steps "
+            f"({planner['split']['k5']['success_rate']:.1%} with 5 learners); the rule policy in "
+            f"{rule['success_rate']:.1%}, with {rule['collisions']} collisions."]
+
+
 def doc_tables(results="results"):
     """{name: markdown} of every generated doc table, from results/*.json."""
     def load(name):
         with open(f"{results}/{name}.json") as f:
             return json.load(f)
     table2, investigation, analyses = load("table2"), load("investigation"), load("analyses")
-    tables = {"table2": headline_table(table2), "ablations": ablation_table(investigation, analyses),
+    generalization = load("generalization")
+    tables = {"table2": headline_table(table2, generalization), "ablations": ablation_table(investigation, analyses),
               "variants": variants_table(investigation, table2), "analyses": analyses_table(analyses, table2),
-              "training-speed": speed_table(table2), "rule": rule_line(table2)}
+              "training-speed": speed_table(table2), "rule": rule_line(table2),
+              "generalization": generalization_table(generalization), "planner": planner_line(generalization)}
     return {name: "\n".join(lines) for name, lines in tables.items()}
 
 
@@ -654,6 +824,14 @@ def main(argv=None):
     inv.add_argument("--root", default="runs/investigation", help="where the run folders go")
     inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
     add_ray_argument(inv)
+    gen = sub.add_parser("generalization", help="every method on the 72 and on the 200 unseen configurations "
+                         "of splits/test.json (issue 10); trains nothing")
+    gen.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2, 3, 4])
+    gen.add_argument("--root", default="runs/table2", help="where Table 2's run folders are (experiments.py table2)")
+    gen.add_argument("--ceiling-root", default="runs/ceiling",
+                     help="where the ceiling's run folders are (imitate-planner[-no-master]-seed<S>; rows "
+                     "without a finished run are left out)")
+    gen.add_argument("--jobs", type=int, default=1, help="parallel evaluation processes")
     docs = sub.add_parser("docs", help="render the doc tables of README.md and docs/ from results/*.json")
     docs.add_argument("--check", action="store_true", help="write nothing; exit 1 if a table is stale")
     args = parser.parse_args(argv)
@@ -665,6 +843,10 @@ def main(argv=None):
         parser.error("--jobs must be >= 1")
     if args.command == "table2":
         table2(args.seeds, args.jobs, args.root, args.ray)
+    elif args.command == "generalization":
+        if not os.path.isdir(args.root):
+            exit_error(f"--root {args.root}: no such folder (Table 2's runs: python experiments.py table2)")
+        generalization(args.root, args.ceiling_root, args.seeds, args.jobs)
     else:
         investigate(args.variants, args.seeds, args.jobs, args.root, not args.no_train, args.ray)
     return 0

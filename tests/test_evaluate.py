@@ -294,3 +294,52 @@ def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_
     _, policy = qmixwd.load_policy(str(out))          # the QMIXwD greedy policy, not a MAPS one
     assert json.dumps(m) == json.dumps(recount(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0))
     assert "has no proto-plan" in error_line([str(out), "--proto", "zero"], capsys)
+
+
+# --- the privileged planner and each configuration once (issue 10) -----------------------------------
+def split_pair(tmp_path):
+    """Two configurations of splits/test.json, in this order: g1000-000051, where the rule policy
+    collides and the planner crosses all three learners (travel times 6, 4, 5), then g1000-000007
+    (both succeed; the planner in 3, 5, 6)."""
+    split = {s["name"]: s for s in json.loads((REPO / "splits" / "test.json").read_text())}
+    path = tmp_path / "pair.json"
+    path.write_text(json.dumps([split["g1000-000051"], split["g1000-000007"]]))
+    return path
+
+
+def test_each_plays_every_configuration_once_in_file_order(tmp_path):
+    """each=True: episode n is scenario n of the file, whatever `episodes` and `seed` say; the
+    default (uniform draws with a seed) may repeat one and skip another."""
+    scenarios = S.load_scenarios(split_pair(tmp_path)) * 2         # 4 configurations: a, b, a, b
+    env = E.IntersectionEnv(scenarios, 3)
+    seen = []
+
+    def spy(obs, env):
+        if env.steps == 0:
+            seen.append(env.scenario.name)
+        return S.always_accelerate(obs, env)
+    m = evaluate.evaluate(env, spy, 100, 7, each=True)
+    assert m["episodes"] == 4 and seen == ["g1000-000051", "g1000-000007"] * 2
+    seen.clear()
+    evaluate.evaluate(env, spy, 4, 0)
+    assert len(seen) == 4 and seen != ["g1000-000051", "g1000-000007"] * 2    # seed 0's draws: another order
+
+
+def test_planner_option_evaluates_the_planner_each_once_where_the_rule_collides(tmp_path, capsys):
+    """`evaluate.py --planner --scenarios FILE --each`: the planner solves both configurations
+    (ATT (6 + 4 + 5 + 3 + 5 + 6) / 6 = 29 / 6; R by Eq. 7: 6 * 55 - 5 * 29 = 185 over the 2 episodes), the
+    rule policy collides in the first; the same file played each once by both."""
+    path = str(split_pair(tmp_path))
+    m = run_json(["--planner", "--scenarios", path, "--each"], capsys)
+    assert (m["episodes"], m["success_rate"], m["collisions"]) == (2, 1.0, 0)
+    assert m["avg_travel_time"] == pytest.approx(29 / 6) and m["mean_reward"] == pytest.approx(185 / 2)
+    rule = run_json(["--rule", "--scenarios", path, "--each"], capsys)
+    assert (rule["episodes"], rule["success_rate"], rule["collisions"]) == (2, 0.5, 1)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--rule", "--each", "--episodes", "5"], "--each plays every configuration once: drop --episodes"),
+    (["--rule", "--planner"], "argument --planner: not allowed with argument --rule"),
+])
+def test_each_with_episodes_and_rule_with_planner_are_one_error_line(argv, message, capsys):
+    assert message in error_line(argv, capsys)

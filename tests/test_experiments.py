@@ -1,9 +1,11 @@
 """Tests for experiments.py: the statistics of the reports, the evaluation cache, Table 2's
 training-collision count CC, and the sweep backends."""
+import contextlib
 import csv
 import functools
 import json
 import os
+import pathlib
 import shutil
 import sys
 
@@ -145,3 +147,109 @@ def test_ray_with_a_bad_address_is_one_error_line(tmp_path, capsys):
     assert [line for line in err.splitlines() if "error" in line] == [
         "error: --ray no-such-address: Invalid address format: no-such-address"], err
     assert list(tmp_path.iterdir()) == []
+
+
+# --- how far each method generalizes (issue 10) --------------------------------------------------
+def two_configurations(path, first=0):
+    """A scenario file of two configurations of splits/test.json (from index `first`)."""
+    split = json.loads((pathlib.Path(X.__file__).parent / "splits" / "test.json").read_text())
+    path.write_text(json.dumps(split[first:first + 2]))
+    return str(path)
+
+
+def test_evaluate_run_adds_the_split_to_its_cache_and_evaluates_only_what_is_missing(tmp_path, monkeypatch):
+    """evaluate_run(split=FILE) keeps the 72's cached evaluations and adds each configuration of
+    FILE once, with 3 and 5 learners; asked again it reuses them; a split of other content (its
+    SHA-256) is evaluated anew, the 72's still reused."""
+    out = tmp_path / "run"
+    train.train(train.Config(**train.PRESETS["smoke"], out=str(out)))
+    on_72 = X.evaluate_run(str(out), episodes=3)
+    calls, evaluate = [], X.evaluate
+
+    def spy(env, policy, episodes, seed, each=False):
+        calls.append((len(env.scenarios), env.n_learners, each))
+        return evaluate(env, policy, episodes, seed, each)
+    monkeypatch.setattr(X, "evaluate", spy)
+    split = two_configurations(tmp_path / "split.json")
+    first = X.evaluate_run(str(out), episodes=3, split=split)
+    assert calls == [(2, 3, True), (2, 5, True)]                  # only the split, each once, k = 3 and 5
+    assert json.dumps({k: first[k] for k in ("k3", "k5", "random", "zero")}) == json.dumps(
+        {k: on_72[k] for k in ("k3", "k5", "random", "zero")})                  # NaN-safe
+    assert first["split"]["k3"]["episodes"] == first["split"]["k5"]["episodes"] == 2
+    assert first["split"]["k5"]["learners"] == 5
+    calls.clear()
+    assert json.dumps(X.evaluate_run(str(out), episodes=3, split=split)) == json.dumps(first) and calls == []
+    assert "split" not in X.evaluate_run(str(out), episodes=3)          # table2's results stay as they were
+    X.evaluate_run(str(out), episodes=3, split=two_configurations(tmp_path / "split.json", first=2))
+    assert calls == [(2, 3, True), (2, 5, True)]
+
+
+def metrics(sr, collisions, att, episodes):
+    return {"episodes": episodes, "learners": 3, "success_rate": sr, "collision_rate": 1 - sr, "collisions": collisions,
+            "timeouts": round(episodes * (1 - sr)) - collisions, "mean_reward": 0.0, "episode_rewards": [0.0],
+            "avg_travel_time": att}
+
+
+def generalization_run(folder, split, k3, k5, split_k3, split_k5):
+    """A finished run folder whose evaluation.json already holds every condition of the table
+    (the 72's, and the split's under its SHA-256), so nothing is evaluated."""
+    hand_made_run(folder, [("phase2", 1, 0)])
+    cache = json.loads((folder / "evaluation.json").read_text())
+    cache["results"] = {"k3": k3, "k5": k5}
+    cache["split"] = {"key": {"sha256": X.file_digest(split)}, "results": {"k3": split_k3, "k5": split_k5}}
+    (folder / "evaluation.json").write_text(json.dumps(cache))
+    stamp = os.path.getmtime(folder / "checkpoint.pt")
+    os.utime(folder / "evaluation.json", (stamp + 1, stamp + 1))
+
+
+def test_the_generalization_table_is_the_mean_and_t_interval_over_the_finished_seeds(tmp_path, monkeypatch):
+    """Two seeds of the recipe: SR on the 72 0.9 and 0.8, unseen 0.2 and 0.1 (of 200: 150 and 170
+    collisions), zero-shot 0.5 and 0.7 / 0.3 and 0.1. Means 85%, 15%; t interval 12.71 * 7.07 /
+    sqrt(2) = 63.6 points (zero-shot: 127); the gap, -70 points in both seeds, has no interval. Collisions / 100
+    unseen: 75 and 85, mean 80. Seed 3 is not asked for and seed 2 has no summary.json (unfinished):
+    both left out. One ceiling seed, the two references once; the run folders are never evaluated."""
+    monkeypatch.chdir(tmp_path)
+    split = two_configurations(tmp_path / "split.json")
+    root, ceiling = tmp_path / "table2", tmp_path / "ceiling"
+    root.mkdir(), ceiling.mkdir()
+    generalization_run(root / "recipe-seed42", split, metrics(0.9, 10, 6.0, 100), metrics(0.5, 40, 6.5, 100),
+                       metrics(0.2, 150, 5.0, 200), metrics(0.3, 130, 5.5, 200))
+    generalization_run(root / "recipe-seed1", split, metrics(0.8, 20, 7.0, 100), metrics(0.7, 30, 6.0, 100),
+                       metrics(0.1, 170, 4.0, 200), metrics(0.1, 160, 4.5, 200))
+    generalization_run(root / "recipe-seed3", split, *[metrics(0.0, 100, 9.0, 100)] * 4)
+    (root / "paper-seed2").mkdir()                                  # unfinished: no summary.json
+    generalization_run(ceiling / "imitate-planner-seed42", split, metrics(0.6, 40, 4.0, 100),
+                       metrics(0.4, 60, 4.0, 100), metrics(0.3, 140, 3.5, 200), metrics(0.2, 160, 3.5, 200))
+    references = {("planner", "72", 3): metrics(1.0, 0, 4.5, 100), ("planner", "72", 5): metrics(1.0, 0, 4.6, 100),
+                  ("planner", split, 3): metrics(1.0, 0, 4.39, 200), ("planner", split, 5): metrics(0.99, 2, 4.4, 200),
+                  ("rule", "72", 3): metrics(1.0, 0, 7.15, 100), ("rule", "72", 5): metrics(1.0, 0, 7.2, 100),
+                  ("rule", split, 3): metrics(0.685, 63, 7.0, 200), ("rule", split, 5): metrics(0.6, 80, 7.1, 200)}
+
+    @contextlib.contextmanager
+    def serial(jobs):
+        yield lambda fn, items: [fn(item) for item in items]
+    monkeypatch.setattr(X, "job_pool", serial)
+    monkeypatch.setattr(X, "evaluate_reference", references.__getitem__)
+    monkeypatch.setattr(X, "evaluate", lambda *args, **kwargs: pytest.fail("a run folder was evaluated"))
+    X.generalization(str(root), str(ceiling), [42, 1, 2], split=split)
+    data = json.loads((tmp_path / "results" / "generalization.json").read_text())
+    assert sorted(data["runs"]) == sorted([str(root / "recipe-seed42"), str(root / "recipe-seed1"),
+                                           str(ceiling / "imitate-planner-seed42")])
+    assert "episode_rewards" not in data["runs"][str(root / "recipe-seed1")]["split"]["k3"]
+    assert data["references"]["rule"]["split"]["k3"]["success_rate"] == 0.685
+    rows = {line.split(" | ")[0]: line.split(" | ")[1:] for line in
+            (tmp_path / "results" / "generalization.md").read_text().splitlines() if line.startswith("| ")}
+    assert rows["| " + X.GENERALIZATION_NAMES["recipe"]] == [
+        "42, 1", "85 ± 64%", "15 ± 64", "6.5 ± 6.4", "15 ± 64%", "80 ± 64", "4.5 ± 6.4", "-70%", "60 ± 127%", "20 ± 127% |"]
+    assert rows["| " + X.GENERALIZATION_NAMES["imitate-planner"]][:4] == ["42", "60%", "40", "4"]
+    assert rows["| " + X.REFERENCES["planner"][0]] == ["–", "100%", "0", "4.5", "100%", "0", "4.39", "0%", "100%", "99% |"]
+    assert rows["| " + X.REFERENCES["rule"][0]][4] == "68.5%"
+    assert rows["| 1"][:4] == ["80%", "20", "7", "10%"]                # the recipe's seed 1, under "Every seed"
+
+
+def test_generalization_with_a_missing_root_is_one_error_line(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        X.main(["generalization", "--root", str(tmp_path / "none")])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.splitlines() == [
+        f"error: --root {tmp_path / 'none'}: no such folder (Table 2's runs: python experiments.py table2)"]

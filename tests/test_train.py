@@ -642,3 +642,64 @@ def help_of(flag, argv, capsys):
 def test_help_shows_the_value_the_chosen_preset_would_run_with(argv, learning_rate, obs_norm, capsys):
     assert help_of("--learning-rate", argv, capsys).endswith(f"(default: {learning_rate})")
     assert help_of("--obs-norm, --no-obs-norm", argv, capsys).endswith(f"(default: {obs_norm})")
+
+
+# --- training on generated configurations, and the imitation's teacher (issue 10) ------------------
+def train_configurations(path, names):
+    """A scenario file of the named configurations of splits/train.json, in that order."""
+    split = {s["name"]: s for s in json.loads((REPO / "splits" / "train.json").read_text())}
+    path.write_text(json.dumps([split[n] for n in names]))
+    return str(path)
+
+
+def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path):
+    """--scenarios trains on the file's configurations alone; --teacher picks the policy that
+    --imitate copies. On g0-000010 of splits/train.json the rule policy collides and the planner
+    crosses all three learners (in 5, 6, 3 steps); the first IMITATE_ROUND episodes are the
+    teacher's own, so 2 imitation episodes show which teacher drove them."""
+    path = train_configurations(tmp_path / "one.json", ["g0-000010"])
+    outcomes = {}
+    for teacher in ("rule", "planner"):
+        out = tmp_path / teacher
+        train.train(smoke(out, imitate=True, imitate_episodes=2, teacher=teacher, scenarios=path))
+        outcomes[teacher] = [(r["scenario"], r["success"], r["collision"], r["travel_time"]) for r in rows(out)]
+    assert [o[:3] for o in outcomes["rule"]] == [("g0-000010", "0", "1")] * 2
+    assert outcomes["planner"] == [("g0-000010", "1", "0", "4.66667")] * 2          # (5 + 6 + 3) / 3
+    assert updates(tmp_path / "planner")[0]["imitate/samples"] == 2 * (5 + 6 + 3)    # a label per learner-step
+
+
+@pytest.mark.parametrize("what", ["the file", "a renamed copy of one of its configurations"])
+def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):
+    """--scenarios refuses splits/test.json itself, and any file that shares a configuration with
+    it (the same vehicles under another name, among training configurations): one error line,
+    exit 2, nothing written."""
+    if what == "the file":
+        path = str(REPO / "splits" / "test.json")
+        message = f"--scenarios {path}: is the test split"
+    else:
+        test = json.loads((REPO / "splits" / "test.json").read_text())[5]
+        path = tmp_path / "mixed.json"
+        train_configurations(path, ["g0-000004", "g0-000010"])
+        path.write_text(json.dumps(json.loads(path.read_text()) + [{**test, "name": "mine"}]))
+        path, message = str(path), f"--scenarios {path}: shares 1 configurations with the test split"
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", "--scenarios", path, "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and len(errors) == 1, err
+    assert errors[0].endswith(f"error: {message} (splits/test.json), which is never trained on"), err
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--teacher", "oracle", "--imitate"], "--teacher must be rule or planner"),
+    (["--teacher", "planner"], "--teacher is the policy --imitate copies: add --imitate"),
+    (["--scenarios", "MISSING"], "cannot read scenarios"),
+])
+def test_bad_teacher_or_scenarios_is_one_error_line(argv, message, tmp_path, capsys):
+    argv = [str(tmp_path / "missing.json") if a == "MISSING" else a for a in argv]
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", *argv, "--out", str(tmp_path / "run")])
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and len(errors) == 1 and message in errors[0]
+    assert not (tmp_path / "run").exists()
