@@ -3,10 +3,11 @@ rotations) and configurations drawn at random in the paper's ranges (issue 10). 
 planner.py beside it.
 
 A scenario lists five vehicles (approach N/E/S/W, distance in metres back from the intersection
-entry, turn, learner or background). The paper hand-designed its 18 scenarios and published none,
-so ours are our own: drawn at random (`python scenarios.py --search 18 --seed 0`) and kept only
-where the checks below held under the rule of that time (solvable by the rule policy, the old
-non-triviality), then frozen in the table with the conflict each poses.
+entry, turn, learner or background). The paper hand-designed its 18 scenarios; they are published
+in the authors' repository (DRL-Research/RL, README "Status"), where a constant always-accelerate
+policy solves all 72, so ours are our own: drawn at random (`python scenarios.py --search 18
+--seed 0`) and kept only where the checks below held under the rule of that time (solvable by the
+rule policy, the old non-triviality), then frozen in the table with the conflict each poses.
 
     python scenarios.py          # one row per configuration; exit 1 if any is unsolvable or trivial
     python scenarios.py --json   # the 72 configurations in the JSON shape load_scenarios() reads
