@@ -8,8 +8,6 @@ how far each method generalizes (issue 10).
     python experiments.py table2 --ray HOST:6379  # on a Ray cluster (pip install ray; shared storage)
     python experiments.py generalization          # Table 2's runs, the ceiling, the rule policy and the
                                                   # planner on the 72 and on the 200 of splits/test.json
-    python experiments.py investigate --variants imitate-planner imitate-planner-no-master \
-        --root runs/ceiling --seeds 42 1 2      # trains the ceiling (issue 10) that generalization reads
     python experiments.py docs                    # the tables of README.md and docs/, from results/*.json
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (the baselines:
@@ -18,7 +16,10 @@ evaluated deterministically (evaluate.py: 100 episodes, seed 0) with 3 learners,
 (zero-shot, §5.3) and, for MAPS, with z replaced by random and zero (§5.2.1). Writes
 results/<command>.md (every seed, then the mean and a 95% confidence interval over seeds) and .json.
 `generalization` trains nothing: it evaluates the finished runs it finds, adding to each run's
-cached evaluations (evaluation.json) every configuration of the test split once, with 3 and 5 learners.
+cached evaluations (evaluation.json) every configuration of the test split once, with 3 and 5
+learners. Its ceiling rows are `python train.py --preset paper --imitate --teacher planner
+--scenarios splits/train.json --seed S --out runs/ceiling/imitate-planner-seedS` and the same with
+`--no-master` into runs/ceiling/imitate-planner-no-master-seedS.
 """
 import argparse
 import contextlib
@@ -84,13 +85,6 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
                      ["--preset", "paper", "--squash"]),
     "paper-low-std": ("the paper's configuration with less proto-plan noise (`--log-std-init -1.6`)",
                       ["--preset", "paper", "--log-std-init", "-1.6"]),
-    # the ceiling on unseen configurations (issue 10): the planner's copy, trained on generated configurations
-    "imitate-planner": ("MAPS by imitation of the planner on 1,000 generated configurations (`--preset paper --imitate "
-                        "--teacher planner --scenarios splits/train.json`; not the paper's method)",
-                        ["--preset", "paper", "--imitate", "--teacher", "planner", "--scenarios", "splits/train.json"]),
-    "imitate-planner-no-master": ("the same with no Master (`--no-master`)",
-                                  ["--preset", "paper", "--imitate", "--teacher", "planner", "--scenarios",
-                                   "splits/train.json", "--no-master"]),
     # the baselines of Table 2 (issue 6), 900 episodes each
     "qmixwd": ("QMIXwD (`python -m baselines.qmixwd`; its 100 demonstration episodes are not counted)", []),
     "vn-maddpg": ("VN-MADDPG (`python -m baselines.vn_maddpg`)", []),
@@ -459,15 +453,6 @@ def brief(metrics):
     return {k: v for k, v in metrics.items() if k != "episode_rewards"}
 
 
-def by_variant_and_seed(runs):
-    """{variant: [(seed, results)]} from {run folder `<variant>-seed<S>`: results}, in folder order."""
-    groups = {}
-    for out, r in runs.items():
-        variant, seed = os.path.basename(out).rsplit("-seed", 1)
-        groups.setdefault(variant, []).append((seed, r))
-    return groups
-
-
 def generalization_table(generalization):
     """One row per method, mean ± 95% CI over its seeds (named), the references once: the table of
     results/generalization.md and docs/results.md. generalization: generalization.json's content."""
@@ -570,12 +555,18 @@ OTHER_VARIANTS = [  # (label, flags, variant, results file)
 ALWAYS_DECELERATE = (0.0, 40, 60)   # its (SR, collisions, time-outs) on the 100 evaluation episodes (seed 0)
 
 
-def by_variant(runs):
-    """{variant: [the results of each seed's run]} from a results JSON's {run folder: results}."""
+def by_variant_and_seed(runs):
+    """{variant: [(seed, results)]} from a results JSON's {run folder `<variant>-seed<S>`: results}."""
     groups = {}
     for out, r in runs.items():
-        groups.setdefault(os.path.basename(out).rsplit("-seed", 1)[0], []).append(r)
+        variant, seed = os.path.basename(out).rsplit("-seed", 1)
+        groups.setdefault(variant, []).append((seed, r))
     return groups
+
+
+def by_variant(runs):
+    """{variant: [the results of each seed's run]} from a results JSON's {run folder: results}."""
+    return {variant: [r for _, r in pairs] for variant, pairs in by_variant_and_seed(runs).items()}
 
 
 def cell(values, percent=False, ci=True):
