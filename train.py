@@ -101,9 +101,14 @@ class Config:
                           "Master never learns (ours)")
     squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
     # diagnostic, not the paper's method
-    imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
-                           "rule-based reference policy (DAgger): the architecture's ceiling (ours)")
+    imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating a "
+                           "privileged teacher (--teacher; DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)", "[1, inf)")
+    teacher: str = option("rule", "the policy --imitate copies: rule (scenarios.rule_policy) or planner "
+                          "(planner.planner_policy, privileged receding-horizon search; issue 10) (ours)",
+                          choices=("rule", "planner"))
+    scenarios: str = option("", "train on this scenario JSON file (e.g. splits/train.json) instead of the 72 "
+                            "configurations; the test split is refused (ours, issue 10)")
     init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
                             "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
     # I/O
@@ -118,7 +123,10 @@ class Config:
                                        "have passed since the last save (it is also written after every stage; ours)", "[0, inf)")
 
     def __post_init__(self):
-        validate(self)      # each field's type and range, from its option()
+        validate(self, [(self.teacher == "rule" or self.imitate,
+                         "--teacher is the policy --imitate copies: add --imitate")])
+        if self.scenarios:
+            training_scenarios(self.scenarios)
         self.out = self.out or f"runs/seed{self.seed}"
         self.workers = self.workers or available_cores()
 
@@ -126,6 +134,26 @@ class Config:
 def available_cores():
     """The CPU cores this process may run on (its affinity mask where the OS has one)."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+TEST_SPLIT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "splits", "test.json")   # never trained on
+
+
+def training_scenarios(path):
+    """The configurations of a --scenarios file; ConfigError (one line) if it cannot be read or if
+    it is the test split: the same file, or any configuration of it (a copy, a subset, renamed)."""
+    try:
+        scenarios = S.load_scenarios(path)
+    except (S.ScenarioError, UnicodeDecodeError) as e:
+        raise ConfigError(None, f"--scenarios {path}: not a scenario file ({e})") from None
+    same_file = os.path.isfile(TEST_SPLIT) and os.path.samefile(path, TEST_SPLIT)
+    test = {s.vehicles for s in S.load_scenarios(TEST_SPLIT)} if os.path.isfile(TEST_SPLIT) else set()
+    shared = sum(s.vehicles in test for s in scenarios)
+    if same_file or shared:
+        what = "is" if same_file else f"shares {shared} configurations with"
+        raise ConfigError(None, f"--scenarios {path}: {what} the test split (splits/test.json), which is never "
+                          "trained on")
+    return scenarios
 
 
 # the throwaway prototype's best (issue 4): normalization, entropy bonus, large batches, no Phase 1,
@@ -247,7 +275,7 @@ class Player:
         self.master, self.worker = make_networks(dataclasses.asdict(cfg))
         self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
                              "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
-        configs = S.configurations()
+        configs = training_scenarios(cfg.scenarios) if cfg.scenarios else S.configurations()
         self.envs = {"phase1": E.IntersectionEnv(configs, 1, cfg.master_reward),
                      "phase2": E.IntersectionEnv(configs, cfg.learners, cfg.master_reward)}
 
