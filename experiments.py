@@ -839,6 +839,9 @@ def write_docs(root=".", check=False):
     for path, (blocks, names) in sorted(files.items()):
         with open(f"{root}/{path}") as f:
             text = f.read()
+        if path.startswith("results/") and names and "<!-- made-by:start -->" not in text:
+            title, _, rest = text.partition("\n\n")      # a report written since: its block goes under the title
+            text = f"{title}\n\n<!-- made-by:start -->\n<!-- made-by:end -->\n\n{rest}"
         for name in names:
             if f"<!-- {name}:start -->" not in text:
                 raise KeyError(f"{path} has no <!-- {name}:start --> marker")

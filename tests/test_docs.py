@@ -102,14 +102,14 @@ def test_results_made_with_the_old_random_streams_say_so_under_every_table_and_i
     Results that do not say (as a regeneration writes them) render with no such line."""
     for name, path in X.DOC_TABLES.items():
         block = (ROOT / path).read_text().split(f"<!-- {name}:start -->")[1].split(f"<!-- {name}:end -->")[0]
-        assert "_Made by commit f49ad05" in block and "old random streams" in block, (path, name)
-    for name in ("table2", "investigation", "analyses"):
-        assert "_Made by commit f49ad05" in (ROOT / "results" / f"{name}.md").read_text().split("\n\n")[1], name
+        assert "f49ad05" in block and "old random streams" in block, (path, name)
+    for name in ("table2", "investigation", "analyses", "generalization"):
+        assert "f49ad05" in (ROOT / "results" / f"{name}.md").read_text().split("\n\n")[1], name
     (tmp_path / "docs").mkdir()
     (tmp_path / "results").mkdir()
     for path in set(X.DOC_TABLES.values()):
         (tmp_path / path).write_text((ROOT / path).read_text())
-    for name in ("table2", "investigation", "analyses"):
+    for name in ("table2", "investigation", "analyses", "generalization"):
         data = json.loads((ROOT / "results" / f"{name}.json").read_text())
         del data["made_by"]
         (tmp_path / "results" / f"{name}.json").write_text(json.dumps(data))
