@@ -927,7 +927,7 @@ def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--teacher", "oracle", "--imitate"], "--teacher must be rule or planner"),
+    (["--teacher", "oracle", "--imitate"], "argument --teacher: invalid choice: 'oracle'"),
     (["--teacher", "planner"], "--teacher is the policy --imitate copies: add --imitate"),
     (["--scenarios", "MISSING"], "cannot read scenarios"),
 ])
