@@ -23,6 +23,8 @@ import json
 import os
 import pickle
 import random
+import signal
+import threading
 
 import numpy as np
 import torch
@@ -76,11 +78,32 @@ CSV_FIELDS = ["episode", "phase", "cycle", "scenario", "success", "collision", "
 
 
 def atomic_write(path, write, binary=False):
-    """Write via a temporary file and os.replace, so `path` is never half written."""
+    """Write via a temporary file and os.replace, so `path` is never half written. A Ctrl-C
+    meanwhile is held back until the file is in place, then raised: cut in the middle, torch.save
+    raises a RuntimeError of its own instead of the KeyboardInterrupt that train.py catches."""
     tmp = f"{path}.tmp"
-    with open(tmp, "wb" if binary else "w") as f:
-        write(f)
-    os.replace(tmp, path)
+    with ctrl_c_held_back():
+        with open(tmp, "wb" if binary else "w") as f:
+            write(f)
+        os.replace(tmp, path)
+
+
+class ctrl_c_held_back:
+    """A block during which SIGINT only takes note; at its end, a noted one goes to the handler
+    that was there before (Python's raises KeyboardInterrupt). Only the main thread may set
+    handlers; elsewhere the block runs as it is."""
+
+    def __enter__(self):
+        self.noted, self.previous = [], None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, lambda signum, frame: self.noted.append(frame))
+        return self
+
+    def __exit__(self, *exc):
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+            if self.noted and callable(self.previous):
+                self.previous(signal.SIGINT, self.noted[0])
 
 
 class RunLog:

@@ -491,6 +491,19 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
     assert_same_run(reference.out, cfg.out)
 
 
+def test_ctrl_c_while_a_checkpoint_is_written_comes_after_it_is_in_place(tmp_path):
+    """Checkpoints now come every few seconds, so Ctrl-C can land inside torch.save, which then
+    raised a RuntimeError of its own (a traceback, exit 1). runfolder.atomic_write holds SIGINT
+    back until the file is in place, then raises the KeyboardInterrupt train.py handles."""
+    def write(f):
+        os.kill(os.getpid(), signal.SIGINT)        # Ctrl-C as the write starts
+        torch.save({"weights": torch.ones(1000)}, f)
+    with pytest.raises(KeyboardInterrupt):
+        train.atomic_write(str(tmp_path / "checkpoint.pt"), write, binary=True)
+    assert torch.equal(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["weights"], torch.ones(1000))
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error_line(smoke_run, tmp_path):
     """A run folder written before issue 13 (its progress has no position within a stage, its
     RNG states are the old global ones) cannot go on with the same numbers: one error line, and
@@ -520,8 +533,8 @@ def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_
         assert proc.poll() is None, proc.stderr.read()
         time.sleep(0.01)
     os.killpg(proc.pid, signal.SIGINT)
-    assert proc.wait(timeout=60) == 130
-    err = proc.stderr.read()
+    returncode, err = proc.wait(timeout=60), proc.stderr.read()
+    assert returncode == 130, err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith(f"interrupted: {out}/checkpoint.pt")
     for _ in range(100):            # the group is empty once every worker has exited
         try:
