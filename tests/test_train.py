@@ -577,6 +577,8 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--learners", "0"], "--learners must be in 1..5"),
     (["--learners", "6"], "--learners must be in 1..5"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
+    (["--workers", "-1"], "--workers must be >= 0"),
+    (["--checkpoint-seconds", "nan"], "--checkpoint-seconds must be >= 0"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
 ])
