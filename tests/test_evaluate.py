@@ -44,19 +44,14 @@ def run_json(argv, capsys):
 
 
 def error_line(argv, capsys):
-    """Run evaluate.main on bad input; return its one error line, checking the exit code."""
+    """Run evaluate.main on bad input; return its one error line, checking the exit code (2) and
+    that the line is the whole of stderr (tests/test_cli.py runs the same from a shell)."""
     with pytest.raises(SystemExit) as exit_:
         evaluate.main(argv)
-    code, err = exit_.value.code, capsys.readouterr().err
-    if isinstance(code, str):             # raise SystemExit("error: ..."): Python prints it, exits 1
-        assert err == "", err             # nothing else was printed, so the shell sees this one line
-        lines = [code]
-    else:                                 # argparse's parser.error: usage, then "prog: error: ...", exit 2
-        assert code == 2
-        assert err.startswith("usage: "), err
-        lines = [line for line in err.splitlines() if "error:" in line]
-        assert err.splitlines()[-1] == lines[0], err        # the error line comes last
-    assert len(lines) == 1 and "\n" not in lines[0], (code, err)
+    captured = capsys.readouterr()
+    assert exit_.value.code == 2 and captured.out == "", captured
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and captured.err.endswith("\n"), captured.err
     return lines[0]
 
 
@@ -193,33 +188,24 @@ def test_missing_run_folder_is_one_error_line(tmp_path, capsys):
 @pytest.mark.parametrize("case", ["missing run folder", "not a checkpoint", "bad argument"])
 def test_bad_input_from_a_shell_is_one_error_line_on_stderr_and_no_traceback(case, tmp_path):
     """The same as `python evaluate.py ...` in a shell, where a traceback would really show: a
-    missing or unusable checkpoint exits 1 and the whole of stderr is the one error line; a bad
-    argument exits 2 with argparse's usage and then one `evaluate.py: error:` line."""
+    missing or unusable checkpoint and a bad argument alike exit 2, and the whole of stderr is
+    the one error line (issue 14, row 20: one style, no usage block)."""
     (tmp_path / "checkpoint.pt").write_text("garbage\n")
-    argv, code, first, last = {
-        "missing run folder": ([str(tmp_path / "nope")], 1, None,
-                               f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"),
-        "not a checkpoint": ([str(tmp_path)], 1, None,
-                             f"error: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: "),
-        "bad argument": (["--rule", "--episodes", "0"], 2, "usage: evaluate.py ",
-                         "evaluate.py: error: --episodes must be > 0"),
+    argv, line = {
+        "missing run folder": ([str(tmp_path / "nope")], f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"),
+        "not a checkpoint": ([str(tmp_path)],
+                             f"error: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError"),
+        "bad argument": (["--rule", "--episodes", "0"], "error: argument --episodes: must be >= 1, got 0"),
     }[case]
     proc = subprocess.run([sys.executable, "evaluate.py", *argv], cwd=REPO, capture_output=True, text=True,
                           timeout=120)
-    lines = proc.stderr.splitlines()
-    assert proc.returncode == code and proc.stdout == "", proc.stderr
-    assert "Traceback" not in proc.stderr and proc.stderr.endswith("\n")
-    assert lines[-1].startswith(last) and len([line for line in lines if "error:" in line]) == 1
-    if first is None:
-        assert len(lines) == 1
-    else:
-        assert lines[0].startswith(first)
+    assert (proc.returncode, proc.stdout, proc.stderr) == (2, "", line + "\n")
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--episodes", "0"], "--episodes must be > 0"),
-    (["--learners", "6"], "--learners must be in 1..5"),
-    (["--learners", "0"], "--learners must be in 1..5"),
+    (["--episodes", "0"], "argument --episodes: must be >= 1, got 0"),
+    (["--learners", "6"], "argument --learners: must be in [1, 5], got 6"),
+    (["--learners", "0"], "argument --learners: must be in [1, 5], got 0"),
     (["--proto", "half"], "argument --proto: invalid choice: 'half'"),
 ])
 def test_bad_evaluate_arguments_give_one_argparse_error_line(argv, message, capsys):
@@ -255,7 +241,7 @@ def vehicle(approach="N", distance=10, turn="left", learner=True):
     ([{"name": "no-turn", "vehicles": [{"approach": "N", "distance": 10, "learner": True}]}],
      "scenario 'no-turn', vehicle 0: field 'turn' missing"),
     ([{"name": "two-cars", "vehicles": [vehicle(), vehicle("S")]}],
-     "--learners 3: some scenarios have fewer vehicles"),
+     "3 learners (the rule's default): some scenarios have fewer vehicles"),
 ])
 def test_bad_scenarios_file_gives_one_error_line_naming_the_scenario(scenarios, message, tmp_path, capsys):
     path = tmp_path / "scenarios.json"
@@ -292,5 +278,66 @@ def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_
     m = run_json([str(out), "--episodes", "2"], capsys)
     assert m.keys() == METRICS and m["learners"] == 3
     _, policy = qmixwd.load_policy(str(out))          # the QMIXwD greedy policy, not a MAPS one
-    assert json.dumps(m) == json.dumps(recount(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0))
+    assert m == json.loads(evaluate.as_json(recount(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)))
     assert "has no proto-plan" in error_line([str(out), "--proto", "zero"], capsys)
+
+
+def test_json_gives_null_for_the_travel_time_when_no_learner_crossed(monkeypatch, capsys):
+    """Issue 14, row 18: with every learner braking throughout, nobody crosses, so ATT is no
+    number; --json prints null there (NaN is not JSON: a strict parser refuses it)."""
+    monkeypatch.setattr(S, "rule_policy", lambda obs, env: np.full(env.n_learners, E.DECELERATE))
+    assert evaluate.main(["--rule", "--episodes", "1", "--json"]) == 0
+
+    def refuse(constant):
+        raise ValueError(f"not JSON: {constant}")
+    m = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert m["avg_travel_time"] is None and m["success_rate"] == 0.0 and m["collisions"] + m["timeouts"] == 1
+
+
+# --- the privileged planner and each configuration once (issue 10) -----------------------------------
+def split_pair(tmp_path):
+    """Two configurations of splits/test.json, in this order: g1000-000051, where the rule policy
+    collides and the planner crosses all three learners (travel times 6, 4, 5), then g1000-000007
+    (both succeed; the planner in 3, 5, 6)."""
+    split = {s["name"]: s for s in json.loads((REPO / "splits" / "test.json").read_text())}
+    path = tmp_path / "pair.json"
+    path.write_text(json.dumps([split["g1000-000051"], split["g1000-000007"]]))
+    return path
+
+
+def test_each_plays_every_configuration_once_in_file_order(tmp_path):
+    """each=True: episode n is scenario n of the file, whatever `episodes` and `seed` say; the
+    default (uniform draws with a seed) may repeat one and skip another."""
+    scenarios = S.load_scenarios(split_pair(tmp_path)) * 2         # 4 configurations: a, b, a, b
+    env = E.IntersectionEnv(scenarios, 3)
+    seen = []
+
+    def spy(obs, env):
+        if env.steps == 0:
+            seen.append(env.scenario.name)
+        return S.always_accelerate(obs, env)
+    m = evaluate.evaluate(env, spy, 100, 7, each=True)
+    assert m["episodes"] == 4 and seen == ["g1000-000051", "g1000-000007"] * 2
+    seen.clear()
+    evaluate.evaluate(env, spy, 4, 0)
+    assert len(seen) == 4 and seen != ["g1000-000051", "g1000-000007"] * 2    # seed 0's draws: another order
+
+
+def test_planner_option_evaluates_the_planner_each_once_where_the_rule_collides(tmp_path, capsys):
+    """`evaluate.py --planner --scenarios FILE --each`: the planner solves both configurations
+    (ATT (6 + 4 + 5 + 3 + 5 + 6) / 6 = 29 / 6; R by Eq. 7: 6 * 55 - 5 * 29 = 185 over the 2 episodes), the
+    rule policy collides in the first; the same file played each once by both."""
+    path = str(split_pair(tmp_path))
+    m = run_json(["--planner", "--scenarios", path, "--each"], capsys)
+    assert (m["episodes"], m["success_rate"], m["collisions"]) == (2, 1.0, 0)
+    assert m["avg_travel_time"] == pytest.approx(29 / 6) and m["mean_reward"] == pytest.approx(185 / 2)
+    rule = run_json(["--rule", "--scenarios", path, "--each"], capsys)
+    assert (rule["episodes"], rule["success_rate"], rule["collisions"]) == (2, 0.5, 1)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--rule", "--each", "--episodes", "5"], "--each plays every configuration once: drop --episodes"),
+    (["--rule", "--planner"], "argument --planner: not allowed with argument --rule"),
+])
+def test_each_with_episodes_and_rule_with_planner_are_one_error_line(argv, message, capsys):
+    assert message in error_line(argv, capsys)

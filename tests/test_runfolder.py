@@ -1,44 +1,15 @@
-"""Tests for runfolder.py: the CLI over a dataclass, the one checkpoint loader and its one-line
-errors, and the success rate the summaries report."""
-import argparse
-from dataclasses import dataclass
-
+"""Tests for runfolder.py: the run-folder guard (a run is never overwritten without --force, and a
+run being written has no summary.json), the one checkpoint loader and its one-line errors,
+resuming only a consistent folder, and the success rate the summaries report."""
 import pytest
 import torch
 
 import runfolder as R
-from runfolder import option
-
-
-@dataclass
-class Toy:
-    rate: float = option(0.5, "a rate (ours)")
-    name: str = option("", "a name")
-    on: bool = option(True, "a switch")
-
-
-def parser_for(defaults=None):
-    parser = argparse.ArgumentParser(prog="toy")
-    R.add_config_flags(parser, Toy, defaults)
-    return parser
-
-
-def test_config_flags_hold_only_what_was_given():
-    """A flag not given is absent, so a preset underneath is not overwritten by a default."""
-    parser = parser_for()
-    assert vars(parser.parse_args([])) == {}
-    assert vars(parser.parse_args(["--no-on", "--rate", "2"])) == {"on": False, "rate": 2.0}
-
-
-def test_config_flags_help_shows_the_given_defaults_else_the_fields():
-    text = " ".join(parser_for({"rate": 0.25}).format_help().split())
-    assert "--rate RATE a rate (ours) (default: 0.25)" in text
-    assert "--on, --no-on a switch (default: True)" in text
-    assert "--name NAME a name" in text and "default: None" not in text and "(default: )" not in text
 
 
 def test_a_missing_checkpoint_is_one_error_line_as_a_system_exit(tmp_path):
-    """CheckpointError is a SystemExit: a script that does not catch it prints `error: ...`, exit 1."""
+    """CheckpointError is a SystemExit (cli.InputError), never a traceback: an entry point prints
+    its `error: ...` line and exits 2 (tests/test_cli.py runs them)."""
     with pytest.raises(SystemExit) as exit_:
         R.load_checkpoint(tmp_path)
     assert exit_.value.code == f"error: no checkpoint at {tmp_path / 'checkpoint.pt'}"
@@ -74,3 +45,62 @@ def test_success_rate_is_over_the_last_training_episodes_phase1_only_without_pha
     rows = [{"phase": "phase1", "success": "1"}] * 3 + [{"phase": "phase2", "success": s} for s in "0011"]
     assert R.success_rate(rows, 2) == 1.0 and R.success_rate(rows, 100) == 0.5
     assert R.success_rate(rows[:3], 100) == 1.0 and R.success_rate([], 100) is None
+
+
+# --- the run-folder guard -------------------------------------------------------------------------
+def test_check_out_takes_a_new_or_empty_folder_and_refuses_one_that_holds_anything(tmp_path):
+    """Issue 14, row 1: a new run never writes over a finished one (or anything else) unless
+    --force; a folder to be made is checked where it would be made. Nothing is written."""
+    R.check_out(str(tmp_path / "new" / "run"))
+    R.check_out(str(tmp_path))                               # empty
+    (tmp_path / "summary.json").write_text("{}")
+    with pytest.raises(R.InputError, match="already holds a finished run"):
+        R.check_out(str(tmp_path))
+    R.check_out(str(tmp_path), force=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_start_run_removes_the_old_runs_files_summary_first_and_keeps_the_rest(tmp_path, monkeypatch):
+    """Issue 14, row 2: the first file to go is summary.json, so a run cut short at any point of
+    the overwrite is not taken for finished; files that are not a run's stay."""
+    for name in R.RUN_FILES + ("notes.txt",):
+        (tmp_path / name).write_text("old")
+    removed, remove = [], R.os.remove
+    monkeypatch.setattr(R.os, "remove", lambda path: (removed.append(path), remove(path)))
+    R.start_run(str(tmp_path))
+    assert removed[0] == str(tmp_path / "summary.json") and len(removed) == len(R.RUN_FILES)
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+    (tmp_path / "summary.json").write_text("old")
+    (tmp_path / "checkpoint.pt").write_text("old")
+    R.start_run(str(tmp_path), resume=True)                  # a resumed run: only summary.json goes
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt", "notes.txt"]
+
+
+def test_a_write_that_fails_leaves_the_old_file_and_no_temporary_one(tmp_path):
+    """A full disk (here: a write that raises OSError) never leaves half a file, names the file,
+    and does not leave checkpoint.pt.tmp to fill the disk further."""
+    path = tmp_path / "summary.json"
+    path.write_text("old")
+
+    def full(f):
+        f.write("new, half")
+        raise OSError(28, "No space left on device")
+    with pytest.raises(OSError) as error:
+        R.atomic_write(str(path), full)
+    assert error.value.filename == str(path) and error.value.strerror == "No space left on device"
+    assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["summary.json"]
+
+
+def test_the_loader_checks_the_config_against_the_methods_config(tmp_path):
+    """Issue 14, rows 16 and 20: a config with a setting the method does not have, or a value it
+    does not take, is one line that names the setting, not the flag."""
+    R.save_checkpoint(tmp_path, {"config": {"learners": 3, "proto_dim": 4, "speed": 9}})
+    with pytest.raises(R.CheckpointError, match="its config has an unknown setting 'speed'"):
+        R.load_checkpoint(tmp_path)
+    R.save_checkpoint(tmp_path, {"config": {"learners": 3, "clip_range": float("nan")}})
+    with pytest.raises(R.CheckpointError, match="its config's clip_range must be a finite number, got nan"):
+        R.load_checkpoint(tmp_path)
+    R.save_checkpoint(tmp_path, {"config": {"proto_dim": 4}})
+    assert R.load_checkpoint(tmp_path)["config"] == {"proto_dim": 4}        # the rest: Config's defaults
+    with pytest.raises(R.CheckpointError, match="its config has no 'learners'"):
+        R.load_checkpoint(tmp_path, needs=("learners",))

@@ -11,6 +11,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -249,8 +250,9 @@ def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_p
 
 
 def test_phase1_that_never_converges_runs_its_whole_budget(tmp_path):
-    """Target above 1: Phase 1 cannot converge, so it plays all --phase1-max-episodes."""
-    summary = train.train(smoke(tmp_path, phase1_window=2, phase1_target=1.01, phase1_max_episodes=5, cycles=1))
+    """A window longer than the budget: Phase 1 cannot converge, so it plays all
+    --phase1-max-episodes (a target above 1, which the audit used, is now refused: issue 14 row 6)."""
+    summary = train.train(smoke(tmp_path, phase1_window=6, phase1_target=0.0, phase1_max_episodes=5, cycles=1))
     assert summary["phase1_converged"] is False and summary["phase1_episodes"] == 5
     assert [r["phase"] for r in rows(tmp_path)] == ["phase1"] * 5 + ["phase2"] * 4
 
@@ -491,31 +493,21 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
     assert_same_run(reference.out, cfg.out)
 
 
-def test_ctrl_c_while_a_checkpoint_is_written_comes_after_it_is_in_place(tmp_path):
-    """Checkpoints now come every few seconds, so Ctrl-C can land inside torch.save, which then
-    raised a RuntimeError of its own (a traceback, exit 1). runfolder.atomic_write holds SIGINT
-    back until the file is in place, then raises the KeyboardInterrupt train.py handles."""
-    def write(f):
-        os.kill(os.getpid(), signal.SIGINT)        # Ctrl-C as the write starts
-        torch.save({"weights": torch.ones(1000)}, f)
-    with pytest.raises(KeyboardInterrupt):
-        train.atomic_write(str(tmp_path / "checkpoint.pt"), write, binary=True)
-    assert torch.equal(torch.load(tmp_path / "checkpoint.pt", weights_only=True)["weights"], torch.ones(1000))
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-
-
-def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error_line(smoke_run, tmp_path):
+def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error_line(smoke_run, tmp_path, capsys):
     """A run folder written before issue 13 (its progress has no position within a stage, its
-    RNG states are the old global ones) cannot go on with the same numbers: one error line, and
-    the folder is left as it was."""
+    RNG states are the old global ones) cannot go on with the same numbers: one error line
+    (exit 2, the one error style of cli.entry_point), and the folder is left as it was."""
     state = load(smoke_run[0])
     del state["progress"]["stage_episodes"]
     out = tmp_path / "old"
     out.mkdir()
     torch.save(state, out / "checkpoint.pt")
-    with pytest.raises(SystemExit, match=r"^error: .*checkpoint.pt was written before each episode had its own "
-                                         r"random streams \(issue 13\): it cannot be resumed, train it again$"):
+    with pytest.raises(SystemExit) as exit_info:
         train.main(["--resume", str(out)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.fullmatch(r"error: .*checkpoint.pt was written before each episode had its own "
+                                          r"random streams \(issue 13\): it cannot be resumed, train it again", err[0])
     assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]
 
 
@@ -574,11 +566,11 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     (["--proto-dim", "0"], "--proto-dim must be >= 1"),
     (["--proto-dim", "four"], "argument --proto-dim: invalid int value: 'four'"),
-    (["--learners", "0"], "--learners must be in 1..5"),
-    (["--learners", "6"], "--learners must be in 1..5"),          # N_max = 5 (§3.7.1)
+    (["--learners", "0"], "--learners must be in [1, 5], got 0"),
+    (["--learners", "6"], "--learners must be in [1, 5], got 6"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
-    (["--workers", "-1"], "--workers must be >= 0"),
-    (["--checkpoint-seconds", "nan"], "--checkpoint-seconds must be >= 0"),
+    (["--workers", "-1"], "--workers must be >= 0, got -1"),
+    (["--checkpoint-seconds", "nan"], "--checkpoint-seconds must be a finite number, got nan"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
 ])
@@ -600,19 +592,59 @@ def test_train_script_with_9_learners_exits_2_with_one_error_line_and_no_traceba
     proc = subprocess.run([sys.executable, "train.py", "--learners", "9"], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
-    assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == "train.py: error: --learners must be in 1..5"
+    assert proc.stderr == "error: --learners must be in [1, 5], got 9\n"     # the whole of it: one line
     assert proc.stdout == ""
 
 
 def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_path):
     """`python train.py --resume DIR` on a folder whose checkpoint.pt is garbage (not a torch zip
-    file) is a one-line argparse error like a missing one, not an UnpicklingError traceback."""
+    file) is one error line like a missing one, not an UnpicklingError traceback."""
     (tmp_path / "checkpoint.pt").write_text("garbage\n")
     proc = run_script("--resume", str(tmp_path))
     assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == (
-        f"train.py: error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError")
+    assert proc.stderr == (
+        f"error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError\n")
+
+
+def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_visibly_unfinished(smoke_run, tmp_path,
+                                                                                          monkeypatch, capsys):
+    """Issue 14, rows 1-2: a finished run is refused without --force (tests/test_cli.py); with it,
+    summary.json and the old run's other files go before anything is written. Ctrl-C during the
+    overwrite leaves a folder with no summary.json, which `experiments.py --no-train` does not
+    report (it says there is no finished run); the overwrite run to its end is the run itself."""
+    import experiments
+    src, _ = smoke_run
+    out = tmp_path / "recipe-seed42"
+    shutil.copytree(src, out)
+    (out / "evaluation.json").write_text("{}")          # experiments.py's cache of the old run's evaluation
+    with pytest.raises(SystemExit, match="already holds a finished run"):
+        train.train(smoke(out))
+    monkeypatch.setattr(train, "run_episode", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", "--out", str(out), "--force"])
+    monkeypatch.undo()
+    assert exit_.value.code == 130
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt", "config.json", "episodes.csv", "updates.jsonl"]
+    with pytest.raises(SystemExit, match="no finished runs of recipe under"):
+        experiments.run_variants(["recipe"], [42], 1, str(tmp_path), train=False)
+    capsys.readouterr()
+    assert train.main(["--preset", "smoke", "--out", str(out), "--force", "--json"]) == 0
+    assert (out / "episodes.csv").read_bytes() == (src / "episodes.csv").read_bytes()
+    assert json.loads((out / "config.json").read_text())["force"] is True
+
+
+def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(tmp_path, capsys):
+    """Issue 14, row 7: a value-loss weight of 1e308 (finite, in range) makes the first PPO loss
+    infinite. ppo_update stops before the weights take it in: one error line, exit status 2, the
+    checkpoint written at the start kept (finite), no summary.json."""
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", "--vf-coef", "1e308", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err == (f"error: the PPO loss is inf (epoch 1, minibatch at 0): the run stopped; "
+                                             f"{out}/checkpoint.pt holds its last checkpoint\n")
+    assert not (out / "summary.json").exists()
+    assert all(torch.isfinite(v).all() for v in load(out)["master"].values())
 
 
 # --- the investigation's switches (issue 4; all off by default) -----------------------------------
@@ -847,3 +879,64 @@ def help_of(flag, argv, capsys):
 def test_help_shows_the_value_the_chosen_preset_would_run_with(argv, learning_rate, obs_norm, capsys):
     assert help_of("--learning-rate", argv, capsys).endswith(f"(default: {learning_rate})")
     assert help_of("--obs-norm, --no-obs-norm", argv, capsys).endswith(f"(default: {obs_norm})")
+
+
+# --- training on generated configurations, and the imitation's teacher (issue 10) ------------------
+def train_configurations(path, names):
+    """A scenario file of the named configurations of splits/train.json, in that order."""
+    split = {s["name"]: s for s in json.loads((REPO / "splits" / "train.json").read_text())}
+    path.write_text(json.dumps([split[n] for n in names]))
+    return str(path)
+
+
+def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path):
+    """--scenarios trains on the file's configurations alone; --teacher picks the policy that
+    --imitate copies. On g0-000010 of splits/train.json the rule policy collides and the planner
+    crosses all three learners (in 5, 6, 3 steps); the first IMITATE_ROUND episodes are the
+    teacher's own, so 2 imitation episodes show which teacher drove them."""
+    path = train_configurations(tmp_path / "one.json", ["g0-000010"])
+    outcomes = {}
+    for teacher in ("rule", "planner"):
+        out = tmp_path / teacher
+        train.train(smoke(out, imitate=True, imitate_episodes=2, teacher=teacher, scenarios=path))
+        outcomes[teacher] = [(r["scenario"], r["success"], r["collision"], r["travel_time"]) for r in rows(out)]
+    assert [o[:3] for o in outcomes["rule"]] == [("g0-000010", "0", "1")] * 2
+    assert outcomes["planner"] == [("g0-000010", "1", "0", "4.66667")] * 2          # (5 + 6 + 3) / 3
+    assert updates(tmp_path / "planner")[0]["imitate/samples"] == 2 * (5 + 6 + 3)    # a label per learner-step
+
+
+@pytest.mark.parametrize("what", ["the file", "a renamed copy of one of its configurations"])
+def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):
+    """--scenarios refuses splits/test.json itself, and any file that shares a configuration with
+    it (the same vehicles under another name, among training configurations): one error line,
+    exit 2, nothing written."""
+    if what == "the file":
+        path = str(REPO / "splits" / "test.json")
+        message = f"--scenarios {path}: is the test split"
+    else:
+        test = json.loads((REPO / "splits" / "test.json").read_text())[5]
+        path = tmp_path / "mixed.json"
+        train_configurations(path, ["g0-000004", "g0-000010"])
+        path.write_text(json.dumps(json.loads(path.read_text()) + [{**test, "name": "mine"}]))
+        path, message = str(path), f"--scenarios {path}: shares 1 configurations with the test split"
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", "--scenarios", path, "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and len(errors) == 1, err
+    assert errors[0].endswith(f"error: {message} (splits/test.json), which is never trained on"), err
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--teacher", "oracle", "--imitate"], "--teacher must be rule or planner"),
+    (["--teacher", "planner"], "--teacher is the policy --imitate copies: add --imitate"),
+    (["--scenarios", "MISSING"], "cannot read scenarios"),
+])
+def test_bad_teacher_or_scenarios_is_one_error_line(argv, message, tmp_path, capsys):
+    argv = [str(tmp_path / "missing.json") if a == "MISSING" else a for a in argv]
+    with pytest.raises(SystemExit) as exit_:
+        train.main(["--preset", "smoke", *argv, "--out", str(tmp_path / "run")])
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and len(errors) == 1 and message in errors[0]
+    assert not (tmp_path / "run").exists()
