@@ -241,7 +241,8 @@ class Worker(nn.Module):
         if deterministic:
             action = dist.logits.argmax(-1)
         else:
-            action = torch.multinomial(dist.probs.reshape(-1, 2), 1, True, generator=generator).reshape(dist.batch_shape)
+            rows = dist.probs.reshape(-1, 2)                                  # (B, 2)
+            action = torch.multinomial(rows, 1, True, generator=generator).reshape(dist.batch_shape)
         return action, dist.log_prob(action), self.value(obs)
 
     def evaluate_actions(self, obs, actions):

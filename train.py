@@ -120,7 +120,8 @@ class Config:
     workers: int = option(0, "processes that play each batch's episodes; 0: one per core this process may use. "
                           "The numbers do not depend on it (ours, issue 13)", "[0, inf)")
     checkpoint_seconds: float = option(60.0, "write checkpoint.pt between two batches once this many seconds "
-                                       "have passed since the last save (it is also written after every stage; ours)", "[0, inf)")
+                                       "have passed since the last save (it is also written after every stage; "
+                                       "ours)", "[0, inf)")
 
     def __post_init__(self):
         validate(self, [(self.teacher == "rule" or self.imitate,

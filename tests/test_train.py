@@ -525,8 +525,8 @@ def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_
         assert proc.poll() is None, proc.stderr.read()
         time.sleep(0.01)
     os.killpg(proc.pid, signal.SIGINT)
-    assert proc.wait(timeout=60) == 130
-    err = proc.stderr.read()
+    returncode, err = proc.wait(timeout=60), proc.stderr.read()
+    assert returncode == 130, err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith(f"interrupted: {out}/checkpoint.pt")
     for _ in range(100):            # the group is empty once every worker has exited
         try:
@@ -569,6 +569,8 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--learners", "0"], "--learners must be in [1, 5], got 0"),
     (["--learners", "6"], "--learners must be in [1, 5], got 6"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
+    (["--workers", "-1"], "--workers must be >= 0, got -1"),
+    (["--checkpoint-seconds", "nan"], "--checkpoint-seconds must be a finite number, got nan"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
 ])
