@@ -3,6 +3,7 @@ and torch uses one thread, as the scripts do (tiny MLPs are fastest and steadies
 
 The `recount` fixture recounts the §4.4 metrics of an evaluation from the env's step rewards
 (Eq. 7) alone, so tests can check evaluate.evaluate's bookkeeping against an independent count.
+`assert_same` compares checkpoints piece by piece (the determinism and resume tests).
 """
 import numpy as np
 import pytest
@@ -56,3 +57,19 @@ def recount_episodes(env, policy, episodes, seed):
 def recount():
     """recount(env, policy, episodes, seed) -> the §4.4 metrics recounted from Eq. 7's rewards."""
     return recount_episodes
+
+
+def assert_same(a, b, where="checkpoint"):
+    """Recursive equality of checkpoint pieces: tensors bit for bit, dicts key by key."""
+    if isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            assert_same(a[k], b[k], f"{where}[{k!r}]")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for n, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{n}]")
+    else:
+        assert a == b or (a != a and b != b), where        # NaN == NaN (a travel time with no arrival)

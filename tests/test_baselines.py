@@ -19,6 +19,7 @@ import evaluate
 import scenarios as S
 from baselines import qmixwd, vn_maddpg
 from baselines.common import greedy_policy, play_episode
+from conftest import assert_same
 
 REPO = Path(__file__).resolve().parent.parent
 # the columns of every method's episodes.csv (train.py's), so evaluate.py and Fig. 4 read them alike
@@ -243,20 +244,6 @@ RESUMABLE = {   # 15 and 12 episodes, a checkpoint every 4, one line of updates.
 }
 
 
-def assert_same(a, b, where="checkpoint"):
-    """Recursive equality of checkpoint pieces: tensors bit for bit, dicts key by key."""
-    if isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), where
-    elif isinstance(a, dict):
-        assert a.keys() == b.keys(), where
-        for k in a:
-            assert_same(a[k], b[k], f"{where}[{k!r}]")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), where
-        for n, (x, y) in enumerate(zip(a, b)):
-            assert_same(x, y, f"{where}[{n}]")
-    else:
-        assert a == b or (a != a and b != b), where        # NaN == NaN (a travel time with no arrival)
 
 
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])

@@ -24,6 +24,7 @@ import torch
 from PIL import Image
 
 import train
+from conftest import assert_same
 from maps import Master, Worker, worker_obs
 from ppo import RolloutBuffer
 
@@ -56,20 +57,6 @@ def run_script(*args):
     return subprocess.run([sys.executable, "train.py", *args], cwd=REPO, capture_output=True, text=True, timeout=300)
 
 
-def assert_same(a, b, where="checkpoint"):
-    """Recursive equality of checkpoint pieces: tensors bit for bit, dicts key by key."""
-    if isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), where
-    elif isinstance(a, dict):
-        assert a.keys() == b.keys(), where
-        for k in a:
-            assert_same(a[k], b[k], f"{where}[{k!r}]")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), where
-        for n, (x, y) in enumerate(zip(a, b)):
-            assert_same(x, y, f"{where}[{n}]")
-    else:
-        assert a == b, where
 
 
 @pytest.fixture(scope="module")
