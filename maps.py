@@ -12,7 +12,10 @@ instance, i.e. one parameter set theta_W, drives every learner (MAPS §3.6: "All
 parameters"); there is no per-learner copy. z reaches the Workers as data: `Master.act` runs under
 no_grad and `worker_obs` detaches it, so z is stored in the Worker buffers like any other
 observation and no Worker loss ever sends a gradient into the Master. The two modules are trained
-by separate PPO updates (Algorithm 1). `proto_plan` is the one rule for which z the Workers get:
+by separate PPO updates (Algorithm 1). Two levers of issue 11 (ours, off by default) bend this:
+`ThroughProtoPlan` lets the Workers' PPO loss train the Master through z (train.py
+--differentiable-proto), and `Worker(central_value=True)` gives the Worker's value network s^M
+too (--central-value); the Worker's policy reads only its own state and z either way. `proto_plan` is the one rule for which z the Workers get:
 the Master's mean, its sampled action while training, or zeros when no Master is used.
 
 Weight init (the paper is silent; its library is Stable-Baselines3): SB3's `ortho_init=True`,
@@ -72,6 +75,10 @@ class RunningNorm(nn.Module):
         self.register_buffer("var", torch.ones(size))
         self.register_buffer("count", torch.tensor(1e-4))
 
+    def denormalize(self, x):
+        """The inverse of the standardization (unclipped): x * sqrt(var + eps) + mean."""
+        return x * torch.sqrt(self.var + self.eps) + self.mean
+
     @torch.no_grad()
     def update(self, x):
         """Merge the mean and variance of a batch x (N, size) (Chan et al.'s parallel algorithm)."""
@@ -109,7 +116,7 @@ class Master(nn.Module):
     def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0, obs_norm=False,
                  squash=False):
         super().__init__()
-        obs_dim = 4 * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
+        self.obs_dim = obs_dim = 4 * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
         self.obs_norm = RunningNorm(obs_dim) if obs_norm else nn.Identity()
         # squash (ours, issue 4): the Gaussian is over the pre-tanh u and z = tanh(u), SAC-style
         # (SB3's SquashedDiagGaussianDistribution), so sampled z stay in (-1, 1) too
@@ -182,17 +189,22 @@ def proto_plan(master, master_obs, use_master=True, action=None):
     return z if use_master else torch.zeros_like(z)
 
 
-def worker_obs(kinematics, proto_plan):
+def worker_obs(kinematics, proto_plan, master_obs=None):
     """Build each learner's Worker state s^{W_i} = [x_i, y_i, vx_i, vy_i, z] (MAPS §3.3.2, Eq. 4).
 
     kinematics (k, 4) for k learners, proto_plan (d,) broadcast to every row -> (k, 4 + d).
     A batch of proto-plans (k, d) is concatenated row by row. z is detached: it is data to the
-    Worker (see the module docstring).
+    Worker (see the module docstring). With master_obs s^M (4*N_max,), it is appended to every
+    row, -> (k, 4 + d + 4*N_max): for the centralized value (Worker(central_value=True)) and for
+    ThroughProtoPlan, which recomputes z from it; the Worker's policy still reads the first 4 + d.
     """
     kinematics = torch.as_tensor(kinematics, dtype=torch.float32)
     z = torch.as_tensor(proto_plan, dtype=torch.float32).detach()
     z = z.expand(*kinematics.shape[:-1], z.shape[-1])  # (d,) -> (k, d)
-    return torch.cat([kinematics, z], dim=-1)  # (k, 4 + d)
+    if master_obs is None:
+        return torch.cat([kinematics, z], dim=-1)  # (k, 4 + d)
+    s_m = torch.as_tensor(master_obs, dtype=torch.float32).expand(*kinematics.shape[:-1], -1)  # (k, 4*N_max)
+    return torch.cat([kinematics, z, s_m], dim=-1)  # (k, 4 + d + 4*N_max)
 
 
 class Worker(nn.Module):
@@ -202,32 +214,42 @@ class Worker(nn.Module):
     Softmax over the logits is the categorical policy of Eq. 6; index DECELERATE = 0,
     ACCELERATE = 1. One instance serves all learners (parameter sharing, MAPS §3.6): pass their
     states as one (k, 4 + d) batch. With obs_norm the kinematics (not z) are standardized.
+
+    central_value (ours, issue 11 lever b; MAPPO, Yu et al. 2022): the value network reads
+    [s^{W_i}, s^M], 4 + d + 4*N_max inputs (rows from worker_obs(..., master_obs)), and predicts
+    the return standardized by `value_norm`, running statistics of the returns it learns (MAPPO's
+    ValueNorm, without PopArt's rescaling of the output layer); `value` gives it back in the units
+    of the returns. The policy network is unchanged: it reads the first 4 + d columns only.
     """
 
     worker_obs = staticmethod(worker_obs)
 
-    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8), obs_norm=False):
+    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8), obs_norm=False, central_value=False, n_max=5):
         super().__init__()
-        obs_dim = 4 + proto_dim  # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
+        self.policy_dim = 4 + proto_dim  # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
+        self.value_dim = self.policy_dim + 4 * n_max * central_value
+        self.central_value = central_value
         self.obs_norm = RunningNorm(4) if obs_norm else nn.Identity()
-        self.policy_net = mlp([obs_dim, *hidden, 2], nn.ReLU, output_gain=0.01)
-        self.value_net = mlp([obs_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
+        self.policy_net = mlp([self.policy_dim, *hidden, 2], nn.ReLU, output_gain=0.01)
+        self.value_net = mlp([self.value_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
+        self.value_norm = RunningNorm((), clip=math.inf) if central_value else None
 
     def normalized(self, obs):
         """s^W with its kinematics standardized (identity without obs_norm)."""
         return torch.cat([self.obs_norm(obs[..., :4]), obs[..., 4:]], -1)
 
     def forward(self, obs):
-        """Action logits. (B, 4 + d) -> (B, 2)."""
-        return self.policy_net(self.normalized(obs))
+        """Action logits. (B, 4 + d) -> (B, 2); wider rows: their first 4 + d columns."""
+        return self.policy_net(self.normalized(obs)[..., :self.policy_dim])
 
     def distribution(self, obs):
         """Categorical over {DECELERATE, ACCELERATE}, softmax of the logits (Eq. 6)."""
         return Categorical(logits=self(obs))
 
     def value(self, obs):
-        """V_W(s^{W_i}). (B, 4 + d) -> (B,)."""
-        return self.value_net(self.normalized(obs)).squeeze(-1)
+        """V_W(s^{W_i}), or V_W(s^{W_i}, s^M) with central_value. (B, value_dim) -> (B,)."""
+        value = self.value_net(self.normalized(obs)[..., :self.value_dim]).squeeze(-1)
+        return value if self.value_norm is None else self.value_norm.denormalize(value)
 
     @torch.no_grad()
     def act(self, obs, deterministic=False, generator=None):
@@ -251,6 +273,36 @@ class Worker(nn.Module):
         """
         dist = self.distribution(obs)
         return dist.log_prob(actions.long()), dist.entropy(), self.value(obs)
+
+
+class ThroughProtoPlan(nn.Module):
+    """The Workers as their PPO update sees them with --differentiable-proto (ours, issue 11 lever
+    a): z is recomputed from each row's s^M with gradient, so the Workers' policy loss also trains
+    the Master's policy network through z, as differentiable communication does (DIAL, Foerster
+    et al. 2016; CommNet, Sukhbaatar et al. 2016). Layer sizes are unchanged.
+
+    Rows are worker_obs(kinematics, z, master_obs): [x, y, vx, vy, z, s^M, ...], z the (sampled)
+    proto-plan the Worker acted on. The recomputed z = z + m(s^M) - stop_gradient(m(s^M)), m the
+    Master's mean (proto_plan), keeps that value and takes the mean's gradient: for z = m + noise
+    it is the reparameterization gradient, and the Worker's log-probabilities, hence PPO's ratio,
+    stay those of the data it acted on. Squashed (--squash), the gradient is tanh's at the mean,
+    not at the sample. Only the policy reads the recomputed z: the value network reads the stored
+    one, so the value loss (on the returns' scale, hundreds squared without --reward-norm) does not
+    reach the Master. Master and Worker keep their own optimizers (ppo_update takes both).
+    """
+
+    def __init__(self, master, worker):
+        super().__init__()
+        self.master, self.worker = master, worker
+
+    def evaluate_actions(self, obs, actions):
+        """Worker.evaluate_actions, its policy reading z recomputed through the Master. obs (B, 4 +
+        d + 4*N_max), actions (B,) -> log_prob, entropy, value, each (B,)."""
+        start = self.worker.policy_dim               # z is obs[:, 4:start], s^M follows
+        mean = proto_plan(self.master, obs[:, start:start + self.master.obs_dim])   # (B, d), with gradient
+        z = obs[:, 4:start] + (mean - mean.detach())
+        dist = self.worker.distribution(torch.cat([obs[:, :4], z, obs[:, start:]], -1))
+        return dist.log_prob(actions.long()), dist.entropy(), self.worker.value(obs)
 
 
 if __name__ == "__main__":

@@ -170,7 +170,7 @@ def explained_variance(y_pred, y_true):
 
 
 def ppo_update(model, optimizer, batch, *, n_epochs, batch_size, clip_range, vf_coef, ent_coef,
-               max_grad_norm, normalize_advantage=True, generator=None):
+               max_grad_norm, normalize_advantage=True, generator=None, value_norm=None):
     """Run PPO's optimization phase on one batch (PPO, Schulman et al. 2017, Algorithm 1).
 
     For each of n_epochs, shuffle the batch and take one gradient step per minibatch of
@@ -179,8 +179,15 @@ def ppo_update(model, optimizer, batch, *, n_epochs, batch_size, clip_range, vf_
 
     model: any nn.Module with evaluate_actions(obs, actions) -> (log_prob, entropy, value), each
         (B,); log_prob and entropy summed over action dimensions by the model.
+    optimizer: a torch optimizer, or a list of them (a model made of modules that keep their own;
+        each steps on its parameters' gradients, clipped together).
     batch: dict from RolloutBuffer.get() or concat_batches().
     generator: torch.Generator for the shuffles (None: torch's global RNG).
+    value_norm: None, or running statistics of the value targets with update(x) and a call that
+        standardizes (MAPPO's ValueNorm, Yu et al. 2022; e.g. maps.RunningNorm): they take in the
+        batch's returns first, and the value loss is then taken between the standardized
+        predictions and returns. The model's values are in the returns' units (its head predicts
+        the standardized return and denormalizes it), so this loss is the head's own.
     Returns diagnostics averaged over minibatches (policy_loss, value_loss, entropy, approx_kl,
     clip_fraction) and explained_variance of the rollout values against the returns.
 
@@ -207,6 +214,10 @@ def ppo_update(model, optimizer, batch, *, n_epochs, batch_size, clip_range, vf_
     obs, actions, old_log_probs = batch["obs"], batch["actions"], batch["log_probs"]
     advantages, returns = batch["advantages"], batch["returns"]
     n = len(obs)
+    optimizers = optimizer if isinstance(optimizer, (list, tuple)) else [optimizer]
+    if value_norm is not None:
+        value_norm.update(returns)
+    standardized = (lambda x: x) if value_norm is None else value_norm
     sums, n_minibatches = defaultdict(float), 0
     for _ in range(n_epochs):
         permutation = torch.randperm(n, generator=generator)
@@ -219,12 +230,14 @@ def ppo_update(model, optimizer, batch, *, n_epochs, batch_size, clip_range, vf_
             if not (new_log_prob.shape == entropy.shape == values.shape == mb.shape):
                 raise ValueError("evaluate_actions must return three (B,) tensors, got shapes "
                                  f"{[tuple(x.shape) for x in (new_log_prob, entropy, values)]}")
-            loss, info = ppo_loss(new_log_prob, old_log_probs[mb], mb_adv, entropy, values,
-                                  returns[mb], clip_range, vf_coef, ent_coef)
-            optimizer.zero_grad()
+            loss, info = ppo_loss(new_log_prob, old_log_probs[mb], mb_adv, entropy, standardized(values),
+                                  standardized(returns[mb]), clip_range, vf_coef, ent_coef)
+            for opt in optimizers:
+                opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
-            optimizer.step()
+            for opt in optimizers:
+                opt.step()
             for key, value in info.items():
                 sums[key] += value
             n_minibatches += 1

@@ -168,7 +168,8 @@ def make_networks(cfg):
     """Master and Worker as a run's config (a dict, config.json's content) describes them."""
     master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
                     obs_norm=cfg.get("obs_norm", False), squash=cfg.get("squash", False))
-    return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False))
+    return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False),
+                          central_value=cfg.get("central_value", False), n_max=E.N_MAX)
 
 
 def load_run(run_dir):
@@ -196,7 +197,7 @@ def copy_networks(run_dir, master, worker):
         worker.load_state_dict(source_worker.state_dict())
     except RuntimeError:
         raise SystemExit(f"error: --init-from {run_dir}: its networks do not fit this config "
-                         "(proto-dim, obs-norm and squash must match)") from None
+                         "(proto-dim, obs-norm, squash and central-value must match)") from None
 
 
 # --- after the run: summary.json and curves.png ----------------------------------------------------

@@ -49,7 +49,7 @@ import env as E
 import scenarios as S
 from collect import ProcessPool
 from imitate import imitate
-from maps import RunningNorm, proto_plan, worker_obs
+from maps import RunningNorm, ThroughProtoPlan, proto_plan, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
 from runfolder import (CheckpointError, RunLog, add_config_flags, atomic_write, check, copy_networks, load_checkpoint,
                        make_networks, option, plot_curves, read_episodes, save_checkpoint, seed_everything,
@@ -94,6 +94,15 @@ class Config:
     master: bool = option(True, "use the Master; --no-master is the control: Workers get z = 0 and the "
                           "Master never learns (ours)")
     squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
+    # the levers of issue 11 (docs/levers.md), each off by default
+    differentiable_proto: bool = option(False, "the Workers' PPO loss also trains the Master's policy through z "
+                                        "(DIAL, Foerster et al. 2016; CommNet, Sukhbaatar et al. 2016; ours)")
+    central_value: bool = option(False, "the Workers' value network also reads s^M, with value normalization "
+                                 "(MAPPO, Yu et al. 2022; ours)")
+    prioritized_scenarios: bool = option(False, "draw configurations where recent episodes failed more often "
+                                         "(prioritized level replay, Jiang et al. 2021; ours)")
+    vary_learners: bool = option(False, f"each Phase 2 episode draws its number of learners from 1..{E.N_MAX} "
+                                 "(ours, for the zero-shot test of §5.3); --learners stays the evaluation's")
     # diagnostic, not the paper's method
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating the "
                            "rule-based reference policy (DAgger): the architecture's ceiling (ours)")
@@ -127,6 +136,7 @@ class Config:
             (0 <= self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "--gamma and --gae-lambda must be in [0, 1]"),
             (self.workers >= 0, "--workers must be >= 0"),
             (self.checkpoint_seconds >= 0, "--checkpoint-seconds must be >= 0"),
+            (self.master or not self.differentiable_proto, "--differentiable-proto trains the Master: drop --no-master"),
         ])
         self.out = self.out or f"runs/seed{self.seed}"
         self.workers = self.workers or available_cores()
@@ -188,7 +198,8 @@ def episode_streams(seed, episode):
     return int(env_seed), torch.Generator().manual_seed(int(torch_seed))
 
 
-def run_episode(env, master, worker, buffers, streams, reward_scale=None, no_master=False, team_reward=False):
+def run_episode(env, master, worker, buffers, streams, reward_scale=None, no_master=False, team_reward=False,
+                with_master_obs=False, scenario=None):
     """Play one episode with both modules stochastic; store the Master's and each learner's steps.
 
     Each step the Master samples a proto-plan (Eq. 5) from s^M, every learner's Worker reads
@@ -206,19 +217,22 @@ def run_episode(env, master, worker, buffers, streams, reward_scale=None, no_mas
     no_master: the control of issue 4: the Workers get z = 0 (the Master still samples, unused).
     team_reward: every active Worker is paid the Master's reward (Eq. 8) instead of its own Eq. 7
         (a credit-assignment variant of issue 4).
+    with_master_obs: every Worker row carries s^M too (maps.worker_obs; --central-value and
+        --differentiable-proto, issue 11).
+    scenario: the configuration to play (--prioritized-scenarios); None: the env's reset draws it.
     Returns the episode's statistics (one row of episodes.csv) and the last info.
     """
     env_seed, generator = streams
     scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
     for s in scale.values():
         s.start_episode()
-    obs, info = env.reset(seed=env_seed)                            # Algorithm 1, line 20
+    obs, info = env.reset(seed=env_seed, options=None if scenario is None else {"scenario": scenario})  # line 20
     open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
     while True:
         m_obs = torch.as_tensor(obs["master"])
         m_action, m_log_prob, m_value = master.act(m_obs, generator=generator)   # (d,) sampled, Eq. 5
         z = proto_plan(master, m_obs, not no_master, action=m_action)
-        w_obs = worker_obs(obs["workers"], z)                        # (k, 4 + d), Eq. 4
+        w_obs = worker_obs(obs["workers"], z, m_obs if with_master_obs else None)   # (k, 4 + d), Eq. 4
         actions, w_log_probs, w_values = worker.act(w_obs, generator=generator)  # (k,), Eq. 6
         obs, reward, terminated, truncated, info = env.step(actions.numpy())
         if buffers["master"] is not None:
@@ -237,7 +251,8 @@ def run_episode(env, master, worker, buffers, streams, reward_scale=None, no_mas
         m_obs = torch.as_tensor(obs["master"])
         with torch.no_grad():
             last_master = 0.0 if terminated else master.value(m_obs).item()
-            last_workers = worker.value(worker_obs(obs["workers"], proto_plan(master, m_obs, not no_master)))
+            z_mean = proto_plan(master, m_obs, not no_master)
+            last_workers = worker.value(worker_obs(obs["workers"], z_mean, m_obs if with_master_obs else None))
         if buffers["master"] is not None:
             buffers["master"].finish_path(last_master, terminated=terminated)
         for i in np.flatnonzero(open_paths):
@@ -259,6 +274,8 @@ class Player:
         configs = S.configurations()
         self.envs = {"phase1": E.IntersectionEnv(configs, 1, cfg.master_reward),
                      "phase2": E.IntersectionEnv(configs, cfg.learners, cfg.master_reward)}
+        if cfg.vary_learners:           # one env per k, for the episodes that draw it (episode_setup)
+            self.envs.update({k: E.IntersectionEnv(configs, k, cfg.master_reward) for k in range(1, E.N_MAX + 1)})
 
     def state(self):
         """The networks (the observation statistics with them) and the reward statistics."""
@@ -272,21 +289,25 @@ class Player:
             v.stats.load_state_dict(state["reward_scale"][k])
 
     def play(self, job):
-        """Play episode number `episode` on envs[phase] with its own streams, storing the steps of
-        the modules that learn. job: (phase, episode, learn the Master?, learn the Workers?).
+        """Play episode number `episode` on envs[env] with its own streams, storing the steps of
+        the modules that learn. job: (env, episode, learn the Master?, learn the Workers?,
+        configuration index or None), env and configuration as episode_setup draws them.
         Returns its episodes.csv statistics, a batch per learning module (RolloutBuffer.get; the
-        Workers' learner by learner) or None, and the discounted returns each RewardScale saw."""
-        phase, episode, learn_master, learn_workers = job
-        cfg, env = self.cfg, self.envs[phase]
+        Workers' learner by learner) or None, the discounted returns each RewardScale saw, and
+        the configuration index of the job."""
+        env_key, episode, learn_master, learn_workers, scenario = job
+        cfg, env = self.cfg, self.envs[env_key]
         new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
         buffers = {"master": new_buffer() if learn_master else None,                # line 2, for the modules
                    "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
         stats, _ = run_episode(env, self.master, self.worker, buffers, episode_streams(cfg.seed, episode),
-                               self.reward_scale, not cfg.master, cfg.worker_reward == "team")
+                               self.reward_scale, not cfg.master, cfg.worker_reward == "team",
+                               cfg.central_value or cfg.differentiable_proto,
+                               None if scenario is None else env.scenarios[scenario])
         master, workers = buffers["master"], buffers["workers"]
         return {"stats": stats, "master": None if master is None else master.get(),
                 "workers": None if workers is None else concat_batches([b.get() for b in workers if len(b)]),
-                "seen": {k: v.seen for k, v in self.reward_scale.items()}}
+                "seen": {k: v.seen for k, v in self.reward_scale.items()}, "scenario": scenario}
 
 
 def worker_player(cfg):
@@ -299,10 +320,24 @@ def play_batch(trainer, phase, episodes, learn_master, learn_workers):
     """Algorithm 1, lines 6-8, for the episode numbers of one batch: ExecuteEpisode for each, here
     with the run's networks (--workers 1) or in the worker processes with copies of them. The
     results are the same either way and come in episode order."""
-    jobs = [(phase, episode, learn_master, learn_workers) for episode in episodes]
+    setups = [episode_setup(trainer, phase, episode) for episode in episodes]
+    jobs = [(env, episode, learn_master, learn_workers, scenario) for episode, (env, scenario) in zip(episodes, setups)]
     if trainer.pool is None:
         return [trainer.player.play(job) for job in jobs]
     return trainer.pool.map(trainer.player.state(), jobs)
+
+
+def episode_setup(trainer, phase, episode):
+    """What issue 11's levers draw for episode number `episode` before it is played: the env it
+    plays on (`phase`'s; with --vary-learners, Phase 2's with k drawn uniformly from 1..N_MAX) and
+    the configuration (None: the env's reset draws it uniformly; with --prioritized-scenarios,
+    trainer.sampler's index, from the batches before). In the main process, in episode order, from
+    the third word of the episode's SeedSequence (episode_streams uses the first two): the same
+    draws for any --workers."""
+    cfg = trainer.cfg
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode]).generate_state(3, np.uint64)[2])
+    env = int(rng.integers(1, E.N_MAX + 1)) if cfg.vary_learners and phase == "phase2" else phase
+    return env, None if trainer.sampler is None else trainer.sampler.draw(rng, episode)
 
 
 def collate(episodes):
@@ -338,6 +373,7 @@ class Trainer:
         adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
         self.generator = torch.Generator().manual_seed(cfg.seed)     # the PPO minibatch shuffles
+        self.sampler = S.PrioritizedSampler(len(self.envs["phase2"].scenarios)) if cfg.prioritized_scenarios else None
         self.pool = None
         # stage: how many of Phase 1 (if any), the cycles (or the imitation) are done; stage_episodes:
         # how many episodes of the next are; successes: theirs, in Phase 1 (its criterion reads them)
@@ -352,7 +388,8 @@ class Trainer:
         draws the initial weights) but never drawn in training."""
         return {"config": dataclasses.asdict(self.cfg), **self.player.state(),
                 "master_opt": self.master_opt.state_dict(), "worker_opt": self.worker_opt.state_dict(),
-                "progress": dict(self.progress), "rng": {"ppo": self.generator.get_state()}}
+                "progress": dict(self.progress), "rng": {"ppo": self.generator.get_state()},
+                **({"sampler": self.sampler.state_dict()} if self.sampler is not None else {})}
 
     def load_state_dict(self, state):
         self.player.load(state)
@@ -360,6 +397,8 @@ class Trainer:
         self.worker_opt.load_state_dict(state["worker_opt"])
         self.progress = dict(state["progress"])
         self.generator.set_state(state["rng"]["ppo"])
+        if self.sampler is not None:
+            self.sampler.load_state_dict(state["sampler"])
         self.started = time.perf_counter() - self.progress["wall_seconds"]
         self.saved_episode = self.progress["episode"]
 
@@ -409,7 +448,10 @@ def update_ppo(trainer, batch, phase, cycle, log):
         row["master/z_spread"] = z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0
         row["master/log_std"] = trainer.master.log_std.mean().item()
     if batch["workers"] is not None:
-        stats = ppo_update(trainer.worker, trainer.worker_opt, batch["workers"], **kwargs)
+        model, optimizers = trainer.worker, trainer.worker_opt
+        if cfg.differentiable_proto:     # issue 11 lever a: the Workers' loss trains the Master through z
+            model, optimizers = ThroughProtoPlan(trainer.master, trainer.worker), [trainer.worker_opt, trainer.master_opt]
+        stats = ppo_update(model, optimizers, batch["workers"], value_norm=trainer.worker.value_norm, **kwargs)
         if cfg.obs_norm:
             trainer.worker.obs_norm.update(batch["workers"]["obs"][:, :4])
         trainer.reward_scale["workers"].update(batch["seen"]["workers"])
@@ -468,6 +510,8 @@ def algorithm_1(trainer, log, phase, cycles, episodes_per_cycle, schedule=which_
                 progress["stage_episodes"] += 1
                 log.episode({"episode": progress["episode"], "phase": phase, "cycle": cycle,
                              **episode["stats"]})                               # lines 9-12: c and S
+                if trainer.sampler is not None:  # --prioritized-scenarios: the outcome updates its score
+                    trainer.sampler.record(episode["scenario"], episode["stats"]["success"], progress["episode"])
                 if converged is not None:
                     progress["successes"].append(episode["stats"]["success"])
                     stop = converged(progress["successes"])
