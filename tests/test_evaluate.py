@@ -128,6 +128,8 @@ def test_gif_option_writes_an_animated_gif_of_the_first_episode(run_dir, tmp_pat
 class CapturingWorker:
     """Stands in for the Worker: records each (k, 4 + d) input and always decelerates."""
 
+    central_value = False       # its value reads s^W alone (not --central-value): no s^M in its input
+
     def __init__(self):
         self.inputs = []
 

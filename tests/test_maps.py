@@ -10,7 +10,7 @@ from torch.distributions import Normal
 
 
 import env as E
-from maps import ACCELERATE, DECELERATE, Master, Worker, worker_obs
+from maps import ACCELERATE, DECELERATE, Master, ThroughProtoPlan, Worker, worker_obs
 from scenarios import Scenario, V
 
 # Networks this small run fastest on one thread; with several threads on a busy 2-core machine,
@@ -276,3 +276,80 @@ def test_squashed_master_samples_inside_the_box_and_its_log_prob_has_the_tanh_ja
     assert torch.allclose(new_log_prob, log_prob, atol=1e-5)
     assert torch.isfinite(master.evaluate_actions(obs[:1], torch.full((1, 3), 30.0))[0]).all()
     assert torch.allclose(master(obs), torch.tanh(master.policy_net(obs)))
+
+
+# --- the levers of issue 11 (docs/levers.md) -------------------------------------------------------
+def worker_rows(seed=0, k=6):
+    """k Worker rows [kinematics, a sampled z, s^M] as run_episode stores them with s^M, their
+    actions and a Master."""
+    torch.manual_seed(seed)
+    master, m_obs = Master(), torch.randn(k, 20)
+    z = master.act(m_obs)[0]                                    # (k, 4) sampled, off the mean
+    return master, worker_obs(torch.randn(k, 4), z, m_obs), torch.randint(0, 2, (k,))
+
+
+def master_grads(master):
+    return {name: p.grad for name, p in master.named_parameters()}
+
+
+def test_differentiable_proto_a_worker_loss_gives_the_masters_policy_a_gradient_and_without_it_none():
+    """Lever a (--differentiable-proto): through ThroughProtoPlan a Worker policy loss reaches
+    every layer of the Master's policy net, but neither its value net nor its log-std; the same
+    loss on the stored rows (the plain Worker, flag off) leaves every Master gradient at exactly
+    nothing. The value loss reaches no Master parameter either way."""
+    master, rows, actions = worker_rows()
+    worker = Worker()
+    log_prob, _, _ = ThroughProtoPlan(master, worker).evaluate_actions(rows, actions)
+    (-log_prob.sum()).backward()
+    grads = master_grads(master)
+    assert all(g is not None and g.abs().sum() > 0 for n, g in grads.items() if n.startswith("policy_net"))
+    assert all(grads[n] is None for n in grads if not n.startswith("policy_net"))
+    master.zero_grad(set_to_none=True)
+    log_prob, _, _ = worker.evaluate_actions(rows, actions)
+    (-log_prob.sum()).backward()
+    assert all(g is None for g in master_grads(master).values())
+    _, _, value = ThroughProtoPlan(master, worker).evaluate_actions(rows, actions)
+    value.pow(2).sum().backward()
+    assert all(g is None for g in master_grads(master).values())
+
+
+def test_differentiable_proto_keeps_the_values_the_worker_acted_on_so_ppos_ratio_starts_at_one():
+    """The recomputed z = z + mean - stop_gradient(mean) has the stored (sampled) z's value, not
+    the mean's: log-probabilities, entropies and values equal the plain Worker's on the stored
+    rows, bit for bit up to float rounding."""
+    master, rows, actions = worker_rows(1)
+    worker = Worker()
+    with torch.no_grad():
+        through = ThroughProtoPlan(master, worker).evaluate_actions(rows, actions)
+        plain = worker.evaluate_actions(rows, actions)
+        at_mean = worker.evaluate_actions(worker_obs(rows[:, :4], master(rows[:, 8:])), actions)
+    for a, b in zip(through, plain):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+    assert not torch.allclose(at_mean[0], plain[0])      # the sample is not the mean: it matters
+
+
+def test_central_value_reads_s_m_and_the_policy_input_is_unchanged():
+    """Lever b (--central-value, MAPPO): the value net's input is 4 + d + 4*N_max = 28, the layer
+    widths stay 64-32-16-8; the policy net still reads 4 + d = 8, and the logits of a row with s^M
+    are those of its first 8 columns. Changing s^M changes the value, not the action."""
+    worker = Worker(proto_dim=4, central_value=True, n_max=5)
+    assert widths(worker.value_net) == [28, 64, 32, 16, 8, 1]
+    assert widths(worker.policy_net) == [8, 64, 32, 16, 8, 2]
+    assert widths(Worker(proto_dim=4).value_net)[0] == 8
+    _, rows, _ = worker_rows(2)
+    other = rows.clone()
+    other[:, 8:] = torch.randn(len(rows), 20)
+    assert torch.equal(worker(rows), worker(rows[:, :8])) and torch.equal(worker(rows), worker(other))
+    assert not torch.allclose(worker.value(rows), worker.value(other))
+
+
+def test_central_value_predicts_the_standardized_return_and_gives_it_back_in_the_returns_units():
+    """ValueNorm (MAPPO): value = mean + std * head, with the running mean and std of the returns
+    it has taken in; a fresh one (mean 0, var 1) passes the head through."""
+    worker = Worker(central_value=True)
+    _, rows, _ = worker_rows(3)
+    with torch.no_grad():
+        head = worker.value_net(rows).squeeze(-1)
+        assert torch.allclose(worker.value(rows), head)
+        worker.value_norm.update(torch.tensor([100.0, 300.0]))    # mean 200, variance 10,000
+        assert torch.allclose(worker.value(rows), 200 + 100 * head, rtol=1e-4)

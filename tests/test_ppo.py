@@ -270,3 +270,36 @@ def test_update_rejects_values_of_shape_b_by_1():
     model.evaluate_actions = column_value_evaluate
     with pytest.raises(ValueError, match="shape"):
         ppo_update(model, torch.optim.Adam(model.parameters()), random_batch(), **UPDATE_KWARGS)
+
+
+def test_value_norm_takes_the_value_loss_on_standardized_returns_so_their_scale_does_not_matter():
+    """value_norm (MAPPO's ValueNorm, Yu et al. 2022; train.py --central-value): the statistics
+    take in the batch's returns, and the value loss compares standardized predictions and
+    returns. A Worker whose value head predicts the standardized return, updated on returns R and
+    on 1000 R + 50 (SGD, no clipping), takes the same steps and reports the same value loss; with
+    no value_norm the same update on 1000 R + 50 moves its value net elsewhere."""
+    from maps import Worker
+    torch.manual_seed(0)
+    rows, actions, returns = torch.randn(40, 28), torch.randint(0, 2, (40,)).float(), 3 * torch.randn(40) + 1
+    advantages = torch.randn(40)
+
+    def update(scale, shift, normalized):
+        torch.manual_seed(1)
+        worker = Worker(central_value=True)
+        with torch.no_grad():
+            log_probs = worker.evaluate_actions(rows, actions)[0]
+        batch = dict(obs=rows, actions=actions, log_probs=log_probs, advantages=advantages,
+                     returns=scale * returns + shift, values=torch.zeros(40))
+        stats = ppo_update(worker, torch.optim.SGD(worker.parameters(), lr=0.01), batch,
+                           value_norm=worker.value_norm if normalized else None,
+                           generator=torch.Generator().manual_seed(0), **{**UPDATE_KWARGS, "max_grad_norm": 1e9})
+        return worker, stats
+
+    (small, small_stats), (large, large_stats) = update(1.0, 0.0, True), update(1000.0, 50.0, True)
+    for a, b in zip(small.value_net.parameters(), large.value_net.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    assert small_stats["value_loss"] == pytest.approx(large_stats["value_loss"], rel=1e-4)
+    assert large.value_norm.mean.item() == pytest.approx(1000 * returns.mean().item() + 50, rel=1e-4)
+    plain, _ = update(1000.0, 50.0, False)
+    assert not all(torch.allclose(a, b, atol=1e-3) for a, b in zip(small.value_net.parameters(),
+                                                                     plain.value_net.parameters()))

@@ -22,6 +22,9 @@ import pytest
 import torch
 from PIL import Image
 
+import env as E
+import evaluate
+import scenarios as S
 import train
 from maps import Master, Worker, worker_obs
 from ppo import RolloutBuffer
@@ -157,7 +160,7 @@ class ScriptedEnv:
         return {"master": self.rng.normal(size=20).astype(np.float32),
                 "workers": self.rng.normal(size=(2, 4)).astype(np.float32)}
 
-    def reset(self, seed=None):
+    def reset(self, seed=None, options=None):    # gymnasium's signature
         self.steps, self.last = 0, self.observe()
         return self.last, {}
 
@@ -390,9 +393,10 @@ def assert_same_run(a, b):
     for name in ("episodes.csv", "updates.jsonl"):
         assert (Path(a) / name).read_bytes() == (Path(b) / name).read_bytes(), name
     state_a, state_b = load(a), load(b)
+    sampler = {"sampler"} & state_a.keys()                  # --prioritized-scenarios' state
     assert state_a.keys() == state_b.keys() == {"config", "master", "worker", "reward_scale", "master_opt",
-                                                "worker_opt", "progress", "rng"}
-    for key in ("master", "worker", "reward_scale", "master_opt", "worker_opt", "rng"):
+                                                "worker_opt", "progress", "rng", *sampler}
+    for key in ("master", "worker", "reward_scale", "master_opt", "worker_opt", "rng", *sampler):
         assert_same(state_a[key], state_b[key], key)
     assert without_seconds(state_a["progress"]) == without_seconds(state_b["progress"])
 
@@ -549,6 +553,7 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--learners", "0"], "--learners must be in 1..5"),
     (["--learners", "6"], "--learners must be in 1..5"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
+    (["--differentiable-proto", "--no-master"], "--differentiable-proto trains the Master: drop --no-master"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
 ])
@@ -817,3 +822,100 @@ def help_of(flag, argv, capsys):
 def test_help_shows_the_value_the_chosen_preset_would_run_with(argv, learning_rate, obs_norm, capsys):
     assert help_of("--learning-rate", argv, capsys).endswith(f"(default: {learning_rate})")
     assert help_of("--obs-norm, --no-obs-norm", argv, capsys).endswith(f"(default: {obs_norm})")
+
+
+# --- the levers of issue 11 (docs/levers.md) ---------------------------------------------------------
+def test_differentiable_proto_moves_the_masters_policy_in_a_workers_only_cycle_and_nothing_else_of_it(
+        tmp_path, monkeypatch):
+    """Lever a: in cycle 1 of Algorithm 1 (the Workers learn, the Master's own PPO does not) every
+    update with --differentiable-proto moves every parameter of the Master's policy net, through
+    z, and leaves its value net and log-std bit-identical; without the flag the whole Master
+    stays put there (test_frozen_module_keeps_its_weights_master_in_cycle_1_workers_in_cycle_2)."""
+    snapshot = lambda t: {n: p.detach().clone() for n, p in t.master.named_parameters()}
+    calls = spy_on_updates(monkeypatch, snapshot)
+    train.train(smoke(tmp_path, phase1=False, cycles=2, differentiable_proto=True))
+    in_cycle_1 = [(before, after) for (_, cycle, _, _), before, after in calls if cycle == 1]
+    assert len(in_cycle_1) == 2
+    for before, after in in_cycle_1:
+        moved = {n for n in before if not torch.equal(before[n], after[n])}
+        assert moved == {n for n in before if n.startswith("policy_net")}
+
+
+def test_central_value_rows_carry_s_m_its_statistics_learn_and_the_run_evaluates(tmp_path):
+    """Lever b: with --central-value the Workers' rows are [kinematics, z, s^M] (4 + 4 + 20), the
+    s^M of the Master's own steps; after a run the checkpoint holds the 28-input value net and
+    value statistics that took in the returns, and evaluate.py rebuilds and drives it."""
+    cfg = smoke(tmp_path, phase1=False, cycles=1, central_value=True)
+    result = train.Trainer(cfg).player.play(("phase2", 1, True, True, None))
+    rows, master_obs = result["workers"]["obs"], result["master"]["obs"]
+    assert rows.shape[1] == 28
+    assert {tuple(r) for r in rows[:, 8:].tolist()} <= {tuple(r) for r in master_obs.tolist()}
+    train.train(cfg)
+    state = load(tmp_path)
+    assert state["worker"]["value_net.0.weight"].shape == (64, 28) and state["worker"]["value_norm.count"] > 1
+    _, policy = evaluate.load_policy(str(tmp_path))
+    assert evaluate.evaluate(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)["episodes"] == 2
+
+
+def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_for_one_or_two_workers_and_resume(
+        tmp_path, monkeypatch):
+    """Lever c: episode n plays the configuration the sampler draws with the third word of
+    SeedSequence([seed, n]), from the outcomes of the batches before (replayed here from
+    episodes.csv); the checkpoint holds the sampler's state. Two worker processes, interrupted
+    during the third update and resumed, give the same run bit for bit."""
+    base = dict(phase1=False, cycles=1, episodes_per_cycle=9, episodes_per_update=3, checkpoint_seconds=0.0,
+                prioritized_scenarios=True)
+    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", workers=2, **base)
+    train.train(reference)
+    names, sampler, eps = [c.name for c in S.configurations()], S.PrioritizedSampler(72), rows(reference.out)
+    for start in range(0, 9, 3):
+        for r in eps[start:start + 3]:
+            n = int(r["episode"])
+            rng = np.random.default_rng(np.random.SeedSequence([42, n]).generate_state(3, np.uint64)[2])
+            assert r["scenario"] == names[sampler.draw(rng, n)]
+        for r in eps[start:start + 3]:
+            sampler.record(names.index(r["scenario"]), int(r["success"]), int(r["episode"]))
+    assert load(reference.out)["sampler"] == sampler.state_dict()
+    calls, update_ppo = [], train.update_ppo
+
+    def interrupting_update(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return update_ppo(*args)
+    monkeypatch.setattr(train, "update_ppo", interrupting_update)
+    with pytest.raises(SystemExit):
+        train.train(cfg)
+    monkeypatch.undo()
+    assert load(cfg.out)["progress"]["episode"] == 6
+    train.train(train.parse_args(["--resume", cfg.out])[0], resume=True)
+    assert_same_run(reference.out, cfg.out)
+
+
+def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_get_k_paths(tmp_path, monkeypatch):
+    """Lever f: with --vary-learners each Phase 2 episode draws its k (all of 1..5 within 60
+    episodes; Phase 1 keeps its one learner) and is played on the k-learner env: k Worker
+    buffers, one path each, besides the Master's. Without the flag every episode is Phase 2's."""
+    trainer = train.Trainer(smoke(tmp_path, vary_learners=True))
+    ks = [train.episode_setup(trainer, "phase2", n)[0] for n in range(1, 61)]
+    assert set(ks) == {1, 2, 3, 4, 5}
+    assert {train.episode_setup(trainer, "phase1", n)[0] for n in range(1, 21)} == {"phase1"}
+    assert train.episode_setup(train.Trainer(smoke(tmp_path)), "phase2", 1) == ("phase2", None)
+    buffers = []
+
+    class CountingBuffer(RolloutBuffer):
+        def __init__(self, *args):
+            super().__init__(*args)
+            self.paths = 0
+            buffers.append(self)
+
+        def finish_path(self, *args, **kwargs):
+            self.paths += 1
+            super().finish_path(*args, **kwargs)
+    monkeypatch.setattr(train, "RolloutBuffer", CountingBuffer)
+    for k in range(1, 6):
+        buffers.clear()
+        trainer.player.play((k, ks.index(k) + 1, True, True, None))
+        master, workers = buffers[0], buffers[1:]
+        assert trainer.envs[k].n_learners == k and len(workers) == k
+        assert master.paths == 1 and [b.paths for b in workers] == [1] * k
