@@ -5,6 +5,7 @@
     python experiments.py investigate             # the recipe variants of results/investigation.md
     python experiments.py investigate --variants prototype no-master --seeds 42
     python experiments.py table2 --ray HOST:6379  # on a Ray cluster (pip install ray; shared storage)
+    python experiments.py levers                  # issue 11's levers and their no-Master controls (docs/levers.md)
     python experiments.py docs                    # the tables of README.md and docs/, from results/*.json
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (the baselines:
@@ -15,6 +16,7 @@ results/<command>.md (every seed, then the mean and a 95% confidence interval ov
 """
 import argparse
 import contextlib
+import functools
 import json
 import os
 import subprocess
@@ -30,6 +32,19 @@ from evaluate import evaluate, load_policy, run_algo
 from runfolder import atomic_write, moving_average, read_episodes
 
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
+G = ["--scenarios", "splits/train.json"]    # the levers train on issue 10's train split
+LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, has a no-Master control?)
+    "base": ("the recipe on the train split: the levers' baseline", [], True),
+    "a": ("lever a: the differentiable proto-plan (`--differentiable-proto`; DIAL, CommNet)", ["--differentiable-proto"],
+          False),
+    "b": ("lever b: the centralized value with value normalization (`--central-value`; MAPPO)", ["--central-value"], True),
+    "c": ("lever c: prioritized configurations (`--prioritized-scenarios`; PLR)", ["--prioritized-scenarios"], True),
+    "d": ("lever d: planner imitation, then RL (`--init-from` the lever-imitate-planner run of the seed; "
+          "`--no-obs-norm`, as the imitation has none)", ["--no-obs-norm"], True),
+    "d-cold": ("lever d's control: the same flags (`--no-obs-norm`) from scratch", ["--no-obs-norm"], False),
+    "e": ("lever e: the Master's exploration std 0.1 (`--log-std-init -2.3`)", ["--log-std-init", "-2.3"], False),
+    "f": ("lever f: 1..5 learners per episode (`--vary-learners`)", ["--vary-learners"], True),
+}
 VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"
     "paper": ("MAPS, the paper's configuration (`--preset paper`)", ["--preset", "paper"]),
     "imitate": ("MAPS by imitation of the rule policy (`--preset paper --imitate`; not the paper's method)",
@@ -83,6 +98,16 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
              ["--preset", "recipe", "--master-reward", "mean"]),
     **{f"d{d}": (f"the recipe, single-phase 5,000 episodes, d = {d}",
                  ["--preset", "recipe", "--proto-dim", str(d), "--episodes-per-cycle", "5000"]) for d in (2, 4, 8, 16)},
+    # issue 11's levers (docs/levers.md): the recipe on the train split, one lever each, and the no-Master control
+    # wherever the lever applies without a Master; `python experiments.py levers`
+    **{f"lever-{name}{control}": (f"{title}{' with no Master (`--no-master`)' if control else ''}",
+                                  [*G, *flags, *(["--no-master"] if control else [])])
+       for name, (title, flags, controlled) in LEVERS_FLAGS.items()
+       for control in (("", "-no-master") if controlled else ("",))},
+    **{f"lever-imitate-planner{control}": (f"the planner imitated on the train split{', no Master' if control else ''}, "
+                                           "lever-d's start", ["--preset", "paper", "--imitate", "--teacher", "planner",
+                                                               *G, *(["--no-master"] if control else [])])
+       for control in ("", "-no-master")},
 }
 ENTRY = {"qmixwd": ["-m", "baselines.qmixwd"], "vn-maddpg": ["-m", "baselines.vn_maddpg"]}   # else train.py
 TABLE2 = ["recipe", "paper", "no-master", "qmixwd", "vn-maddpg", "imitate", "imitate-no-master"]
@@ -93,14 +118,20 @@ TABLE2_NAMES = {"recipe": "MAPS, the recipe (`python train.py`)", "paper": "MAPS
 PAPER_TABLE2 = {"recipe": (21, 0, 7.8), "paper": (21, 0, 7.8), "qmixwd": (147, 31, 13.2),   # §5.1: CC, eval
                 "vn-maddpg": (132, 35, 12.7)}                                             # collisions, ATT
 INVESTIGATION = ["recipe", "no-master", "prototype", "recipe-no-norm", "recipe-paper-ppo", "recipe-ent0", "recipe-alg1"]
+LEVERS = [v for v in VARIANTS if v.startswith("lever-") and not v.startswith("lever-imitate")]   # the sweep's runs
+INIT_FROM = {"imitate-then-rl": "imitate", "imitate-then-rl-low-std": "imitate", "lever-d": "lever-imitate-planner",
+             "lever-d-no-master": "lever-imitate-planner-no-master"}   # variant: the variant it starts from
+REPORTS = {"investigate": ("investigation", "Investigation runs (issue 4)", "docs/investigation.md", 100),
+           "levers": ("levers", "The levers of issue 11", "docs/levers.md", 200)}   # report, title, write-up, episodes
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
 def train_run(args):
     variant, seed, out = args
     flags = list(VARIANTS[variant][1])
-    if variant.startswith("imitate-then-rl"):    # starts from the imitation run of the same seed
-        flags += ["--init-from", train_run(("imitate", seed, f"{os.path.dirname(out)}/imitate-seed{seed}"))]
+    if variant in INIT_FROM:                     # starts from another variant's run of the same seed
+        start = INIT_FROM[variant]
+        flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"))]
     if not os.path.isfile(f"{out}/summary.json"):
         cmd = [sys.executable, *ENTRY.get(variant, ["train.py"]), "--seed", str(seed), "--out", out, "--no-progress",
                *flags]
@@ -217,15 +248,15 @@ def add_ray_argument(parser):
                              "must be on shared storage, at the same path on every node")
 
 
-def run_variants(variants, seeds, jobs, root, train=True, ray_address=None):
+def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, episodes=100):
     """Train every (variant, seed) not trained yet, on job_pool(jobs, ray_address), and evaluate each
-    run. train=False only evaluates the runs that exist."""
+    run (evaluate_run, `episodes` episodes). train=False only evaluates the runs that exist."""
     runs = [(v, s, f"{root}/{v}-seed{s}") for v in variants for s in seeds]
     if not train:
         runs = [r for r in runs if os.path.isfile(f"{r[2]}/summary.json")]
     with job_pool(jobs, ray_address) as map_jobs:
         outs = map_jobs(train_run, runs)
-        evaluations = map_jobs(evaluate_run, outs)
+        evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes), outs)
     return dict(zip(outs, evaluations))
 
 
@@ -364,17 +395,21 @@ def summary_table(variants, root, results):
     return lines
 
 
-def investigate(variants, seeds, jobs, root, train=True, ray_address=None):
-    results = run_variants(variants, seeds, jobs, root, train, ray_address)
+def investigate(variants, seeds, jobs, root, train=True, ray_address=None, command="investigate"):
+    """The variants over seeds, a summary row each and every seed's: results/<report>.md and .json
+    (REPORTS[command]: investigate's, or the levers' with 200 evaluation episodes)."""
+    report, title, write_up, episodes = REPORTS[command]
+    results = run_variants(variants, seeds, jobs, root, train, ray_address, episodes)
     plot_learning_curves([v for v in variants if v in INVESTIGATION] or variants, seeds, root,
-                         "results/investigation_curves.png")     # the ablations only: 16 lines are unreadable
-    lines = ["# Investigation runs (issue 4): the tables", "",
-             f"`python experiments.py investigate --variants {' '.join(variants)} --seeds "
-             f"{' '.join(map(str, seeds))}{'' if train else ' --no-train'}`; evaluation as in table2.md. Learning curves: "
-             "[investigation_curves.png](investigation_curves.png). The write-up is in docs/investigation.md.", ""]
+                         f"results/{report}_curves.png")     # the ablations only: 16 lines are unreadable
+    lines = [f"# {title}: the tables", "",
+             f"`python experiments.py {command} --variants {' '.join(variants)} --seeds "
+             f"{' '.join(map(str, seeds))}{'' if train else ' --no-train'}`; evaluation as in table2.md"
+             f"{'' if episodes == 100 else f', {episodes} episodes'}. Learning curves: "
+             f"[{report}_curves.png]({report}_curves.png). The write-up is in {write_up}.", ""]
     lines += summary_table(variants, root, results) + [""]
     lines += variant_tables(variants, seeds, root, results)
-    write_report("investigation", lines, {"runs": results})
+    write_report(report, lines, {"runs": results})
 
 
 # --- the doc tables (`python experiments.py docs`) ------------------------------------------------
@@ -673,13 +708,15 @@ def main(argv=None):
     t2.add_argument("--jobs", type=int, default=2, help="parallel training processes")
     t2.add_argument("--root", default="runs/table2", help="where the run folders go")
     add_ray_argument(t2)
-    inv = sub.add_parser("investigate", help="the recipe variants of issue 4 over seeds")
-    inv.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=INVESTIGATION)
-    inv.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2])
-    inv.add_argument("--jobs", type=int, default=2, help="parallel training processes")
-    inv.add_argument("--root", default="runs/investigation", help="where the run folders go")
-    inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
-    add_ray_argument(inv)
+    for command, variants, about in (("investigate", INVESTIGATION, "the recipe variants of issue 4 over seeds"),
+                                     ("levers", LEVERS, "issue 11's levers and their no-Master controls over seeds")):
+        inv = sub.add_parser(command, help=about)
+        inv.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=variants)
+        inv.add_argument("--seeds", type=int, nargs="+", default=[42, 1, 2])
+        inv.add_argument("--jobs", type=int, default=2, help="parallel training processes")
+        inv.add_argument("--root", default=f"runs/{REPORTS[command][0]}", help="where the run folders go")
+        inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
+        add_ray_argument(inv)
     docs = sub.add_parser("docs", help="render the doc tables of README.md and docs/ from results/*.json")
     docs.add_argument("--check", action="store_true", help="write nothing; exit 1 if a table is stale")
     args = parser.parse_args(argv)
@@ -692,7 +729,7 @@ def main(argv=None):
     if args.command == "table2":
         table2(args.seeds, args.jobs, args.root, args.ray)
     else:
-        investigate(args.variants, args.seeds, args.jobs, args.root, not args.no_train, args.ray)
+        investigate(args.variants, args.seeds, args.jobs, args.root, not args.no_train, args.ray, args.command)
     return 0
 
 

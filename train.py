@@ -18,7 +18,8 @@ defaults.
 Config's defaults are the paper's values; a preset overrides some, flags override the preset. The
 paper's recipe taken literally does not learn (README "Results"), so the CLI starts from the recipe
 preset, whose changes are deviations, each ablated in the README; the investigation's switches
-(issue 4) are Config fields, off by default. --imitate runs imitate.py's diagnostic instead.
+(issue 4) and the levers of issue 11 (docs/levers.md) are Config fields, off by default. --imitate
+runs imitate.py's diagnostic instead.
 
 Episode n of a run draws its scenario and every action sample from its own streams, seeded by
 (seed, n) (episode_streams), so any process can play it: --workers N (default: one per core)

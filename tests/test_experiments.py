@@ -145,3 +145,47 @@ def test_ray_with_a_bad_address_is_one_error_line(tmp_path, capsys):
     assert [line for line in err.splitlines() if "error" in line] == [
         "error: --ray no-such-address: Invalid address format: no-such-address"], err
     assert list(tmp_path.iterdir()) == []
+
+
+# --- issue 11's levers (`python experiments.py levers`, docs/levers.md) ----------------------------
+def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_starts_from_the_planner(
+        tmp_path, monkeypatch):
+    """Every lever run trains the recipe on the train split (G); a lever differs from lever-base by
+    its own flags, its control by --no-master. lever-d's run is started from the planner
+    imitation of the same seed, trained first (train_run's commands, recorded, nothing trained)."""
+    assert X.LEVERS[:2] == ["lever-base", "lever-base-no-master"] and len(X.LEVERS) == 13
+    for variant in X.LEVERS:
+        flags = X.VARIANTS[variant][1]
+        assert flags[:2] == X.G and ("--no-master" in flags) == variant.endswith("-no-master"), variant
+    assert X.VARIANTS["lever-a"][1] == [*X.G, "--differentiable-proto"]
+    assert X.VARIANTS["lever-c-no-master"][1] == [*X.G, "--prioritized-scenarios", "--no-master"]
+    assert "lever-a-no-master" not in X.VARIANTS       # it trains the Master: no control of its own
+    commands = []
+    monkeypatch.setattr(X.subprocess, "run", lambda cmd, **kwargs: commands.append(cmd))
+    X.train_run(("lever-d", 7, str(tmp_path / "lever-d-seed7")))
+    start = str(tmp_path / "lever-imitate-planner-seed7")
+    assert [c[c.index("--out") + 1] for c in commands] == [start, str(tmp_path / "lever-d-seed7")]
+    assert commands[0][-7:] == ["--preset", "paper", "--imitate", "--teacher", "planner", *X.G]
+    assert commands[1][-2:] == ["--init-from", start]
+
+
+def test_every_lever_variants_flags_are_a_valid_train_config(tmp_path):
+    """train.py accepts each lever run's flags (needs issue 10's --scenarios and --teacher)."""
+    fields = {f.name for f in train.dataclasses.fields(train.Config)}
+    if not {"scenarios", "teacher"} <= fields:
+        pytest.skip("issue 10's --scenarios and --teacher are not merged into train.py yet")
+    for variant in [*X.LEVERS, "lever-imitate-planner", "lever-imitate-planner-no-master"]:
+        train.parse_args([*X.VARIANTS[variant][1], "--out", str(tmp_path / variant)])
+
+
+def test_the_levers_command_sweeps_the_lever_variants_into_runs_levers_with_200_evaluation_episodes(monkeypatch):
+    """`python experiments.py levers` is investigate over LEVERS, with its own root and report
+    (results/levers.md, not investigation.md) and issue 11's 200 evaluation episodes."""
+    calls = []
+    monkeypatch.setattr(X, "run_variants", lambda *args: calls.append(args) or {})
+    for name in ("plot_learning_curves", "summary_table", "variant_tables"):
+        monkeypatch.setattr(X, name, lambda *args: [])
+    monkeypatch.setattr(X, "write_report", lambda name, lines, data: calls.append((name, lines[0])))
+    assert X.main(["levers", "--no-train"]) == 0
+    assert calls[0] == (X.LEVERS, [42, 1, 2], 2, "runs/levers", False, None, 200)
+    assert calls[1] == ("levers", "# The levers of issue 11: the tables")
