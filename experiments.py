@@ -57,6 +57,8 @@ LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, ha
     "d-cold": ("lever d's control: the same flags (`--no-obs-norm`) from scratch", ["--no-obs-norm"], False),
     "e": ("lever e: the Master's exploration std 0.1 (`--log-std-init -2.3`)", ["--log-std-init", "-2.3"], False),
     "f": ("lever f: 1..5 learners per episode (`--vary-learners`)", ["--vary-learners"], True),
+    "all": ("levers a, b, c, e and f together", ["--differentiable-proto", "--central-value", "--prioritized-scenarios",
+                                                 "--log-std-init", "-2.3", "--vary-learners"], True),
 }
 VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"
     "paper": ("MAPS, the paper's configuration (`--preset paper`)", ["--preset", "paper"]),
@@ -114,11 +116,13 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
     # issue 11's levers (docs/levers.md): the recipe on the train split, one lever each, and the no-Master control
     # wherever the lever applies without a Master; `python experiments.py levers`
     **{f"lever-{name}{control}": (f"{title}{' with no Master (`--no-master`)' if control else ''}",
-                                  [*G, *flags, *(["--no-master"] if control else [])])
+                                  [*G, *(f for f in flags if not (control and f == "--differentiable-proto")),
+                                   *(["--no-master"] if control else [])])
        for name, (title, flags, controlled) in LEVERS_FLAGS.items()
        for control in (("", "-no-master") if controlled else ("",))},
     **{f"lever-imitate-planner{control}": (f"the planner imitated on the train split{', no Master' if control else ''}, "
                                            "lever-d's start", ["--preset", "paper", "--imitate", "--teacher", "planner",
+                                                               "--imitate-episodes", "3000",
                                                                *G, *(["--no-master"] if control else [])])
        for control in ("", "-no-master")},
 }
@@ -139,15 +143,19 @@ REPORTS = {"investigate": ("investigation", "Investigation runs (issue 4)", "doc
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
-def train_run(args):
+def train_run(args, workers=0):
+    """Train one (variant, seed, out) unless out has finished; workers: train.py's --workers (0: its
+    default, a process per core; a sweep of several runs at once gives each one, issue 13: the
+    numbers do not depend on it)."""
     variant, seed, out = args
     flags = list(VARIANTS[variant][1])
     if variant in INIT_FROM:                     # starts from another variant's run of the same seed
         start = INIT_FROM[variant]
-        flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"))]
+        flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"), workers)]
     if not os.path.isfile(f"{out}/summary.json"):    # --force: an unfinished run starts over
+        processes = ["--workers", str(workers)] if workers and variant not in ENTRY else []
         cmd = [sys.executable, *ENTRY.get(variant, [os.path.join(HERE, "train.py")]), "--seed", str(seed), "--out", out,
-               "--no-progress", "--force", *flags]
+               "--no-progress", "--force", *processes, *flags]
         path = os.pathsep.join(p for p in (HERE, os.environ.get("PYTHONPATH")) if p)
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                               env={**os.environ, "PYTHONPATH": path})
@@ -317,7 +325,7 @@ def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, epis
         missing = [v for v in variants if v not in {r[0] for r in runs}]
         if missing:        # as analyses.py: no report of runs that are not there
             fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
-        outs = map_jobs(train_run, runs)
+        outs = map_jobs(functools.partial(train_run, workers=1 if jobs > 1 or ray_address is not None else 0), runs)
         evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes), outs)
     return dict(zip(outs, evaluations))
 

@@ -321,7 +321,7 @@ def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_st
     """Every lever run trains the recipe on the train split (G); a lever differs from lever-base by
     its own flags, its control by --no-master. lever-d's run is started from the planner
     imitation of the same seed, trained first (train_run's commands, recorded, nothing trained)."""
-    assert X.LEVERS[:2] == ["lever-base", "lever-base-no-master"] and len(X.LEVERS) == 13
+    assert X.LEVERS[:2] == ["lever-base", "lever-base-no-master"] and len(X.LEVERS) == 15
     for variant in X.LEVERS:
         flags = X.VARIANTS[variant][1]
         assert flags[:2] == X.G and ("--no-master" in flags) == variant.endswith("-no-master"), variant
@@ -333,7 +333,7 @@ def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_st
     X.train_run(("lever-d", 7, str(tmp_path / "lever-d-seed7")))
     start = str(tmp_path / "lever-imitate-planner-seed7")
     assert [c[c.index("--out") + 1] for c in commands] == [start, str(tmp_path / "lever-d-seed7")]
-    assert commands[0][-7:] == ["--preset", "paper", "--imitate", "--teacher", "planner", *X.G]
+    assert commands[0][-9:] == ["--preset", "paper", "--imitate", "--teacher", "planner", "--imitate-episodes", "3000", *X.G]
     assert commands[1][-2:] == ["--init-from", start]
 
 
