@@ -138,8 +138,9 @@ INVESTIGATION = ["recipe", "no-master", "prototype", "recipe-no-norm", "recipe-p
 LEVERS = [v for v in VARIANTS if v.startswith("lever-") and not v.startswith("lever-imitate")]   # the sweep's runs
 INIT_FROM = {"imitate-then-rl": "imitate", "imitate-then-rl-low-std": "imitate", "lever-d": "lever-imitate-planner",
              "lever-d-no-master": "lever-imitate-planner-no-master"}   # variant: the variant it starts from
-REPORTS = {"investigate": ("investigation", "Investigation runs (issue 4)", "docs/investigation.md", 100),
-           "levers": ("levers", "The levers of issue 11", "docs/levers.md", 200)}   # report, title, write-up, episodes
+REPORTS = {   # command: report, title, write-up, evaluation episodes, the unseen split it is also evaluated on
+    "investigate": ("investigation", "Investigation runs (issue 4)", "docs/investigation.md", 100, None),
+    "levers": ("levers", "The levers of issue 11", "docs/levers.md", 200, os.path.join(HERE, "splits", "test.json"))}
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
@@ -315,9 +316,10 @@ def add_ray_argument(parser):
                              "must be on shared storage, at the same path on every node")
 
 
-def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, episodes=100):
+def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, episodes=100, split=None):
     """Train every (variant, seed) not trained yet, on job_pool(jobs, ray_address), and evaluate each
-    run (evaluate_run, `episodes` episodes). train=False only evaluates the runs that exist."""
+    run (evaluate_run, `episodes` episodes, and each configuration of `split` if one is given).
+    train=False only evaluates the runs that exist."""
     runs = [(v, s, f"{root}/{v}-seed{s}") for v in variants for s in seeds]
     if not train:
         runs = [r for r in runs if os.path.isfile(f"{r[2]}/summary.json")]
@@ -326,7 +328,7 @@ def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, epis
         if missing:        # as analyses.py: no report of runs that are not there
             fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
         outs = map_jobs(functools.partial(train_run, workers=1 if jobs > 1 or ray_address is not None else 0), runs)
-        evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes), outs)
+        evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes, split=split), outs)
     return dict(zip(outs, evaluations))
 
 
@@ -467,9 +469,10 @@ def summary_table(variants, root, results):
 
 def investigate(variants, seeds, jobs, root, train=True, ray_address=None, command="investigate"):
     """The variants over seeds, a summary row each and every seed's: results/<report>.md and .json
-    (REPORTS[command]: investigate's, or the levers' with 200 evaluation episodes)."""
-    report, title, write_up, episodes = REPORTS[command]
-    results = run_variants(variants, seeds, jobs, root, train, ray_address, episodes)
+    (REPORTS[command]: investigate's, or the levers' with 200 evaluation episodes and the test split,
+    whose table comes first)."""
+    report, title, write_up, episodes, split = REPORTS[command]
+    results = run_variants(variants, seeds, jobs, root, train, ray_address, episodes, split)
     plot_learning_curves([v for v in variants if v in INVESTIGATION] or variants, seeds, root,
                          f"results/{report}_curves.png")     # the ablations only: 16 lines are unreadable
     lines = [f"# {title}: the tables", "",
@@ -477,9 +480,28 @@ def investigate(variants, seeds, jobs, root, train=True, ray_address=None, comma
              f"{' '.join(map(str, seeds))}{'' if train else ' --no-train'}`; evaluation as in table2.md"
              f"{'' if episodes == 100 else f', {episodes} episodes'}. Learning curves: "
              f"[{report}_curves.png]({report}_curves.png). The write-up is in {write_up}.", ""]
+    if split:
+        lines += [f"On the 72 ({episodes} episodes) and on each of the {len(S.load_scenarios(split))} unseen "
+                  f"configurations of {os.path.relpath(split, HERE)} once; mean ± 95% CI over the seeds.", ""]
+        lines += split_summary(variants, results) + [""]
     lines += summary_table(variants, root, results) + [""]
     lines += variant_tables(variants, seeds, root, results)
     write_report(report, lines, {"runs": results})
+
+
+def split_summary(variants, results):
+    """One row per variant, mean ± 95% CI over its seeds: the columns of the generalization table
+    (the 72 and the unseen split, 3 and 5 learners), then the proto-plan ablation on the 72."""
+    columns = [*GENERALIZATION_COLUMNS, ("SR, z random, the 72", lambda r: r["random"]["success_rate"], True),
+               ("SR, z zero, the 72", lambda r: r["zero"]["success_rate"], True),
+               ("train wall [s]", lambda r: r["train"]["wall_seconds"], False)]
+    groups = by_variant_and_seed(results)
+    lines = ["| variant | seeds | " + " | ".join(h for h, _, _ in columns) + " |", "|---|---|" + "---:|" * len(columns)]
+    for v in (v for v in variants if v in groups):
+        runs = [r for _, r in groups[v]]
+        lines.append(f"| {v} | {', '.join(seed for seed, _ in groups[v])} | "
+                     + " | ".join(cell([f(r) for r in runs], percent) for _, f, percent in columns) + " |")
+    return lines
 
 
 # --- how far each method generalizes (`python experiments.py generalization`, issue 10) ----------

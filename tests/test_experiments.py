@@ -355,5 +355,5 @@ def test_the_levers_command_sweeps_the_lever_variants_into_runs_levers_with_200_
         monkeypatch.setattr(X, name, lambda *args: [])
     monkeypatch.setattr(X, "write_report", lambda name, lines, data: calls.append((name, lines[0])))
     assert X.main(["levers", "--no-train"]) == 0
-    assert calls[0] == (X.LEVERS, [42, 1, 2], 2, "runs/levers", False, None, 200)
+    assert calls[0] == (X.LEVERS, [42, 1, 2], 2, "runs/levers", False, None, 200, X.REPORTS["levers"][4])
     assert calls[1] == ("levers", "# The levers of issue 11: the tables")
