@@ -29,12 +29,11 @@ import sys
 import numpy as np
 import torch
 
-import env as E
 import scenarios as S
 from cli import SEEDS, Parser, check_folder, entry_point, number
 from evaluate import evaluate, load_policy, maps_policy
 from experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, pyplot, train_run
-from runfolder import load_run, moving_average, read_episodes
+from runfolder import load_run, make_env, moving_average, read_episodes
 
 ANALYSES = ["master", "pca", "dim", "reward", "dynamics"]
 PROTO_CONDITIONS = ["trained", "random", "zero"]                       # Eqs. 9, 10, 11
@@ -109,7 +108,7 @@ def eval_job(args):
     with torch.no_grad():
         for proto in conditions:
             cfg, policy = load_policy(out, proto, 0)
-            results[proto] = evaluate(E.IntersectionEnv(S.configurations(), cfg["learners"]), policy, episodes, 0)
+            results[proto] = evaluate(make_env(cfg, S.configurations()), policy, episodes, 0)
     return results
 
 
@@ -119,8 +118,7 @@ def pca_job(args):
     out, episodes = args
     torch.set_num_threads(1)
     cfg, master, worker = load_run(out)
-    z, danger, episode = collect_proto_plans(E.IntersectionEnv(S.configurations(), cfg["learners"]),
-                                             master, worker, episodes, 0)
+    z, danger, episode = collect_proto_plans(make_env(cfg, S.configurations()), master, worker, episodes, 0)
     projection, ratio = pca(z)
     train = episode < int(0.7 * episodes)
     probe = linear_probe(z, danger, train) if danger[train].any() and danger[~train].any() else {}

@@ -16,6 +16,12 @@ and velocities by VELOCITY_SCALE = 20 m/s, the `features_range` of highway-env's
 Kinematics observation, but are not clipped (a 30 m/s vehicle reads 1.5): see the deviations table
 (docs/deviations.md).
 
+Route observation (ours, issue 11; a diagnostic, not the paper's observation): with
+`route_obs=True` every vehicle's observed features are [x, y, vx, vy, straight, left, right], its
+kinematics and its turn as a one-hot over TURNS, in s^M (N_MAX slots of 7) and in each Worker's
+own state ((k, 7)). The paper's observation holds no route, while the rule policy and the planner
+know every vehicle's; this tests whether that bounds generalization (docs/levers.md, lever g).
+
 Learners for each k (1 <= k <= 5). A scenario lists its learners in order: k smaller than that
 number keeps the first k learners and leaves the other learner slots empty (those vehicles are
 not placed); k larger promotes background vehicles, in table order, to learners (k = 5 in the
@@ -40,9 +46,11 @@ from highway_env.road.road import Road
 from highway_env.vehicle.controller import ControlledVehicle
 
 # --- the paper's constants -------------------------------------------------------------------
-N_MAX = 5                    # vehicles the Master can see (§3.7.1); s^M has 4 * N_MAX entries
+N_MAX = 5                    # vehicles the Master can see (§3.7.1); s^M has N_KINEMATICS * N_MAX entries
 APPROACHES = ("N", "E", "S", "W")    # the Master's slot order (§3.3.1)
 TURNS = ("straight", "left", "right")
+N_KINEMATICS = 4             # observed features per vehicle: [x, y, vx, vy] (Eqs. 2, 4)
+N_ROUTE_FEATURES = N_KINEMATICS + len(TURNS)   # 7: and the turn's one-hot (route_obs; ours, issue 11)
 INITIAL_SPEED = 20.0         # [m/s] every vehicle at reset, and the background's cruise speed (§4.2.3)
 MAX_DISTANCE = 75.0          # [m] farthest start from the intersection entry (§4.2.3)
 DECELERATE, ACCELERATE = 0, 1    # the Worker's two actions (§3.4.2)
@@ -112,6 +120,11 @@ class Car:
         return exit_lane.local_coordinates(self.body.position)[0] >= ARRIVAL_DISTANCE
 
 
+def observed_features(route_obs=False):
+    """How many features each vehicle's observation has: 4, or 7 with the route (module docstring)."""
+    return N_ROUTE_FEATURES if route_obs else N_KINEMATICS
+
+
 def select_learners(vehicles, n_learners):
     """Which scenario vehicles take part and which learn, for k = n_learners (module docstring).
 
@@ -135,12 +148,14 @@ class IntersectionEnv(gym.Env):
         master_reward: "min" (Eq. 8) or "mean" (the paper's ablation of §3.5.2).
         route_lanes_only: False makes vehicles use highway-env's full closest-lane search
             (stock stepping, for the benchmark).
+        route_obs: every vehicle's observation also carries its route, a one-hot over TURNS
+            (ours, issue 11: a diagnostic; module docstring).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
     def __init__(self, scenarios, n_learners=3, master_reward="min", route_lanes_only=True,
-                 render_mode="rgb_array"):
+                 render_mode="rgb_array", route_obs=False):
         if master_reward not in ("min", "mean"):
             raise ValueError(f"master_reward must be 'min' or 'mean', got {master_reward!r}")
         if not scenarios:
@@ -150,6 +165,8 @@ class IntersectionEnv(gym.Env):
         self.scenarios = list(scenarios)
         self.n_learners = n_learners
         self.master_reward = master_reward
+        self.route_obs = route_obs
+        self.features = features = observed_features(route_obs)
         self.vehicle_class = RouteVehicle if route_lanes_only else ControlledVehicle
         self.render_mode = render_mode
         self.network = intersection_network()
@@ -157,8 +174,8 @@ class IntersectionEnv(gym.Env):
         self.frames = None   # a list while an episode is being recorded (record_episode)
         self.action_space = gym.spaces.MultiDiscrete([2] * n_learners)
         self.observation_space = gym.spaces.Dict({
-            "master": gym.spaces.Box(-np.inf, np.inf, (4 * N_MAX,), np.float32),
-            "workers": gym.spaces.Box(-np.inf, np.inf, (n_learners, 4), np.float32),
+            "master": gym.spaces.Box(-np.inf, np.inf, (features * N_MAX,), np.float32),
+            "workers": gym.spaces.Box(-np.inf, np.inf, (n_learners, features), np.float32),
         })
 
     # --- reset: place the scenario's vehicles (§4.2.3) ------------------------------------------
@@ -258,19 +275,26 @@ class IntersectionEnv(gym.Env):
         vx, vy = body.velocity
         return [x / POSITION_SCALE, y / POSITION_SCALE, vx / VELOCITY_SCALE, vy / VELOCITY_SCALE]
 
+    def features_of(self, car):
+        """One vehicle's observed features: its kinematics, and with route_obs its turn's one-hot
+        over TURNS (straight, left, right)."""
+        route = [float(car.turn == turn) for turn in TURNS] if self.route_obs else []
+        return self.kinematics(car.body) + route
+
     def _observe(self):
         """s^M (Eqs. 2-3): vehicles on the road by approach N, E, S, W, then nearest to the
-        centre first, zero-padded to 4 * N_MAX; s^{W_i} without z (Eq. 4): each learner's own
-        kinematics (zeros once it has left the road)."""
+        centre first, zero-padded to features * N_MAX; s^{W_i} without z (Eq. 4): each learner's
+        own features (zeros once it has left the road). features: 4, or 7 with route_obs."""
+        f = self.features
         on_road = [c for c in self.cars if c.on_road]
         on_road.sort(key=lambda c: (APPROACHES.index(c.approach), np.linalg.norm(c.body.position)))
-        master = np.zeros(4 * N_MAX, np.float32)
+        master = np.zeros(f * N_MAX, np.float32)
         for slot, car in enumerate(on_road[:N_MAX]):
-            master[4 * slot:4 * slot + 4] = self.kinematics(car.body)
-        workers = np.zeros((self.n_learners, 4), np.float32)
+            master[f * slot:f * slot + f] = self.features_of(car)
+        workers = np.zeros((self.n_learners, f), np.float32)
         for i, car in enumerate(self.learners):
             if car.on_road:
-                workers[i] = self.kinematics(car.body)
+                workers[i] = self.features_of(car)
         return {"master": master, "workers": workers}
 
     def _info(self, active):

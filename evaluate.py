@@ -34,7 +34,7 @@ import planner
 import scenarios as S
 from cli import SEEDS, Parser, entry_point, fail, number
 from maps import proto_plan, worker_obs
-from runfolder import METHODS, load_run
+from runfolder import METHODS, load_run, make_env
 
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained")   # committed
 
@@ -172,9 +172,9 @@ def main(argv=None):
     torch.set_num_threads(1)
 
     if args.rule:
-        name, learners, policy = "rule-based reference", args.learners or 3, S.rule_policy
+        name, learners, policy, cfg = "rule-based reference", args.learners or 3, S.rule_policy, {}
     elif args.planner:
-        name, learners, policy = "privileged planner", args.learners or 3, planner.planner_policy
+        name, learners, policy, cfg = "privileged planner", args.learners or 3, planner.planner_policy, {}
     else:
         cfg, policy = load_policy(args.run_dir, args.proto, args.seed)
         run = os.path.basename(os.path.normpath(args.run_dir))
@@ -186,12 +186,12 @@ def main(argv=None):
     if any(len(s.vehicles) < learners for s in scenarios):
         given = "--learners" if args.learners else "the rule's default" if args.rule else "the run's"
         fail(f"{learners} learners ({given}): some scenarios have fewer vehicles")
-    env = E.IntersectionEnv(scenarios, learners)
+    env = make_env(cfg, scenarios, learners)          # observed as the run was (--route-obs)
     with torch.no_grad():
         metrics = evaluate(env, policy, args.episodes or 100, args.seed, args.each)
         if args.gif:
             first = {"scenario": scenarios[0]} if args.each else {"seed": args.seed}
-            E.record_episode(E.IntersectionEnv(scenarios, learners), policy, args.gif, **first)
+            E.record_episode(make_env(cfg, scenarios, learners), policy, args.gif, **first)
     print(as_json(metrics) if args.json else format_table(name, metrics))
     return 0
 

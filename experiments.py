@@ -40,12 +40,14 @@ import planner
 import scenarios as S
 from cli import SEEDS, Parser, entry_point, fail, number
 from evaluate import evaluate, load_policy, run_algo
-from runfolder import atomic_write, moving_average, read_episodes
+from runfolder import atomic_write, make_env, moving_average, read_episodes
 
 HERE = os.path.dirname(os.path.abspath(__file__))     # train.py and baselines/, wherever the sweep runs from
 
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
 G = ["--scenarios", os.path.join(HERE, "splits", "train.json")]    # the levers train on issue 10's train split
+ALL = ["--differentiable-proto", "--central-value", "--prioritized-scenarios", "--log-std-init", "-2.3",
+       "--vary-learners"]     # levers a, b, c, e and f
 LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, has a no-Master control?)
     "base": ("the recipe on the train split: the levers' baseline", [], True),
     "a": ("lever a: the differentiable proto-plan (`--differentiable-proto`; DIAL, CommNet)", ["--differentiable-proto"],
@@ -57,8 +59,10 @@ LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, ha
     "d-cold": ("lever d's control: the same flags (`--no-obs-norm`) from scratch", ["--no-obs-norm"], False),
     "e": ("lever e: the Master's exploration std 0.1 (`--log-std-init -2.3`)", ["--log-std-init", "-2.3"], False),
     "f": ("lever f: 1..5 learners per episode (`--vary-learners`)", ["--vary-learners"], True),
-    "all": ("levers a, b, c, e and f together", ["--differentiable-proto", "--central-value", "--prioritized-scenarios",
-                                                 "--log-std-init", "-2.3", "--vary-learners"], True),
+    "all": ("levers a, b, c, e and f together", ALL, True),
+    "g": ("diagnostic g: every vehicle's route observed (`--route-obs`; not the paper's observation)", ["--route-obs"],
+          True),
+    "all-g": ("levers a, b, c, e and f together, and diagnostic g (`--route-obs`)", [*ALL, "--route-obs"], True),
 }
 VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"
     "paper": ("MAPS, the paper's configuration (`--preset paper`)", ["--preset", "paper"]),
@@ -181,7 +185,7 @@ def evaluate_conditions(out, conditions, scenarios, episodes, seed, each=False):
     with torch.no_grad():
         for name, learners, proto in conditions:
             cfg, policy = load_policy(out, proto, seed)
-            env = E.IntersectionEnv(scenarios, learners or cfg["learners"])
+            env = make_env(cfg, scenarios, learners)
             results[name] = evaluate(env, policy, episodes, seed, each)
     return results
 

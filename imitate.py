@@ -74,8 +74,8 @@ def imitate(trainer, log):
 def fit(master, worker, data, optimizer, generator, use_master):
     """IMITATE_EPOCHS passes of cross-entropy over all labelled states; returns the diagnostics
     (the last minibatch's loss, the accuracy over all labels, their number)."""
-    m_obs = torch.as_tensor(np.stack(data["master"]))               # (N, 4 * N_max)
-    kinematics = torch.as_tensor(np.stack(data["kinematics"]))      # (N, 4)
+    m_obs = torch.as_tensor(np.stack(data["master"]))               # (N, 4 * N_max); 7 * N_max: --route-obs
+    kinematics = torch.as_tensor(np.stack(data["kinematics"]))      # (N, 4); (N, 7): --route-obs
     labels = torch.as_tensor(np.array(data["label"]))               # (N,)
     for _ in range(IMITATE_EPOCHS):
         permutation = torch.randperm(len(labels), generator=generator)

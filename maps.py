@@ -18,6 +18,11 @@ by separate PPO updates (Algorithm 1). Two levers of issue 11 (ours, off by defa
 too (--central-value); the Worker's policy reads only its own state and z either way. `proto_plan` is the one rule for which z the Workers get:
 the Master's mean, its sampled action while training, or zeros when no Master is used.
 
+Per-vehicle features (`features`, default 4 = [x, y, vx, vy]): the diagnostic train.py --route-obs
+(ours, issue 11) gives each vehicle 7, its kinematics and its route's one-hot (env.py); the input
+widths follow (Master 7*N_max, Worker 7 + d), the hidden layers do not change. The shapes below
+say 4 for the paper's observation.
+
 Weight init (the paper is silent; its library is Stable-Baselines3): SB3's `ortho_init=True`,
 i.e. orthogonal weights with gain sqrt(2) on hidden layers, 0.01 on the policy output and 1 on the
 value output, and zero biases.
@@ -114,9 +119,9 @@ class Master(nn.Module):
     """
 
     def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0, obs_norm=False,
-                 squash=False):
+                 squash=False, features=4):
         super().__init__()
-        self.obs_dim = obs_dim = 4 * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
+        self.obs_dim = obs_dim = features * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
         self.obs_norm = RunningNorm(obs_dim) if obs_norm else nn.Identity()
         # squash (ours, issue 4): the Gaussian is over the pre-tanh u and z = tanh(u), SAC-style
         # (SB3's SquashedDiagGaussianDistribution), so sampled z stay in (-1, 1) too
@@ -192,7 +197,8 @@ def proto_plan(master, master_obs, use_master=True, action=None):
 def worker_obs(kinematics, proto_plan, master_obs=None):
     """Build each learner's Worker state s^{W_i} = [x_i, y_i, vx_i, vy_i, z] (MAPS §3.3.2, Eq. 4).
 
-    kinematics (k, 4) for k learners, proto_plan (d,) broadcast to every row -> (k, 4 + d).
+    kinematics (k, 4) for k learners (or (k, 7) with --route-obs: the widths below follow),
+    proto_plan (d,) broadcast to every row -> (k, 4 + d).
     A batch of proto-plans (k, d) is concatenated row by row. z is detached: it is data to the
     Worker (see the module docstring). With master_obs s^M (4*N_max,), it is appended to every
     row, -> (k, 4 + d + 4*N_max): for the centralized value (Worker(central_value=True)) and for
@@ -224,19 +230,22 @@ class Worker(nn.Module):
 
     worker_obs = staticmethod(worker_obs)
 
-    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8), obs_norm=False, central_value=False, n_max=5):
+    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8), obs_norm=False, central_value=False, n_max=5,
+                 features=4):
         super().__init__()
-        self.policy_dim = 4 + proto_dim  # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
-        self.value_dim = self.policy_dim + 4 * n_max * central_value
+        self.features = features               # per vehicle: [x, y, vx, vy] (4), or 7 with the route
+        self.policy_dim = features + proto_dim  # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
+        self.value_dim = self.policy_dim + features * n_max * central_value
         self.central_value = central_value
-        self.obs_norm = RunningNorm(4) if obs_norm else nn.Identity()
+        self.obs_norm = RunningNorm(features) if obs_norm else nn.Identity()
         self.policy_net = mlp([self.policy_dim, *hidden, 2], nn.ReLU, output_gain=0.01)
         self.value_net = mlp([self.value_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
         self.value_norm = RunningNorm((), clip=math.inf) if central_value else None
 
     def normalized(self, obs):
         """s^W with its kinematics standardized (identity without obs_norm)."""
-        return torch.cat([self.obs_norm(obs[..., :4]), obs[..., 4:]], -1)
+        f = self.features
+        return torch.cat([self.obs_norm(obs[..., :f]), obs[..., f:]], -1)
 
     def forward(self, obs):
         """Action logits. (B, 4 + d) -> (B, 2); wider rows: their first 4 + d columns."""
@@ -299,10 +308,10 @@ class ThroughProtoPlan(nn.Module):
     def evaluate_actions(self, obs, actions):
         """Worker.evaluate_actions, its policy reading z recomputed through the Master. obs (B, 4 +
         d + 4*N_max), actions (B,) -> log_prob, entropy, value, each (B,)."""
-        start = self.worker.policy_dim               # z is obs[:, 4:start], s^M follows
+        f, start = self.worker.features, self.worker.policy_dim     # z is obs[:, f:start], s^M follows
         mean = proto_plan(self.master, obs[:, start:start + self.master.obs_dim])   # (B, d), with gradient
-        z = obs[:, 4:start] + (mean - mean.detach())
-        dist = self.worker.distribution(torch.cat([obs[:, :4], z, obs[:, start:]], -1))
+        z = obs[:, f:start] + (mean - mean.detach())
+        dist = self.worker.distribution(torch.cat([obs[:, :f], z, obs[:, start:]], -1))
         return dist.log_prob(actions.long()), dist.entropy(), self.worker.value(obs)
 
 

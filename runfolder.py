@@ -15,7 +15,8 @@ the order a run uses it:
     checkpoint_fits                   ... and the same line when its tensors do not fit
     stops_cleanly                     Ctrl-C or a non-finite loss in a run: one line, the checkpoint kept
     make_networks, load_run           a MAPS run's Master and Worker rebuilt from its checkpoint alone;
-    copy_networks                     ... or copied into another run's (train.py --init-from)
+    copy_networks                     ... or copied into another run's (train.py --init-from);
+    make_env                          ... and the env its policy plays on (the run's --route-obs)
     summarize, plot_curves            summary.json and curves.png, after the run
     read_episodes, moving_average     for the reports that read run folders (experiments, analyses)
 
@@ -246,10 +247,17 @@ def stops_cleanly(out, log):
 
 def make_networks(cfg):
     """Master and Worker as a run's config (a dict, config.json's content) describes them."""
+    features = E.observed_features(cfg.get("route_obs", False))
     master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
-                    obs_norm=cfg.get("obs_norm", False), squash=cfg.get("squash", False))
+                    obs_norm=cfg.get("obs_norm", False), squash=cfg.get("squash", False), features=features)
     return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False),
-                          central_value=cfg.get("central_value", False), n_max=E.N_MAX)
+                          central_value=cfg.get("central_value", False), n_max=E.N_MAX, features=features)
+
+
+def make_env(cfg, scenarios, learners=None):
+    """The env a run's policy plays on, as its config (a dict) observes it (--route-obs):
+    `learners` learners, or the run's."""
+    return E.IntersectionEnv(scenarios, learners or cfg["learners"], route_obs=cfg.get("route_obs", False))
 
 
 def load_run(run_dir):
@@ -271,7 +279,7 @@ def copy_networks(run_dir, master, worker):
         master.load_state_dict(source_master.state_dict())
         worker.load_state_dict(source_worker.state_dict())
     except RuntimeError:
-        fail(f"--init-from {run_dir}: its networks do not fit this config (proto-dim, obs-norm, squash and central-value must match)")
+        fail(f"--init-from {run_dir}: its networks do not fit this config (proto-dim, obs-norm, squash, central-value and route-obs must match)")
 
 
 # --- after the run: summary.json and curves.png ----------------------------------------------------

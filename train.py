@@ -110,7 +110,11 @@ class Config:
                                          "(prioritized level replay, Jiang et al. 2021; ours)")
     vary_learners: bool = option(False, f"each Phase 2 episode draws its number of learners from 1..{E.N_MAX} "
                                  "(ours, for the zero-shot test of §5.3); --learners stays the evaluation's")
-    # diagnostic, not the paper's method
+    # diagnostics, not the paper's method
+    route_obs: bool = option(False, "diagnostic, not the paper's: every vehicle's observed state also carries its "
+                             "route as a one-hot over env.TURNS (straight, left, right), 7 features instead of Eqs. "
+                             "2-4's 4, in s^M and in each Worker's own state; only the input widths change "
+                             "(ours, issue 11)")
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating a "
                            "privileged teacher (--teacher; DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)", "[1, inf)")
@@ -294,10 +298,10 @@ class Player:
         self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
                              "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
         configs = training_scenarios(cfg.scenarios) if cfg.scenarios else S.configurations()
-        self.envs = {"phase1": E.IntersectionEnv(configs, 1, cfg.master_reward),
-                     "phase2": E.IntersectionEnv(configs, cfg.learners, cfg.master_reward)}
+        make = lambda k: E.IntersectionEnv(configs, k, cfg.master_reward, route_obs=cfg.route_obs)
+        self.envs = {"phase1": make(1), "phase2": make(cfg.learners)}
         if cfg.vary_learners:           # one env per k, for the episodes that draw it (episode_setup)
-            self.envs.update({k: E.IntersectionEnv(configs, k, cfg.master_reward) for k in range(1, E.N_MAX + 1)})
+            self.envs.update({k: make(k) for k in range(1, E.N_MAX + 1)})
 
     def state(self):
         """The networks (the observation statistics with them) and the reward statistics."""
@@ -480,7 +484,7 @@ def update_ppo(trainer, batch, phase, cycle, log):
             model, optimizers = ThroughProtoPlan(trainer.master, trainer.worker), [trainer.worker_opt, trainer.master_opt]
         stats = ppo_update(model, optimizers, batch["workers"], value_norm=trainer.worker.value_norm, **kwargs)
         if cfg.obs_norm:
-            trainer.worker.obs_norm.update(batch["workers"]["obs"][:, :4])
+            trainer.worker.obs_norm.update(batch["workers"]["obs"][:, :trainer.worker.features])
         trainer.reward_scale["workers"].update(batch["seen"]["workers"])
         row.update({f"worker/{k}": v for k, v in stats.items()})
     log.update(row)
