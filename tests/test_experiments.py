@@ -321,13 +321,17 @@ def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_st
     """Every lever run trains the recipe on the train split (G); a lever differs from lever-base by
     its own flags, its control by --no-master. lever-d's run is started from the planner
     imitation of the same seed, trained first (train_run's commands, recorded, nothing trained)."""
-    assert X.LEVERS[:2] == ["lever-base", "lever-base-no-master"] and len(X.LEVERS) == 15
+    assert X.LEVERS[:2] == ["lever-base", "lever-base-no-master"] and len(X.LEVERS) == 19
     for variant in X.LEVERS:
         flags = X.VARIANTS[variant][1]
         assert flags[:2] == X.G and ("--no-master" in flags) == variant.endswith("-no-master"), variant
     assert X.VARIANTS["lever-a"][1] == [*X.G, "--differentiable-proto"]
     assert X.VARIANTS["lever-c-no-master"][1] == [*X.G, "--prioritized-scenarios", "--no-master"]
     assert "lever-a-no-master" not in X.VARIANTS       # it trains the Master: no control of its own
+    assert X.VARIANTS["lever-g"][1] == [*X.G, "--route-obs"]
+    assert X.VARIANTS["lever-all-g"][1] == [*X.VARIANTS["lever-all"][1], "--route-obs"]
+    assert X.VARIANTS["lever-all-g-no-master"][1] == [*X.VARIANTS["lever-all-no-master"][1][:-1], "--route-obs",
+                                                      "--no-master"]
     commands = []
     monkeypatch.setattr(X.subprocess, "run", lambda cmd, **kwargs: commands.append(cmd) or X.subprocess.CompletedProcess(cmd, 0))
     X.train_run(("lever-d", 7, str(tmp_path / "lever-d-seed7")))

@@ -353,3 +353,25 @@ def test_central_value_predicts_the_standardized_return_and_gives_it_back_in_the
         assert torch.allclose(worker.value(rows), head)
         worker.value_norm.update(torch.tensor([100.0, 300.0]))    # mean 200, variance 10,000
         assert torch.allclose(worker.value(rows), 200 + 100 * head, rtol=1e-4)
+
+
+def test_route_obs_widens_only_the_first_layers_to_7_features_per_vehicle():
+    """Diagnostic g (--route-obs, ours): 7 features per vehicle give the Master 7*N_max = 35 inputs
+    and the Worker 7 + d = 11 (its centralized value 11 + 35 = 46); the hidden layers stay
+    128-256-128 and 64-32-16-8, the observation statistics cover the 7 features, and
+    runfolder.make_networks builds them from a run's config. ThroughProtoPlan slices such rows
+    the same way: its log-probabilities are the plain Worker's."""
+    from runfolder import make_networks
+    master, worker = make_networks({"proto_dim": 4, "route_obs": True, "obs_norm": True})
+    assert widths(master.policy_net) == [35, 128, 256, 128, 4] and widths(master.value_net)[0] == 35
+    assert widths(worker.policy_net) == [11, 64, 32, 16, 8, 2] and widths(worker.value_net)[0] == 11
+    assert worker.obs_norm.mean.shape == (7,) and master.obs_norm.mean.shape == (35,)
+    central = Worker(proto_dim=4, central_value=True, n_max=5, features=7)
+    assert widths(central.value_net) == [46, 64, 32, 16, 8, 1]
+    plain_master, plain_worker = make_networks({"proto_dim": 4})
+    assert widths(plain_master.policy_net)[0] == 20 and widths(plain_worker.policy_net)[0] == 8
+    s_m = torch.randn(6, 35)
+    rows = worker_obs(torch.randn(6, 7), torch.randn(6, 4), s_m[0])      # (6, 7 + 4 + 35)
+    actions = torch.tensor([0, 1, 0, 1, 1, 0])
+    through = ThroughProtoPlan(master, worker).evaluate_actions(rows, actions)
+    torch.testing.assert_close(through[0], worker.evaluate_actions(rows, actions)[0], rtol=0, atol=1e-6)

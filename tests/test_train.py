@@ -1027,3 +1027,38 @@ def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_ge
         master, workers = buffers[0], buffers[1:]
         assert trainer.envs[k].n_learners == k and len(workers) == k
         assert master.paths == 1 and [b.paths for b in workers] == [1] * k
+
+
+# --- issue 11's diagnostic g: --route-obs ----------------------------------------------------------
+def test_a_route_obs_run_trains_and_evaluate_py_and_experiments_observe_its_routes(tmp_path, capsys):
+    """With --route-obs the run's envs observe 7 features per vehicle, its checkpoint holds a
+    35-input Master and an 11-input Worker, and `python evaluate.py RUN` and
+    experiments.evaluate_conditions build the env with the run's route_obs (a 4-feature env
+    would not fit the networks)."""
+    import experiments
+    cfg = smoke(tmp_path, route_obs=True)
+    assert train.Player(cfg).envs["phase2"].observation_space["workers"].shape == (3, 7)
+    train.train(cfg)
+    state = load(tmp_path)
+    assert state["master"]["policy_net.0.weight"].shape == (128, 35)
+    assert state["worker"]["policy_net.0.weight"].shape == (64, 11)
+    assert evaluate.main([str(tmp_path), "--episodes", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["episodes"] == 2
+    results = experiments.evaluate_conditions(str(tmp_path), [("k5", 5, "trained"), ("zero", None, "zero")],
+                                              S.configurations(), 2, 0)
+    assert [results[k]["learners"] for k in ("k5", "zero")] == [5, 3]
+
+
+def test_route_obs_with_central_value_differentiable_proto_and_obs_norm_trains(tmp_path):
+    """--route-obs with levers a and b and --obs-norm: the Workers' rows are [7 features, z, s^M]
+    (7 + 4 + 35 = 46), the value net reads all 46, the observation statistics take in 7 columns,
+    and a smoke run finishes."""
+    cfg = smoke(tmp_path, phase1=False, cycles=2, route_obs=True, central_value=True, differentiable_proto=True,
+                obs_norm=True)
+    result = train.Trainer(cfg).player.play(("phase2", 1, True, True, None))
+    assert result["workers"]["obs"].shape[1] == 46 and result["master"]["obs"].shape[1] == 35
+    summary = train.train(cfg)
+    assert summary["train_episodes"] == 8
+    state = load(tmp_path)
+    assert state["worker"]["value_net.0.weight"].shape == (64, 46)
+    assert state["worker"]["obs_norm.mean"].shape == (7,) and state["worker"]["obs_norm.count"] > 1
