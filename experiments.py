@@ -609,10 +609,10 @@ def generalization(root, ceiling_root, seeds, jobs=1, split=TEST_SPLIT):
 # that said under every table drawn from it, and in a `made-by` block of its results/NAME.md.
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
-              "generalization": "docs/results.md", "planner": "docs/scenarios.md"}
+              "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md"}
 SOURCES = {"table2": ["table2"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
-           "generalization": ["generalization"], "planner": ["generalization"]}   # their JSONs
+           "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"]}   # their JSONs
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
 HEADLINE = [   # (variant, name, note on its training episodes); the rows of the README's table
@@ -876,7 +876,8 @@ def doc_tables(results="results"):
     tables = {"table2": headline_table(table2, generalization), "ablations": ablation_table(investigation, analyses),
               "variants": variants_table(investigation, table2), "analyses": analyses_table(analyses, table2),
               "training-speed": speed_table(table2), "rule": rule_line(table2),
-              "generalization": generalization_table(generalization), "planner": planner_line(generalization)}
+              "generalization": generalization_table(generalization), "planner": planner_line(generalization),
+              "levers": split_summary(LEVERS, data["levers"]["runs"])}
     for name, lines in tables.items():
         label = made_by(*(data[source] for source in SOURCES[name]))
         tables[name] = lines + [""] + label if label else lines

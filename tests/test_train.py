@@ -422,6 +422,23 @@ def test_two_worker_processes_train_the_run_that_one_process_trains(tmp_path, mo
     assert [u["episode"] for u in updates(runs[2].out)] == [1, 4, 6, 9, 11, 14, 16]
 
 
+def train_interrupted(monkeypatch, cfg, at_update):
+    """train.train(cfg) stopped by Ctrl-C during its `at_update`-th PPO update; returns the
+    SystemExit (train's own update_ppo is back in place afterwards)."""
+    calls, update_ppo = [], train.update_ppo
+
+    def interrupting_update(*args):
+        calls.append(1)
+        if len(calls) == at_update:
+            raise KeyboardInterrupt
+        return update_ppo(*args)
+    monkeypatch.setattr(train, "update_ppo", interrupting_update)
+    with pytest.raises(SystemExit) as exit_:
+        train.train(cfg)
+    monkeypatch.setattr(train, "update_ppo", update_ppo)
+    return exit_.value
+
+
 def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_path, monkeypatch, capsys):
     """Issue 14 row 3: a checkpoint between batches within a stage (--checkpoint-seconds 0: after
     every update), so Ctrl-C in a long stage (the recipe is one of 10,000 episodes) loses at most
@@ -431,18 +448,7 @@ def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_p
     base = dict(BATCHES, phase1=False, cycles=1, episodes_per_cycle=12, checkpoint_seconds=0.0)
     reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", workers=2, **base)
     train.train(reference)
-    calls, update_ppo = [], train.update_ppo
-
-    def interrupting_update(*args):
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return update_ppo(*args)
-    monkeypatch.setattr(train, "update_ppo", interrupting_update)
-    with pytest.raises(SystemExit) as exit_:
-        train.train(cfg)
-    monkeypatch.undo()
-    assert exit_.value.code == 130
+    assert train_interrupted(monkeypatch, cfg, 3).code == 130
     assert capsys.readouterr().err.strip().splitlines() == [
         f"interrupted: {cfg.out}/checkpoint.pt holds the first 6 episodes; continue with --resume {cfg.out}"]
     progress = load(cfg.out)["progress"]
@@ -468,17 +474,7 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
     reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", **base)
     train.train(reference)
     assert [r["phase"] for r in rows(reference.out)] == ["phase1"] * 4 + ["phase2"] * 4
-    calls, update_ppo = [], train.update_ppo
-
-    def interrupting_update(*args):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return update_ppo(*args)
-    monkeypatch.setattr(train, "update_ppo", interrupting_update)
-    with pytest.raises(SystemExit):
-        train.train(cfg)
-    monkeypatch.setattr(train, "update_ppo", update_ppo)
+    train_interrupted(monkeypatch, cfg, 2)
     assert load(cfg.out)["progress"]["successes"] == [0, 1, 1]
     train.train(train.parse_args(["--resume", cfg.out])[0], resume=True)
     assert_same_run(reference.out, cfg.out)
@@ -984,17 +980,7 @@ def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_for_one_o
         for r in eps[start:start + 3]:
             sampler.record(names.index(r["scenario"]), int(r["success"]), int(r["episode"]))
     assert load(reference.out)["sampler"] == sampler.state_dict()
-    calls, update_ppo = [], train.update_ppo
-
-    def interrupting_update(*args):
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return update_ppo(*args)
-    monkeypatch.setattr(train, "update_ppo", interrupting_update)
-    with pytest.raises(SystemExit):
-        train.train(cfg)
-    monkeypatch.undo()
+    train_interrupted(monkeypatch, cfg, 3)
     assert load(cfg.out)["progress"]["episode"] == 6
     train.train(train.parse_args(["--resume", cfg.out])[0], resume=True)
     assert_same_run(reference.out, cfg.out)
