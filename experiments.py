@@ -59,6 +59,8 @@ LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, ha
     "d-cold": ("lever d's control: the same flags (`--no-obs-norm`) from scratch", ["--no-obs-norm"], False),
     "e": ("lever e: the Master's exploration std 0.1 (`--log-std-init -2.3`)", ["--log-std-init", "-2.3"], False),
     "f": ("lever f: 1..5 learners per episode (`--vary-learners`)", ["--vary-learners"], True),
+    "long": ("the levers' baseline with 5x the budget: 50,000 episodes (`--episodes-per-cycle 50000`)",
+             ["--episodes-per-cycle", "50000"], False),
     "all": ("levers a, b, c, e and f together", ALL, True),
     "g": ("diagnostic g: every vehicle's route observed (`--route-obs`; not the paper's observation)", ["--route-obs"],
           True),
