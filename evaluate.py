@@ -48,7 +48,7 @@ def maps_policy(master, worker, proto="trained", rng=None, use_master=True):
         z = proto_plan(master, torch.as_tensor(obs["master"]), use_master and proto != "zero").detach()   # (d,)
         if proto == "random":
             z = torch.as_tensor(rng.uniform(-1.0, 1.0, z.shape), dtype=torch.float32)
-        s_m = obs["master"] if worker.central_value else None     # its value reads s^M (--central-value)
+        s_m = obs["master"] if worker.reads_master_obs else None  # --central-value, --worker-sees-all
         actions, _, _ = worker.act(worker_obs(obs["workers"], z, s_m), deterministic=True)
         return actions.numpy()
     return policy

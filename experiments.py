@@ -64,6 +64,8 @@ LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, ha
     "all": ("levers a, b, c, e and f together", ALL, True),
     "g": ("diagnostic g: every vehicle's route observed (`--route-obs`; not the paper's observation)", ["--route-obs"],
           True),
+    "h": ("diagnostic h: each Worker's policy also reads s^M (`--worker-sees-all`; not the paper's Worker)",
+          ["--worker-sees-all"], True),
     "all-g": ("levers a, b, c, e and f together, and diagnostic g (`--route-obs`)", [*ALL, "--route-obs"], True),
 }
 VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"

@@ -226,17 +226,23 @@ class Worker(nn.Module):
     the return standardized by `value_norm`, running statistics of the returns it learns (MAPPO's
     ValueNorm, without PopArt's rescaling of the output layer); `value` gives it back in the units
     of the returns. The policy network is unchanged: it reads the first 4 + d columns only.
+
+    sees_all (ours, issue 11 diagnostic h; not the paper's method): the policy network (and the
+    value network) read [s^{W_i}, z, s^M], 4 + d + 4*N_max inputs: a Worker that sees every
+    vehicle itself, to tell whether the decentralized Worker's view bounds generalization.
     """
 
     worker_obs = staticmethod(worker_obs)
 
     def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8), obs_norm=False, central_value=False, n_max=5,
-                 features=4):
+                 features=4, sees_all=False):
         super().__init__()
         self.features = features               # per vehicle: [x, y, vx, vy] (4), or 7 with the route
-        self.policy_dim = features + proto_dim  # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
-        self.value_dim = self.policy_dim + features * n_max * central_value
+        self.own_dim = features + proto_dim     # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
+        self.policy_dim = self.own_dim + features * n_max * sees_all
+        self.value_dim = self.own_dim + features * n_max * (central_value or sees_all)
         self.central_value = central_value
+        self.reads_master_obs = central_value or sees_all    # its rows carry s^M (worker_obs(..., master_obs))
         self.obs_norm = RunningNorm(features) if obs_norm else nn.Identity()
         self.policy_net = mlp([self.policy_dim, *hidden, 2], nn.ReLU, output_gain=0.01)
         self.value_net = mlp([self.value_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
@@ -308,7 +314,7 @@ class ThroughProtoPlan(nn.Module):
     def evaluate_actions(self, obs, actions):
         """Worker.evaluate_actions, its policy reading z recomputed through the Master. obs (B, 4 +
         d + 4*N_max), actions (B,) -> log_prob, entropy, value, each (B,)."""
-        f, start = self.worker.features, self.worker.policy_dim     # z is obs[:, f:start], s^M follows
+        f, start = self.worker.features, self.worker.own_dim        # z is obs[:, f:start], s^M follows
         mean = proto_plan(self.master, obs[:, start:start + self.master.obs_dim])   # (B, d), with gradient
         z = obs[:, f:start] + (mean - mean.detach())
         dist = self.worker.distribution(torch.cat([obs[:, :f], z, obs[:, start:]], -1))

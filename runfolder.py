@@ -251,7 +251,8 @@ def make_networks(cfg):
     master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
                     obs_norm=cfg.get("obs_norm", False), squash=cfg.get("squash", False), features=features)
     return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False),
-                          central_value=cfg.get("central_value", False), n_max=E.N_MAX, features=features)
+                          central_value=cfg.get("central_value", False), n_max=E.N_MAX, features=features,
+                          sees_all=cfg.get("worker_sees_all", False))
 
 
 def make_env(cfg, scenarios, learners=None):

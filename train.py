@@ -115,6 +115,8 @@ class Config:
                              "route as a one-hot over env.TURNS (straight, left, right), 7 features instead of Eqs. "
                              "2-4's 4, in s^M and in each Worker's own state; only the input widths change "
                              "(ours, issue 11)")
+    worker_sees_all: bool = option(False, "diagnostic, not the paper's: each Worker's policy (and value) also reads "
+                                   "s^M, every vehicle's state, besides its own and z (ours, issue 11)")
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating a "
                            "privileged teacher (--teacher; DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)", "[1, inf)")
@@ -328,7 +330,7 @@ class Player:
                    "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
         stats, _ = run_episode(env, self.master, self.worker, buffers, episode_streams(cfg.seed, episode),
                                self.reward_scale, not cfg.master, cfg.worker_reward == "team",
-                               cfg.central_value or cfg.differentiable_proto,
+                               cfg.central_value or cfg.differentiable_proto or cfg.worker_sees_all,
                                None if scenario is None else env.scenarios[scenario])
         master, workers = buffers["master"], buffers["workers"]
         arrays = lambda batch: {k: v.numpy() for k, v in batch.items()}

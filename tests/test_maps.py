@@ -343,6 +343,21 @@ def test_central_value_reads_s_m_and_the_policy_input_is_unchanged():
     assert not torch.allclose(worker.value(rows), worker.value(other))
 
 
+def test_a_worker_that_sees_all_reads_s_m_in_its_policy_and_value():
+    """Diagnostic h (--worker-sees-all): policy and value both read 4 + d + 4*N_max = 28 inputs,
+    the hidden widths stay 64-32-16-8, and changing s^M changes the logits (with lever b alone it
+    does not). ThroughProtoPlan still finds z right after the own state."""
+    worker = Worker(proto_dim=4, n_max=5, sees_all=True)
+    assert widths(worker.policy_net) == [28, 64, 32, 16, 8, 2] and widths(worker.value_net) == [28, 64, 32, 16, 8, 1]
+    assert worker.own_dim == 8 and worker.reads_master_obs
+    with torch.no_grad():
+        worker.policy_net[-1].weight.normal_()           # the 0.01 output gain makes the logits nearly equal
+    _, rows, _ = worker_rows(2)
+    other = rows.clone()
+    other[:, 8:] = torch.randn(len(rows), 20)
+    assert not torch.allclose(worker(rows), worker(other))
+
+
 def test_central_value_predicts_the_standardized_return_and_gives_it_back_in_the_returns_units():
     """ValueNorm (MAPPO): value = mean + std * head, with the running mean and std of the returns
     it has taken in; a fresh one (mean 0, var 1) passes the head through."""
