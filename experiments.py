@@ -66,6 +66,8 @@ LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, ha
           True),
     "h": ("diagnostic h: each Worker's policy also reads s^M (`--worker-sees-all`; not the paper's Worker)",
           ["--worker-sees-all"], True),
+    "h-long": ("diagnostic h with 5x the budget (`--worker-sees-all --episodes-per-cycle 50000`)",
+               ["--worker-sees-all", "--episodes-per-cycle", "50000"], False),
     "all-g": ("levers a, b, c, e and f together, and diagnostic g (`--route-obs`)", [*ALL, "--route-obs"], True),
 }
 VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"

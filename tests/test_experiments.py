@@ -321,7 +321,7 @@ def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_st
     """Every lever run trains the recipe on the train split (G); a lever differs from lever-base by
     its own flags, its control by --no-master. lever-d's run is started from the planner
     imitation of the same seed, trained first (train_run's commands, recorded, nothing trained)."""
-    assert X.LEVERS[:2] == ["lever-base", "lever-base-no-master"] and len(X.LEVERS) == 22
+    assert X.LEVERS[:2] == ["lever-base", "lever-base-no-master"] and len(X.LEVERS) == 23
     for variant in X.LEVERS:
         flags = X.VARIANTS[variant][1]
         assert flags[:2] == X.G and ("--no-master" in flags) == variant.endswith("-no-master"), variant
