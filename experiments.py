@@ -151,6 +151,9 @@ INIT_FROM = {"imitate-then-rl": "imitate", "imitate-then-rl-low-std": "imitate",
 REPORTS = {   # command: report, title, write-up, evaluation episodes, the unseen split it is also evaluated on
     "investigate": ("investigation", "Investigation runs (issue 4)", "docs/investigation.md", 100, None),
     "levers": ("levers", "The levers of issue 11", "docs/levers.md", 200, os.path.join(HERE, "splits", "test.json"))}
+CURVES = {"investigate": INVESTIGATION,          # the variants drawn in results/<report>_curves.png
+          "levers": ["lever-base", "lever-base-no-master", "lever-a", "lever-all", "lever-g", "lever-h", "lever-long",
+                     "lever-h-long"]}
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
@@ -483,8 +486,8 @@ def investigate(variants, seeds, jobs, root, train=True, ray_address=None, comma
     whose table comes first)."""
     report, title, write_up, episodes, split = REPORTS[command]
     results = run_variants(variants, seeds, jobs, root, train, ray_address, episodes, split)
-    plot_learning_curves([v for v in variants if v in INVESTIGATION] or variants, seeds, root,
-                         f"results/{report}_curves.png")     # the ablations only: 16 lines are unreadable
+    plot_learning_curves([v for v in variants if v in CURVES[command]] or variants, seeds, root,
+                         f"results/{report}_curves.png")     # a few: 20 lines are unreadable
     lines = [f"# {title}: the tables", "",
              f"`python experiments.py {command} --variants {' '.join(variants)} --seeds "
              f"{' '.join(map(str, seeds))}{'' if train else ' --no-train'}`; evaluation as in table2.md"
