@@ -135,6 +135,9 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
                                                                "--imitate-episodes", "3000",
                                                                *G, *(["--no-master"] if control else [])])
        for control in ("", "-no-master")},
+    **{f"lever-imitate-rule{k}": (f"the rule policy imitated on the train split{t} (a supervised ceiling of the "
+                                  "diagnostics)", ["--preset", "paper", "--imitate", *G, *flags])
+       for k, t, flags in (("", "", []), ("-sees-all", ", each Worker also reading s^M", ["--worker-sees-all"]))},
 }
 ENTRY = {"qmixwd": ["-m", "baselines.qmixwd"], "vn-maddpg": ["-m", "baselines.vn_maddpg"]}   # else train.py
 TABLE2 = ["recipe", "paper", "no-master", "qmixwd", "vn-maddpg", "imitate", "imitate-no-master"]

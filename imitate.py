@@ -38,7 +38,8 @@ def imitate(trainer, log):
     deterministic MAPS policy, while every visited state is labelled with the teacher's action.
     After each round the Master's policy net and the Worker's policy net are fitted together on
     all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z] (z = 0
-    with --no-master: the ceiling of a Worker that sees only its own state).
+    with --no-master: the ceiling of a Worker that sees only its own state; with
+    --worker-sees-all also s^M).
     trainer: train.Trainer (its networks, 3-learner env, on the 72 or cfg.scenarios, progress
     counters and PPO generator, which shuffles the labels); log: its runfolder.RunLog. Plays
     cfg.imitate_episodes episodes.
@@ -82,12 +83,12 @@ def fit(master, worker, data, optimizer, generator, use_master):
         for start in range(0, len(labels), IMITATE_BATCH):
             mb = permutation[start:start + IMITATE_BATCH]
             z = proto_plan(master, m_obs[mb], use_master)            # (b, d), with gradient
-            logits = worker(torch.cat([kinematics[mb], z], -1))
+            logits = worker(torch.cat([kinematics[mb], z, m_obs[mb]], -1))   # the policy reads its first columns
             loss = torch.nn.functional.cross_entropy(logits, labels[mb])
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
     with torch.no_grad():
-        logits = worker(torch.cat([kinematics, proto_plan(master, m_obs, use_master)], -1))
+        logits = worker(torch.cat([kinematics, proto_plan(master, m_obs, use_master), m_obs], -1))
         accuracy = (logits.argmax(-1) == labels).float().mean().item()
     return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy, "imitate/samples": len(labels)}
