@@ -137,7 +137,9 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
        for control in ("", "-no-master")},
     **{f"lever-imitate-rule{k}": (f"the rule policy imitated on the train split{t} (a supervised ceiling of the "
                                   "diagnostics)", ["--preset", "paper", "--imitate", *G, *flags])
-       for k, t, flags in (("", "", []), ("-sees-all", ", each Worker also reading s^M", ["--worker-sees-all"]))},
+       for k, t, flags in (("", "", []), ("-sees-all", ", each Worker also reading s^M", ["--worker-sees-all"]),
+                           ("-sees-all-3000", ", each Worker also reading s^M, 3,000 episodes",
+                            ["--worker-sees-all", "--imitate-episodes", "3000"]))},
 }
 ENTRY = {"qmixwd": ["-m", "baselines.qmixwd"], "vn-maddpg": ["-m", "baselines.vn_maddpg"]}   # else train.py
 TABLE2 = ["recipe", "paper", "no-master", "qmixwd", "vn-maddpg", "imitate", "imitate-no-master"]
