@@ -867,9 +867,10 @@ def planner_line(generalization):
 
 
 def load_results(results):
-    """{name: content} of results/table2.json, investigation.json, analyses.json and generalization.json."""
+    """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json
+    and levers.json."""
     data = {}
-    for name in ("table2", "investigation", "analyses", "generalization"):
+    for name in ("table2", "investigation", "analyses", "generalization", "levers"):
         with open(f"{results}/{name}.json") as f:
             data[name] = json.load(f)
     return data
@@ -891,7 +892,7 @@ def doc_tables(results="results"):
               "variants": variants_table(investigation, table2), "analyses": analyses_table(analyses, table2),
               "training-speed": speed_table(table2), "rule": rule_line(table2),
               "generalization": generalization_table(generalization), "planner": planner_line(generalization),
-              "levers": split_summary(LEVERS, data["levers"]["runs"])}
+              "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"])}
     for name, lines in tables.items():
         label = made_by(*(data[source] for source in SOURCES[name]))
         tables[name] = lines + [""] + label if label else lines
