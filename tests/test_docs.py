@@ -99,24 +99,30 @@ def test_the_gif_is_committed_and_small():
 def test_results_made_with_the_old_random_streams_say_so_under_every_table_and_in_their_reports(tmp_path):
     """Issue 13: results/*.json made before the per-episode random streams say so ("made_by"),
     and the renderer puts that line under every table drawn from them and into results/NAME.md.
-    Results that do not say (as a regeneration writes them) render with no such line."""
+    Results that do not say (as a regeneration writes them, and as issue 11's levers.json was
+    written) render with no such line."""
+    old = ("table2", "investigation", "analyses", "generalization")      # made by f49ad05
+    old_tables = {name: path for name, path in X.DOC_TABLES.items() if set(X.SOURCES[name]) <= set(old)}
+    assert set(X.DOC_TABLES) - set(old_tables) == {"levers"}
     for name, path in X.DOC_TABLES.items():
         block = (ROOT / path).read_text().split(f"<!-- {name}:start -->")[1].split(f"<!-- {name}:end -->")[0]
-        assert "f49ad05" in block and "old random streams" in block, (path, name)
-    for name in ("table2", "investigation", "analyses", "generalization"):
+        assert ("f49ad05" in block and "old random streams" in block) == (name in old_tables), (path, name)
+    for name in old:
         assert "f49ad05" in (ROOT / "results" / f"{name}.md").read_text().split("\n\n")[1], name
     (tmp_path / "docs").mkdir()
     (tmp_path / "results").mkdir()
     for path in set(X.DOC_TABLES.values()):
         (tmp_path / path).write_text((ROOT / path).read_text())
-    for name in ("table2", "investigation", "analyses", "generalization"):
+    for name in ("levers.json", "levers.md"):
+        (tmp_path / "results" / name).write_text((ROOT / "results" / name).read_text())
+    for name in old:
         data = json.loads((ROOT / "results" / f"{name}.json").read_text())
         del data["made_by"]
         (tmp_path / "results" / f"{name}.json").write_text(json.dumps(data))
         report = (ROOT / "results" / f"{name}.md").read_text()
         (tmp_path / "results" / f"{name}.md").write_text(re.sub(r"<!-- made-by:start -->.*?<!-- made-by:end -->\n\n",
                                                                 "", report, flags=re.S))
-    assert X.write_docs(str(tmp_path), check=True) == sorted(set(X.DOC_TABLES.values()))
+    assert X.write_docs(str(tmp_path), check=True) == sorted(set(old_tables.values()))
     X.write_docs(str(tmp_path))
     assert not any("_Made by" in (tmp_path / p).read_text() for p in set(X.DOC_TABLES.values()))
     assert (tmp_path / "README.md").read_text() == re.sub(r"\n\n_Made by [^\n]*\n<!-- table2:end -->",

@@ -123,7 +123,7 @@ def test_gif_option_writes_an_animated_gif_of_the_first_episode(run_dir, tmp_pat
 class CapturingWorker:
     """Stands in for the Worker: records each (k, 4 + d) input and always decelerates."""
 
-    central_value = False       # its value reads s^W alone (not --central-value): no s^M in its input
+    reads_master_obs = False    # neither --central-value nor --worker-sees-all: no s^M in its input
 
     def __init__(self):
         self.inputs = []
