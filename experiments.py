@@ -162,6 +162,12 @@ CURVES = {"investigate": INVESTIGATION,          # the variants drawn in results
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
+def sweep_train_run(jobs, ray_address=None):
+    """train_run as a sweep of `jobs` runs at once (or on Ray) maps it: each run's train.py gets
+    one worker process, so the runs do not oversubscribe the cores."""
+    return functools.partial(train_run, workers=1 if jobs > 1 or ray_address is not None else 0)
+
+
 def train_run(args, workers=0):
     """Train one (variant, seed, out) unless out has finished; workers: train.py's --workers (0: its
     default, a process per core; a sweep of several runs at once gives each one, issue 13: the
@@ -345,7 +351,7 @@ def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, epis
         missing = [v for v in variants if v not in {r[0] for r in runs}]
         if missing:        # as analyses.py: no report of runs that are not there
             fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
-        outs = map_jobs(functools.partial(train_run, workers=1 if jobs > 1 or ray_address is not None else 0), runs)
+        outs = map_jobs(sweep_train_run(jobs, ray_address), runs)
         evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes, split=split), outs)
     return dict(zip(outs, evaluations))
 
@@ -514,12 +520,8 @@ def split_summary(variants, results):
                ("SR, z zero, the 72", lambda r: r["zero"]["success_rate"], True),
                ("train wall [s]", lambda r: r["train"]["wall_seconds"], False)]
     groups = by_variant_and_seed(results)
-    lines = ["| variant | seeds | " + " | ".join(h for h, _, _ in columns) + " |", "|---|---|" + "---:|" * len(columns)]
-    for v in (v for v in variants if v in groups):
-        runs = [r for _, r in groups[v]]
-        lines.append(f"| {v} | {', '.join(seed for seed, _ in groups[v])} | "
-                     + " | ".join(cell([f(r) for r in runs], percent) for _, f, percent in columns) + " |")
-    return lines
+    rows = [(v, ", ".join(seed for seed, _ in groups[v]), [r for _, r in groups[v]]) for v in variants if v in groups]
+    return seeds_table("variant", rows, columns)
 
 
 # --- how far each method generalizes (`python experiments.py generalization`, issue 10) ----------
@@ -563,14 +565,19 @@ def generalization_table(generalization):
     """One row per method, mean ± 95% CI over its seeds (named), the references once: the table of
     results/generalization.md and docs/results.md. generalization: generalization.json's content."""
     groups = by_variant_and_seed(generalization["runs"])
-    lines = ["| method | seeds | " + " | ".join(h for h, _, _ in GENERALIZATION_COLUMNS) + " |",
-             "|---|---|" + "---:|" * len(GENERALIZATION_COLUMNS)]
     rows = [(GENERALIZATION_NAMES[v], ", ".join(seed for seed, _ in groups[v]), [r for _, r in groups[v]])
             for v in GENERALIZATION + CEILING if v in groups]
     rows += [(REFERENCES[name][0], "–", [r]) for name, r in generalization["references"].items()]
+    return seeds_table("method", rows, GENERALIZATION_COLUMNS)
+
+
+def seeds_table(first, rows, columns):
+    """A markdown table with a row per (name, seeds, results of its runs): each column's
+    (header, metric of one run's results, shown in %) as cell() over the runs."""
+    lines = [f"| {first} | seeds | " + " | ".join(h for h, _, _ in columns) + " |", "|---|---|" + "---:|" * len(columns)]
     for name, seeds, results in rows:
         lines.append(f"| {name} | {seeds} | " + " | ".join(cell([f(r) for r in results], percent)
-                                                         for _, f, percent in GENERALIZATION_COLUMNS) + " |")
+                                                         for _, f, percent in columns) + " |")
     return lines
 
 

@@ -15,8 +15,10 @@ observation and no Worker loss ever sends a gradient into the Master. The two mo
 by separate PPO updates (Algorithm 1). Two levers of issue 11 (ours, off by default) bend this:
 `ThroughProtoPlan` lets the Workers' PPO loss train the Master through z (train.py
 --differentiable-proto), and `Worker(central_value=True)` gives the Worker's value network s^M
-too (--central-value); the Worker's policy reads only its own state and z either way. `proto_plan` is the one rule for which z the Workers get:
-the Master's mean, its sampled action while training, or zeros when no Master is used.
+too (--central-value); the policy still reads only its own state and z (the diagnostic
+`Worker(sees_all=True)`, --worker-sees-all, is the exception). `proto_plan` is the one rule for
+which z the Workers get: the Master's mean, its sampled action while training, or zeros when no
+Master is used.
 
 Per-vehicle features (`features`, default 4 = [x, y, vx, vy]): the diagnostic train.py --route-obs
 (ours, issue 11) gives each vehicle 7, its kinematics and its route's one-hot (env.py); the input
@@ -241,7 +243,6 @@ class Worker(nn.Module):
         self.own_dim = features + proto_dim     # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
         self.policy_dim = self.own_dim + features * n_max * sees_all
         self.value_dim = self.own_dim + features * n_max * (central_value or sees_all)
-        self.central_value = central_value
         self.reads_master_obs = central_value or sees_all    # its rows carry s^M (worker_obs(..., master_obs))
         self.obs_norm = RunningNorm(features) if obs_norm else nn.Identity()
         self.policy_net = mlp([self.policy_dim, *hidden, 2], nn.ReLU, output_gain=0.01)

@@ -245,8 +245,8 @@ def run_episode(env, master, worker, buffers, streams, reward_scale=None, no_mas
     no_master: the control of issue 4: the Workers get z = 0 (the Master still samples, unused).
     team_reward: every active Worker is paid the Master's reward (Eq. 8) instead of its own Eq. 7
         (a credit-assignment variant of issue 4).
-    with_master_obs: every Worker row carries s^M too (maps.worker_obs; --central-value and
-        --differentiable-proto, issue 11).
+    with_master_obs: every Worker row carries s^M too (maps.worker_obs; --central-value,
+        --worker-sees-all and --differentiable-proto, issue 11).
     scenario: the configuration to play (--prioritized-scenarios); None: the env's reset draws it.
     Returns the episode's statistics (one row of episodes.csv) and the last info.
     """
@@ -330,7 +330,7 @@ class Player:
                    "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
         stats, _ = run_episode(env, self.master, self.worker, buffers, episode_streams(cfg.seed, episode),
                                self.reward_scale, not cfg.master, cfg.worker_reward == "team",
-                               cfg.central_value or cfg.differentiable_proto or cfg.worker_sees_all,
+                               self.worker.reads_master_obs or cfg.differentiable_proto,
                                None if scenario is None else env.scenarios[scenario])
         master, workers = buffers["master"], buffers["workers"]
         arrays = lambda batch: {k: v.numpy() for k, v in batch.items()}
