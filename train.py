@@ -636,8 +636,10 @@ def train(cfg, resume=False):
 # --- the command line ------------------------------------------------------------------------------
 def parse_args(argv):
     """The CLI over Config: one --kebab-case flag per field, on top of --preset; plus --resume and
-    --json. Returns (config, resume?, json?). Bad input, a --resume folder without a usable
-    checkpoint or an --out that holds a run (without --force) is an InputError: one line."""
+    --json. Returns (config, resume?, json?). Bad input or a --resume folder without a usable
+    checkpoint is an InputError: one line. Whether --out may be written is the run's check
+    (main, train), not the parser's: parsing reads nothing but the command line and --resume's
+    checkpoint."""
     first = Parser(add_help=False)      # the preset first, so --help shows its values
     first.add_argument("--preset", default=DEFAULT_PRESET)
     preset = PRESETS.get(first.parse_known_args(argv)[0].preset, {})
@@ -658,7 +660,6 @@ def parse_args(argv):
         cfg = Config(**{**PRESETS[preset_name], **given})
     except ConfigError as e:
         parser.error(str(e))
-    check_out(cfg.out, cfg.force)
     return cfg, False, as_json
 
 
@@ -677,6 +678,8 @@ def report(cfg, summary):
 @entry_point
 def main(argv=None):
     cfg, resume, as_json = parse_args(argv)
+    if not resume:                # before the first line: an --out that holds a run is refused
+        check_out(cfg.out, cfg.force)
     print(json.dumps(dataclasses.asdict(cfg)) if as_json else
           f"{'resuming' if resume else 'training'} {cfg.out} (every setting is in its config.json)", flush=True)
     try:

@@ -775,15 +775,25 @@ def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
     assert worker_0 == worker_10    # the first update: identical data, identical Worker loss
 
 
-def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults():
-    """`python train.py` runs the recipe of README "Investigation" (issue 4); `--preset paper` is
-    the paper's configuration, which is Config's defaults."""
+def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults(tmp_path, monkeypatch, capsys):
+    """`python train.py` runs the recipe (docs/investigation.md); `--preset paper` is the paper's
+    configuration, which is Config's defaults. Parsing reads only the command line: it gives the
+    same config in a folder whose runs/seed42 holds a finished run (the README's first command
+    writes one), and only main, the run itself, refuses that folder."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "seed42").mkdir(parents=True)
+    (tmp_path / "runs" / "seed42" / "summary.json").write_text("{}")
     cfg, _, _ = train.parse_args([])
     assert cfg == train.Config(**train.PRESETS["recipe"])
     assert cfg.log_std_init == -1.6 and cfg.obs_norm and cfg.reward_norm and not cfg.phase1
     assert cfg.schedule == "joint" and cfg.episodes_per_cycle == 10000
     paper, _, _ = train.parse_args(["--preset", "paper"])
     assert paper == train.Config() and paper.learning_rate == 0.005 and paper.phase1
+    with pytest.raises(SystemExit) as exit_:
+        train.main([])
+    assert exit_.value.code == 2 and capsys.readouterr() == (
+        "", "error: --out runs/seed42 already holds a finished run (--force overwrites it)\n")
+    assert os.listdir(tmp_path / "runs" / "seed42") == ["summary.json"]
 
 
 def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
