@@ -303,7 +303,7 @@ def main(argv=None):
             parser.error(f"no finished runs of {', '.join(missing)} under {args.root} (run without --no-train)")
         groups = {"recipe": runs_of(args.root, "recipe", args.seeds),
                   "paper's configuration": runs_of(args.root, "paper", args.seeds)}
-        lines = ["# The paper's analyses over seeds (issue 5)", "",
+        lines = ["# The paper's analyses over seeds", "",
                  f"`python analyses.py --only {' '.join(args.only)} --seeds {' '.join(map(str, args.seeds))} "
                  f"--episodes {args.episodes}`. Paper numbers are one seed; ours are the mean ± 95% CI over seeds, "
                  "then every seed. The write-up is in docs/analyses.md.", ""]

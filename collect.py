@@ -4,7 +4,7 @@
     results = pool.map(state, jobs)         # every process loads `state`, then plays jobs
     pool.close()
 
-train.py hands it the episodes of one PPO batch (issue 13): each process builds its own player
+train.py hands it the episodes of one PPO batch: each process builds its own player
 (its envs and networks) once, loads the current networks before every batch (`state`: a few
 hundred KB) and is given one job at a time, the next as soon as it returns the last, so a long
 episode does not hold the others up. The results come back in the order of `jobs`, whichever

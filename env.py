@@ -16,7 +16,7 @@ and velocities by VELOCITY_SCALE = 20 m/s, the `features_range` of highway-env's
 Kinematics observation, but are not clipped (a 30 m/s vehicle reads 1.5): see the deviations table
 (docs/deviations.md).
 
-Route observation (ours, issue 11; a diagnostic, not the paper's observation): with
+Route observation (ours; a diagnostic, not the paper's observation): with
 `route_obs=True` every vehicle's observed features are [x, y, vx, vy, straight, left, right], its
 kinematics and its turn as a one-hot over TURNS, in s^M (N_MAX slots of 7) and in each Worker's
 own state ((k, 7)). The paper's observation holds no route, while the rule policy and the planner
@@ -50,7 +50,7 @@ N_MAX = 5                    # vehicles the Master can see (§3.7.1); s^M has N_
 APPROACHES = ("N", "E", "S", "W")    # the Master's slot order (§3.3.1)
 TURNS = ("straight", "left", "right")
 N_KINEMATICS = 4             # observed features per vehicle: [x, y, vx, vy] (Eqs. 2, 4)
-N_ROUTE_FEATURES = N_KINEMATICS + len(TURNS)   # 7: and the turn's one-hot (route_obs; ours, issue 11)
+N_ROUTE_FEATURES = N_KINEMATICS + len(TURNS)   # 7: and the turn's one-hot (route_obs; ours)
 INITIAL_SPEED = 20.0         # [m/s] every vehicle at reset, and the background's cruise speed (§4.2.3)
 MAX_DISTANCE = 75.0          # [m] farthest start from the intersection entry (§4.2.3)
 DECELERATE, ACCELERATE = 0, 1    # the Worker's two actions (§3.4.2)
@@ -149,7 +149,7 @@ class IntersectionEnv(gym.Env):
         route_lanes_only: False makes vehicles use highway-env's full closest-lane search
             (stock stepping, for the benchmark).
         route_obs: every vehicle's observation also carries its route, a one-hot over TURNS
-            (ours, issue 11: a diagnostic; module docstring).
+            (ours: a diagnostic; module docstring).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}

@@ -5,13 +5,13 @@
     python evaluate.py RUN_DIR --proto zero    # the Master ablation of §5.2.1 (Eqs. 9-11)
     python evaluate.py --rule                  # the rule-based reference policy (not MAPS)
     python evaluate.py --planner               # the privileged planner (planner.py; not MAPS)
-    python evaluate.py runs/baselines/qmixwd-seed42   # a baseline's run folder (issue 6), alike
-    python evaluate.py RUN_DIR --scenarios splits/test.json --each   # unseen configurations (issue 10):
+    python evaluate.py runs/baselines/qmixwd-seed42   # a baseline's run folder, alike
+    python evaluate.py RUN_DIR --scenarios splits/test.json --each   # unseen configurations:
                                                # each of the 200 of the test split once, in file order
 
 Episodes: by default `--episodes` draws uniform over the configurations (the 72, or a --scenarios
 file) with `--seed`, the paper's protocol (§4.2.4); --each instead plays every configuration once,
-in order, so a split is measured on all of it and nothing twice (generalization, issue 10).
+in order, so a split is measured on all of it and nothing twice (the generalization test).
 
 Deterministic (§4.2.4): the Master's mean z (its tanh output) and the Workers' argmax action.
 Metrics (§4.4): SR, the share of episodes in which every learner crossed with no collision;
@@ -147,8 +147,8 @@ def read_scenarios(path):
 def main(argv=None):
     parser = Parser(description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("run_dir", nargs="?", default=PRETRAINED, help="run folder with checkpoint.pt")
-    parser.add_argument("--episodes", type=number(int, "[1, inf)"),
-                        help="evaluation episodes, drawn uniformly (default: 100, §4.2.4)")
+    parser.add_argument("--episodes", type=number(int, "[1, inf)"), default=argparse.SUPPRESS,
+                        help="evaluation episodes, drawn uniformly (§4.2.4; default: 100)")
     parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of the scenario draws")
     parser.add_argument("--learners", type=number(int, f"[1, {E.N_MAX}]"), default=None,
                         help="learning vehicles (default: the run's; 5 = zero-shot test of §5.3)")
@@ -164,6 +164,7 @@ def main(argv=None):
     parser.add_argument("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     args = parser.parse_args(argv)
+    args.episodes = getattr(args, "episodes", None)      # not given: 100 draws, or --each's one per configuration
     if args.each and args.episodes is not None:
         parser.error("--each plays every configuration once: drop --episodes")
     if args.gif:

@@ -1,5 +1,4 @@
-"""Regenerate the reported results over seeds: Table 2 side by side, the investigation (issue 4),
-how far each method generalizes (issue 10).
+"""Regenerate the reported results over seeds: Table 2, the investigation, generalization, the levers.
 
     python experiments.py table2                  # 5 seeds x every method of Table 2, 2 processes
     python experiments.py table2 --seeds 42 1     # fewer seeds, for a quick look
@@ -8,7 +7,7 @@ how far each method generalizes (issue 10).
     python experiments.py table2 --ray HOST:6379  # on a Ray cluster (pip install ray; shared storage)
     python experiments.py generalization          # Table 2's runs, the ceiling, the rule policy and the
                                                   # planner on the 72 and on the 200 of splits/test.json
-    python experiments.py levers                  # issue 11's levers and their no-Master controls (docs/levers.md)
+    python experiments.py levers                  # the levers and their no-Master controls (docs/levers.md)
     python experiments.py docs                    # the tables of README.md and docs/, from results/*.json
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (the baselines:
@@ -45,7 +44,7 @@ from runfolder import atomic_write, make_env, moving_average, read_episodes
 HERE = os.path.dirname(os.path.abspath(__file__))     # train.py and baselines/, wherever the sweep runs from
 
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
-G = ["--scenarios", os.path.join(HERE, "splits", "train.json")]    # the levers train on issue 10's train split
+G = ["--scenarios", os.path.join(HERE, "splits", "train.json")]    # the levers train on the train split
 ALL = ["--differentiable-proto", "--central-value", "--prioritized-scenarios", "--log-std-init", "-2.3",
        "--vary-learners"]     # levers a, b, c, e and f
 LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, has a no-Master control?)
@@ -114,7 +113,7 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
                      ["--preset", "paper", "--squash"]),
     "paper-low-std": ("the paper's configuration with less proto-plan noise (`--log-std-init -1.6`)",
                       ["--preset", "paper", "--log-std-init", "-1.6"]),
-    # the baselines of Table 2 (issue 6), 900 episodes each
+    # the baselines of Table 2, 900 episodes each
     "qmixwd": ("QMIXwD (`python -m baselines.qmixwd`; its 100 demonstration episodes are not counted)", []),
     "vn-maddpg": ("VN-MADDPG (`python -m baselines.vn_maddpg`)", []),
     # the analyses of §5.2 and §3.5.2 (analyses.py); "single-phase" (§5.2.3): 3 learners from the
@@ -123,7 +122,7 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
              ["--preset", "recipe", "--master-reward", "mean"]),
     **{f"d{d}": (f"the recipe, single-phase 5,000 episodes, d = {d}",
                  ["--preset", "recipe", "--proto-dim", str(d), "--episodes-per-cycle", "5000"]) for d in (2, 4, 8, 16)},
-    # issue 11's levers (docs/levers.md): the recipe on the train split, one lever each, and the no-Master control
+    # the levers (docs/levers.md): the recipe on the train split, one lever each, and the no-Master control
     # wherever the lever applies without a Master; `python experiments.py levers`
     **{f"lever-{name}{control}": (f"{title}{' with no Master (`--no-master`)' if control else ''}",
                                   [*G, *(f for f in flags if not (control and f == "--differentiable-proto")),
@@ -154,8 +153,8 @@ LEVERS = [v for v in VARIANTS if v.startswith("lever-") and not v.startswith("le
 INIT_FROM = {"imitate-then-rl": "imitate", "imitate-then-rl-low-std": "imitate", "lever-d": "lever-imitate-planner",
              "lever-d-no-master": "lever-imitate-planner-no-master"}   # variant: the variant it starts from
 REPORTS = {   # command: report, title, write-up, evaluation episodes, the unseen split it is also evaluated on
-    "investigate": ("investigation", "Investigation runs (issue 4)", "docs/investigation.md", 100, None),
-    "levers": ("levers", "The levers of issue 11", "docs/levers.md", 200, os.path.join(HERE, "splits", "test.json"))}
+    "investigate": ("investigation", "Investigation runs", "docs/investigation.md", 100, None),
+    "levers": ("levers", "The levers for generalization", "docs/levers.md", 200, os.path.join(HERE, "splits", "test.json"))}
 CURVES = {"investigate": INVESTIGATION,          # the variants drawn in results/<report>_curves.png
           "levers": ["lever-base", "lever-base-no-master", "lever-a", "lever-all", "lever-g", "lever-h", "lever-long",
                      "lever-h-long"]}
@@ -170,7 +169,7 @@ def sweep_train_run(jobs, ray_address=None):
 
 def train_run(args, workers=0):
     """Train one (variant, seed, out) unless out has finished; workers: train.py's --workers (0: its
-    default, a process per core; a sweep of several runs at once gives each one, issue 13: the
+    default, a process per core; a sweep of several runs at once gives each one: the
     numbers do not depend on it)."""
     variant, seed, out = args
     flags = list(VARIANTS[variant][1])
@@ -217,7 +216,7 @@ def evaluate_run(out, episodes=100, seed=0, split=None):
     """The evaluations reported for one run folder: on the 72, `episodes` uniform draws with `seed`,
     with 3 learners ("k3"), 5 ("k5", zero-shot, §5.3) and, for MAPS, z random and zero (§5.2.1);
     with `split` (a scenario file: splits/test.json) also each of its configurations once, with 3
-    and 5 learners (results["split"]: {"k3", "k5"}; issue 10). They are kept in the run's
+    and 5 learners (results["split"]: {"k3", "k5"}). They are kept in the run's
     evaluation.json and reused while that is newer than checkpoint.pt and was made with the same
     episodes and seed (the split's: the same file content, by SHA-256); what is missing is added."""
     torch.set_num_threads(1)
@@ -524,7 +523,7 @@ def split_summary(variants, results):
     return seeds_table("variant", rows, columns)
 
 
-# --- how far each method generalizes (`python experiments.py generalization`, issue 10) ----------
+# --- how far each method generalizes (`python experiments.py generalization`) ----------------
 TEST_SPLIT = "splits/test.json"   # 200 unseen configurations (`scenarios.py --generate 200 --seed 1000`)
 GENERALIZATION = ["recipe", "paper", "no-master", "imitate", "imitate-no-master", "qmixwd", "vn-maddpg"]  # --root
 CEILING = ["imitate-planner", "imitate-planner-no-master"]                                         # --ceiling-root
@@ -626,7 +625,7 @@ def generalization(root, ceiling_root, seeds, jobs=1, split=TEST_SPLIT):
 # Every table of README.md and docs/ whose numbers can be read from results/*.json is rendered here
 # and written between `<!-- NAME:start -->` and `<!-- NAME:end -->` in the file of DOC_TABLES;
 # tests/test_docs.py fails when a committed table differs from its rendering. A results JSON that
-# says who made it ("made_by": the results made before issue 13's per-episode random streams) has
+# says who made it ("made_by": results an earlier version of the code measured) has
 # that said under every table drawn from it, and in a `made-by` block of its results/NAME.md.
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
@@ -884,9 +883,9 @@ def load_results(results):
 
 
 def made_by(*data):
-    """The line that says who made these results JSONs ("made_by"), or [] when none says."""
+    """The line that says what made these results JSONs ("made_by"), or [] when none says."""
     said = list(dict.fromkeys(d["made_by"] for d in data if "made_by" in d))
-    return [f"_Made by {'; and by '.join(said)}._"] if said else []
+    return [f"_{'; '.join(said)}._"] if said else []
 
 
 def doc_tables(results="results"):
@@ -955,8 +954,8 @@ def main(argv=None):
     t2.add_argument("--jobs", **jobs, help="parallel training processes")
     t2.add_argument("--root", default="runs/table2", help="where the run folders go")
     add_ray_argument(t2)
-    for command, variants, about in (("investigate", INVESTIGATION, "the recipe variants of issue 4 over seeds"),
-                                     ("levers", LEVERS, "issue 11's levers and their no-Master controls over seeds")):
+    for command, variants, about in (("investigate", INVESTIGATION, "the recipe variants over seeds (docs/investigation.md)"),
+                                     ("levers", LEVERS, "the levers and their no-Master controls over seeds (docs/levers.md)")):
         inv = sub.add_parser(command, help=about)
         inv.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=variants)
         inv.add_argument("--seeds", **seeds, default=[42, 1, 2])
@@ -965,7 +964,7 @@ def main(argv=None):
         inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
         add_ray_argument(inv)
     gen = sub.add_parser("generalization", help="every method on the 72 and on the 200 unseen configurations "
-                         "of splits/test.json (issue 10); trains nothing")
+                         "of splits/test.json; trains nothing")
     gen.add_argument("--seeds", **seeds, default=[42, 1, 2, 3, 4])
     gen.add_argument("--root", default="runs/table2", help="where Table 2's run folders are (experiments.py table2)")
     gen.add_argument("--ceiling-root", default="runs/ceiling",

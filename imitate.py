@@ -4,14 +4,14 @@
     python train.py --preset paper --imitate --no-master  # the same for a Worker that sees z = 0
     python train.py --preset paper --imitate --teacher planner --scenarios splits/train.json
                                                           # the planner's copy, on 1,000 generated
-                                                          # configurations (issue 10: the ceiling)
+                                                          # configurations (the ceiling)
 
 Instead of PPO, the Master and the Workers are trained end to end, by supervised learning, to
 copy a privileged teacher with DAgger (Ross et al. 2011): the rule-based reference policy
 (scenarios.rule_policy, --teacher rule) or the receding-horizon planner (planner.planner_policy,
 --teacher planner). The gradient of the Worker's cross-entropy flows through z into the Master.
 What it reaches is what these networks can represent when the learning signal is not the problem
-(README "Investigation", issue 4). The run folder is train.py's: episodes are logged as phase
+(docs/investigation.md). The run folder is train.py's: episodes are logged as phase
 "imitate", each fit as one line of updates.jsonl, and evaluate.py reads the result like any MAPS
 run. Constants are ours.
 """

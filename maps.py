@@ -12,7 +12,7 @@ instance, i.e. one parameter set theta_W, drives every learner (MAPS §3.6: "All
 parameters"); there is no per-learner copy. z reaches the Workers as data: `Master.act` runs under
 no_grad and `worker_obs` detaches it, so z is stored in the Worker buffers like any other
 observation and no Worker loss ever sends a gradient into the Master. The two modules are trained
-by separate PPO updates (Algorithm 1). Two levers of issue 11 (ours, off by default) bend this:
+by separate PPO updates (Algorithm 1). Two levers (ours, off by default; docs/levers.md) bend this:
 `ThroughProtoPlan` lets the Workers' PPO loss train the Master through z (train.py
 --differentiable-proto), and `Worker(central_value=True)` gives the Worker's value network s^M
 too (--central-value); the policy still reads only its own state and z (the diagnostic
@@ -21,7 +21,7 @@ which z the Workers get: the Master's mean, its sampled action while training, o
 Master is used.
 
 Per-vehicle features (`features`, default 4 = [x, y, vx, vy]): the diagnostic train.py --route-obs
-(ours, issue 11) gives each vehicle 7, its kinematics and its route's one-hot (env.py); the input
+(ours) gives each vehicle 7, its kinematics and its route's one-hot (env.py); the input
 widths follow (Master 7*N_max, Worker 7 + d), the hidden layers do not change. The shapes below
 say 4 for the paper's observation.
 
@@ -66,7 +66,7 @@ def mlp(sizes, activation, output_activation=None, output_gain=1.0):
 
 
 class RunningNorm(nn.Module):
-    """Running mean and variance of an input, to standardize it (ours: README deviations table).
+    """Running mean and variance of an input, to standardize it (ours: docs/deviations.md).
 
     Not in the paper: an option for the investigation of why the paper's recipe does not learn.
     As SB3's VecNormalize: (x - mean) / sqrt(var + eps), clipped to +-clip. The statistics are
@@ -115,7 +115,7 @@ class Master(nn.Module):
     rounding: tanh(x) is exactly +-1 once |x| > ~9.1). The mean is never passed through atanh,
     so a saturated tanh does no numerical harm to log_prob.
 
-    Assumption (ours, README deviations table): the paper names ReLU only for the Workers and no
+    Assumption (ours, docs/deviations.md): the paper names ReLU only for the Workers and no
     hidden activation for the Master. We use ReLU here too, for consistency with the stated Worker
     activation, rather than SB3's MlpPolicy default (tanh).
     """
@@ -125,7 +125,7 @@ class Master(nn.Module):
         super().__init__()
         self.obs_dim = obs_dim = features * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
         self.obs_norm = RunningNorm(obs_dim) if obs_norm else nn.Identity()
-        # squash (ours, issue 4): the Gaussian is over the pre-tanh u and z = tanh(u), SAC-style
+        # squash (ours, an investigation option): the Gaussian is over the pre-tanh u and z = tanh(u), SAC-style
         # (SB3's SquashedDiagGaussianDistribution), so sampled z stay in (-1, 1) too
         self.squash = squash
         self.policy_net = mlp([obs_dim, *hidden, proto_dim], nn.ReLU, None if squash else nn.Tanh, output_gain=0.01)
@@ -223,13 +223,13 @@ class Worker(nn.Module):
     ACCELERATE = 1. One instance serves all learners (parameter sharing, MAPS §3.6): pass their
     states as one (k, 4 + d) batch. With obs_norm the kinematics (not z) are standardized.
 
-    central_value (ours, issue 11 lever b; MAPPO, Yu et al. 2022): the value network reads
+    central_value (ours, lever b of docs/levers.md; MAPPO, Yu et al. 2022): the value network reads
     [s^{W_i}, s^M], 4 + d + 4*N_max inputs (rows from worker_obs(..., master_obs)), and predicts
     the return standardized by `value_norm`, running statistics of the returns it learns (MAPPO's
     ValueNorm, without PopArt's rescaling of the output layer); `value` gives it back in the units
     of the returns. The policy network is unchanged: it reads the first 4 + d columns only.
 
-    sees_all (ours, issue 11 diagnostic h; not the paper's method): the policy network (and the
+    sees_all (ours, diagnostic h of docs/levers.md; not the paper's method): the policy network (and the
     value network) read [s^{W_i}, z, s^M], 4 + d + 4*N_max inputs: a Worker that sees every
     vehicle itself, to tell whether the decentralized Worker's view bounds generalization.
     """
@@ -293,8 +293,8 @@ class Worker(nn.Module):
 
 
 class ThroughProtoPlan(nn.Module):
-    """The Workers as their PPO update sees them with --differentiable-proto (ours, issue 11 lever
-    a): z is recomputed from each row's s^M with gradient, so the Workers' policy loss also trains
+    """The Workers as their PPO update sees them with --differentiable-proto (ours, lever a
+    of docs/levers.md): z is recomputed from each row's s^M with gradient, so the Workers' policy loss also trains
     the Master's policy network through z, as differentiable communication does (DIAL, Foerster
     et al. 2016; CommNet, Sukhbaatar et al. 2016). Layer sizes are unchanged.
 

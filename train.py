@@ -1,7 +1,7 @@
 """Train MAPS: Algorithm 1 (alternating Master-Worker PPO) inside the incremental protocol (§3.7).
 
-    python train.py                   # the recipe that learns (--preset recipe, README
-                                      # "Investigation"): 10,000 episodes, seed 42, ~5 min
+    python train.py                   # the recipe that learns (--preset recipe,
+                                      # docs/investigation.md): 10,000 episodes, seed 42, ~5 min
     python train.py --preset paper    # the paper's configuration, literally: Phase 1 (1 learner),
                                       # then Phase 2 (3 learners, 3 cycles x 300 episodes)
     python train.py --preset smoke    # a few episodes, for a quick look
@@ -17,9 +17,9 @@ the whole run. Hyperparameters: MAPS App. A (tab:hyperparameters), else Stable-B
 defaults.
 
 Config's defaults are the paper's values; a preset overrides some, flags override the preset. The
-paper's recipe taken literally does not learn (README "Results"), so the CLI starts from the recipe
+paper's recipe taken literally does not learn (docs/results.md), so the CLI starts from the recipe
 preset, whose changes are deviations, each ablated in the README; the investigation's switches
-(issue 4) and the levers of issue 11 (docs/levers.md) are Config fields, off by default. --imitate
+(docs/investigation.md) and the levers (docs/levers.md) are Config fields, off by default. --imitate
 runs imitate.py's diagnostic instead.
 
 Episode n of a run draws its scenario and every action sample from its own streams, seeded by
@@ -65,7 +65,7 @@ class Config:
     learners: int = option(3, "learning vehicles in Phase 2 (§4.2.3: 3 of the 5)", f"[1, {E.N_MAX}]")
     master_reward: str = option("min", "Master reward aggregation: min (Eq. 8) or mean (§3.5.2 ablation)",
                                 choices=("min", "mean"))
-    worker_reward: str = option("own", "Worker reward: own (Eq. 7) or team (the Master's, Eq. 8; ours, issue 4)",
+    worker_reward: str = option("own", "Worker reward: own (Eq. 7) or team (the Master's, Eq. 8; ours)",
                                 choices=("own", "team"))
     # networks (MAPS §3.6)
     proto_dim: int = option(4, "d, the proto-plan size (App. A: Embedding Dimension 4)", "[1, inf)")
@@ -93,7 +93,7 @@ class Config:
     phase1_window: int = option(50, "Phase 1 converges when the success rate over this many episodes ...", "[1, inf)")
     phase1_target: float = option(0.9, "... reaches this (ours)", "[0, 1]")
     phase1_max_episodes: int = option(900, "Phase 1 budget in episodes (ours)", "[1, inf)")
-    # the investigation (issue 4): deviations, each off by default (README deviations table)
+    # the investigation (docs/investigation.md): deviations, each off by default (docs/deviations.md)
     obs_norm: bool = option(False, "standardize observations by running mean/std (SB3 VecNormalize; ours)")
     reward_norm: bool = option(False, "scale rewards by the running std of the discounted return (VecNormalize; ours)")
     schedule: str = option("alternate", "alternate: Algorithm 1; joint: both modules learn in every cycle (ours)",
@@ -101,7 +101,7 @@ class Config:
     master: bool = option(True, "use the Master; --no-master is the control: Workers get z = 0 and the "
                           "Master never learns (ours)")
     squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
-    # the levers of issue 11 (docs/levers.md), each off by default
+    # the levers (docs/levers.md), each off by default
     differentiable_proto: bool = option(False, "the Workers' PPO loss also trains the Master's policy through z "
                                         "(DIAL, Foerster et al. 2016; CommNet, Sukhbaatar et al. 2016; ours)")
     central_value: bool = option(False, "the Workers' value network also reads s^M, with value normalization "
@@ -114,17 +114,17 @@ class Config:
     route_obs: bool = option(False, "diagnostic, not the paper's: every vehicle's observed state also carries its "
                              "route as a one-hot over env.TURNS (straight, left, right), 7 features instead of Eqs. "
                              "2-4's 4, in s^M and in each Worker's own state; only the input widths change "
-                             "(ours, issue 11)")
+                             "(ours)")
     worker_sees_all: bool = option(False, "diagnostic, not the paper's: each Worker's policy (and value) also reads "
-                                   "s^M, every vehicle's state, besides its own and z (ours, issue 11)")
+                                   "s^M, every vehicle's state, besides its own and z (ours)")
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating a "
                            "privileged teacher (--teacher; DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)", "[1, inf)")
     teacher: str = option("rule", "the policy --imitate copies: rule (scenarios.rule_policy) or planner "
-                          "(planner.planner_policy, privileged receding-horizon search; issue 10) (ours)",
+                          "(planner.planner_policy, privileged receding-horizon search) (ours)",
                           choices=("rule", "planner"))
     scenarios: str = option("", "train on this scenario JSON file (e.g. splits/train.json) instead of the 72 "
-                            "configurations; the test split is refused (ours, issue 10)")
+                            "configurations; the test split is refused (ours)")
     init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
                             "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
     # I/O
@@ -134,7 +134,7 @@ class Config:
     force: bool = option(False, "overwrite --out if it already holds a run (its summary.json goes first)")
     progress: bool = option(True, "show a tqdm progress bar")
     workers: int = option(0, "processes that play each batch's episodes; 0: one per core this process may use. "
-                          "The numbers do not depend on it (ours, issue 13)", "[0, inf)")
+                          "The numbers do not depend on it (ours)", "[0, inf)")
     checkpoint_seconds: float = option(60.0, "write checkpoint.pt between two batches once this many seconds "
                                        "have passed since the last save (it is also written after every stage; "
                                        "ours)", "[0, inf)")
@@ -175,7 +175,7 @@ def training_scenarios(path):
     return scenarios
 
 
-# the throwaway prototype's best (issue 4): normalization, entropy bonus, large batches, no Phase 1,
+# the prototype's recipe (docs/investigation.md): normalization, entropy bonus, large batches, no Phase 1,
 # joint updates, 11x the paper's budget
 PROTOTYPE = dict(obs_norm=True, reward_norm=True, learning_rate=3e-4, ent_coef=0.01, episodes_per_update=32,
                  n_epochs=5, batch_size=256, phase1=False, schedule="joint", cycles=1, episodes_per_cycle=10000)
@@ -191,7 +191,7 @@ DEFAULT_PRESET = "recipe"
 
 class RewardScale:
     """Rewards divided by the running std of their discounted return, clipped to +-10: SB3
-    VecNormalize's reward normalization (ours, issue 4; the paper forgoes reward normalization,
+    VecNormalize's reward normalization (ours; the paper forgoes reward normalization,
     §3.5.1). Disabled, it passes rewards through. Its statistics are frozen while a batch is
     collected and take in the batch's returns (`seen`, kept per episode) after its PPO update,
     like the observation statistics."""
@@ -218,7 +218,7 @@ class RewardScale:
 
 # --- one episode (Algorithm 1, lines 7-8: ExecuteEpisode, and the trajectory into the buffers) ----
 def episode_streams(seed, episode):
-    """The random streams of episode number `episode` of a run (ours, issue 13): the env's reset
+    """The random streams of episode number `episode` of a run (ours): the env's reset
     seed, which draws the scenario (uniformly from the env's), and a torch.Generator for every action
     the Master and the Workers sample, both from np.random.SeedSequence([seed, episode]). An
     episode's draws depend on nothing else, so any process can play it (--workers)."""
@@ -242,11 +242,11 @@ def run_episode(env, master, worker, buffers, streams, reward_scale=None, no_mas
         module that is not learning now. evaluate.py has the deterministic policy.
     streams: (env seed, torch.Generator), from episode_streams: every random draw of the episode.
     reward_scale: {"master": RewardScale, "workers": RewardScale}, or None for the raw rewards.
-    no_master: the control of issue 4: the Workers get z = 0 (the Master still samples, unused).
+    no_master: the no-Master control: the Workers get z = 0 (the Master still samples, unused).
     team_reward: every active Worker is paid the Master's reward (Eq. 8) instead of its own Eq. 7
-        (a credit-assignment variant of issue 4).
+        (a credit-assignment variant).
     with_master_obs: every Worker row carries s^M too (maps.worker_obs; --central-value,
-        --worker-sees-all and --differentiable-proto, issue 11).
+        --worker-sees-all and --differentiable-proto).
     scenario: the configuration to play (--prioritized-scenarios); None: the env's reset draws it.
     Returns the episode's statistics (one row of episodes.csv) and the last info.
     """
@@ -357,7 +357,7 @@ def play_batch(trainer, phase, episodes, learn_master, learn_workers):
 
 
 def episode_setup(trainer, phase, episode):
-    """What issue 11's levers draw for episode number `episode` before it is played: the env it
+    """What the levers draw for episode number `episode` before it is played: the env it
     plays on (`phase`'s; with --vary-learners, Phase 2's with k drawn uniformly from 1..N_MAX) and
     the configuration (None: the env's reset draws it uniformly; with --prioritized-scenarios,
     trainer.sampler's index, from the batches before). In the main process, in episode order, from
@@ -424,7 +424,7 @@ class Trainer:
     def load_state_dict(self, state):
         if "stage_episodes" not in state["progress"]:
             raise CheckpointError(f"{self.cfg.out}/checkpoint.pt was written before each episode had its own random "
-                                  "streams (issue 13): it cannot be resumed, train it again")
+                                  "streams: it cannot be resumed, train it again")
         self.player.load(state)
         self.master_opt.load_state_dict(state["master_opt"])
         self.worker_opt.load_state_dict(state["worker_opt"])
@@ -482,7 +482,7 @@ def update_ppo(trainer, batch, phase, cycle, log):
         row["master/log_std"] = trainer.master.log_std.mean().item()
     if batch["workers"] is not None:
         model, optimizers = trainer.worker, trainer.worker_opt
-        if cfg.differentiable_proto:     # issue 11 lever a: the Workers' loss trains the Master through z
+        if cfg.differentiable_proto:     # lever a: the Workers' loss trains the Master through z
             model, optimizers = ThroughProtoPlan(trainer.master, trainer.worker), [trainer.worker_opt, trainer.master_opt]
         stats = ppo_update(model, optimizers, batch["workers"], value_norm=trainer.worker.value_norm, **kwargs)
         if cfg.obs_norm:
@@ -504,7 +504,7 @@ def which_modules_learn(cycle):
 
 def joint(cycle):
     """Both modules learn in every cycle, like Algorithm 1's cycle 0: Phase 1 (§3.7.1), and
-    --schedule joint (ours, issue 4)."""
+    --schedule joint (ours)."""
     return True, True
 
 

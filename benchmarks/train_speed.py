@@ -1,4 +1,4 @@
-"""How fast `python train.py` trains with --workers 1 and with more, side by side (issue 13).
+"""How fast `python train.py` trains with --workers 1 and with more, side by side.
 
     python benchmarks/train_speed.py                    # `python train.py`'s default (the recipe), N = 1 and 2
     python benchmarks/train_speed.py --episodes 2000    # the same, 2,000 episodes (a couple of minutes)

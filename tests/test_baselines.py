@@ -248,7 +248,7 @@ RESUMABLE = {   # 15 and 12 episodes, a checkpoint every 4, one line of updates.
 
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
 def test_ctrl_c_keeps_a_checkpoint_and_resume_equals_the_uninterrupted_run(module, tmp_path, monkeypatch, capsys):
-    """Issue 14, row 10: Ctrl-C in the 10th episode (the last checkpoint is after the 8th) ends the
+    """Ctrl-C in the 10th episode (the last checkpoint is after the 8th) ends the
     run with one line naming --resume and exit status 130, checkpoint.pt loads with weights_only;
     `--resume DIR` replays from it and gives the uninterrupted run's logs byte for byte and its
     networks, optimizers, targets, replay and RNG streams bit for bit."""
@@ -287,7 +287,7 @@ def test_ctrl_c_keeps_a_checkpoint_and_resume_equals_the_uninterrupted_run(modul
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
 def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_unfinished(module, tmp_path, monkeypatch,
                                                                                   capsys):
-    """Issue 14, rows 1-2: without --force a finished run is refused (tests/test_cli.py); with it,
+    """Without --force a finished run is refused (tests/test_cli.py); with it,
     summary.json (and the old evaluation.json) go before anything is written, so an overwrite that
     is interrupted leaves a folder that no report takes for finished."""
     out = tmp_path / "run"
@@ -306,7 +306,7 @@ def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_unfinishe
 
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
 def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(module, tmp_path, capsys):
-    """Issue 14, row 7: rewards scaled by 1e35 (a finite, in-range setting) make the TD loss
+    """Rewards scaled by 1e35 (a finite, in-range setting) make the TD loss
     overflow. The run stops at that update, before the weights take it in: one error line, exit
     status 2, the checkpoint before it kept, no summary.json."""
     out = tmp_path / "run"

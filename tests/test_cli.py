@@ -1,4 +1,4 @@
-"""Tests for cli.py and for bad input at every entry point (issue 14): one `error:` line, exit
+"""Tests for cli.py and for bad input at every entry point: one `error:` line, exit
 status 2, no traceback, and nothing written.
 
 The matrix runs each entry point as a script does (`runpy`, run_name "__main__", so the
@@ -88,7 +88,7 @@ def test_a_range_includes_exactly_its_closed_bounds():
 
 
 def test_parser_takes_whole_flag_names_only_and_fails_in_one_line():
-    """allow_abbrev=False: `--rat 2` is not `--rate 2` (issue 14, row 19); the error is an
+    """allow_abbrev=False: `--rat 2` is not `--rate 2`; the error is an
     InputError (a SystemExit), `error: ...` with no usage block."""
     with pytest.raises(cli.InputError) as error:
         parser_for().parse_args(["--rat", "0.2"])
@@ -374,7 +374,7 @@ def outcomes(workspace, tmp_path_factory):
 
 @pytest.mark.parametrize("name, entry, argv, message", CASES, ids=[c[0] for c in CASES])
 def test_bad_input_is_one_error_line_exit_2_and_writes_nothing(name, entry, argv, message, outcomes, workspace):
-    """Issue 14: for each row's bad input, the whole of stderr is one line starting `error:`
+    """For each row's bad input, the whole of stderr is one line starting `error:`
     (no usage block, no traceback, no advice to load untrusted pickles), the exit status is 2,
     stdout is empty, and nothing was written: no run folder in the working directory, and every
     file of the workspace as it was."""
@@ -422,7 +422,7 @@ def read_only(folder):
 
 @pytest.mark.parametrize("entry", ["train.py", "baselines.qmixwd"])
 def test_out_in_a_read_only_folder_is_one_error_line_before_any_work(entry, tmp_path):
-    """Issue 14, row 12: `--out` inside a folder that cannot be written is refused at once."""
+    """`--out` inside a folder that cannot be written is refused at once."""
     folder = tmp_path / "ro"
     folder.mkdir()
     wrap = read_only(folder)

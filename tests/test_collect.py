@@ -1,4 +1,4 @@
-"""Tests for collect.py: the worker processes of train.py --workers N (issue 13) return their
+"""Tests for collect.py: the worker processes of train.py --workers N return their
 results in job order whoever played them, load the state they are sent, report a failure as one
 RuntimeError, and never outlive the main process."""
 import os

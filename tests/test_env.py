@@ -207,7 +207,7 @@ def test_a_vehicle_that_crossed_leaves_the_master_state_and_its_worker_state_is_
     assert np.all(obs["workers"][0] == 0)
 
 
-# --route-obs (ours, issue 11's diagnostic g): the same scenario as FIVE, with mixed turns (a turn
+# --route-obs (ours, diagnostic g): the same scenario as FIVE, with mixed turns (a turn
 # does not move a vehicle's start, so the slots are FIVE's: N20, N50, E40, S30, W10)
 ROUTES = (V("W", 10, "left", L), V("N", 50, "straight", L), V("S", 30, "right", L),
           V("N", 20, "left", B), V("E", 40, "straight", B))

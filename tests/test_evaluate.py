@@ -191,7 +191,7 @@ def test_missing_run_folder_is_one_error_line(tmp_path, capsys):
 def test_bad_input_from_a_shell_is_one_error_line_on_stderr_and_no_traceback(case, tmp_path):
     """The same as `python evaluate.py ...` in a shell, where a traceback would really show: a
     missing or unusable checkpoint and a bad argument alike exit 2, and the whole of stderr is
-    the one error line (issue 14, row 20: one style, no usage block)."""
+    the one error line (one style, no usage block)."""
     (tmp_path / "checkpoint.pt").write_text("garbage\n")
     argv, line = {
         "missing run folder": ([str(tmp_path / "nope")], f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"),
@@ -285,7 +285,7 @@ def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_
 
 
 def test_json_gives_null_for_the_travel_time_when_no_learner_crossed(monkeypatch, capsys):
-    """Issue 14, row 18: with every learner braking throughout, nobody crosses, so ATT is no
+    """With every learner braking throughout, nobody crosses, so ATT is no
     number; --json prints null there (NaN is not JSON: a strict parser refuses it)."""
     monkeypatch.setattr(S, "rule_policy", lambda obs, env: np.full(env.n_learners, E.DECELERATE))
     assert evaluate.main(["--rule", "--episodes", "1", "--json"]) == 0
@@ -296,7 +296,7 @@ def test_json_gives_null_for_the_travel_time_when_no_learner_crossed(monkeypatch
     assert m["avg_travel_time"] is None and m["success_rate"] == 0.0 and m["collisions"] + m["timeouts"] == 1
 
 
-# --- the privileged planner and each configuration once (issue 10) -----------------------------------
+# --- the privileged planner and each configuration once -----------------------------------
 def split_pair(tmp_path):
     """Two configurations of splits/test.json, in this order: g1000-000051, where the rule policy
     collides and the planner crosses all three learners (travel times 6, 4, 5), then g1000-000007

@@ -159,7 +159,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 
 def test_a_sweep_trains_from_any_folder_and_a_failed_run_is_one_line(tmp_path, monkeypatch):
-    """Issue 14, row 20: train_run starts the repository's train.py (and baselines/) wherever the
+    """Train_run starts the repository's train.py (and baselines/) wherever the
     sweep runs from; the run folders go under the working directory. A run that fails is one
     error line naming it and the run's own last line (not a CalledProcessError traceback)."""
     monkeypatch.setitem(X.VARIANTS, "smoke", ("the smoke preset", ["--preset", "smoke", "--cycles", "1"]))
@@ -211,7 +211,7 @@ def test_ctrl_c_ends_a_sweep_with_one_line_and_exit_130(backend, tmp_path):
     assert processes_naming(str(root)) == []
 
 
-# --- how far each method generalizes (issue 10) --------------------------------------------------
+# --- how far each method generalizes --------------------------------------------------
 def two_configurations(path, first=0):
     """A scenario file of two configurations of splits/test.json (from index `first`)."""
     split = json.loads((pathlib.Path(X.__file__).parent / "splits" / "test.json").read_text())
@@ -315,7 +315,7 @@ def test_generalization_with_a_missing_root_is_one_error_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and err.splitlines() == [
         f"error: --root {tmp_path / 'none'}: no such folder (Table 2's runs: python experiments.py table2)"]
-# --- issue 11's levers (`python experiments.py levers`, docs/levers.md) ----------------------------
+# --- the levers (`python experiments.py levers`, docs/levers.md) ----------------------------
 def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_starts_from_the_planner(
         tmp_path, monkeypatch):
     """Every lever run trains the recipe on the train split (G); a lever differs from lever-base by
@@ -342,17 +342,17 @@ def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_st
 
 
 def test_every_lever_variants_flags_are_a_valid_train_config(tmp_path):
-    """train.py accepts each lever run's flags (needs issue 10's --scenarios and --teacher)."""
+    """train.py accepts each lever run's flags (needs --scenarios and --teacher)."""
     fields = {f.name for f in train.dataclasses.fields(train.Config)}
     if not {"scenarios", "teacher"} <= fields:
-        pytest.skip("issue 10's --scenarios and --teacher are not merged into train.py yet")
+        pytest.skip("--scenarios and --teacher are not merged into train.py yet")
     for variant in [*X.LEVERS, "lever-imitate-planner", "lever-imitate-planner-no-master"]:
         train.parse_args([*X.VARIANTS[variant][1], "--out", str(tmp_path / variant)])
 
 
 def test_the_levers_command_sweeps_the_lever_variants_into_runs_levers_with_200_evaluation_episodes(monkeypatch):
     """`python experiments.py levers` is investigate over LEVERS, with its own root and report
-    (results/levers.md, not investigation.md) and issue 11's 200 evaluation episodes."""
+    (results/levers.md, not investigation.md) and the 200 evaluation episodes."""
     calls = []
     monkeypatch.setattr(X, "run_variants", lambda *args: calls.append(args) or {})
     for name in ("plot_learning_curves", "summary_table", "variant_tables"):
@@ -360,4 +360,4 @@ def test_the_levers_command_sweeps_the_lever_variants_into_runs_levers_with_200_
     monkeypatch.setattr(X, "write_report", lambda name, lines, data: calls.append((name, lines[0])))
     assert X.main(["levers", "--no-train"]) == 0
     assert calls[0] == (X.LEVERS, [42, 1, 2], 2, "runs/levers", False, None, 200, X.REPORTS["levers"][4])
-    assert calls[1] == ("levers", "# The levers of issue 11: the tables")
+    assert calls[1] == ("levers", "# The levers for generalization: the tables")

@@ -237,7 +237,7 @@ def test_init_is_sb3_orthogonal_with_small_policy_output():
 
 
 def test_running_norm_merges_batches_into_the_mean_and_variance_of_all_data():
-    """RunningNorm (ours, issue 4) keeps the statistics of everything it was updated with, so two
+    """RunningNorm (ours) keeps the statistics of everything it was updated with, so two
     batches give the mean and (population) variance of their union, and standardizes with them."""
     from maps import RunningNorm
     a, b = torch.randn(50, 3) * 2 + 1, torch.randn(70, 3) - 4
@@ -261,7 +261,7 @@ def test_worker_obs_norm_standardizes_the_kinematics_but_not_the_proto_plan():
 
 
 def test_squashed_master_samples_inside_the_box_and_its_log_prob_has_the_tanh_jacobian():
-    """squash=True (ours, issue 4): the stored action is u ~ N(mean, std) and the Workers get
+    """squash=True (ours): the stored action is u ~ N(mean, std) and the Workers get
     z = tanh(u), so log pi = log N(u) - sum log(1 - tanh(u)^2) and every z lies in [-1, 1]."""
     torch.manual_seed(0)
     master = Master(proto_dim=3, squash=True, log_std_init=1.0)
@@ -278,7 +278,7 @@ def test_squashed_master_samples_inside_the_box_and_its_log_prob_has_the_tanh_ja
     assert torch.allclose(master(obs), torch.tanh(master.policy_net(obs)))
 
 
-# --- the levers of issue 11 (docs/levers.md) -------------------------------------------------------
+# --- the levers (docs/levers.md) -------------------------------------------------------
 def worker_rows(seed=0, k=6):
     """k Worker rows [kinematics, a sampled z, s^M] as run_episode stores them with s^M, their
     actions and a Master."""

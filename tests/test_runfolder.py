@@ -49,7 +49,7 @@ def test_success_rate_is_over_the_last_training_episodes_phase1_only_without_pha
 
 # --- the run-folder guard -------------------------------------------------------------------------
 def test_check_out_takes_a_new_or_empty_folder_and_refuses_one_that_holds_anything(tmp_path):
-    """Issue 14, row 1: a new run never writes over a finished one (or anything else) unless
+    """A new run never writes over a finished one (or anything else) unless
     --force; a folder to be made is checked where it would be made. Nothing is written."""
     R.check_out(str(tmp_path / "new" / "run"))
     R.check_out(str(tmp_path))                               # empty
@@ -61,7 +61,7 @@ def test_check_out_takes_a_new_or_empty_folder_and_refuses_one_that_holds_anythi
 
 
 def test_start_run_removes_the_old_runs_files_summary_first_and_keeps_the_rest(tmp_path, monkeypatch):
-    """Issue 14, row 2: the first file to go is summary.json, so a run cut short at any point of
+    """The first file to go is summary.json, so a run cut short at any point of
     the overwrite is not taken for finished; files that are not a run's stay."""
     for name in R.RUN_FILES + ("notes.txt",):
         (tmp_path / name).write_text("old")
@@ -92,7 +92,7 @@ def test_a_write_that_fails_leaves_the_old_file_and_no_temporary_one(tmp_path):
 
 
 def test_the_loader_checks_the_config_against_the_methods_config(tmp_path):
-    """Issue 14, rows 16 and 20: a config with a setting the method does not have, or a value it
+    """A config with a setting the method does not have, or a value it
     does not take, is one line that names the setting, not the flag."""
     R.save_checkpoint(tmp_path, {"config": {"learners": 3, "proto_dim": 4, "speed": 9}})
     with pytest.raises(R.CheckpointError, match="its config has an unknown setting 'speed'"):

@@ -241,7 +241,7 @@ def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_p
 
 def test_phase1_that_never_converges_runs_its_whole_budget(tmp_path):
     """A window longer than the budget: Phase 1 cannot converge, so it plays all
-    --phase1-max-episodes (a target above 1, which the audit used, is now refused: issue 14 row 6)."""
+    --phase1-max-episodes (a target above 1 is refused)."""
     summary = train.train(smoke(tmp_path, phase1_window=6, phase1_target=0.0, phase1_max_episodes=5, cycles=1))
     assert summary["phase1_converged"] is False and summary["phase1_episodes"] == 5
     assert [r["phase"] for r in rows(tmp_path)] == ["phase1"] * 5 + ["phase2"] * 4
@@ -346,7 +346,7 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
         assert_same(a[key], b[key], key)
 
 
-# --- the random streams of an episode and the worker processes (issue 13) ---------------------------
+# --- the random streams of an episode and the worker processes ---------------------------
 def test_an_episodes_streams_depend_on_the_seed_and_its_number_alone():
     """episode_streams(seed, n): the same pair for the same (seed, n), another for another n or
     seed; a Generator, not torch's global RNG, so drawing elsewhere changes nothing."""
@@ -395,7 +395,7 @@ BATCHES = dict(episodes_per_update=3, episodes_per_cycle=5, obs_norm=True, rewar
 
 
 def test_two_worker_processes_train_the_run_that_one_process_trains(tmp_path, monkeypatch):
-    """--workers 2 (issue 13): each batch's episodes are played by two processes (both play some),
+    """--workers 2: each batch's episodes are played by two processes (both play some),
     but every episode draws from its own streams and comes back in episode order, so the run is
     --workers 1's: the same episodes.csv, updates.jsonl and final weights. Phase 1 converges on
     its first episode (window 1, target 0), in the middle of a batch whose other two episodes are
@@ -440,7 +440,7 @@ def train_interrupted(monkeypatch, cfg, at_update):
 
 
 def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_path, monkeypatch, capsys):
-    """Issue 14 row 3: a checkpoint between batches within a stage (--checkpoint-seconds 0: after
+    """A checkpoint between batches within a stage (--checkpoint-seconds 0: after
     every update), so Ctrl-C in a long stage (the recipe is one of 10,000 episodes) loses at most
     a batch. One stage of 12 episodes in batches of 3, with 2 worker processes: Ctrl-C during its
     third update leaves a checkpoint of the first 6 episodes, and --resume gives the run that
@@ -481,7 +481,7 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
 
 
 def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error_line(smoke_run, tmp_path, capsys):
-    """A run folder written before issue 13 (its progress has no position within a stage, its
+    """A run folder written before each episode had its own random streams (its progress has no position within a stage, its
     RNG states are the old global ones) cannot go on with the same numbers: one error line
     (exit 2, the one error style of cli.entry_point), and the folder is left as it was."""
     state = load(smoke_run[0])
@@ -494,7 +494,7 @@ def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error
     assert exit_info.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.fullmatch(r"error: .*checkpoint.pt was written before each episode had its own "
-                                          r"random streams \(issue 13\): it cannot be resumed, train it again", err[0])
+                                          r"random streams: it cannot be resumed, train it again", err[0])
     assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]
 
 
@@ -596,7 +596,7 @@ def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_pa
 
 def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_visibly_unfinished(smoke_run, tmp_path,
                                                                                           monkeypatch, capsys):
-    """Issue 14, rows 1-2: a finished run is refused without --force (tests/test_cli.py); with it,
+    """A finished run is refused without --force (tests/test_cli.py); with it,
     summary.json and the old run's other files go before anything is written. Ctrl-C during the
     overwrite leaves a folder with no summary.json, which `experiments.py --no-train` does not
     report (it says there is no finished run); the overwrite run to its end is the run itself."""
@@ -622,7 +622,7 @@ def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_visibly_u
 
 
 def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(tmp_path, capsys):
-    """Issue 14, row 7: a value-loss weight of 1e308 (finite, in range) makes the first PPO loss
+    """A value-loss weight of 1e308 (finite, in range) makes the first PPO loss
     infinite. ppo_update stops before the weights take it in: one error line, exit status 2, the
     checkpoint written at the start kept (finite), no summary.json."""
     out = tmp_path / "run"
@@ -635,7 +635,7 @@ def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(tmp_path, capsys)
     assert all(torch.isfinite(v).all() for v in load(out)["master"].values())
 
 
-# --- the investigation's switches (issue 4; all off by default) -----------------------------------
+# --- the investigation's switches (all off by default) -----------------------------------
 def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_clips():
     """RewardScale (SB3 VecNormalize's reward normalization): returns accumulate as
     G_t = gamma G_{t-1} + r_t per trajectory; rewards are divided by the std of the G seen before
@@ -879,7 +879,7 @@ def test_help_shows_the_value_the_chosen_preset_would_run_with(argv, learning_ra
     assert help_of("--obs-norm, --no-obs-norm", argv, capsys).endswith(f"(default: {obs_norm})")
 
 
-# --- training on generated configurations, and the imitation's teacher (issue 10) ------------------
+# --- training on generated configurations, and the imitation's teacher ------------------
 def train_configurations(path, names):
     """A scenario file of the named configurations of splits/train.json, in that order."""
     split = {s["name"]: s for s in json.loads((REPO / "splits" / "train.json").read_text())}
@@ -938,7 +938,7 @@ def test_bad_teacher_or_scenarios_is_one_error_line(argv, message, tmp_path, cap
     errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
     assert exit_.value.code == 2 and len(errors) == 1 and message in errors[0]
     assert not (tmp_path / "run").exists()
-# --- the levers of issue 11 (docs/levers.md) ---------------------------------------------------------
+# --- the levers (docs/levers.md) ---------------------------------------------------------
 def test_differentiable_proto_moves_the_masters_policy_in_a_workers_only_cycle_and_nothing_else_of_it(
         tmp_path, monkeypatch):
     """Lever a: in cycle 1 of Algorithm 1 (the Workers learn, the Master's own PPO does not) every
@@ -1025,7 +1025,7 @@ def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_ge
         assert master.paths == 1 and [b.paths for b in workers] == [1] * k
 
 
-# --- issue 11's diagnostic g: --route-obs ----------------------------------------------------------
+# --- diagnostic g: --route-obs ----------------------------------------------------------
 def test_a_route_obs_run_trains_and_evaluate_py_and_experiments_observe_its_routes(tmp_path, capsys):
     """With --route-obs the run's envs observe 7 features per vehicle, its checkpoint holds a
     35-input Master and an 11-input Worker, and `python evaluate.py RUN` and
