@@ -1,7 +1,7 @@
 """The command line every entry point shares: bad input is one `error:` line and exit status 2.
 
-Nothing here is the paper's method. It is what train.py, evaluate.py, the baselines, the reports
-and ppo.py's CartPole demonstration do alike with what a user types:
+Nothing here is the paper's method, and a student may skip it. It is what train.py, evaluate.py,
+the baselines and the research commands do alike with what a user types:
 
     Parser            argparse with whole flag names only (no --proto for --proto-dim) and an
                       error that is one line, `error: <why>`, with no usage block before it
@@ -16,7 +16,7 @@ and ppo.py's CartPole demonstration do alike with what a user types:
     add_config_flags  one --kebab-case flag per field of a Config
 
 A range is written as an interval, "[0, 1]", "(0, inf)", "[1, 5]": a float must be finite and
-inside it, an int inside it. Imports nothing from the project (ppo.py's demonstration uses it).
+inside it, an int inside it. Imports nothing from the project.
 """
 import argparse
 import dataclasses
@@ -186,16 +186,20 @@ def check_folder(path, flag):
 
 
 # --- the CLI over a Config dataclass ---------------------------------------------------------------
-def add_config_flags(parser, cls, defaults=None):
+def add_config_flags(parser, cls, defaults=None, groups=None):
     """One --kebab-case flag per field of the dataclass `cls`; a bool field gets --flag / --no-flag,
     a string field with choices takes only those.
 
     A flag that is not given is absent from the parsed namespace, so `vars(args)` holds exactly
     the values the user gave. --help shows the value a run would use: `defaults` (a preset's
-    values) where it names the field, else the field's default.
+    values) where it names the field, else the field's default. `groups` ({title: the name of its
+    first field}) sorts the flags under headings, in field order.
     """
-    defaults = defaults or {}
+    defaults, groups, target = defaults or {}, groups or {}, parser
+    starts = {field: title for title, field in groups.items()}
     for f in dataclasses.fields(cls):
+        if f.name in starts:
+            target = parser.add_argument_group(starts[f.name])
         value = defaults.get(f.name, f.default)
         shown = f" (default: {value})" if value != "" else ""
         kwargs = dict(default=argparse.SUPPRESS, help=(f.metadata["help"] + shown).replace("%", "%%"))
@@ -206,4 +210,4 @@ def add_config_flags(parser, cls, defaults=None):
             kwargs["choices"] = f.metadata.get("choices")
         else:
             kwargs["type"] = type(f.default)
-        parser.add_argument("--" + f.name.replace("_", "-"), **kwargs)
+        target.add_argument("--" + f.name.replace("_", "-"), **kwargs)

@@ -1,4 +1,4 @@
-"""A pool of worker processes that play jobs with their own copy of a player (train.py --workers N).
+"""A pool of player processes that play jobs with their own copy of a player (train.py --processes N).
 
     pool = ProcessPool(2, make_player)      # each process calls make_player() once
     results = pool.map(state, jobs)         # every process loads `state`, then plays jobs
@@ -13,10 +13,10 @@ processes there were. A player is any object with `load(state)` and `play(job)`;
 knows about cars or PPO, and nothing here is the paper's (MAPS trains on one process).
 
 Messages are pickled by the standard pickle (tensors travel by value), not by multiprocessing's
-ForkingPickler, which would pass tensors through shared memory. The workers ignore SIGINT: Ctrl-C
+ForkingPickler, which would pass tensors through shared memory. The player processes ignore SIGINT: Ctrl-C
 reaches the whole process group, and only the main process decides what happens (train.py keeps
-its checkpoint and closes the pool). A worker stops when its pipe closes: when the pool is closed,
-or when the main process is gone, killed or not (a forked worker first closes the main process's
+its checkpoint and closes the pool). A player process stops when its pipe closes: when the pool is closed,
+or when the main process is gone, killed or not (a forked one first closes the main process's
 ends of the pipes it inherited, or they would keep its own pipe open). One whose player raises
 sends the traceback, and map raises it as a RuntimeError.
 """
@@ -32,8 +32,8 @@ def send(conn, message):
 
 
 def serve(conn, make_player, inherited):
-    """A worker process: build the player, then load states and play jobs until the pipe closes.
-    inherited: the main process's pipe ends that a forked worker holds copies of."""
+    """A player process: build the player, then load states and play jobs until the pipe closes.
+    inherited: the main process's pipe ends that a forked player process holds copies of."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for other in inherited:
         other.close()
@@ -61,7 +61,7 @@ def serve(conn, make_player, inherited):
 
 
 class ProcessPool:
-    """n worker processes, each with the player that make_player() builds in it (forked where the
+    """n player processes, each with the player that make_player() builds in it (forked where the
     platform can, else spawned: then make_player must be picklable)."""
 
     def __init__(self, n, make_player):
@@ -78,7 +78,7 @@ class ProcessPool:
             self.processes.append(process)
 
     def map(self, state, jobs):
-        """[player.play(job) for job in jobs], played by the workers after each loaded `state`."""
+        """[player.play(job) for job in jobs], played by the processes after each loaded `state`."""
         message = pickle.dumps(("load", state))
         for conn in self.conns:
             conn.send_bytes(message)
@@ -92,15 +92,15 @@ class ProcessPool:
                 try:
                     kind, value = pickle.loads(conn.recv_bytes())
                 except EOFError:
-                    raise RuntimeError("a worker process died") from None
+                    raise RuntimeError("a player process died") from None
                 if kind == "failed":
-                    raise RuntimeError(f"a worker process failed:\n{value}")
+                    raise RuntimeError(f"a player process failed:\n{value}")
                 results[busy.pop(conn)] = value
                 idle.append(conn)
         return results
 
     def close(self):
-        """Close the pipes, so every worker stops (one busy with a job finishes it first; after
+        """Close the pipes, so every player process stops (one busy with a job finishes it first; after
         5 s it is terminated)."""
         for conn in self.conns:
             conn.close()

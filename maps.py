@@ -12,18 +12,12 @@ instance, i.e. one parameter set theta_W, drives every learner (MAPS §3.6: "All
 parameters"); there is no per-learner copy. z reaches the Workers as data: `Master.act` runs under
 no_grad and `worker_obs` detaches it, so z is stored in the Worker buffers like any other
 observation and no Worker loss ever sends a gradient into the Master. The two modules are trained
-by separate PPO updates (Algorithm 1). Two levers (ours, off by default; docs/levers.md) bend this:
-`ThroughProtoPlan` lets the Workers' PPO loss train the Master through z (train.py
---differentiable-proto), and `Worker(central_value=True)` gives the Worker's value network s^M
-too (--central-value); the policy still reads only its own state and z (the diagnostic
-`Worker(sees_all=True)`, --worker-sees-all, is the exception). `proto_plan` is the one rule for
-which z the Workers get: the Master's mean, its sampled action while training, or zeros when no
-Master is used.
+by separate PPO updates (Algorithm 1). `proto_plan` is the one rule for which z the Workers get:
+the Master's mean, its sampled action while training, or zeros when no Master is used.
 
-Per-vehicle features (`features`, default 4 = [x, y, vx, vy]): the diagnostic train.py --route-obs
-(ours) gives each vehicle 7, its kinematics and its route's one-hot (env.py); the input
-widths follow (Master 7*N_max, Worker 7 + d), the hidden layers do not change. The shapes below
-say 4 for the paper's observation.
+`features` (default 4 = [x, y, vx, vy]) is the number of observed features per vehicle; the
+input widths follow it (Master features*N_max, Worker features + d), the hidden layers do not.
+The research package builds variants of these networks on top of them (research/networks.py).
 
 Weight init (the paper is silent; its library is Stable-Baselines3): SB3's `ortho_init=True`,
 i.e. orthogonal weights with gain sqrt(2) on hidden layers, 0.01 on the policy output and 1 on the
@@ -37,7 +31,6 @@ import math
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 from torch.distributions import Categorical, Normal
 
 # The Worker's two logits are these actions (MAPS §3.4.2: A_W = {accelerate, decelerate},
@@ -68,9 +61,8 @@ def mlp(sizes, activation, output_activation=None, output_gain=1.0):
 class RunningNorm(nn.Module):
     """Running mean and variance of an input, to standardize it (ours: docs/deviations.md).
 
-    Not in the paper: an option for the investigation of why the paper's recipe does not learn.
-    As SB3's VecNormalize: (x - mean) / sqrt(var + eps), clipped to +-clip. The statistics are
-    buffers, so they travel with the network's state_dict; they change only when `update` is
+    Not in the paper: the recipe's observation normalization (train.py --obs-norm). As SB3's
+    VecNormalize: (x - mean) / sqrt(var + eps), clipped to +-clip. The statistics are buffers, so they travel with the network's state_dict; they change only when `update` is
     called (the trainer calls it after each PPO update, so acting and learning on one batch use
     the same statistics).
     """
@@ -120,40 +112,32 @@ class Master(nn.Module):
     activation, rather than SB3's MlpPolicy default (tanh).
     """
 
-    def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0, obs_norm=False,
-                 squash=False, features=4):
+    output_activation = nn.Tanh     # z = tanh(.) of the policy net (Eq. 5)
+
+    def __init__(self, n_max=5, proto_dim=4, hidden=(128, 256, 128), log_std_init=0.0, obs_norm=False, features=4):
         super().__init__()
         self.obs_dim = obs_dim = features * n_max  # Eq. 2, zero-padded to N_max vehicles (Eq. 3)
         self.obs_norm = RunningNorm(obs_dim) if obs_norm else nn.Identity()
-        # squash (ours, an investigation option): the Gaussian is over the pre-tanh u and z = tanh(u), SAC-style
-        # (SB3's SquashedDiagGaussianDistribution), so sampled z stay in (-1, 1) too
-        self.squash = squash
-        self.policy_net = mlp([obs_dim, *hidden, proto_dim], nn.ReLU, None if squash else nn.Tanh, output_gain=0.01)
+        self.policy_net = mlp([obs_dim, *hidden, proto_dim], nn.ReLU, self.output_activation, output_gain=0.01)
         self.value_net = mlp([obs_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
         self.log_std = nn.Parameter(torch.full((proto_dim,), float(log_std_init)))
 
     def forward(self, master_obs):
         """Deterministic proto-plan, tanh-bounded (Eq. 5). (B, 4*n_max) -> (B, d), or (d,)."""
-        out = self.policy_net(self.obs_norm(master_obs))
-        return torch.tanh(out) if self.squash else out
+        return self.policy_net(self.obs_norm(master_obs))
 
     def distribution(self, master_obs):
-        """Diagonal Gaussian N(tanh mean, exp(log_std)^2) over z (squash: over the pre-tanh u)."""
+        """Diagonal Gaussian N(tanh mean, exp(log_std)^2) over z."""
         mean = self.policy_net(self.obs_norm(master_obs))  # (B, d)
         return Normal(mean, self.log_std.exp().expand_as(mean))
 
-    def _log_prob(self, dist, action):
-        """log pi(action | s^M) summed over d. Squashed, the action is u and z = tanh(u): the
-        change of variables subtracts log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), the
-        form that stays finite where tanh(u) rounds to +-1."""
-        log_prob = dist.log_prob(action)
-        if self.squash:
-            log_prob = log_prob - 2 * (math.log(2) - action - F.softplus(-2 * action))
-        return log_prob.sum(-1)
+    def log_prob(self, dist, action):
+        """log pi(action | s^M), summed over the d dimensions."""
+        return dist.log_prob(action).sum(-1)
 
     def to_proto_plan(self, action):
-        """The z the Workers receive for a stored Master action: the action itself, or tanh(u)."""
-        return torch.tanh(action) if self.squash else action
+        """The z the Workers receive for a stored Master action: the action itself."""
+        return action
 
     def value(self, master_obs):
         """V_M(s^M). (B, 4*n_max) -> (B,)."""
@@ -163,23 +147,22 @@ class Master(nn.Module):
     def act(self, master_obs, deterministic=False, generator=None):
         """Pick a proto-plan for rollout or evaluation: returns (action, log_prob, value).
 
-        The action is z itself (squashed: the pre-tanh u; to_proto_plan gives z). deterministic=True
+        The action is z itself (to_proto_plan gives the z it stands for). deterministic=True
         gives the mean (Eq. 9); otherwise it is sampled with `generator` (a torch.Generator: train.py
         gives each episode its own; None: torch's global RNG, the draws of Normal.sample()).
         log_prob is summed over the d dims. Shapes: (B, d), (B,), (B,).
         """
         dist = self.distribution(master_obs)
         action = dist.mean if deterministic else torch.normal(dist.mean, dist.stddev, generator=generator)
-        return action, self._log_prob(dist, action), self.value(master_obs)
+        return action, self.log_prob(dist, action), self.value(master_obs)
 
     def evaluate_actions(self, master_obs, actions):
         """Log-prob, entropy and value of stored proto-plans, with gradients (for ppo_update).
 
         master_obs (B, 4*n_max), actions (B, d) -> log_prob (B,), entropy (B,), value (B,).
-        Squashed, the entropy is the pre-tanh Gaussian's (the squashed one has no closed form).
         """
         dist = self.distribution(master_obs)
-        return self._log_prob(dist, actions), dist.entropy().sum(-1), self.value(master_obs)
+        return self.log_prob(dist, actions), dist.entropy().sum(-1), self.value(master_obs)
 
 
 def proto_plan(master, master_obs, use_master=True, action=None):
@@ -189,7 +172,7 @@ def proto_plan(master, master_obs, use_master=True, action=None):
     evaluation, and the bootstrap of V at a time limit); with a sampled Master `action` (training),
     the z that action stands for (Master.to_proto_plan). use_master=False gives zeros of the same
     shape: the no-Master control (train.py --no-master), where the Workers never see a z, and
-    Eq. 11 / eq:proto_zero at evaluation. Keeps the Master's graph (imitate.py fits through it).
+    Eq. 11 / eq:proto_zero at evaluation. Keeps the Master's graph (research/imitate.py fits through it).
     (B, 4*n_max) -> (B, d), or (d,).
     """
     z = master(master_obs) if action is None else master.to_proto_plan(action)
@@ -199,12 +182,11 @@ def proto_plan(master, master_obs, use_master=True, action=None):
 def worker_obs(kinematics, proto_plan, master_obs=None):
     """Build each learner's Worker state s^{W_i} = [x_i, y_i, vx_i, vy_i, z] (MAPS §3.3.2, Eq. 4).
 
-    kinematics (k, 4) for k learners (or (k, 7) with --route-obs: the widths below follow),
-    proto_plan (d,) broadcast to every row -> (k, 4 + d).
+    kinematics (k, 4) for k learners, proto_plan (d,) broadcast to every row -> (k, 4 + d).
     A batch of proto-plans (k, d) is concatenated row by row. z is detached: it is data to the
     Worker (see the module docstring). With master_obs s^M (4*N_max,), it is appended to every
-    row, -> (k, 4 + d + 4*N_max): for the centralized value (Worker(central_value=True)) and for
-    ThroughProtoPlan, which recomputes z from it; the Worker's policy still reads the first 4 + d.
+    row, -> (k, 4 + d + 4*N_max), for a Worker that reads it (`reads_master_obs`); the Worker's
+    policy reads the first 4 + d.
     """
     kinematics = torch.as_tensor(kinematics, dtype=torch.float32)
     z = torch.as_tensor(proto_plan, dtype=torch.float32).detach()
@@ -222,32 +204,24 @@ class Worker(nn.Module):
     Softmax over the logits is the categorical policy of Eq. 6; index DECELERATE = 0,
     ACCELERATE = 1. One instance serves all learners (parameter sharing, MAPS §3.6): pass their
     states as one (k, 4 + d) batch. With obs_norm the kinematics (not z) are standardized.
-
-    central_value (ours, lever b of docs/levers.md; MAPPO, Yu et al. 2022): the value network reads
-    [s^{W_i}, s^M], 4 + d + 4*N_max inputs (rows from worker_obs(..., master_obs)), and predicts
-    the return standardized by `value_norm`, running statistics of the returns it learns (MAPPO's
-    ValueNorm, without PopArt's rescaling of the output layer); `value` gives it back in the units
-    of the returns. The policy network is unchanged: it reads the first 4 + d columns only.
-
-    sees_all (ours, diagnostic h of docs/levers.md; not the paper's method): the policy network (and the
-    value network) read [s^{W_i}, z, s^M], 4 + d + 4*N_max inputs: a Worker that sees every
-    vehicle itself, to tell whether the decentralized Worker's view bounds generalization.
+    Rows may be wider (worker_obs(..., master_obs)): the networks read their first columns.
     """
 
     worker_obs = staticmethod(worker_obs)
+    reads_master_obs = False     # its rows carry only s^{W_i} (Eq. 4)
 
-    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8), obs_norm=False, central_value=False, n_max=5,
-                 features=4, sees_all=False):
+    def __init__(self, proto_dim=4, hidden=(64, 32, 16, 8), obs_norm=False, features=4):
         super().__init__()
-        self.features = features               # per vehicle: [x, y, vx, vy] (4), or 7 with the route
+        self.features = features               # per vehicle: [x, y, vx, vy]
         self.own_dim = features + proto_dim     # Eq. 4; 8 for d = 4 (App. A: Agent State Input Size)
-        self.policy_dim = self.own_dim + features * n_max * sees_all
-        self.value_dim = self.own_dim + features * n_max * (central_value or sees_all)
-        self.reads_master_obs = central_value or sees_all    # its rows carry s^M (worker_obs(..., master_obs))
+        self.policy_dim, self.value_dim = self.input_dims()
         self.obs_norm = RunningNorm(features) if obs_norm else nn.Identity()
         self.policy_net = mlp([self.policy_dim, *hidden, 2], nn.ReLU, output_gain=0.01)
         self.value_net = mlp([self.value_dim, *hidden, 1], nn.ReLU, output_gain=1.0)
-        self.value_norm = RunningNorm((), clip=math.inf) if central_value else None
+
+    def input_dims(self):
+        """The columns the policy and the value network read: s^{W_i}, 4 + d each (Eq. 4)."""
+        return self.own_dim, self.own_dim
 
     def normalized(self, obs):
         """s^W with its kinematics standardized (identity without obs_norm)."""
@@ -263,9 +237,8 @@ class Worker(nn.Module):
         return Categorical(logits=self(obs))
 
     def value(self, obs):
-        """V_W(s^{W_i}), or V_W(s^{W_i}, s^M) with central_value. (B, value_dim) -> (B,)."""
-        value = self.value_net(self.normalized(obs)[..., :self.value_dim]).squeeze(-1)
-        return value if self.value_norm is None else self.value_norm.denormalize(value)
+        """V_W(s^{W_i}). (B, 4 + d) -> (B,)."""
+        return self.value_net(self.normalized(obs)[..., :self.value_dim]).squeeze(-1)
 
     @torch.no_grad()
     def act(self, obs, deterministic=False, generator=None):
@@ -290,36 +263,6 @@ class Worker(nn.Module):
         """
         dist = self.distribution(obs)
         return dist.log_prob(actions.long()), dist.entropy(), self.value(obs)
-
-
-class ThroughProtoPlan(nn.Module):
-    """The Workers as their PPO update sees them with --differentiable-proto (ours, lever a
-    of docs/levers.md): z is recomputed from each row's s^M with gradient, so the Workers' policy loss also trains
-    the Master's policy network through z, as differentiable communication does (DIAL, Foerster
-    et al. 2016; CommNet, Sukhbaatar et al. 2016). Layer sizes are unchanged.
-
-    Rows are worker_obs(kinematics, z, master_obs): [x, y, vx, vy, z, s^M, ...], z the (sampled)
-    proto-plan the Worker acted on. The recomputed z = z + m(s^M) - stop_gradient(m(s^M)), m the
-    Master's mean (proto_plan), keeps that value and takes the mean's gradient: for z = m + noise
-    it is the reparameterization gradient, and the Worker's log-probabilities, hence PPO's ratio,
-    stay those of the data it acted on. Squashed (--squash), the gradient is tanh's at the mean,
-    not at the sample. Only the policy reads the recomputed z: the value network reads the stored
-    one, so the value loss (on the returns' scale, hundreds squared without --reward-norm) does not
-    reach the Master. Master and Worker keep their own optimizers (ppo_update takes both).
-    """
-
-    def __init__(self, master, worker):
-        super().__init__()
-        self.master, self.worker = master, worker
-
-    def evaluate_actions(self, obs, actions):
-        """Worker.evaluate_actions, its policy reading z recomputed through the Master. obs (B, 4 +
-        d + 4*N_max), actions (B,) -> log_prob, entropy, value, each (B,)."""
-        f, start = self.worker.features, self.worker.own_dim        # z is obs[:, f:start], s^M follows
-        mean = proto_plan(self.master, obs[:, start:start + self.master.obs_dim])   # (B, d), with gradient
-        z = obs[:, f:start] + (mean - mean.detach())
-        dist = self.worker.distribution(torch.cat([obs[:, :f], z, obs[:, start:]], -1))
-        return dist.log_prob(actions.long()), dist.entropy(), self.worker.value(obs)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,11 @@ entropies from `evaluate_actions(obs, actions)`, so categorical (Worker) and dia
 names (MAPS App. A): value targets = advantages + values, per-minibatch advantage
 normalization, unclipped value loss.
 
-Run `python ppo.py` to train CartPole-v1 with nothing but this module (needs gymnasium; its
-flags are checked by cli.py, as every entry point's are).
+Run `python ppo.py` to train CartPole-v1 with nothing but this module (and gymnasium): the file
+can be copied out alone, demonstration included.
 """
 import argparse
+import math
 import random
 import time
 from collections import defaultdict
@@ -297,16 +298,39 @@ def evaluate(model, env, n_episodes, seed):
     return float(np.mean(returns))
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse whose errors are one line, `error: <why>`, and exit status 2 (no usage block)."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message}\n")
+
+
+def number(kind, low, high=math.inf, low_open=False):
+    """An argparse type: kind(text), finite and in [low, high] (low_open: (low, high])."""
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid {kind.__name__} value: {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {value!r}")
+        if not (low < value if low_open else low <= value) or value > high:
+            bound = f"{'>' if low_open else '>='} {low:g}" if high == math.inf else \
+                f"in {'(' if low_open else '['}{low:g}, {high:.10g}]"
+            raise argparse.ArgumentTypeError(f"must be {bound}, got {value!r}")
+        return value
+    return parse
+
+
 def main(argv=None):
     """Train and evaluate on CartPole-v1 with SB3's PPO defaults (listed in ppo_update)."""
     import gymnasium as gym  # only the demonstration needs it
-    from cli import SEEDS, Parser, number  # ... and the flag checks every entry point shares
 
     parser = Parser(description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--seed", type=number(int, SEEDS), default=1, help="seeds random, numpy, torch, env")
-    parser.add_argument("--total-steps", type=number(int, "[1, inf)"), default=80_000, help="environment steps")
-    parser.add_argument("--n-steps", type=number(int, "[1, inf)"), default=2048, help="steps per rollout (SB3)")
-    parser.add_argument("--lr", type=number(float, "(0, 1]"), default=3e-4, help="Adam learning rate (SB3)")
+    parser.add_argument("--seed", type=number(int, 0, 2 ** 32 - 1), default=1, help="seeds random, numpy, torch, env")
+    parser.add_argument("--total-steps", type=number(int, 1), default=80_000, help="environment steps")
+    parser.add_argument("--n-steps", type=number(int, 1), default=2048, help="steps per rollout (SB3)")
+    parser.add_argument("--lr", type=number(float, 0.0, 1.0, low_open=True), default=3e-4, help="Adam learning rate (SB3)")
     args = parser.parse_args(argv)
     if args.total_steps < args.n_steps:
         parser.error("--total-steps must be >= --n-steps (one rollout)")
@@ -349,5 +373,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    from cli import entry_point
-    entry_point(main)()
+    main()

@@ -1,8 +1,13 @@
 """The plumbing around a training run, shared by train.py, evaluate.py, the baselines and the reports.
 
-Nothing here is the paper's method; it is what every method writes and reads the same way. In
-the order a run uses it:
+Nothing here is the paper's method; it is what every method writes and reads the same way, and a
+student may skip it. In the order a run uses it:
 
+    parse_run_args, run_command       a training command: its CLI over a Config, its first and last lines
+    Run                               a MAPS training run: seeding, its learner state (networks,
+                                      optimizers, PPO generator, counters), the run folder, the
+                                      checkpoint and --resume, the progress bar and the processes
+                                      that play the episodes (collect.py)
     check_out, start_run              before a run writes: a folder that holds a run is refused
                                       unless --force, and a run being written has no summary.json
     seed_everything                   Python's, NumPy's and torch's global RNGs
@@ -15,29 +20,34 @@ the order a run uses it:
     checkpoint_fits                   ... and the same line when its tensors do not fit
     stops_cleanly                     Ctrl-C or a non-finite loss in a run: one line, the checkpoint kept
     make_networks, load_run           a MAPS run's Master and Worker rebuilt from its checkpoint alone;
-    copy_networks                     ... or copied into another run's (train.py --init-from);
+    copy_networks                     ... or copied into another run's (--init-from);
     make_env                          ... and the env its policy plays on (the run's --route-obs)
     summarize, plot_curves            summary.json and curves.png, after the run
-    read_episodes, moving_average     for the reports that read run folders (experiments, analyses)
+    read_episodes, moving_average     for the reports that read run folders (research/)
 
 The command line itself (flags from a Config, their ranges, one-line errors) is cli.py's.
 """
 import contextlib
 import csv
 import dataclasses
+import functools
 import importlib
 import io
 import json
 import os
 import pickle
 import random
+import shlex
 import sys
+import time
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 import env as E
-from cli import ConfigError, InputError, check_folder, fail
+from cli import ConfigError, InputError, Parser, add_config_flags, check_folder, fail
+from collect import ProcessPool
 from maps import Master, Worker
 
 
@@ -168,6 +178,8 @@ class CheckpointError(InputError):
 
 METHODS = {"maps": "train", "qmixwd": "baselines.qmixwd", "vn-maddpg": "baselines.vn_maddpg"}   # config's "algo":
 # the module whose Config the run's config is; a MAPS config names no algo
+RESEARCH = "research.train"     # the module whose Config holds a MAPS run's research settings (as METHODS)
+RENAMED = {"workers": "processes"}      # settings an older config names otherwise
 
 
 def load_checkpoint(run_dir, algo="maps", needs=()):
@@ -185,11 +197,11 @@ def load_checkpoint(run_dir, algo="maps", needs=()):
         raise unusable(type(e).__name__) from None
     if not isinstance(state, dict) or not isinstance(state.get("config"), dict):
         raise unusable("it holds no config")
-    config = state["config"]
+    config = state["config"] = {RENAMED.get(k, k): v for k, v in state["config"].items()}
     found = config.get("algo", "maps")
     if found != algo:
         raise CheckpointError(f"{path} is not a {name} checkpoint (its config says {found})")
-    cls = importlib.import_module(METHODS[algo]).Config
+    cls = config_class(config, algo)
     unknown = [k for k in config if k not in {f.name for f in dataclasses.fields(cls)} | {"algo"}]
     missing = [k for k in needs if k not in config]
     if unknown or missing:
@@ -201,6 +213,15 @@ def load_checkpoint(run_dir, algo="maps", needs=()):
     return state
 
 
+def config_class(config, algo="maps"):
+    """The Config dataclass that reads a run's `config` (a dict): its method's, or for a MAPS run
+    with settings train.Config does not have, research.train's (its research switches)."""
+    cls = importlib.import_module(METHODS[algo]).Config
+    if algo == "maps" and set(config) - {f.name for f in dataclasses.fields(cls)}:
+        cls = importlib.import_module(RESEARCH).Config
+    return cls
+
+
 def resumed_config(run_dir, cls, algo="maps", given=()):
     """The Config of the run in run_dir, for `--resume DIR`, with out = run_dir. `given`: the
     other flags on the command line; --resume takes none (InputError naming the first)."""
@@ -210,7 +231,12 @@ def resumed_config(run_dir, cls, algo="maps", given=()):
         config = load_checkpoint(run_dir, algo)["config"]
     except CheckpointError as e:
         fail(f"--resume: {e.reason}")
-    return cls(**{**{k: v for k, v in config.items() if k != "algo"}, "out": run_dir})
+    extra = set(config) - {f.name for f in dataclasses.fields(cls)} - {"algo"}
+    defaults = {f.name: f.default for f in dataclasses.fields(config_class(config, algo))}
+    if any(config[k] != defaults.get(k) for k in extra):      # a research setting that is not off
+        fail(f"--resume: {run_dir} was trained with research settings: continue it with "
+             f"python -m {RESEARCH} --resume {run_dir}")
+    return cls(**{**{k: v for k, v in config.items() if k not in extra | {"algo"}}, "out": run_dir})
 
 
 @contextlib.contextmanager
@@ -245,14 +271,18 @@ def stops_cleanly(out, log):
         fail(f"{e}: the run stopped; {out}/checkpoint.pt holds its last checkpoint")
 
 
+RESEARCH_NETWORKS = ("squash", "central_value", "worker_sees_all", "differentiable_proto")   # research/networks.py's
+
+
 def make_networks(cfg):
-    """Master and Worker as a run's config (a dict, config.json's content) describes them."""
+    """Master and Worker as a run's config (a dict, config.json's content) describes them: the
+    paper's (maps.py), or a research variant's (research/networks.py) where the config asks for one."""
+    if any(cfg.get(k, False) for k in RESEARCH_NETWORKS):
+        return importlib.import_module("research.networks").make_networks(cfg)
     features = E.observed_features(cfg.get("route_obs", False))
     master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
-                    obs_norm=cfg.get("obs_norm", False), squash=cfg.get("squash", False), features=features)
-    return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False),
-                          central_value=cfg.get("central_value", False), n_max=E.N_MAX, features=features,
-                          sees_all=cfg.get("worker_sees_all", False))
+                    obs_norm=cfg.get("obs_norm", False), features=features)
+    return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False), features=features)
 
 
 def make_env(cfg, scenarios, learners=None):
@@ -281,6 +311,228 @@ def copy_networks(run_dir, master, worker):
         worker.load_state_dict(source_worker.state_dict())
     except RuntimeError:
         fail(f"--init-from {run_dir}: its networks do not fit this config (proto-dim, obs-norm, squash, central-value and route-obs must match)")
+
+
+# --- a MAPS training command ---------------------------------------------------------------------
+def parse_run_args(argv, config, presets, default_preset, description):
+    """A training command's CLI over the Config dataclass `config`: one --kebab-case flag per field
+    (under its GROUPS), on top of --preset (one of `presets`); plus --resume and --json. Returns
+    (config, resume?, json?). Bad input or a --resume folder without a usable checkpoint is an
+    InputError: one line. Whether --out may be written is the run's check (run_command, Run), not
+    the parser's: parsing reads nothing but the command line and --resume's checkpoint."""
+    first = Parser(add_help=False)      # the preset first, so --help shows its values
+    first.add_argument("--preset", default=default_preset)
+    preset = presets.get(first.parse_known_args(argv)[0].preset, {})
+    parser = Parser(description=description)
+    parser.add_argument("--preset", choices=sorted(presets), default=default_preset,
+                        help="starting values: the recipe that learns, the paper's configuration (paper), "
+                             "the prototype's recipe, or a tiny smoke run (on the paper's values) "
+                             f"(default: {default_preset})")
+    parser.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
+    parser.add_argument("--json", action="store_true",
+                        help="print the config and the summary as two JSON lines instead of the human summary")
+    add_config_flags(parser, config, preset, config.GROUPS)
+    given = vars(parser.parse_args(argv))
+    preset_name, resume, as_json = given.pop("preset"), given.pop("resume"), given.pop("json")
+    if resume:
+        return resumed_config(resume, config, given=given), True, as_json
+    try:
+        cfg = config(**{**presets[preset_name], **given})
+    except ConfigError as e:
+        parser.error(str(e))
+    return cfg, False, as_json
+
+
+def report(cfg, summary):
+    """The lines a run ends with: what was trained, how well, where it is and what to run next."""
+    episodes = summary["phase1_episodes"] + summary["train_episodes"]
+    phases = f" (Phase 1: {summary['phase1_episodes']})" if summary["phase1_episodes"] else ""
+    last = min(500, summary["train_episodes"] or summary["phase1_episodes"])
+    rate = success_rate(read_episodes(f"{cfg.out}/episodes.csv"), 500)
+    return (f"trained {episodes} episodes{phases} in {summary['wall_seconds']:.0f} s\n"
+            f"training success rate over the last {last} episodes: {rate:.1%}\n"
+            f"run folder: {cfg.out}\n"
+            f"next: python evaluate.py {shlex.quote(cfg.out)}")
+
+
+def run_command(argv, parse, train, schedule_name):
+    """A training command: parse, refuse an --out that holds a run before the first line (which
+    names the schedule), train, report. A non-finite loss stops the run with one line; its
+    checkpoint is kept."""
+    cfg, resume, as_json = parse(argv)
+    if not resume:
+        check_out(cfg.out, cfg.force)
+    print(json.dumps(dataclasses.asdict(cfg)) if as_json else
+          f"{'resuming' if resume else 'training'} {cfg.out}: {schedule_name(cfg)} (every setting is in its "
+          "config.json)", flush=True)
+    try:
+        summary = train(cfg, resume)
+    except FloatingPointError as e:          # ppo_update's non-finite loss: stop, keep the checkpoint
+        raise InputError(f"{e}: the run stopped; {cfg.out}/checkpoint.pt holds its last checkpoint") from None
+    print(json.dumps(summary) if as_json else report(cfg, summary))
+    return 0
+
+
+# --- a MAPS training run -------------------------------------------------------------------------
+def process_player(make_player, cfg):
+    """A player process's player (collect.ProcessPool's make_player)."""
+    torch.set_num_threads(1)
+    return make_player(cfg)
+
+
+class Run:
+    """A MAPS training run: what Algorithm 1 carries from batch to batch (lines 1-4: the networks,
+    their Adam optimizers, the PPO shuffle generator, the counters; the buffers are made per
+    episode by the player) and the plumbing around it. In order:
+
+    - seeds the global RNGs (torch's draws the initial weights), builds the player
+      (`make_player(cfg)`: the networks, reward scales and envs, train.Player) and the optimizers;
+    - new: refuses an --out that holds a run (check_out), writes config.json, empty logs and a
+      first checkpoint; resume: loads checkpoint.pt and cuts the logs back to it;
+    - with cfg.processes > 1 (and `pool`), starts the processes that play the episodes;
+    - `going(total)`: the progress bar around the training loop; Ctrl-C keeps the last checkpoint
+      and ends with one line; at the end summary.json and curves.png (`summary`).
+
+    Each episode draws from its own random streams (train.episode_streams), so the numbers do
+    not depend on which process plays it. checkpoint.pt is written after every stage (Phase 1, a
+    cycle) and between two batches once cfg.checkpoint_seconds have passed since the last save.
+    """
+
+    def __init__(self, cfg, make_player, resume=False, pool=True):
+        torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
+        if not resume:
+            check_out(cfg.out, cfg.force)
+        self.cfg = cfg
+        seed_everything(cfg.seed)
+        self.player = make_player(cfg)
+        self.master, self.worker = self.player.master, self.player.worker
+        adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
+        self.generator = torch.Generator().manual_seed(cfg.seed)     # the PPO minibatch shuffles
+        # stage: how many of Phase 1 (if any), the cycles (or the imitation) are done; stage_episodes:
+        # how many episodes of the next are; successes: theirs, in Phase 1 (its criterion reads them)
+        self.progress = {"stage": 0, "stage_episodes": 0, "successes": [], "episode": 0, "phase1_episodes": 0,
+                         "phase1_converged": False, "updates": 0, "sim_seconds": 0.0, "learn_seconds": 0.0,
+                         "wall_seconds": 0.0}
+        self.started = self.saved = self.learning = time.perf_counter()
+        self.saved_episode, self.pool, self.bar, self.summary = 0, None, None, None
+        if resume:
+            state = load_checkpoint(cfg.out)
+            with checkpoint_fits(cfg.out, "cannot be resumed"):
+                self.load_state_dict(state)
+            self.log = RunLog(cfg.out, self.progress["episode"], self.progress["updates"])   # refuses cut logs
+            start_run(cfg.out, resume=True)
+        else:
+            start_run(cfg.out)
+            atomic_write(f"{cfg.out}/config.json", lambda f: json.dump(dataclasses.asdict(cfg), f, indent=1))
+            self.log = RunLog(cfg.out)
+            self.save()
+        if pool and cfg.processes > 1:      # forked before tqdm starts its thread
+            self.pool = ProcessPool(cfg.processes, functools.partial(process_player, make_player, cfg))
+
+    # --- the checkpoint
+    def state_dict(self):
+        """checkpoint.pt's content. Python's, NumPy's and torch's global RNGs are seeded (torch's
+        draws the initial weights) but never drawn in training."""
+        return {"config": dataclasses.asdict(self.cfg), **self.player.state(),
+                "master_opt": self.master_opt.state_dict(), "worker_opt": self.worker_opt.state_dict(),
+                "progress": dict(self.progress), "rng": {"ppo": self.generator.get_state()},
+                **self.player.extra_state()}
+
+    def load_state_dict(self, state):
+        if "stage_episodes" not in state["progress"]:
+            raise CheckpointError(f"{self.cfg.out}/checkpoint.pt was written before each episode had its own random "
+                                  "streams: it cannot be resumed, train it again")
+        self.player.load(state)
+        self.master_opt.load_state_dict(state["master_opt"])
+        self.worker_opt.load_state_dict(state["worker_opt"])
+        self.progress = dict(state["progress"])
+        self.generator.set_state(state["rng"]["ppo"])
+        self.player.load_extra_state(state)
+        self.started = time.perf_counter() - self.progress["wall_seconds"]
+        self.saved_episode = self.progress["episode"]
+
+    def save(self):
+        """Write checkpoint.pt (a run resumes after its last PPO update saved)."""
+        self.progress["wall_seconds"] = time.perf_counter() - self.started
+        save_checkpoint(self.cfg.out, self.state_dict())
+        self.saved, self.saved_episode = time.perf_counter(), self.progress["episode"]
+
+    def learned(self):
+        """Count the time since the last batch came back as learning (its logging and update)."""
+        now = time.perf_counter()
+        self.progress["learn_seconds"] += now - self.learning
+        self.learning = now
+
+    def end_stage(self):
+        """Phase 1, a cycle or the imitation is done: count it and save."""
+        self.learned()
+        self.progress.update(stage=self.progress["stage"] + 1, stage_episodes=0, successes=[])
+        self.save()
+
+    # --- the episodes
+    def play(self, phase, size, learn_master, learn_workers):
+        """Algorithm 1, lines 6-8, for the next `size` episodes of `phase`: ExecuteEpisode for each,
+        here with the run's networks (--processes 1) or in the processes with copies of them. The
+        results are the same either way and come in episode order. Saves first if it is due."""
+        self.learned()
+        if time.perf_counter() - self.saved >= self.cfg.checkpoint_seconds:    # between two batches
+            self.save()
+        first = self.progress["episode"] + 1
+        jobs = [self.player.job(phase, n, learn_master, learn_workers) for n in range(first, first + size)]
+        start = time.perf_counter()
+        if self.pool is None:
+            results = self.player.play_batch(jobs)
+        else:
+            results = self.pool.map(self.player.state(), jobs)
+        self.learning = time.perf_counter()
+        self.progress["sim_seconds"] += self.learning - start
+        return results
+
+    def log_episode(self, phase, cycle, episode):
+        """Count and log one played episode (a row of episodes.csv: Algorithm 1's c and S)."""
+        self.progress["episode"] += 1
+        self.progress["stage_episodes"] += 1
+        self.log.episode({"episode": self.progress["episode"], "phase": phase, "cycle": cycle, **episode["stats"]})
+        self.player.record(episode, self.progress["episode"])
+
+    # --- the screen
+    def announce(self, phase, cycle, learn_master, learn_workers):
+        """Name the stage that starts, on the progress bar's line: "cycle 1: Workers"."""
+        learns = {(True, True): "joint", (True, False): "Master", (False, True): "Workers"}.get(
+            (learn_master, learn_workers), "nothing learns")
+        text = f"Phase 1 (1 learner): {learns}" if phase == "phase1" else f"cycle {cycle}: {learns}"
+        if self.bar is not None and not self.bar.disable:
+            self.bar.set_description(text)
+            tqdm.write(text, file=sys.stderr)
+
+    def shorten(self, episodes):
+        """The bar's total, less the episodes a stage did not need (Phase 1 that converged early)."""
+        if self.bar is not None:
+            self.bar.total -= episodes
+
+    @contextlib.contextmanager
+    def going(self, total):
+        """Around the training loop: the progress bar (`total` episodes); Ctrl-C ends the run with
+        one line naming its checkpoint and exit status 130; then summary.json and curves.png."""
+        self.bar = self.log.bar = tqdm(total=total, initial=self.progress["episode"], disable=not self.cfg.progress,
+                                       dynamic_ncols=True)
+        try:
+            yield self
+        except KeyboardInterrupt:
+            self.bar.close()
+            self.log.close()
+            print(f"\ninterrupted: {self.cfg.out}/checkpoint.pt holds the first {self.saved_episode} episodes; "
+                  f"continue with --resume {self.cfg.out}", file=sys.stderr)
+            raise SystemExit(130)
+        finally:
+            if self.pool is not None:
+                self.pool.close()
+        self.bar.close()
+        self.log.close()
+        self.summary = summarize(self.cfg.out, self.progress)
+        atomic_write(f"{self.cfg.out}/summary.json", lambda f: json.dump(self.summary, f, indent=1))
+        plot_curves(self.cfg.out)
 
 
 # --- after the run: summary.json and curves.png ----------------------------------------------------

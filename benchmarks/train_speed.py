@@ -1,8 +1,8 @@
-"""How fast `python train.py` trains with --workers 1 and with more, side by side.
+"""How fast `python train.py` trains with --processes 1 and with more, side by side.
 
     python benchmarks/train_speed.py                    # `python train.py`'s default (the recipe), N = 1 and 2
     python benchmarks/train_speed.py --episodes 2000    # the same, 2,000 episodes (a couple of minutes)
-    python benchmarks/train_speed.py --preset paper --workers 1 2 4
+    python benchmarks/train_speed.py --preset paper --processes 1 2 4
 
 Trains the preset once per N in a temporary folder, one after the other, and reports the wall
 seconds, episodes per second, the share of the wall time spent playing episodes (collection:
@@ -16,7 +16,7 @@ of the cores however many processes this run starts, so its N = 2 cannot show it
 the script also counts CPU time: in all processes, and along the critical path, which is what
 the wall time would be with N idle cores: the main process's CPU seconds (all of them: updates,
 logs, checkpoints and handing out the episodes; with N = 1 also playing them), plus, with N > 1,
-per batch the CPU seconds of the worker that played the most of it (each episode's CPU time is
+per batch the CPU seconds of the process that played the most of it (each episode's CPU time is
 taken in the process that plays it). The load average is printed before and after.
 """
 import os
@@ -30,6 +30,7 @@ import resource  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 
+import runfolder  # noqa: E402
 import train  # noqa: E402
 
 
@@ -38,36 +39,36 @@ def load():
 
 
 def cpu_seconds():
-    """User + system CPU seconds of this process and of its finished children (the workers)."""
+    """User + system CPU seconds of this process and of its finished children (the player processes)."""
     own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def train_timed(cfg):
-    """train.train(cfg), with each episode's CPU time taken where it is played (the workers are
-    forked, so they inherit the timing); returns (summary, CPU seconds in all processes,
+    """train.train(cfg), with each episode's CPU time taken where it is played (the player
+    processes are forked, so they inherit the timing); returns (summary, CPU seconds in all processes,
     critical-path CPU seconds)."""
-    play, play_batch, slowest = train.Player.play, train.play_batch, []
+    play, play_batch, slowest = train.Player.play, runfolder.Run.play, []
 
     def timed_play(self, job):
         start = time.process_time()
         return {**play(self, job), "cpu": time.process_time() - start, "pid": os.getpid()}
 
-    def timed_play_batch(*args):
-        episodes = play_batch(*args)
+    def timed_play_batch(self, *args):
+        episodes = play_batch(self, *args)
         per_process = {}
         for e in episodes:
             per_process[e["pid"]] = per_process.get(e["pid"], 0.0) + e["cpu"]
         slowest.append(max(per_process.values()))
         return episodes
-    train.Player.play, train.play_batch = timed_play, timed_play_batch
+    train.Player.play, runfolder.Run.play = timed_play, timed_play_batch
     try:
         main_start, total_start = time.process_time(), cpu_seconds()
         summary = train.train(cfg)
         main, total = time.process_time() - main_start, cpu_seconds() - total_start
     finally:
-        train.Player.play, train.play_batch = play, play_batch
-    return summary, total, main + (sum(slowest) if cfg.workers > 1 else 0.0)
+        train.Player.play, runfolder.Run.play = play, play_batch
+    return summary, total, main + (sum(slowest) if cfg.processes > 1 else 0.0)
 
 
 def main():
@@ -75,22 +76,22 @@ def main():
     parser.add_argument("--seed", type=int, default=42)
     parser.add_argument("--preset", choices=sorted(train.PRESETS), default=train.DEFAULT_PRESET)
     parser.add_argument("--episodes", type=int, help="episodes per cycle instead of the preset's")
-    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="the N to compare")
+    parser.add_argument("--processes", type=int, nargs="+", default=[1, 2], help="the N to compare")
     args = parser.parse_args()
-    if any(n < 1 for n in args.workers) or (args.episodes is not None and args.episodes < 1):
-        parser.error("--workers and --episodes must be >= 1")
+    if any(n < 1 for n in args.processes) or (args.episodes is not None and args.episodes < 1):
+        parser.error("--processes and --episodes must be >= 1")
     overrides = {"episodes_per_cycle": args.episodes} if args.episodes else {}
     print(f"machine: {platform.platform()}, {train.available_cores()} cores for this process, torch threads 1")
     episodes = f", {args.episodes} episodes per cycle" if args.episodes else ""
     print(f"preset {args.preset}{episodes}, seed {args.seed}; load average (1, 5, 15 min) before: {load()}")
-    print("| workers | episodes | wall [s] | episodes / s | playing episodes | PPO updates etc. | speed-up "
+    print("| processes | episodes | wall [s] | episodes / s | playing episodes | PPO updates etc. | speed-up "
           "| CPU, all processes [s] | CPU, critical path [s] | speed-up on idle cores (critical path) |")
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     first, first_log = None, None
-    for n in args.workers:
+    for n in args.processes:
         with tempfile.TemporaryDirectory() as out:
             cfg = train.Config(**{**train.PRESETS[args.preset], **overrides, "seed": args.seed, "out": out,
-                                  "progress": False, "workers": n})
+                                  "progress": False, "processes": n})
             s, cpu, path = train_timed(cfg)
             with open(f"{out}/episodes.csv", "rb") as f:
                 log = f.read()
@@ -100,7 +101,7 @@ def main():
               f"| {s['learn_seconds'] / wall:.0%} | {first[0] / wall:.2f}x | {cpu:.1f} | {path:.1f} "
               f"| {first[1] / path:.2f}x |", flush=True)
         if log != first_log:
-            print(f"error: --workers {n} wrote another episodes.csv than --workers {args.workers[0]}")
+            print(f"error: --processes {n} wrote another episodes.csv than --processes {args.processes[0]}")
             return 1
     print(f"every N wrote the same episodes.csv; load average after: {load()}")
     return 0

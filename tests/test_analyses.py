@@ -1,4 +1,4 @@
-"""Tests for analyses.py: the machinery of the paper's analyses (§5.2), not the paper's numbers.
+"""Tests for research/analyses.py: the machinery of the paper's analyses (§5.2), not the paper's numbers.
 
 PCA on a matrix whose variances are known, the linear probe on separable and on random labels,
 the danger label of §5.2.2 on a scripted near miss, the z and labels collected per decision, and
@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-import analyses as A
 import env as E
 import scenarios as S
 import train
 from maps import Master, Worker
+from research import analyses as A
 from scenarios import Scenario, V
 
 REPO = Path(__file__).resolve().parent.parent
@@ -97,7 +97,7 @@ def test_proto_plans_are_the_masters_mean_at_each_decision_with_its_danger_label
 
 
 def test_report_end_to_end_on_smoke_runs(tmp_path, capsys):
-    """analyses.py --no-train over smoke-trained "recipe" and "paper" runs: the report and the
+    """research.analyses --no-train over smoke-trained "recipe" and "paper" runs: the report and the
     figures are written where --results says, and each condition's numbers are there."""
     for variant in ("recipe", "paper"):
         train.train(train.Config(**train.PRESETS["smoke"], out=str(tmp_path / "runs" / f"{variant}-seed42")))
@@ -114,10 +114,10 @@ def test_report_end_to_end_on_smoke_runs(tmp_path, capsys):
 
 
 def test_missing_runs_with_no_train_is_one_error_line(tmp_path):
-    """`python analyses.py --no-train` with no finished runs, from a shell (where a traceback
+    """`python -m research.analyses --no-train` with no finished runs, from a shell (where a traceback
     would really show): the whole of stderr is one `error:` line naming the missing variants,
     exit status 2, nothing on stdout and no report written."""
-    proc = subprocess.run([sys.executable, "analyses.py", "--no-train", "--only", "dim", "--root", str(tmp_path),
+    proc = subprocess.run([sys.executable, "-m", "research.analyses", "--no-train", "--only", "dim", "--root", str(tmp_path),
                            "--results", str(tmp_path / "results")], cwd=REPO, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 2 and proc.stdout == "", proc.stderr

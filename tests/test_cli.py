@@ -128,8 +128,9 @@ def test_an_input_error_crosses_a_process_pool_unchanged():
 
 
 # --- every entry point, bad input --------------------------------------------------------------------
-SCRIPTS = {"train": "train.py", "evaluate": "evaluate.py", "scenarios": "scenarios.py", "experiments": "experiments.py",
-           "analyses": "analyses.py", "ppo": "ppo.py", "qmixwd": "baselines.qmixwd", "vn_maddpg": "baselines.vn_maddpg"}
+SCRIPTS = {"train": "train.py", "evaluate": "evaluate.py", "scenarios": "scenarios.py", "ppo": "ppo.py",
+           "research": "research.train", "experiments": "research.experiments", "analyses": "research.analyses",
+           "qmixwd": "baselines.qmixwd", "vn_maddpg": "baselines.vn_maddpg"}
 # (id, entry point, argv, what the error line says); {W} is the workspace, each case's working
 # directory an empty folder inside it
 CASES = [
@@ -151,7 +152,7 @@ CASES = [
     ("5-ent-coef-nan", "train", ["--ent-coef", "nan"], "--ent-coef must be a finite number, got nan"),
     ("5-vf-coef-nan", "train", ["--vf-coef", "nan"], "--vf-coef must be a finite number, got nan"),
     ("5-max-grad-norm-nan", "train", ["--max-grad-norm", "nan"], "--max-grad-norm must be a finite number, got nan"),
-    ("5-master-ent-coef-nan", "train", ["--master-ent-coef", "nan"], "--master-ent-coef must be a finite number, got nan"),
+    ("5-master-ent-coef-nan", "research", ["--master-ent-coef", "nan"], "--master-ent-coef must be a finite number, got nan"),
     ("5-adam-eps-0", "train", ["--adam-eps", "0"], "--adam-eps must be in (0, 1], got 0.0"),
     ("5-log-std-init-nan", "train", ["--log-std-init", "nan"], "--log-std-init must be a finite number, got nan"),
     ("6-clip-range-nan", "train", ["--clip-range", "nan"], "--clip-range must be a finite number, got nan"),
@@ -237,7 +238,7 @@ CASES = [
     ("20-no-weights-only-advice", "evaluate", ["{W}/pickle"],
      "{W}/pickle/checkpoint.pt is not a usable MAPS checkpoint: UnpicklingError"),
     ("20-unknown-algo", "evaluate", ["{W}/unknown-algo"], "{W}/unknown-algo: unknown algo 'dqn' in config.json"),
-    ("20-init-from-does-not-fit", "train", ["--preset", "smoke", "--init-from", "{W}/finished", "--proto-dim", "2"],
+    ("20-init-from-does-not-fit", "research", ["--preset", "smoke", "--init-from", "{W}/finished", "--proto-dim", "2"],
      "--init-from {W}/finished: its networks do not fit this config"),
     ("20-jobs-0", "experiments", ["table2", "--jobs", "0"], "argument --jobs: must be >= 1, got 0"),
     ("20-analyses-episodes-9", "analyses", ["--episodes", "9"], "argument --episodes: must be >= 10, got 9"),
@@ -396,7 +397,8 @@ def test_bad_input_is_one_error_line_exit_2_and_writes_nothing(name, entry, argv
     (["evaluate.py", "{W}/nope"], "error: no checkpoint at {W}/nope/checkpoint.pt"),
     (["-m", "baselines.qmixwd", "--resume", "{W}/networks-only"],
      "error: --resume: {W}/networks-only/checkpoint.pt is not a qmixwd checkpoint (its config says maps)"),
-    (["experiments.py", "table2", "--seeds", "-1"], "error: argument --seeds: must be in [0, 4294967295], got -1"),
+    (["-m", "research.experiments", "table2", "--seeds", "-1"],
+     "error: argument --seeds: must be in [0, 4294967295], got -1"),
 ], ids=["train", "evaluate", "qmixwd", "experiments"])
 def test_a_shell_sees_the_same_one_line_and_exit_2(argv, line, workspace, tmp_path):
     argv = [a.replace("{W}", str(workspace)) for a in argv]

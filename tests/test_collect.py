@@ -1,4 +1,4 @@
-"""Tests for collect.py: the worker processes of train.py --workers N return their
+"""Tests for collect.py: the player processes of train.py --processes N return their
 results in job order whoever played them, load the state they are sent, report a failure as one
 RuntimeError, and never outlive the main process."""
 import os
@@ -31,7 +31,7 @@ class Sleeper:
         return job, self.state, os.getpid()
 
 
-def test_results_come_in_job_order_from_every_worker_with_the_state_they_loaded():
+def test_results_come_in_job_order_from_every_process_with_the_state_they_loaded():
     """Long and short jobs interleaved: results in the order of the jobs, not of completion, all
     played with the state sent before them, by both processes."""
     pool = ProcessPool(2, Sleeper)
@@ -46,33 +46,33 @@ def test_results_come_in_job_order_from_every_worker_with_the_state_they_loaded(
     assert not any(p.is_alive() for p in pool.processes)
 
 
-def test_a_failing_job_is_a_runtime_error_with_the_workers_traceback():
+def test_a_failing_job_is_a_runtime_error_with_the_processes_traceback():
     pool = ProcessPool(2, Sleeper)
     try:
-        with pytest.raises(RuntimeError, match="(?s)a worker process failed.*ValueError: this job fails"):
+        with pytest.raises(RuntimeError, match="(?s)a player process failed.*ValueError: this job fails"):
             pool.map(None, [1, "fail", 1])
     finally:
         pool.close()
 
 
-def test_workers_exit_when_their_main_process_is_killed():
-    """SIGKILL leaves the main process no time to close the pool: the workers see their pipes
+def test_player_processes_exit_when_their_main_process_is_killed():
+    """SIGKILL leaves the main process no time to close the pool: the player processes see their pipes
     close (each closed its inherited copies of the other pipes' main ends) and exit."""
     script = ("import sys, time; sys.path.insert(0, 'tests'); from collect import ProcessPool; "
               "from test_collect import Sleeper; pool = ProcessPool(2, Sleeper); pool.map(None, [1, 1]); "
               "print(*(p.pid for p in pool.processes), flush=True); time.sleep(60)")
     main = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdout=subprocess.PIPE, text=True)
-    workers = [int(pid) for pid in main.stdout.readline().split()]
-    assert len(workers) == 2
+    players = [int(pid) for pid in main.stdout.readline().split()]
+    assert len(players) == 2
     main.send_signal(signal.SIGKILL)
     main.wait()
     deadline = time.time() + 10
-    while workers and time.time() < deadline:
-        workers = [pid for pid in workers if alive(pid)]
+    while players and time.time() < deadline:
+        players = [pid for pid in players if alive(pid)]
         time.sleep(0.05)
-    for pid in workers:             # what a failed test leaves behind
+    for pid in players:             # what a failed test leaves behind
         os.kill(pid, signal.SIGKILL)
-    assert not workers, "worker processes outlived their main process"
+    assert not players, "player processes outlived their main process"
 
 
 def alive(pid):

@@ -1,4 +1,4 @@
-"""Tests for experiments.py: the statistics of the reports, the evaluation cache, Table 2's
+"""Tests for research/experiments.py: the statistics of the reports, the evaluation cache, Table 2's
 training-collision count CC, the sweep backends, and a sweep run from another folder, whose
 failed run or Ctrl-C is one line."""
 import contextlib
@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
-import analyses as A
-import experiments as X
 import train
+from research import analyses as A
+from research import experiments as X
+from research import train as research_train
 
 
 def test_mean_ci_is_the_t_interval_over_seeds():
@@ -97,8 +98,8 @@ def test_table2_cc_of_an_imitate_run_counts_its_imitation_episodes(tmp_path):
 def test_an_imitate_run_logs_phase_imitate_and_its_cc_is_its_training_collisions(tmp_path):
     """The label the hand-made log above relies on, from a real (3-episode) --imitate run."""
     out = tmp_path / "imitate"
-    summary = train.train(train.Config(**{**train.PRESETS["smoke"], "imitate": True,
-                                                        "imitate_episodes": 3}, out=str(out)))
+    summary = research_train.train(research_train.Config(**{**train.PRESETS["smoke"], "imitate": True,
+                                                                        "imitate_episodes": 3}, out=str(out)))
     with open(out / "episodes.csv") as f:
         assert {r["phase"] for r in csv.DictReader(f)} == {"imitate"}
     results = X.evaluate_run(str(out), episodes=1)
@@ -115,7 +116,7 @@ def test_a_sweep_on_a_local_ray_instance_gives_the_local_pools_results_in_order(
     shutil.copytree(tmp_path / "recipe-seed1", tmp_path / "recipe-seed2")       # a second finished run
     runs = [("recipe", 1, "recipe-seed1"), ("recipe", 2, "recipe-seed2")]     # finished: train_run skips them
     evaluate = functools.partial(X.evaluate_run, episodes=3)
-    with X.job_pool(1, "") as map_jobs:             # ray.init() from the repository, as `python experiments.py`
+    with X.job_pool(1, "") as map_jobs:             # ray.init() from the repository, as `python -m research.experiments`
         monkeypatch.chdir(tmp_path)                 # the driver moves; the Ray workers started in the repository
         assert map_jobs(os.path.abspath, ["a", "b"]) == [str(tmp_path / "a"), str(tmp_path / "b")]
         outs = map_jobs(X.train_run, runs)
@@ -193,10 +194,10 @@ def test_ctrl_c_ends_a_sweep_with_one_line_and_exit_130(backend, tmp_path):
     if backend == "ray":
         pytest.importorskip("ray")
     root = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, str(REPO / "experiments.py"), "investigate", "--variants", "paper",
+    proc = subprocess.Popen([sys.executable, "-m", "research.experiments", "investigate", "--variants", "paper",
                              "--seeds", "1", "2", "3", "--root", str(root), *(["--ray"] if backend == "ray" else [])],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, env={**os.environ, "PYTHONPATH": str(REPO)})
     started = time.time()
     while not (root / "paper-seed1" / "checkpoint.pt").exists() and time.time() - started < 120:
         time.sleep(0.1)
@@ -314,8 +315,8 @@ def test_generalization_with_a_missing_root_is_one_error_line(tmp_path, capsys):
         X.main(["generalization", "--root", str(tmp_path / "none")])
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and err.splitlines() == [
-        f"error: --root {tmp_path / 'none'}: no such folder (Table 2's runs: python experiments.py table2)"]
-# --- the levers (`python experiments.py levers`, docs/levers.md) ----------------------------
+        f"error: --root {tmp_path / 'none'}: no such folder (Table 2's runs: python -m research.experiments table2)"]
+# --- the levers (`python -m research.experiments levers`, docs/levers.md) ----------------------------
 def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_starts_from_the_planner(
         tmp_path, monkeypatch):
     """Every lever run trains the recipe on the train split (G); a lever differs from lever-base by
@@ -341,17 +342,22 @@ def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_st
     assert commands[1][-2:] == ["--init-from", start]
 
 
-def test_every_lever_variants_flags_are_a_valid_train_config(tmp_path):
-    """train.py accepts each lever run's flags (needs --scenarios and --teacher)."""
-    fields = {f.name for f in train.dataclasses.fields(train.Config)}
-    if not {"scenarios", "teacher"} <= fields:
-        pytest.skip("--scenarios and --teacher are not merged into train.py yet")
-    for variant in [*X.LEVERS, "lever-imitate-planner", "lever-imitate-planner-no-master"]:
-        train.parse_args([*X.VARIANTS[variant][1], "--out", str(tmp_path / variant)])
+def test_every_variants_flags_are_a_valid_config_of_the_command_that_trains_it(tmp_path):
+    """Each MAPS variant's flags parse as a config of its entry (X.entry): train.py's when it has
+    them all, else research.train's; the baselines take none."""
+    for variant, (_, flags) in X.VARIANTS.items():
+        command = X.entry(variant)
+        if command[-1].endswith("train.py"):
+            train.parse_args([*flags, "--out", str(tmp_path / variant)])
+        elif command == ["-m", "research.train"]:
+            research_train.parse_args([*flags, "--out", str(tmp_path / variant)])
+        else:
+            assert flags == [] and variant in X.ENTRY
+    assert X.entry("recipe")[-1].endswith("train.py") and X.entry("lever-a") == ["-m", "research.train"]
 
 
 def test_the_levers_command_sweeps_the_lever_variants_into_runs_levers_with_200_evaluation_episodes(monkeypatch):
-    """`python experiments.py levers` is investigate over LEVERS, with its own root and report
+    """`python -m research.experiments levers` is investigate over LEVERS, with its own root and report
     (results/levers.md, not investigation.md) and the 200 evaluation episodes."""
     calls = []
     monkeypatch.setattr(X, "run_variants", lambda *args: calls.append(args) or {})

@@ -278,14 +278,14 @@ def test_value_norm_takes_the_value_loss_on_standardized_returns_so_their_scale_
     returns. A Worker whose value head predicts the standardized return, updated on returns R and
     on 1000 R + 50 (SGD, no clipping), takes the same steps and reports the same value loss; with
     no value_norm the same update on 1000 R + 50 moves its value net elsewhere."""
-    from maps import Worker
+    from research.networks import LeverWorker
     torch.manual_seed(0)
     rows, actions, returns = torch.randn(40, 28), torch.randint(0, 2, (40,)).float(), 3 * torch.randn(40) + 1
     advantages = torch.randn(40)
 
     def update(scale, shift, normalized):
         torch.manual_seed(1)
-        worker = Worker(central_value=True)
+        worker = LeverWorker(central_value=True)
         with torch.no_grad():
             log_probs = worker.evaluate_actions(rows, actions)[0]
         batch = dict(obs=rows, actions=actions, log_probs=log_probs, advantages=advantages,

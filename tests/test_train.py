@@ -23,9 +23,7 @@ import pytest
 import torch
 from PIL import Image
 
-import env as E
-import evaluate
-import scenarios as S
+import runfolder
 import train
 from conftest import assert_same
 from maps import Master, Worker, worker_obs
@@ -75,9 +73,9 @@ def spy_on_updates(monkeypatch, snapshot=None):
     `snapshot(t)`, also what it returns before and after the call."""
     calls, update_ppo = [], train.update_ppo
 
-    def spy(t, batch, phase, cycle, log):
+    def spy(t, batch, phase, cycle):
         before = snapshot(t) if snapshot else None
-        update_ppo(t, batch, phase, cycle, log)
+        update_ppo(t, batch, phase, cycle)
         calls.append(((phase, cycle, batch["master"] is not None, batch["workers"] is not None),
                       before, snapshot(t) if snapshot else None))
     monkeypatch.setattr(train, "update_ppo", spy)
@@ -180,7 +178,7 @@ def play_scripted(terminated, no_master=False):
     torch.manual_seed(0)
     master, worker, env = Master(), Worker(), ScriptedEnv(terminated)
     buffers = {"master": RecordingBuffer(), "workers": [RecordingBuffer(), RecordingBuffer()]}
-    train.run_episode(env, master, worker, buffers, train.episode_streams(0, 1), no_master=no_master)
+    train.run_episode(env, master, worker, buffers, train.episode_streams(0, 1), use_master=not no_master)
     return master, worker, env.last, buffers
 
 
@@ -395,9 +393,9 @@ BATCHES = dict(episodes_per_update=3, episodes_per_cycle=5, obs_norm=True, rewar
 
 
 def test_two_worker_processes_train_the_run_that_one_process_trains(tmp_path, monkeypatch):
-    """--workers 2: each batch's episodes are played by two processes (both play some),
+    """--processes 2: each batch's episodes are played by two processes (both play some),
     but every episode draws from its own streams and comes back in episode order, so the run is
-    --workers 1's: the same episodes.csv, updates.jsonl and final weights. Phase 1 converges on
+    --processes 1's: the same episodes.csv, updates.jsonl and final weights. Phase 1 converges on
     its first episode (window 1, target 0), in the middle of a batch whose other two episodes are
     dropped, by either."""
     played_by, play = [], train.Player.play
@@ -411,7 +409,7 @@ def test_two_worker_processes_train_the_run_that_one_process_trains(tmp_path, mo
     collate = train.collate
     monkeypatch.setattr(train.Player, "play", recording_play)
     monkeypatch.setattr(train, "collate", recording_collate)
-    runs = {n: smoke(tmp_path / str(n), workers=n, phase1_window=1, phase1_target=0.0, **BATCHES) for n in (1, 2)}
+    runs = {n: smoke(tmp_path / str(n), processes=n, phase1_window=1, phase1_target=0.0, **BATCHES) for n in (1, 2)}
     for n, cfg in runs.items():
         played_by.clear()
         train.train(cfg)
@@ -442,11 +440,11 @@ def train_interrupted(monkeypatch, cfg, at_update):
 def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_path, monkeypatch, capsys):
     """A checkpoint between batches within a stage (--checkpoint-seconds 0: after
     every update), so Ctrl-C in a long stage (the recipe is one of 10,000 episodes) loses at most
-    a batch. One stage of 12 episodes in batches of 3, with 2 worker processes: Ctrl-C during its
+    a batch. One stage of 12 episodes in batches of 3, with 2 processes: Ctrl-C during its
     third update leaves a checkpoint of the first 6 episodes, and --resume gives the run that
     was never interrupted (played in one process), byte for byte."""
     base = dict(BATCHES, phase1=False, cycles=1, episodes_per_cycle=12, checkpoint_seconds=0.0)
-    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", workers=2, **base)
+    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", processes=2, **base)
     train.train(reference)
     assert train_interrupted(monkeypatch, cfg, 3).code == 130
     assert capsys.readouterr().err.strip().splitlines() == [
@@ -499,14 +497,14 @@ def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error
 
 
 def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_run(tmp_path):
-    """`python train.py --workers 2`, and Ctrl-C (SIGINT to the whole process group, as a terminal
+    """`python train.py --processes 2`, and Ctrl-C (SIGINT to the whole process group, as a terminal
     sends it) after its second update: exit 130 with one line and no traceback, the workers are
     gone too, and --resume (with its two workers) finishes the run the uninterrupted one-process
     run trains."""
     flags = ["--preset", "smoke", "--no-phase1", "--cycles", "1", "--episodes-per-cycle", "24",
              "--episodes-per-update", "4", "--checkpoint-seconds", "0"]
     out = tmp_path / "b"
-    proc = subprocess.Popen([sys.executable, "train.py", *flags, "--workers", "2", "--out", str(out)], cwd=REPO,
+    proc = subprocess.Popen([sys.executable, "train.py", *flags, "--processes", "2", "--out", str(out)], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     while not (out / "updates.jsonl").exists() or len(updates(out)) < 2:
         assert proc.poll() is None, proc.stderr.read()
@@ -556,9 +554,8 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--learners", "0"], "--learners must be in [1, 5], got 0"),
     (["--learners", "6"], "--learners must be in [1, 5], got 6"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
-    (["--workers", "-1"], "--workers must be >= 0, got -1"),
+    (["--processes", "-1"], "--processes must be >= 0, got -1"),
     (["--checkpoint-seconds", "nan"], "--checkpoint-seconds must be a finite number, got nan"),
-    (["--differentiable-proto", "--no-master"], "--differentiable-proto trains the Master: drop --no-master"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
 ])
@@ -598,13 +595,13 @@ def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_visibly_u
                                                                                           monkeypatch, capsys):
     """A finished run is refused without --force (tests/test_cli.py); with it,
     summary.json and the old run's other files go before anything is written. Ctrl-C during the
-    overwrite leaves a folder with no summary.json, which `experiments.py --no-train` does not
+    overwrite leaves a folder with no summary.json, which `research.experiments --no-train` does not
     report (it says there is no finished run); the overwrite run to its end is the run itself."""
-    import experiments
+    from research import experiments
     src, _ = smoke_run
     out = tmp_path / "recipe-seed42"
     shutil.copytree(src, out)
-    (out / "evaluation.json").write_text("{}")          # experiments.py's cache of the old run's evaluation
+    (out / "evaluation.json").write_text("{}")          # research.experiments' cache of the old run's evaluation
     with pytest.raises(SystemExit, match="already holds a finished run"):
         train.train(smoke(out))
     monkeypatch.setattr(train, "run_episode", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
@@ -658,11 +655,11 @@ def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, 
     its weights stay as they were initialized."""
     cfg, _, _ = train.parse_args(["--preset", "smoke", "--no-master", "--out", str(tmp_path / "a")])
     assert cfg.master is False           # "--no-master" must not read as the negation of a "no_master"
-    trainer = train.Trainer(cfg)
-    before = {k: v.clone() for k, v in trainer.master.state_dict().items()}
+    player = train.Player(cfg)
+    before = {k: v.clone() for k, v in player.master.state_dict().items()}
     buffers = {"master": None, "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
-    train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, train.episode_streams(42, 1),
-                      no_master=True)
+    train.run_episode(player.envs["phase2"], player.master, player.worker, buffers, train.episode_streams(42, 1),
+                      use_master=False)
     batch = train.concat_batches([b.get() for b in buffers["workers"] if len(b)])
     assert torch.all(batch["obs"][:, 4:] == 0)
     calls = spy_on_updates(monkeypatch)
@@ -683,8 +680,8 @@ def test_joint_schedule_updates_both_modules_in_every_cycle(tmp_path, monkeypatc
 def normalization_statistics(t):
     """Copies of every running statistic: the Master's and the Worker's observation RunningNorm
     and the two RewardScales' return statistics, as {name: (mean, var, count)}."""
-    norms = {"master": t.master.obs_norm, "worker": t.worker.obs_norm,
-             "reward/master": t.reward_scale["master"].stats, "reward/workers": t.reward_scale["workers"].stats}
+    norms = {"master": t.master.obs_norm, "worker": t.worker.obs_norm, "reward/master": t.player.reward_scale[
+        "master"].stats, "reward/workers": t.player.reward_scale["workers"].stats}
     return {k: tuple(b.clone() for b in (n.mean, n.var, n.count)) for k, n in norms.items()}
 
 
@@ -697,10 +694,10 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
     statistics are saved with the networks."""
     cfg = smoke(tmp_path / "a", obs_norm=True, reward_norm=True)
     trainer, episodes = {}, []
-    real_init, run_episode = train.Trainer.__init__, train.run_episode
+    real_init, run_episode = train.Run.__init__, train.run_episode
 
-    def remembering_init(self, cfg):
-        real_init(self, cfg)
+    def remembering_init(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
         trainer["t"] = self
 
     def watched_episode(*args, **kwargs):
@@ -712,17 +709,17 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
     steps, learning = [], []
     calls, update_ppo, ppo_update = [], train.update_ppo, train.ppo_update
 
-    def watched_update(t, batch, phase, cycle, log):
+    def watched_update(t, batch, phase, cycle):
         steps.append(tuple(0 if batch[m] is None else len(batch[m]["obs"]) for m in ("master", "workers")))
         before = normalization_statistics(t)
-        update_ppo(t, batch, phase, cycle, log)
+        update_ppo(t, batch, phase, cycle)
         calls.append((cycle, before, normalization_statistics(t)))
 
     def watched_ppo_update(model, *args, **kwargs):
         keys = ["master", "reward/master"] if model is trainer["t"].master else ["worker", "reward/workers"]
         learning.append((len(calls), keys, normalization_statistics(trainer["t"])))
         return ppo_update(model, *args, **kwargs)
-    monkeypatch.setattr(train.Trainer, "__init__", remembering_init)
+    monkeypatch.setattr(train.Run, "__init__", remembering_init)
     monkeypatch.setattr(train, "run_episode", watched_episode)
     monkeypatch.setattr(train, "update_ppo", watched_update)
     monkeypatch.setattr(train, "ppo_update", watched_ppo_update)
@@ -748,33 +745,6 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
     assert torch.equal(state["reward_scale"]["workers"]["count"], last["reward/workers"][2])
 
 
-def test_init_from_starts_from_another_runs_networks(smoke_run, tmp_path):
-    """--init-from (demonstrations followed by RL, ours): the new run's networks start as the
-    given run's final ones, except the Master's exploration, which restarts at --log-std-init; a
-    run whose networks do not fit is one error line."""
-    src, _ = smoke_run
-    trainer = train.Trainer(smoke(tmp_path / "b", init_from=str(src), log_std_init=-1.6))
-    master = trainer.master.state_dict()
-    assert torch.equal(master.pop("log_std"), torch.full((4,), -1.6))
-    assert_same(master, {k: v for k, v in load(src)["master"].items() if k != "log_std"}, "master")
-    assert_same(trainer.worker.state_dict(), load(src)["worker"], "worker")
-    with pytest.raises(SystemExit, match="do not fit"):
-        train.Trainer(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
-
-
-def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
-    """--master-ent-coef (ours): a large entropy bonus on the Master's Gaussian widens it (log-std
-    rises), while the Workers' updates are the same as without it."""
-    def after_phase1(master_ent_coef):
-        cfg = smoke(tmp_path / str(master_ent_coef), master_ent_coef=master_ent_coef, cycles=1)
-        train.train(cfg)
-        state = load(cfg.out)
-        return state["master"]["log_std"].mean().item(), updates(cfg.out)[0]["worker/policy_loss"]
-    (std_0, worker_0), (std_10, worker_10) = after_phase1(0.0), after_phase1(10.0)
-    assert std_10 > std_0
-    assert worker_0 == worker_10    # the first update: identical data, identical Worker loss
-
-
 def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults(tmp_path, monkeypatch, capsys):
     """`python train.py` runs the recipe (docs/investigation.md); `--preset paper` is the paper's
     configuration, which is Config's defaults. Parsing reads only the command line: it gives the
@@ -794,19 +764,6 @@ def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults(tmp
     assert exit_.value.code == 2 and capsys.readouterr() == (
         "", "error: --out runs/seed42 already holds a finished run (--force overwrites it)\n")
     assert os.listdir(tmp_path / "runs" / "seed42") == ["summary.json"]
-
-
-def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
-    """--worker-reward team: each stored Worker reward is the Master's Eq. 8 reward of that step
-    (the min over active learners), so all learners active at a step get the same number."""
-    cfg, _, _ = train.parse_args(["--preset", "smoke", "--worker-reward", "team", "--out", str(tmp_path / "a")])
-    trainer = train.Trainer(cfg)
-    buffers = {"master": train.RolloutBuffer(0.99, 0.95), "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
-    train.run_episode(trainer.envs["phase2"], trainer.master, trainer.worker, buffers, train.episode_streams(42, 1),
-                      team_reward=True)
-    master_rewards = buffers["master"].rewards
-    for b in buffers["workers"]:
-        assert b.rewards == master_rewards[:len(b.rewards)]   # a learner's steps are the episode's first ones
 
 
 # --- what `python train.py` prints ----------------------------------------------------------------
@@ -845,7 +802,7 @@ def test_the_summarys_success_rate_is_over_the_last_500_training_episodes(tmp_pa
         log.episode({**ROW, "episode": n, "phase": phase, "cycle": 0, "success": int(n > 110)})
     log.close()
     summary = {"phase1_episodes": 10, "train_episodes": 600, "wall_seconds": 12.3}
-    lines = train.report(smoke(tmp_path), summary).splitlines()
+    lines = runfolder.report(smoke(tmp_path), summary).splitlines()
     assert lines[:2] == ["trained 610 episodes (Phase 1: 10) in 12 s",
                          "training success rate over the last 500 episodes: 100.0%"]
 
@@ -877,184 +834,3 @@ def help_of(flag, argv, capsys):
 def test_help_shows_the_value_the_chosen_preset_would_run_with(argv, learning_rate, obs_norm, capsys):
     assert help_of("--learning-rate", argv, capsys).endswith(f"(default: {learning_rate})")
     assert help_of("--obs-norm, --no-obs-norm", argv, capsys).endswith(f"(default: {obs_norm})")
-
-
-# --- training on generated configurations, and the imitation's teacher ------------------
-def train_configurations(path, names):
-    """A scenario file of the named configurations of splits/train.json, in that order."""
-    split = {s["name"]: s for s in json.loads((REPO / "splits" / "train.json").read_text())}
-    path.write_text(json.dumps([split[n] for n in names]))
-    return str(path)
-
-
-def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path):
-    """--scenarios trains on the file's configurations alone; --teacher picks the policy that
-    --imitate copies. On g0-000010 of splits/train.json the rule policy collides and the planner
-    crosses all three learners (in 5, 6, 3 steps); the first IMITATE_ROUND episodes are the
-    teacher's own, so 2 imitation episodes show which teacher drove them."""
-    path = train_configurations(tmp_path / "one.json", ["g0-000010"])
-    outcomes = {}
-    for teacher in ("rule", "planner"):
-        out = tmp_path / teacher
-        train.train(smoke(out, imitate=True, imitate_episodes=2, teacher=teacher, scenarios=path))
-        outcomes[teacher] = [(r["scenario"], r["success"], r["collision"], r["travel_time"]) for r in rows(out)]
-    assert [o[:3] for o in outcomes["rule"]] == [("g0-000010", "0", "1")] * 2
-    assert outcomes["planner"] == [("g0-000010", "1", "0", "4.66667")] * 2          # (5 + 6 + 3) / 3
-    assert updates(tmp_path / "planner")[0]["imitate/samples"] == 2 * (5 + 6 + 3)    # a label per learner-step
-
-
-@pytest.mark.parametrize("what", ["the file", "a renamed copy of one of its configurations"])
-def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):
-    """--scenarios refuses splits/test.json itself, and any file that shares a configuration with
-    it (the same vehicles under another name, among training configurations): one error line,
-    exit 2, nothing written."""
-    if what == "the file":
-        path = str(REPO / "splits" / "test.json")
-        message = f"--scenarios {path}: is the test split"
-    else:
-        test = json.loads((REPO / "splits" / "test.json").read_text())[5]
-        path = tmp_path / "mixed.json"
-        train_configurations(path, ["g0-000004", "g0-000010"])
-        path.write_text(json.dumps(json.loads(path.read_text()) + [{**test, "name": "mine"}]))
-        path, message = str(path), f"--scenarios {path}: shares 1 configurations with the test split"
-    with pytest.raises(SystemExit) as exit_:
-        train.main(["--preset", "smoke", "--scenarios", path, "--out", str(tmp_path / "run")])
-    err = capsys.readouterr().err
-    errors = [line for line in err.splitlines() if "error:" in line]
-    assert exit_.value.code == 2 and len(errors) == 1, err
-    assert errors[0].endswith(f"error: {message} (splits/test.json), which is never trained on"), err
-    assert not (tmp_path / "run").exists()
-
-
-@pytest.mark.parametrize("argv, message", [
-    (["--teacher", "oracle", "--imitate"], "argument --teacher: invalid choice: 'oracle'"),
-    (["--teacher", "planner"], "--teacher is the policy --imitate copies: add --imitate"),
-    (["--scenarios", "MISSING"], "cannot read scenarios"),
-])
-def test_bad_teacher_or_scenarios_is_one_error_line(argv, message, tmp_path, capsys):
-    argv = [str(tmp_path / "missing.json") if a == "MISSING" else a for a in argv]
-    with pytest.raises(SystemExit) as exit_:
-        train.main(["--preset", "smoke", *argv, "--out", str(tmp_path / "run")])
-    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
-    assert exit_.value.code == 2 and len(errors) == 1 and message in errors[0]
-    assert not (tmp_path / "run").exists()
-# --- the levers (docs/levers.md) ---------------------------------------------------------
-def test_differentiable_proto_moves_the_masters_policy_in_a_workers_only_cycle_and_nothing_else_of_it(
-        tmp_path, monkeypatch):
-    """Lever a: in cycle 1 of Algorithm 1 (the Workers learn, the Master's own PPO does not) every
-    update with --differentiable-proto moves every parameter of the Master's policy net, through
-    z, and leaves its value net and log-std bit-identical; without the flag the whole Master
-    stays put there (test_frozen_module_keeps_its_weights_master_in_cycle_1_workers_in_cycle_2)."""
-    snapshot = lambda t: {n: p.detach().clone() for n, p in t.master.named_parameters()}
-    calls = spy_on_updates(monkeypatch, snapshot)
-    train.train(smoke(tmp_path, phase1=False, cycles=2, differentiable_proto=True))
-    in_cycle_1 = [(before, after) for (_, cycle, _, _), before, after in calls if cycle == 1]
-    assert len(in_cycle_1) == 2
-    for before, after in in_cycle_1:
-        moved = {n for n in before if not torch.equal(before[n], after[n])}
-        assert moved == {n for n in before if n.startswith("policy_net")}
-
-
-def test_central_value_rows_carry_s_m_its_statistics_learn_and_the_run_evaluates(tmp_path):
-    """Lever b: with --central-value the Workers' rows are [kinematics, z, s^M] (4 + 4 + 20), the
-    s^M of the Master's own steps; after a run the checkpoint holds the 28-input value net and
-    value statistics that took in the returns, and evaluate.py rebuilds and drives it."""
-    cfg = smoke(tmp_path, phase1=False, cycles=1, central_value=True)
-    result = train.Trainer(cfg).player.play(("phase2", 1, True, True, None))
-    rows, master_obs = result["workers"]["obs"], result["master"]["obs"]
-    assert rows.shape[1] == 28
-    assert {tuple(r) for r in rows[:, 8:].tolist()} <= {tuple(r) for r in master_obs.tolist()}
-    train.train(cfg)
-    state = load(tmp_path)
-    assert state["worker"]["value_net.0.weight"].shape == (64, 28) and state["worker"]["value_norm.count"] > 1
-    _, policy = evaluate.load_policy(str(tmp_path))
-    assert evaluate.evaluate(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)["episodes"] == 2
-
-
-def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_for_one_or_two_workers_and_resume(
-        tmp_path, monkeypatch):
-    """Lever c: episode n plays the configuration the sampler draws with the third word of
-    SeedSequence([seed, n]), from the outcomes of the batches before (replayed here from
-    episodes.csv); the checkpoint holds the sampler's state. Two worker processes, interrupted
-    during the third update and resumed, give the same run bit for bit."""
-    base = dict(phase1=False, cycles=1, episodes_per_cycle=9, episodes_per_update=3, checkpoint_seconds=0.0,
-                prioritized_scenarios=True)
-    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", workers=2, **base)
-    train.train(reference)
-    names, sampler, eps = [c.name for c in S.configurations()], S.PrioritizedSampler(72), rows(reference.out)
-    for start in range(0, 9, 3):
-        for r in eps[start:start + 3]:
-            n = int(r["episode"])
-            rng = np.random.default_rng(np.random.SeedSequence([42, n]).generate_state(3, np.uint64)[2])
-            assert r["scenario"] == names[sampler.draw(rng, n)]
-        for r in eps[start:start + 3]:
-            sampler.record(names.index(r["scenario"]), int(r["success"]), int(r["episode"]))
-    assert load(reference.out)["sampler"] == sampler.state_dict()
-    train_interrupted(monkeypatch, cfg, 3)
-    assert load(cfg.out)["progress"]["episode"] == 6
-    train.train(train.parse_args(["--resume", cfg.out])[0], resume=True)
-    assert_same_run(reference.out, cfg.out)
-
-
-def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_get_k_paths(tmp_path, monkeypatch):
-    """Lever f: with --vary-learners each Phase 2 episode draws its k (all of 1..5 within 60
-    episodes; Phase 1 keeps its one learner) and is played on the k-learner env: k Worker
-    buffers, one path each, besides the Master's. Without the flag every episode is Phase 2's."""
-    trainer = train.Trainer(smoke(tmp_path, vary_learners=True))
-    ks = [train.episode_setup(trainer, "phase2", n)[0] for n in range(1, 61)]
-    assert set(ks) == {1, 2, 3, 4, 5}
-    assert {train.episode_setup(trainer, "phase1", n)[0] for n in range(1, 21)} == {"phase1"}
-    assert train.episode_setup(train.Trainer(smoke(tmp_path)), "phase2", 1) == ("phase2", None)
-    buffers = []
-
-    class CountingBuffer(RolloutBuffer):
-        def __init__(self, *args):
-            super().__init__(*args)
-            self.paths = 0
-            buffers.append(self)
-
-        def finish_path(self, *args, **kwargs):
-            self.paths += 1
-            super().finish_path(*args, **kwargs)
-    monkeypatch.setattr(train, "RolloutBuffer", CountingBuffer)
-    for k in range(1, 6):
-        buffers.clear()
-        trainer.player.play((k, ks.index(k) + 1, True, True, None))
-        master, workers = buffers[0], buffers[1:]
-        assert trainer.envs[k].n_learners == k and len(workers) == k
-        assert master.paths == 1 and [b.paths for b in workers] == [1] * k
-
-
-# --- diagnostic g: --route-obs ----------------------------------------------------------
-def test_a_route_obs_run_trains_and_evaluate_py_and_experiments_observe_its_routes(tmp_path, capsys):
-    """With --route-obs the run's envs observe 7 features per vehicle, its checkpoint holds a
-    35-input Master and an 11-input Worker, and `python evaluate.py RUN` and
-    experiments.evaluate_conditions build the env with the run's route_obs (a 4-feature env
-    would not fit the networks)."""
-    import experiments
-    cfg = smoke(tmp_path, route_obs=True)
-    assert train.Player(cfg).envs["phase2"].observation_space["workers"].shape == (3, 7)
-    train.train(cfg)
-    state = load(tmp_path)
-    assert state["master"]["policy_net.0.weight"].shape == (128, 35)
-    assert state["worker"]["policy_net.0.weight"].shape == (64, 11)
-    assert evaluate.main([str(tmp_path), "--episodes", "2", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out.splitlines()[-1])["episodes"] == 2
-    results = experiments.evaluate_conditions(str(tmp_path), [("k5", 5, "trained"), ("zero", None, "zero")],
-                                              S.configurations(), 2, 0)
-    assert [results[k]["learners"] for k in ("k5", "zero")] == [5, 3]
-
-
-def test_route_obs_with_central_value_differentiable_proto_and_obs_norm_trains(tmp_path):
-    """--route-obs with levers a and b and --obs-norm: the Workers' rows are [7 features, z, s^M]
-    (7 + 4 + 35 = 46), the value net reads all 46, the observation statistics take in 7 columns,
-    and a smoke run finishes."""
-    cfg = smoke(tmp_path, phase1=False, cycles=2, route_obs=True, central_value=True, differentiable_proto=True,
-                obs_norm=True)
-    result = train.Trainer(cfg).player.play(("phase2", 1, True, True, None))
-    assert result["workers"]["obs"].shape[1] == 46 and result["master"]["obs"].shape[1] == 35
-    summary = train.train(cfg)
-    assert summary["train_episodes"] == 8
-    state = load(tmp_path)
-    assert state["worker"]["value_net.0.weight"].shape == (64, 46)
-    assert state["worker"]["obs_norm.mean"].shape == (7,) and state["worker"]["obs_norm.count"] > 1

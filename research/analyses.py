@@ -1,10 +1,10 @@
 """The paper's analyses, over seeds: results/analyses.md and results/figures/analysis_*.png.
 
-    python analyses.py                                # all of them, 5 seeds (trains what is missing)
-    python analyses.py --only master pca              # some of them
-    python analyses.py --seeds 42 --episodes 100      # a quick look
-    python analyses.py --no-train                     # only the runs that exist
-    python analyses.py --ray HOST:6379                # on a Ray cluster (pip install ray; shared storage)
+    python -m research.analyses                       # all of them, 5 seeds (trains what is missing)
+    python -m research.analyses --only master pca     # some of them
+    python -m research.analyses --seeds 42 --episodes 100  # a quick look
+    python -m research.analyses --no-train            # only the runs that exist
+    python -m research.analyses --ray HOST:6379       # on a Ray cluster (pip install ray; shared storage)
 
 1. master:   the Master's contribution (§5.2.1, Eqs. 9-11, Fig. 4): Workers fixed, z trained /
              U(-1, 1)^d / zero at inference; SR and the mean cumulative episode reward R.
@@ -12,12 +12,12 @@
              dangerous when two vehicles are closer than 5 m; PCA to 2-D, explained variance, and a
              linear probe's held-out accuracy (how separable the labels are in z).
 3. dim:      the embedding dimension d in {2, 4, 8, 16} (§5.2.3, Figs. 6-8), single-phase
-             training (experiments.VARIANTS d2..d16): SR, value-loss curves, reward distribution.
+             training (research.experiments.VARIANTS d2..d16): SR, value-loss curves, reward distribution.
 4. reward:   min (Eq. 8) against mean aggregation of the Master's reward (§3.5.2).
 5. dynamics: training curves (Fig. 3): SR, collision rate, R and ATT, moving average 20, the mean
              over seeds and a 95% band.
 
-Runs live in runs/analyses/<variant>-seed<S> and are trained by experiments.train_run: "recipe"
+Runs live in runs/analyses/<variant>-seed<S> and are trained by research.experiments.train_run: "recipe"
 (`python train.py`), "paper" (`--preset paper`), "mean", "d2".."d16". Each analysis of a trained
 policy is run on the recipe and, where the paper's configuration gives anything to look at, on it
 too. Numbers are the mean ± 95% CI over seeds (t distribution), then every seed.
@@ -32,7 +32,7 @@ import torch
 import scenarios as S
 from cli import SEEDS, Parser, check_folder, entry_point, number
 from evaluate import evaluate, load_policy, maps_policy
-from experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, pyplot, sweep_train_run
+from research.experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, pyplot, sweep_train_run
 from runfolder import load_run, make_env, moving_average, read_episodes
 
 ANALYSES = ["master", "pca", "dim", "reward", "dynamics"]
@@ -304,7 +304,7 @@ def main(argv=None):
         groups = {"recipe": runs_of(args.root, "recipe", args.seeds),
                   "paper's configuration": runs_of(args.root, "paper", args.seeds)}
         lines = ["# The paper's analyses over seeds", "",
-                 f"`python analyses.py --only {' '.join(args.only)} --seeds {' '.join(map(str, args.seeds))} "
+                 f"`python -m research.analyses --only {' '.join(args.only)} --seeds {' '.join(map(str, args.seeds))} "
                  f"--episodes {args.episodes}`. Paper numbers are one seed; ours are the mean ± 95% CI over seeds, "
                  "then every seed. The write-up is in docs/analyses.md.", ""]
         data = {}

@@ -1,8 +1,8 @@
-"""The imitation diagnostic (`python train.py --imitate`): not the paper's method, a ceiling for it.
+"""The imitation diagnostic (`python -m research.train --imitate`): not the paper's method, a ceiling for it.
 
-    python train.py --preset paper --imitate              # 600 episodes of DAgger, seed 42
-    python train.py --preset paper --imitate --no-master  # the same for a Worker that sees z = 0
-    python train.py --preset paper --imitate --teacher planner --scenarios splits/train.json
+    python -m research.train --preset paper --imitate              # 600 episodes of DAgger, seed 42
+    python -m research.train --preset paper --imitate --no-master  # the same for a Worker that sees z = 0
+    python -m research.train --preset paper --imitate --teacher planner --scenarios splits/train.json
                                                           # the planner's copy, on 1,000 generated
                                                           # configurations (the ceiling)
 
@@ -31,7 +31,7 @@ IMITATE_LR = 1e-3      # Adam step size of the fit
 TEACHERS = {"rule": S.rule_policy, "planner": planner.planner_policy}    # Config.teacher: policy(obs, env)
 
 
-def imitate(trainer, log):
+def imitate(run):
     """DAgger on the teacher (cfg.teacher), gradient through z (Master -> Worker).
 
     The first IMITATE_ROUND episodes are driven by the teacher; after that by the learned
@@ -40,12 +40,13 @@ def imitate(trainer, log):
     all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z] (z = 0
     with --no-master: the ceiling of a Worker that sees only its own state; with
     --worker-sees-all also s^M).
-    trainer: train.Trainer (its networks, 3-learner env, on the 72 or cfg.scenarios, progress
-    counters and PPO generator, which shuffles the labels); log: its runfolder.RunLog. Plays
-    cfg.imitate_episodes episodes.
+    run: a runfolder.Run (its networks, its player's 3-learner env on the 72 or cfg.scenarios,
+    whose scenario draws are seeded cfg.seed + 1, its progress counters and log, and its PPO
+    generator, which shuffles the labels). Plays cfg.imitate_episodes episodes.
     """
-    cfg, env, progress = trainer.cfg, trainer.envs["phase2"], trainer.progress
-    master, worker = trainer.master, trainer.worker
+    cfg, env, progress, log = run.cfg, run.player.envs["phase2"], run.progress, run.log
+    master, worker = run.master, run.worker
+    env.reset(seed=cfg.seed + 1)                # the scenario draws of the episodes below
     params = list(master.policy_net.parameters()) + list(worker.policy_net.parameters())
     optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
     teacher, data = TEACHERS[cfg.teacher], {"master": [], "kinematics": [], "label": []}
@@ -66,7 +67,7 @@ def imitate(trainer, log):
         log.episode({"episode": progress["episode"], "phase": "imitate", "cycle": n // IMITATE_ROUND,
                      **E.episode_stats(info)})
         if (n + 1) % IMITATE_ROUND == 0 or n == cfg.imitate_episodes - 1:
-            stats = fit(master, worker, data, optimizer, trainer.generator, cfg.master)
+            stats = fit(master, worker, data, optimizer, run.generator, cfg.master)
             log.update({"update": progress["updates"] + 1, "episode": progress["episode"], "phase": "imitate",
                         **stats})
             progress["updates"] += 1

@@ -1,27 +1,30 @@
 """Regenerate the reported results over seeds: Table 2, the investigation, generalization, the levers.
 
-    python experiments.py table2                  # 5 seeds x every method of Table 2, 2 processes
-    python experiments.py table2 --seeds 42 1     # fewer seeds, for a quick look
-    python experiments.py investigate             # the recipe variants of results/investigation.md
-    python experiments.py investigate --variants prototype no-master --seeds 42
-    python experiments.py table2 --ray HOST:6379  # on a Ray cluster (pip install ray; shared storage)
-    python experiments.py generalization          # Table 2's runs, the ceiling, the rule policy and the
-                                                  # planner on the 72 and on the 200 of splits/test.json
-    python experiments.py levers                  # the levers and their no-Master controls (docs/levers.md)
-    python experiments.py docs                    # the tables of README.md and docs/, from results/*.json
+    python -m research.experiments table2                 # 5 seeds x every method of Table 2, 2 processes
+    python -m research.experiments table2 --seeds 42 1    # fewer seeds, for a quick look
+    python -m research.experiments investigate            # the recipe variants of results/investigation.md
+    python -m research.experiments investigate --variants prototype no-master --seeds 42
+    python -m research.experiments table2 --ray HOST:6379 # on a Ray cluster (pip install ray; shared storage)
+    python -m research.experiments generalization         # Table 2's runs, the ceiling, the rule policy and
+                                                          # the planner on the 72 and on the 200 of
+                                                          # splits/test.json
+    python -m research.experiments levers                 # the levers and their no-Master controls
+                                                          # (docs/levers.md)
 
-Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (the baselines:
-`python -m baselines.<algo>`), skipped when its folder already holds a finished run; each is then
-evaluated deterministically (evaluate.py: 100 episodes, seed 0) with 3 learners, with 5
-(zero-shot, §5.3) and, for MAPS, with z replaced by random and zero (§5.2.1). Writes
-results/<command>.md (every seed, then the mean and a 95% confidence interval over seeds) and .json.
-`generalization` trains nothing: it evaluates the finished runs it finds, adding to each run's
-cached evaluations (evaluation.json) every configuration of the test split once, with 3 and 5
-learners. Its ceiling rows are `python train.py --preset paper --imitate --teacher planner
---scenarios splits/train.json --seed S --out runs/ceiling/imitate-planner-seedS` and the same with
-`--no-master` into runs/ceiling/imitate-planner-no-master-seedS.
+Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (with research
+flags `python -m research.train`, the baselines `python -m baselines.<algo>`), skipped when its
+folder already holds a finished run; each is then evaluated deterministically (evaluate.py: 100
+episodes, seed 0) with 3 learners, with 5 (zero-shot, §5.3) and, for MAPS, with z replaced by
+random and zero (§5.2.1). Writes results/<command>.md (every seed, then the mean and a 95%
+confidence interval over seeds) and .json; `python -m research.tables` then renders the doc
+tables from them. `generalization` trains nothing: it evaluates the finished runs it finds, adding
+to each run's cached evaluations (evaluation.json) every configuration of the test split once,
+with 3 and 5 learners. Its ceiling rows are `python -m research.train --preset paper --imitate
+--teacher planner --scenarios splits/train.json --seed S --out runs/ceiling/imitate-planner-seedS`
+and the same with `--no-master` into runs/ceiling/imitate-planner-no-master-seedS.
 """
 import contextlib
+import dataclasses
 import functools
 import hashlib
 import json
@@ -37,14 +40,17 @@ import torch
 import env as E
 import planner
 import scenarios as S
+import train
+from research import train as research_train
 from cli import SEEDS, Parser, entry_point, fail, number
 from evaluate import evaluate, load_policy, run_algo
 from runfolder import atomic_write, make_env, moving_average, read_episodes
 
-HERE = os.path.dirname(os.path.abspath(__file__))     # train.py and baselines/, wherever the sweep runs from
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
+# wherever the sweep runs from
 
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
-G = ["--scenarios", os.path.join(HERE, "splits", "train.json")]    # the levers train on the train split
+G = ["--scenarios", os.path.join(ROOT, "splits", "train.json")]    # the levers train on the train split
 ALL = ["--differentiable-proto", "--central-value", "--prioritized-scenarios", "--log-std-init", "-2.3",
        "--vary-learners"]     # levers a, b, c, e and f
 LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, has a no-Master control?)
@@ -116,14 +122,14 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
     # the baselines of Table 2, 900 episodes each
     "qmixwd": ("QMIXwD (`python -m baselines.qmixwd`; its 100 demonstration episodes are not counted)", []),
     "vn-maddpg": ("VN-MADDPG (`python -m baselines.vn_maddpg`)", []),
-    # the analyses of §5.2 and §3.5.2 (analyses.py); "single-phase" (§5.2.3): 3 learners from the
+    # the analyses of §5.2 and §3.5.2 (research/analyses.py); "single-phase" (§5.2.3): 3 learners from the
     # start, no Phase 1, joint updates, 5,000 episodes (half the recipe's budget)
     "mean": ("the recipe with the mean Master reward (`--master-reward mean`, §3.5.2)",
              ["--preset", "recipe", "--master-reward", "mean"]),
     **{f"d{d}": (f"the recipe, single-phase 5,000 episodes, d = {d}",
                  ["--preset", "recipe", "--proto-dim", str(d), "--episodes-per-cycle", "5000"]) for d in (2, 4, 8, 16)},
     # the levers (docs/levers.md): the recipe on the train split, one lever each, and the no-Master control
-    # wherever the lever applies without a Master; `python experiments.py levers`
+    # wherever the lever applies without a Master; `python -m research.experiments levers`
     **{f"lever-{name}{control}": (f"{title}{' with no Master (`--no-master`)' if control else ''}",
                                   [*G, *(f for f in flags if not (control and f == "--differentiable-proto")),
                                    *(["--no-master"] if control else [])])
@@ -140,7 +146,9 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
                            ("-sees-all-3000", ", each Worker also reading s^M, 3,000 episodes",
                             ["--worker-sees-all", "--imitate-episodes", "3000"]))},
 }
-ENTRY = {"qmixwd": ["-m", "baselines.qmixwd"], "vn-maddpg": ["-m", "baselines.vn_maddpg"]}   # else train.py
+ENTRY = {"qmixwd": ["-m", "baselines.qmixwd"], "vn-maddpg": ["-m", "baselines.vn_maddpg"]}   # else entry()
+RESEARCH_FLAGS = {f"--{prefix}{f.name.replace('_', '-')}" for f in dataclasses.fields(research_train.Config)
+                  if f.name not in {g.name for g in dataclasses.fields(train.Config)} for prefix in ("", "no-")}
 TABLE2 = ["recipe", "paper", "no-master", "qmixwd", "vn-maddpg", "imitate", "imitate-no-master"]
 TABLE2_NAMES = {"recipe": "MAPS, the recipe (`python train.py`)", "paper": "MAPS, the paper's configuration "
                 "(`--preset paper`)", "no-master": "no Master (the recipe's Workers with z = 0)", "qmixwd": "QMIXwD",
@@ -154,7 +162,7 @@ INIT_FROM = {"imitate-then-rl": "imitate", "imitate-then-rl-low-std": "imitate",
              "lever-d-no-master": "lever-imitate-planner-no-master"}   # variant: the variant it starts from
 REPORTS = {   # command: report, title, write-up, evaluation episodes, the unseen split it is also evaluated on
     "investigate": ("investigation", "Investigation runs", "docs/investigation.md", 100, None),
-    "levers": ("levers", "The levers for generalization", "docs/levers.md", 200, os.path.join(HERE, "splits", "test.json"))}
+    "levers": ("levers", "The levers for generalization", "docs/levers.md", 200, os.path.join(ROOT, "splits", "test.json"))}
 CURVES = {"investigate": INVESTIGATION,          # the variants drawn in results/<report>_curves.png
           "levers": ["lever-base", "lever-base-no-master", "lever-a", "lever-all", "lever-g", "lever-h", "lever-long",
                      "lever-h-long"]}
@@ -162,25 +170,34 @@ T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31,
 
 
 def sweep_train_run(jobs, ray_address=None):
-    """train_run as a sweep of `jobs` runs at once (or on Ray) maps it: each run's train.py gets
-    one worker process, so the runs do not oversubscribe the cores."""
-    return functools.partial(train_run, workers=1 if jobs > 1 or ray_address is not None else 0)
+    """train_run as a sweep of `jobs` runs at once (or on Ray) maps it: each run's train.py plays
+    its episodes in one process, so the runs do not oversubscribe the cores."""
+    return functools.partial(train_run, processes=1 if jobs > 1 or ray_address is not None else 0)
 
 
-def train_run(args, workers=0):
-    """Train one (variant, seed, out) unless out has finished; workers: train.py's --workers (0: its
-    default, a process per core; a sweep of several runs at once gives each one: the
-    numbers do not depend on it)."""
+def entry(variant):
+    """The command that trains a variant: a baseline's module, `python -m research.train` for flags
+    that only it has, else train.py."""
+    if variant in ENTRY:
+        return ENTRY[variant]
+    research = RESEARCH_FLAGS & set(VARIANTS[variant][1]) or variant in INIT_FROM
+    return ["-m", "research.train"] if research else [os.path.join(ROOT, "train.py")]
+
+
+def train_run(args, processes=0):
+    """Train one (variant, seed, out) unless out has finished; processes: train.py's --processes (0:
+    its default, a process per core; a sweep of several runs at once gives each one: the numbers
+    do not depend on it)."""
     variant, seed, out = args
     flags = list(VARIANTS[variant][1])
     if variant in INIT_FROM:                     # starts from another variant's run of the same seed
         start = INIT_FROM[variant]
-        flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"), workers)]
+        flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"), processes)]
     if not os.path.isfile(f"{out}/summary.json"):    # --force: an unfinished run starts over
-        processes = ["--workers", str(workers)] if workers and variant not in ENTRY else []
-        cmd = [sys.executable, *ENTRY.get(variant, [os.path.join(HERE, "train.py")]), "--seed", str(seed), "--out", out,
-               "--no-progress", "--force", *processes, *flags]
-        path = os.pathsep.join(p for p in (HERE, os.environ.get("PYTHONPATH")) if p)
+        playing = ["--processes", str(processes)] if processes and variant not in ENTRY else []
+        cmd = [sys.executable, *entry(variant), "--seed", str(seed), "--out", out, "--no-progress", "--force",
+               *playing, *flags]
+        path = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p)
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                               env={**os.environ, "PYTHONPATH": path})
         if proc.returncode in (130, -signal.SIGINT):
@@ -331,7 +348,7 @@ def ray_tasks(ray_address):
 
 
 def add_ray_argument(parser):
-    """--ray [ADDRESS] of every command that sweeps (experiments.py table2 and investigate, analyses.py)."""
+    """--ray [ADDRESS] of every command that sweeps (research.experiments table2 and investigate, research.analyses)."""
     parser.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
                         help="run on a Ray cluster (pip install ray): ray.init(address=ADDRESS), or with no ADDRESS "
                              "ray.init() (this machine's Ray, started if there is none); --jobs is then unused. The "
@@ -348,7 +365,7 @@ def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, epis
         runs = [r for r in runs if os.path.isfile(f"{r[2]}/summary.json")]
     with job_pool(jobs, ray_address) as map_jobs:
         missing = [v for v in variants if v not in {r[0] for r in runs}]
-        if missing:        # as analyses.py: no report of runs that are not there
+        if missing:        # as research.analyses: no report of runs that are not there
             fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
         outs = map_jobs(sweep_train_run(jobs, ray_address), runs)
         evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes, split=split), outs)
@@ -385,7 +402,7 @@ def table2(seeds, jobs, root, ray_address=None):
     by_variant = {v: [results[o] for o in results if os.path.basename(o).rsplit("-seed", 1)[0] == v] for v in TABLE2}
     column = lambda v, f: mean_ci([f(r) for r in by_variant[v]])
     lines = ["# Table 2, reproduced: every method side by side", "",
-             f"`python experiments.py table2 --seeds {' '.join(map(str, seeds))}`. Evaluation: 100 deterministic "
+             f"`python -m research.experiments table2 --seeds {' '.join(map(str, seeds))}`. Evaluation: 100 deterministic "
              "episodes drawn uniformly from the 72 configurations with seed 0, 3 learners (zero-shot: 5). Training "
              "collisions CC: the first 900 training episodes after Phase 1 (the paper's budget); `--imitate` "
              "counts its imitation episodes. Ours: mean ± 95% CI over seeds (Student t); the paper: one seed.", "",
@@ -499,17 +516,44 @@ def investigate(variants, seeds, jobs, root, train=True, ray_address=None, comma
     plot_learning_curves([v for v in variants if v in CURVES[command]] or variants, seeds, root,
                          f"results/{report}_curves.png")     # a few: 20 lines are unreadable
     lines = [f"# {title}: the tables", "",
-             f"`python experiments.py {command} --variants {' '.join(variants)} --seeds "
+             f"`python -m research.experiments {command} --variants {' '.join(variants)} --seeds "
              f"{' '.join(map(str, seeds))}{'' if train else ' --no-train'}`; evaluation as in table2.md"
              f"{'' if episodes == 100 else f', {episodes} episodes'}. Learning curves: "
              f"[{report}_curves.png]({report}_curves.png). The write-up is in {write_up}.", ""]
     if split:
         lines += [f"On the 72 ({episodes} episodes) and on each of the {len(S.load_scenarios(split))} unseen "
-                  f"configurations of {os.path.relpath(split, HERE)} once; mean ± 95% CI over the seeds.", ""]
+                  f"configurations of {os.path.relpath(split, ROOT)} once; mean ± 95% CI over the seeds.", ""]
         lines += split_summary(variants, results) + [""]
     lines += summary_table(variants, root, results) + [""]
     lines += variant_tables(variants, seeds, root, results)
     write_report(report, lines, {"runs": results})
+
+
+def by_variant_and_seed(runs):
+    """{variant: [(seed, results)]} from a results JSON's {run folder `<variant>-seed<S>`: results}."""
+    groups = {}
+    for out, r in runs.items():
+        variant, seed = os.path.basename(out).rsplit("-seed", 1)
+        groups.setdefault(variant, []).append((seed, r))
+    return groups
+
+
+def by_variant(runs):
+    """{variant: [the results of each seed's run]} from a results JSON's {run folder: results}."""
+    return {variant: [r for _, r in pairs] for variant, pairs in by_variant_and_seed(runs).items()}
+
+
+def cell(values, percent=False, ci=True):
+    """A doc table cell over seeds: 'mean ± 95% CI' (only the mean if every seed agrees or ci is
+    False), NaNs left out, '–' if nothing is left; percent: fractions shown as %."""
+    values = np.array([100 * v if percent else v for v in values if v == v], float)
+    if not len(values):
+        return "–"
+    text = fmt(values.mean())
+    if ci and len(set(values)) > 1:            # as mean_ci, with half-widths >= 100 in full
+        half = T_95.get(len(values) - 1, 1.96) * values.std(ddof=1) / np.sqrt(len(values))
+        text += f" ± {half:,.0f}" if half >= 100 else f" ± {fmt(half, 2)}"
+    return text + ("%" if percent else "")
 
 
 def split_summary(variants, results):
@@ -523,7 +567,7 @@ def split_summary(variants, results):
     return seeds_table("variant", rows, columns)
 
 
-# --- how far each method generalizes (`python experiments.py generalization`) ----------------
+# --- how far each method generalizes (`python -m research.experiments generalization`) -------
 TEST_SPLIT = "splits/test.json"   # 200 unseen configurations (`scenarios.py --generate 200 --seed 1000`)
 GENERALIZATION = ["recipe", "paper", "no-master", "imitate", "imitate-no-master", "qmixwd", "vn-maddpg"]  # --root
 CEILING = ["imitate-planner", "imitate-planner-no-master"]                                         # --ceiling-root
@@ -615,333 +659,10 @@ def generalization(root, ceiling_root, seeds, jobs=1, split=TEST_SPLIT):
     refs = {name: {"split": {}} for name in REFERENCES}
     for (name, where, k), metrics in zip(items, references):
         (refs[name] if where == "72" else refs[name]["split"])[f"k{k}"] = brief(metrics)
-    command = (f"python experiments.py generalization --root {root} --ceiling-root {ceiling_root} "
+    command = (f"python -m research.experiments generalization --root {root} --ceiling-root {ceiling_root} "
                f"--seeds {' '.join(map(str, seeds))}")
     data = {"split": split, "split_sha256": file_digest(split), "seeds": seeds, "runs": runs, "references": refs}
     write_report("generalization", generalization_lines(data, command), data)
-
-
-# --- the doc tables (`python experiments.py docs`) ------------------------------------------------
-# Every table of README.md and docs/ whose numbers can be read from results/*.json is rendered here
-# and written between `<!-- NAME:start -->` and `<!-- NAME:end -->` in the file of DOC_TABLES;
-# tests/test_docs.py fails when a committed table differs from its rendering. A results JSON that
-# says who made it ("made_by": results an earlier version of the code measured) has
-# that said under every table drawn from it, and in a `made-by` block of its results/NAME.md.
-DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
-              "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
-              "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md"}
-SOURCES = {"table2": ["table2"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
-           "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
-           "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"]}   # their JSONs
-PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
-PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
-HEADLINE = [   # (variant, name, note on its training episodes); the rows of the README's table
-    ("recipe", "**MAPS, the recipe** (`python train.py`)", ""),
-    ("paper", "MAPS, the paper's configuration (`--preset paper`)", " (Phase 1's 900, then 900)"),
-    ("no-master", "no Master: the recipe's Workers with z = 0 (`--no-master`)", ""),
-    ("qmixwd", "QMIXwD (`python -m baselines.qmixwd`)", " (+100 demonstration episodes)"),
-    ("vn-maddpg", "VN-MADDPG (`python -m baselines.vn_maddpg`)", ""),
-    ("imitate", "MAPS by imitation of the rule policy (`--imitate`; not the paper's method)", ""),
-    ("imitate-no-master", "imitation with no Master (`--imitate --no-master`)", "")]
-ABLATIONS = [  # (label, flags on top of `python train.py`, variant of investigation.json)
-    ("**none: the recipe**", "–", "recipe"),
-    ("proto-plan std 1 (SB3's `log_std_init = 0`; = `--preset prototype`)", "`--log-std-init 0`", "prototype"),
-    ("no normalization of observations and returns", "`--no-obs-norm --no-reward-norm`", "recipe-no-norm"),
-    ("the paper's PPO settings: lr 0.005, an update every 2 episodes, 10 epochs, minibatch 32",
-     "`--learning-rate 0.005 --episodes-per-update 2 --n-epochs 10 --batch-size 32`", "recipe-paper-ppo"),
-    ("no entropy bonus (SB3's `ent_coef = 0`)", "`--ent-coef 0`", "recipe-ent0"),
-    ("the paper's protocol: Phase 1, then Algorithm 1's alternation (3 cycles × 3,333)",
-     "`--phase1 --schedule alternate --cycles 3 --episodes-per-cycle 3333`", "recipe-alg1"),
-    ("the paper's budget: 900 episodes", "`--episodes-per-cycle 900`", "recipe-900"),
-    ("2,000 episodes", "`--episodes-per-cycle 2000`", "recipe-2000"),
-    ("5,000 episodes (the `d4` runs of the analyses; 400 evaluation episodes)", "`--episodes-per-cycle 5000`", "d4"),
-    ("no Master: the control (z = 0 in training and evaluation)", "`--no-master`", "no-master")]
-OTHER_VARIANTS = [  # (label, flags, variant, results file)
-    ("paper (Table 2)", "`--preset paper`", "paper", "table2"),
-    ("paper-long", "`--preset paper --episodes-per-cycle 3000`", "paper-long", "investigation"),
-    ("paper-low-std", "`--preset paper --log-std-init -1.6`", "paper-low-std", "investigation"),
-    ("no-norm (at std 1)", "`--preset prototype --no-obs-norm --no-reward-norm`", "no-norm", "investigation"),
-    ("squash", "`--preset prototype --squash` (z = tanh(u), std 1)", "squash", "investigation"),
-    ("recipe-std0.1", "`--log-std-init -2.3`", "recipe-std0.1", "investigation"),
-    ("recipe-master-ent0", "`--master-ent-coef 0`", "recipe-master-ent0", "investigation"),
-    ("recipe-team-reward", "`--worker-reward team`", "recipe-team-reward", "investigation"),
-    ("imitate-then-rl", "`--init-from` the `--imitate` run (+600 imitation episodes), `--preset prototype "
-     "--no-obs-norm`, 3,000 episodes", "imitate-then-rl", "investigation"),
-    ("imitate-then-rl-low-std", "the same with `--log-std-init -1.6`", "imitate-then-rl-low-std", "investigation"),
-    ("(`--imitate`, Table 2)", "DAgger on the rule policy, no RL", "imitate", "table2")]
-ALWAYS_DECELERATE = (0.0, 40, 60)   # its (SR, collisions, time-outs) on the 100 evaluation episodes (seed 0)
-
-
-def by_variant_and_seed(runs):
-    """{variant: [(seed, results)]} from a results JSON's {run folder `<variant>-seed<S>`: results}."""
-    groups = {}
-    for out, r in runs.items():
-        variant, seed = os.path.basename(out).rsplit("-seed", 1)
-        groups.setdefault(variant, []).append((seed, r))
-    return groups
-
-
-def by_variant(runs):
-    """{variant: [the results of each seed's run]} from a results JSON's {run folder: results}."""
-    return {variant: [r for _, r in pairs] for variant, pairs in by_variant_and_seed(runs).items()}
-
-
-def cell(values, percent=False, ci=True):
-    """A doc table cell over seeds: 'mean ± 95% CI' (only the mean if every seed agrees or ci is
-    False), NaNs left out, '–' if nothing is left; percent: fractions shown as %."""
-    values = np.array([100 * v if percent else v for v in values if v == v], float)
-    if not len(values):
-        return "–"
-    text = fmt(values.mean())
-    if ci and len(set(values)) > 1:            # as mean_ci, with half-widths >= 100 in full
-        half = T_95.get(len(values) - 1, 1.96) * values.std(ddof=1) / np.sqrt(len(values))
-        text += f" ± {half:,.0f}" if half >= 100 else f" ± {fmt(half, 2)}"
-    return text + ("%" if percent else "")
-
-
-def with_paper(text, paper):
-    return text if paper is None else f"{text} ({paper})"
-
-
-def headline_table(table2, generalization):
-    """The README's table: every method of Table 2 on the 72 configurations, the paper's number
-    in parentheses, and on the unseen configurations of the test split; the references last."""
-    groups, rule = by_variant(table2["runs"]), table2["rule"]
-    unseen, references = by_variant(generalization["runs"]), generalization["references"]
-    lines = ["| method | seeds | SR on the 72 (paper) | SR on unseen configurations | evaluation collisions / 100 "
-             "(paper) | ATT [steps] (paper) | CC, first 900 training episodes (paper) | zero-shot SR, 5 learners "
-             "(paper) | training episodes |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for variant, name, note in HEADLINE:
-        runs = groups[variant]
-        cc, collisions, att = PAPER_TABLE2.get(variant, (None, None, None))
-        sr = f"{PAPER_SR[variant]}%" if variant in PAPER_SR else None
-        zero_shot = f"{PAPER_ZERO_SHOT}%" if variant in ("recipe", "paper") else None
-        lines.append(" | ".join([
-            f"| {name}", str(len(runs)), with_paper(cell([r["k3"]["success_rate"] for r in runs], True), sr),
-            cell([r["split"]["k3"]["success_rate"] for r in unseen.get(variant, [])], True),
-            with_paper(cell([r["k3"]["collisions"] for r in runs]), collisions),
-            with_paper(cell([r["k3"]["avg_travel_time"] for r in runs]), att),
-            with_paper(cell([r["train"]["first900_collisions"] for r in runs]), cc),
-            with_paper(cell([r["k5"]["success_rate"] for r in runs], True), zero_shot),
-            cell([r["train"]["train_episodes"] + r["train"]["phase1_episodes"] for r in runs]) + note + " |"]))
-    planner = references["planner"]
-    for name, k3, k5, split in (
-            ("rule-based reference policy (privileged, centralized; not learned)", rule["3"], rule["5"],
-             references["rule"]["split"]["k3"]),
-            ("privileged planner (`planner.py`: receding-horizon search; the reference, not learned)", planner["k3"],
-             planner["k5"], planner["split"]["k3"])):
-        lines.append(f"| {name} | – | {cell([k3['success_rate']], True)} | {cell([split['success_rate']], True)} | "
-                     f"{k3['collisions']} | {cell([k3['avg_travel_time']])} | – | {cell([k5['success_rate']], True)} | – |")
-    return lines
-
-
-def seed_metrics(r, per=100):
-    """(SR, collisions / per episodes, time-outs / per, ATT, SR z random, SR z zero, zero-shot SR)
-    of one run's results; what a run was not evaluated on is NaN."""
-    k3, nan = r.get("k3") or r["trained"], float("nan")
-    return (k3["success_rate"], k3["collisions"] * per / k3["episodes"], k3["timeouts"] * per / k3["episodes"],
-            k3["avg_travel_time"], r.get("random", {}).get("success_rate", nan),
-            r.get("zero", {}).get("success_rate", nan), r.get("k5", {}).get("success_rate", nan))
-
-
-def sr_cell(runs):
-    """Evaluation SR over seeds, and how many seeds end on 'always decelerate' (its signature)."""
-    text = cell([r["k3"]["success_rate"] for r in runs], True)
-    stopped = sum((r["k3"]["success_rate"], r["k3"]["collisions"], r["k3"]["timeouts"]) == ALWAYS_DECELERATE
-                  for r in runs)
-    return text + (f" ({stopped} of {len(runs)} seeds \"always decelerate\")" if stopped else "")
-
-
-def collisions_cell(runs):
-    columns = list(zip(*map(seed_metrics, runs)))
-    timeouts = float(np.mean(columns[2]))
-    return cell(columns[1], ci=False) + (f" (+{fmt(timeouts)} time-outs)" if timeouts > 0 else "")
-
-
-def ablation_table(investigation, analyses):
-    """docs/investigation.md: the recipe with one of its changes undone at a time."""
-    groups = by_variant(investigation["runs"])
-    groups["d4"] = analyses["dim"]["4"]["eval"]
-    lines = ["| the recipe, with one change undone | flags on top of `python train.py` | seeds | eval SR | "
-             "eval collisions / 100 | SR, z random | SR, z zero | zero-shot SR |", "|---|---|---:|---:|---:|---:|---:|---:|"]
-    for label, flags, variant in ABLATIONS:
-        runs = groups[variant]
-        columns = list(zip(*map(seed_metrics, runs)))
-        if variant == "d4":            # analyses.json holds the trained-z evaluation only (400 episodes)
-            sr, collisions = cell(columns[0], True), cell(columns[1], ci=False)
-        else:
-            sr, collisions = sr_cell(runs), collisions_cell(runs)
-        lines.append(f"| {label} | {flags} | {len(runs)} | {sr} | {collisions} | " +
-                     " | ".join(cell(columns[i], True, ci=False) for i in (4, 5, 6)) + " |")
-    return lines
-
-
-def variants_table(investigation, table2):
-    """docs/investigation.md: every other variant we tried."""
-    groups = {"investigation": by_variant(investigation["runs"]), "table2": by_variant(table2["runs"])}
-    lines = ["| variant | flags | seeds | eval SR | eval collisions / 100 | ATT | SR, z random | SR, z zero | "
-             "zero-shot SR | training episodes |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for label, flags, variant, source in OTHER_VARIANTS:
-        runs = groups[source][variant]
-        columns = list(zip(*map(seed_metrics, runs)))
-        episodes = cell([r["train"]["train_episodes"] + r["train"]["phase1_episodes"] for r in runs])
-        lines.append(f"| {label} | {flags} | {len(runs)} | {sr_cell(runs)} | {collisions_cell(runs)} | "
-                     f"{cell(columns[3], ci=False)} | " + " | ".join(cell(columns[i], True, ci=False) for i in (4, 5, 6))
-                     + f" | {episodes} |")
-    return lines
-
-
-def analyses_table(analyses, table2):
-    """docs/analyses.md: each analysis of the paper, the paper's number beside ours."""
-    recipe, paper = "recipe", "paper's configuration"
-    master, pcas, dims, reward = analyses["master"], analyses["pca"], analyses["dim"], analyses["reward"]
-    conditions = ("trained", "random", "zero")
-
-    def proto(group, key, percent=False):
-        return " / ".join(cell([r[c][key] for r in master[group]], percent) for c in conditions)
-
-    def pca_stat(group, f, percent=False):
-        return cell([f(r) for r in pcas[group]], percent)
-    explained = lambda i: lambda r: (r["explained"] + [float("nan")] * 2)[i]
-    probe = lambda r: r["probe"].get("balanced_accuracy", float("nan"))
-    dim_sr = " / ".join(cell([x["trained"]["success_rate"] for x in dims[str(d)]["eval"]], True) for d in (2, 4, 8, 16))
-    train_runs = by_variant(table2["runs"])
-    to_half = {v: cell([r["train"]["episodes_to_sr50"] for r in train_runs[v]]) for v in ("recipe", "paper")}
-    lines = ["| analysis | paper (one seed) | ours: the recipe | ours: the paper's configuration |", "|---|---|---|---|",
-             f"| §5.2.1 (Eqs. 9–11, Fig. 4) mean episode reward R, z trained / random / zero | 56.6 / 25.7 / −304.7 | "
-             f"{proto(recipe, 'mean_reward')} | {proto(paper, 'mean_reward')} |",
-             f"| §5.2.1 SR, z trained / random / zero | – | {proto(recipe, 'success_rate', True)} | "
-             f"{proto(paper, 'success_rate', True)} |",
-             f"| §5.2.2 (Fig. 5) PCA of z: PC1 / PC2 explained variance | 63% / 13% | "
-             f"{pca_stat(recipe, explained(0), True)} / {pca_stat(recipe, explained(1), True)} | "
-             f"{pca_stat(paper, explained(0), True)} / {pca_stat(paper, explained(1), True)} |",
-             f"| §5.2.2 spread of z over states (mean std over its d dimensions) | – | "
-             f"{pca_stat(recipe, lambda r: r['z_spread'])} | {pca_stat(paper, lambda r: r['z_spread'])} |",
-             f"| §5.2.2 dangerous (< 5 m) steps: their share | – | {pca_stat(recipe, lambda r: r['danger_share'], True)} | "
-             f"{pca_stat(paper, lambda r: r['danger_share'], True)} |",
-             f"| §5.2.2 dangerous steps told apart in z: linear probe, held-out balanced accuracy (0.5 = chance) | "
-             f"(a picture) | {pca_stat(recipe, probe)} | {pca_stat(paper, probe)} |",
-             f"| §5.2.3 (Figs. 6–8) SR for d = 2 / 4 / 8 / 16, single-phase | 70 / 80 / 78 / 72% | {dim_sr} | – |",
-             f"| §3.5.2 mean instead of min Master reward: training / evaluation SR | 84% / 80% (min: 100%) | mean "
-             f"{cell(reward['mean']['train_sr'], True)} / {cell(reward['mean']['eval_sr'], True)}; min "
-             f"{cell(reward['recipe']['train_sr'], True)} / {cell(reward['recipe']['eval_sr'], True)} | – |",
-             f"| §5.1 (Fig. 3) training dynamics: episodes until the training SR (moving 500) reaches 0.5 | SR near 1 "
-             f"within ~180 episodes | {to_half['recipe']} (Table 2's runs) | {to_half['paper'].replace('–', 'never')} |"]
-    return lines
-
-
-def speed_table(table2):
-    """docs/speed.md: the wall time of Table 2's training runs (their summary.json)."""
-    groups = by_variant(table2["runs"])
-    lines = ["| run (5 seeds, two at a time) | episodes | wall [s] | episodes / s | playing episodes / PPO updates |",
-             "|---|---:|---:|---:|---:|"]
-    span = lambda values, f="{:.0f}": f.format(min(values)) + ("" if f.format(min(values)) == f.format(max(values))
-                                                              else "–" + f.format(max(values)))
-    for variant, name, extra in (("recipe", "`python train.py` (the recipe)", 0),
-                                 ("paper", "`--preset paper` (Phase 1's 900, then 900)", 0),
-                                 ("qmixwd", "`python -m baselines.qmixwd` (100 demonstration episodes + 900)", 100),
-                                 ("vn-maddpg", "`python -m baselines.vn_maddpg`", 0)):
-        train = [r["train"] for r in groups[variant]]
-        episodes = [t["train_episodes"] + t["phase1_episodes"] + extra for t in train]
-        walls = [t["wall_seconds"] for t in train]
-        rates = [e / w for e, w in zip(episodes, walls)]
-        play = [t["sim_seconds"] / (t["sim_seconds"] + t["learn_seconds"]) for t in train if t.get("sim_seconds")]
-        share = f"{np.mean(play):.0%} / {1 - np.mean(play):.0%}" if play else "–"
-        lines.append(f"| {name} | {fmt(episodes[0])} | {span(walls)} | {span(rates)} | {share} |")
-    return lines
-
-
-def rule_line(table2):
-    """docs/scenarios.md: the rule-based reference policy on the evaluation episodes."""
-    k3, k5 = table2["rule"]["3"], table2["rule"]["5"]
-    return [f"On the {k3['episodes']} evaluation episodes (`python evaluate.py --rule`, seed 0) the rule policy "
-            f"succeeds in {k3['success_rate']:.0%} with {k3['collisions']} collisions, ATT {k3['avg_travel_time']:.2f} "
-            f"steps and mean episode reward {k3['mean_reward']:.1f}; with 5 learners, {k5['success_rate']:.0%}."]
-
-
-def planner_line(generalization):
-    """docs/scenarios.md: the planner, and the rule policy, on the 72 and on the test split."""
-    planner, rule = generalization["references"]["planner"], generalization["references"]["rule"]["split"]["k3"]
-    k3, k5, split = planner["k3"], planner["k5"], planner["split"]["k3"]
-    return [f"On the {k3['episodes']} evaluation episodes of the 72 (`python evaluate.py --planner`, seed 0) the planner "
-            f"succeeds in {k3['success_rate']:.0%} with {k3['collisions']} collisions and ATT {k3['avg_travel_time']:.2f} "
-            f"steps; with 5 learners, {k5['success_rate']:.0%}. On the {split['episodes']} configurations of "
-            f"{generalization['split']}, each once (`python evaluate.py --planner --scenarios {generalization['split']} "
-            f"--each`), it succeeds in {split['success_rate']:.1%} with ATT {split['avg_travel_time']:.2f} steps "
-            f"({planner['split']['k5']['success_rate']:.1%} with 5 learners); the rule policy in "
-            f"{rule['success_rate']:.1%}, with {rule['collisions']} collisions."]
-
-
-def load_results(results):
-    """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json
-    and levers.json."""
-    data = {}
-    for name in ("table2", "investigation", "analyses", "generalization", "levers"):
-        with open(f"{results}/{name}.json") as f:
-            data[name] = json.load(f)
-    return data
-
-
-def made_by(*data):
-    """The line that says what made these results JSONs ("made_by"), or [] when none says."""
-    said = list(dict.fromkeys(d["made_by"] for d in data if "made_by" in d))
-    return [f"_{'; '.join(said)}._"] if said else []
-
-
-def doc_tables(results="results"):
-    """{name: markdown} of every generated doc table, from results/*.json, each followed by the
-    line saying who made its results (if they say)."""
-    data = load_results(results)
-    table2, investigation, analyses = data["table2"], data["investigation"], data["analyses"]
-    generalization = data["generalization"]
-    tables = {"table2": headline_table(table2, generalization), "ablations": ablation_table(investigation, analyses),
-              "variants": variants_table(investigation, table2), "analyses": analyses_table(analyses, table2),
-              "training-speed": speed_table(table2), "rule": rule_line(table2),
-              "generalization": generalization_table(generalization), "planner": planner_line(generalization),
-              "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"])}
-    for name, lines in tables.items():
-        label = made_by(*(data[source] for source in SOURCES[name]))
-        tables[name] = lines + [""] + label if label else lines
-    return {name: "\n".join(lines) for name, lines in tables.items()}
-
-
-def render_doc(text, tables):
-    """text with the block between each <!-- NAME:start --> and <!-- NAME:end --> replaced by
-    tables[NAME]. An unknown NAME is an error."""
-    import re
-
-    def replace(match):
-        if match.group(2) not in tables:
-            raise KeyError(f"no generated table named {match.group(2)!r}")
-        return f"{match.group(1)}\n{tables[match.group(2)]}\n{match.group(3)}"
-    return re.sub(r"(<!-- ([\w-]+):start -->)\n.*?\n?(<!-- \2:end -->)", replace, text, flags=re.S)
-
-
-def write_docs(root=".", check=False):
-    """Render every generated table into its file, and the made-by line into results/NAME.md for
-    each results JSON that says who made it (check=True: write nothing). Returns the files whose
-    committed text differs from the rendering."""
-    tables, stale = doc_tables(f"{root}/results"), []
-    files = {path: (tables, [n for n, p in DOC_TABLES.items() if p == path]) for path in set(DOC_TABLES.values())}
-    for name, data in load_results(f"{root}/results").items():       # the made-by line of results/NAME.md
-        block = {"made-by": "\n".join(made_by(data))} if made_by(data) else {}
-        files[f"results/{name}.md"] = (block, list(block))
-    for path, (blocks, names) in sorted(files.items()):
-        with open(f"{root}/{path}") as f:
-            text = f.read()
-        if path.startswith("results/") and names and "<!-- made-by:start -->" not in text:
-            title, _, rest = text.partition("\n\n")      # a report written since: its block goes under the title
-            text = f"{title}\n\n<!-- made-by:start -->\n<!-- made-by:end -->\n\n{rest}"
-        for name in names:
-            if f"<!-- {name}:start -->" not in text:
-                raise KeyError(f"{path} has no <!-- {name}:start --> marker")
-        new = render_doc(text, blocks)
-        if new != text:
-            stale.append(path)
-            if not check:
-                with open(f"{root}/{path}", "w") as f:
-                    f.write(new)
-    return stale
 
 
 @entry_point
@@ -966,23 +687,17 @@ def main(argv=None):
     gen = sub.add_parser("generalization", help="every method on the 72 and on the 200 unseen configurations "
                          "of splits/test.json; trains nothing")
     gen.add_argument("--seeds", **seeds, default=[42, 1, 2, 3, 4])
-    gen.add_argument("--root", default="runs/table2", help="where Table 2's run folders are (experiments.py table2)")
+    gen.add_argument("--root", default="runs/table2", help="where Table 2's run folders are (python -m research.experiments table2)")
     gen.add_argument("--ceiling-root", default="runs/ceiling",
                      help="where the ceiling's run folders are (imitate-planner[-no-master]-seed<S>; rows "
                      "without a finished run are left out)")
     gen.add_argument("--jobs", **{**jobs, "default": 1}, help="parallel evaluation processes")
-    docs = sub.add_parser("docs", help="render the doc tables of README.md and docs/ from results/*.json")
-    docs.add_argument("--check", action="store_true", help="write nothing; exit 1 if a table is stale")
     args = parser.parse_args(argv)
-    if args.command == "docs":
-        stale = write_docs(HERE, check=args.check)
-        print(("stale: " if args.check else "rewritten: ") + ", ".join(stale) if stale else "the doc tables are up to date")
-        return 1 if stale and args.check else 0
     if args.command == "table2":
         table2(args.seeds, args.jobs, args.root, args.ray)
     elif args.command == "generalization":
         if not os.path.isdir(args.root):
-            fail(f"--root {args.root}: no such folder (Table 2's runs: python experiments.py table2)")
+            fail(f"--root {args.root}: no such folder (Table 2's runs: python -m research.experiments table2)")
         generalization(args.root, args.ceiling_root, args.seeds, args.jobs)
     else:
         investigate(args.variants, args.seeds, args.jobs, args.root, not args.no_train, args.ray, args.command)

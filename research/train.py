@@ -1,0 +1,206 @@
+"""train.py with the research switches: the investigation's options, the levers, the diagnostics and
+the imitation (docs/investigation.md, docs/levers.md, docs/deviations.md). None is the paper's
+method and each is off by default, so with none given this trains exactly as train.py does.
+
+    python -m research.train --preset paper --imitate                 # DAgger on the rule policy
+    python -m research.train --scenarios splits/train.json --central-value --prioritized-scenarios
+    python -m research.train --worker-reward team                     # every Worker paid Eq. 8
+    python -m research.train --help                                   # every flag, train.py's too
+
+ResearchConfig is train.Config with the research fields; ResearchPlayer is train.Player with the
+switches in the places they act: the networks (research/networks.py), the envs (the scenario
+file, the route observation, the team reward), what each episode draws (prioritized
+configurations, a varying number of learners) and what each update trains (a differentiable
+proto-plan, a centralized value, the Master's own entropy bonus). --imitate runs
+research/imitate.py's DAgger in place of Algorithm 1.
+"""
+import dataclasses
+import os
+import sys
+
+import numpy as np
+import torch
+
+import env as E
+import scenarios as S
+import train as T
+from cli import ConfigError, entry_point, option
+from research.imitate import imitate
+from research.networks import ThroughProtoPlan, make_networks
+from runfolder import Run, copy_networks, parse_run_args, run_command
+
+TEST_SPLIT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "splits", "test.json")
+
+
+@dataclasses.dataclass
+class Config(T.Config):
+    """train.Config and the research switches, each off by default."""
+    # the investigation (docs/investigation.md)
+    worker_reward: str = option("own", "Worker reward: own (Eq. 7) or team (the Master's, Eq. 8; ours)",
+                                choices=("own", "team"))
+    master_ent_coef: float = option(-1.0, "the Master's own entropy bonus; < 0: the same as --ent-coef (ours)",
+                                    "(-inf, inf)")
+    squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
+    # the levers (docs/levers.md)
+    differentiable_proto: bool = option(False, "the Workers' PPO loss also trains the Master's policy through z "
+                                        "(DIAL, Foerster et al. 2016; CommNet, Sukhbaatar et al. 2016; ours)")
+    central_value: bool = option(False, "the Workers' value network also reads s^M, with value normalization "
+                                 "(MAPPO, Yu et al. 2022; ours)")
+    prioritized_scenarios: bool = option(False, "draw configurations where recent episodes failed more often "
+                                         "(prioritized level replay, Jiang et al. 2021; ours)")
+    vary_learners: bool = option(False, f"each Phase 2 episode draws its number of learners from 1..{E.N_MAX} "
+                                 "(ours, for the zero-shot test of §5.3); --learners stays the evaluation's")
+    scenarios: str = option("", "train on this scenario JSON file (e.g. splits/train.json) instead of the 72 "
+                            "configurations; the test split is refused (ours)")
+    init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
+                            "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
+    # diagnostics, not the paper's method
+    route_obs: bool = option(False, "diagnostic, not the paper's: every vehicle's observed state also carries its "
+                             "route as a one-hot over env.TURNS (straight, left, right), 7 features instead of Eqs. "
+                             "2-4's 4, in s^M and in each Worker's own state; only the input widths change (ours)")
+    worker_sees_all: bool = option(False, "diagnostic, not the paper's: each Worker's policy (and value) also reads "
+                                   "s^M, every vehicle's state, besides its own and z (ours)")
+    imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating a "
+                           "privileged teacher (--teacher; DAgger): the architecture's ceiling (ours)")
+    imitate_episodes: int = option(600, "episodes of --imitate (ours)", "[1, inf)")
+    teacher: str = option("rule", "the policy --imitate copies: rule (scenarios.rule_policy) or planner "
+                          "(planner.planner_policy, privileged receding-horizon search) (ours)",
+                          choices=("rule", "planner"))
+
+    GROUPS = {**T.Config.GROUPS, "research: the investigation (docs/investigation.md)": "worker_reward",
+              "research: the levers (docs/levers.md)": "differentiable_proto",
+              "research: diagnostics, not the paper's method": "route_obs"}
+
+    def checks(self):
+        return [(self.teacher == "rule" or self.imitate, "--teacher is the policy --imitate copies: add --imitate"),
+                (self.master or not self.differentiable_proto,
+                 "--differentiable-proto trains the Master: drop --no-master")]
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.scenarios:
+            training_scenarios(self.scenarios)
+
+
+def training_scenarios(path):
+    """The configurations of a --scenarios file; ConfigError (one line) if it cannot be read or if
+    it is the test split: the same file, or any configuration of it (a copy, a subset, renamed)."""
+    try:
+        scenarios = S.load_scenarios(path)
+    except (S.ScenarioError, UnicodeDecodeError) as e:
+        raise ConfigError(None, f"--scenarios {path}: not a scenario file ({e})") from None
+    same_file = os.path.isfile(TEST_SPLIT) and os.path.samefile(path, TEST_SPLIT)
+    test = {s.vehicles for s in S.load_scenarios(TEST_SPLIT)} if os.path.isfile(TEST_SPLIT) else set()
+    shared = sum(s.vehicles in test for s in scenarios)
+    if same_file or shared:
+        what = "is" if same_file else f"shares {shared} configurations with"
+        raise ConfigError(None, f"--scenarios {path}: {what} the test split (splits/test.json), which is never "
+                          "trained on")
+    return scenarios
+
+
+class TeamReward:
+    """The env with every Worker paid the Master's Eq. 8 reward instead of its own Eq. 7
+    (--worker-reward team, a credit-assignment variant; ours)."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, **kwargs):
+        return self.env.reset(**kwargs)
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        team = np.full(len(reward["workers"]), reward["master"])
+        return obs, {**reward, "workers": team}, terminated, truncated, info
+
+
+class Player(T.Player):
+    """train.Player with the research switches of cfg (a research Config)."""
+
+    def __init__(self, cfg):
+        self.configs = training_scenarios(cfg.scenarios) if cfg.scenarios else S.configurations()
+        super().__init__(cfg)
+        if cfg.vary_learners:           # one env per k, for the episodes that draw it (job)
+            self.envs.update({k: self.make_env(k) for k in range(1, E.N_MAX + 1)})
+        if cfg.init_from:               # demonstrations (an --imitate run) followed by RL
+            copy_networks(cfg.init_from, self.master, self.worker)
+            with torch.no_grad():       # exploration restarts from --log-std-init (imitation never trains it)
+                self.master.log_std.fill_(cfg.log_std_init)
+        self.sampler = S.PrioritizedSampler(len(self.envs["phase2"].scenarios)) if cfg.prioritized_scenarios else None
+        self.drawn = {}                 # episode number: the configuration index the sampler drew for it
+
+    def make_networks(self):
+        return make_networks(dataclasses.asdict(self.cfg))
+
+    def make_env(self, learners):
+        env = E.IntersectionEnv(self.configs, learners, self.cfg.master_reward, route_obs=self.cfg.route_obs)
+        return TeamReward(env) if self.cfg.worker_reward == "team" else env
+
+    def job(self, phase, episode, learn_master, learn_workers):
+        """What the levers draw for episode number `episode` before it is played: the env it plays
+        on (`phase`'s; with --vary-learners, Phase 2's with k drawn uniformly from 1..N_MAX) and
+        the configuration (the env's reset draws it uniformly; with --prioritized-scenarios the
+        sampler, from the batches before). In the main process, in episode order, from the third
+        word of the episode's SeedSequence (train.episode_streams uses the first two): the same
+        draws for any --processes."""
+        cfg = self.cfg
+        rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode]).generate_state(3, np.uint64)[2])
+        env = int(rng.integers(1, E.N_MAX + 1)) if cfg.vary_learners and phase == "phase2" else phase
+        options = None
+        if self.sampler is not None:
+            self.drawn[episode] = index = self.sampler.draw(rng, episode)
+            options = {"scenario": self.envs[env].scenarios[index]}
+        return env, episode, learn_master, learn_workers, options
+
+    def record(self, episode, number):
+        """--prioritized-scenarios: the logged episode's outcome updates its configuration's score."""
+        if self.sampler is not None:
+            self.sampler.record(self.drawn.pop(number), episode["stats"]["success"], number)
+
+    def extra_state(self):
+        return {"sampler": self.sampler.state_dict()} if self.sampler is not None else {}
+
+    def load_extra_state(self, state):
+        if self.sampler is not None:
+            self.sampler.load_state_dict(state["sampler"])
+
+    def learner(self, module, run):
+        """--master-ent-coef for the Master; for the Workers --differentiable-proto's model (and both
+        optimizers) and --central-value's value normalization."""
+        model, optimizer, extra = super().learner(module, run)
+        if module == "master":
+            return model, optimizer, {} if self.cfg.master_ent_coef < 0 else {"ent_coef": self.cfg.master_ent_coef}
+        if self.cfg.differentiable_proto:     # lever a: the Workers' loss trains the Master through z
+            model, optimizer = ThroughProtoPlan(self.master, self.worker), [run.worker_opt, run.master_opt]
+        return model, optimizer, {"value_norm": self.worker.value_norm}
+
+
+def train(cfg, resume=False):
+    """train.train with the research player, or --imitate's one stage of DAgger (research/imitate.py)."""
+    if not cfg.imitate:
+        return T.train(cfg, resume, Player)
+    run = Run(cfg, Player, resume, pool=False)
+    with run.going(cfg.imitate_episodes):
+        if run.progress["stage"] == 0:
+            imitate(run)
+            run.end_stage()
+    return run.summary
+
+
+def parse_args(argv):
+    """(config, resume?, json?) from the command line: train.py's flags and the research switches."""
+    return parse_run_args(argv, Config, T.PRESETS, T.DEFAULT_PRESET, "Train MAPS with the research switches "
+                          "(docs/levers.md).")
+
+
+@entry_point
+def main(argv=None):
+    return run_command(argv, parse_args, train, T.schedule_name)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,287 @@
+"""Tests for research/train.py: the research switches over train.py's Algorithm 1 (the
+investigation's options, the levers, the diagnostics and the imitation; docs/levers.md). Each is off
+by default, and a run with none is train.py's run (tests/test_train.py)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import env as E
+import evaluate
+import scenarios as S
+import train as T
+from conftest import assert_same
+from ppo import RolloutBuffer
+from research import train as R
+from test_train import REPO, SMOKE, assert_same_run, load, rows, spy_on_updates, train_interrupted, updates
+
+
+def smoke(out, **overrides):
+    return R.Config(**{**SMOKE, **overrides}, out=str(out))
+
+
+@pytest.fixture(scope="module")
+def core_run(tmp_path_factory):
+    """A finished smoke run of train.py (seed 42), the start of --init-from."""
+    out = tmp_path_factory.mktemp("core")
+    T.train(T.Config(**SMOKE, out=str(out)))
+    return out
+
+
+def test_with_no_switch_a_research_run_is_train_pys_run(core_run, tmp_path):
+    """Every research switch is off by default: the same seed gives train.py's episodes, updates
+    and networks bit for bit (only config.json names more settings)."""
+    R.train(smoke(tmp_path))
+    assert_same_run(core_run, tmp_path)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--differentiable-proto", "--no-master"], "--differentiable-proto trains the Master: drop --no-master"),
+    (["--imitate-episodes", "0"], "--imitate-episodes must be >= 1, got 0"),
+])
+def test_bad_research_arguments_exit_nonzero_with_one_error_line(argv, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        R.main(["--preset", "smoke", *argv, "--out", str(tmp_path / "run")])
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and len(errors) == 1 and message in errors[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_train_py_refuses_research_flags_and_resumes_only_its_own_runs(tmp_path, capsys):
+    """train.py has the paper's and the recipe's settings only: a research flag is unknown to it,
+    and a research run is resumed by research.train, which says so in one line."""
+    with pytest.raises(SystemExit):
+        T.main(["--preset", "smoke", "--central-value", "--out", str(tmp_path / "a")])
+    assert "unrecognized arguments: --central-value" in capsys.readouterr().err
+    R.train(smoke(tmp_path / "b", cycles=1, central_value=True))
+    with pytest.raises(SystemExit):
+        T.main(["--resume", str(tmp_path / "b")])
+    assert capsys.readouterr().err.strip() == (f"error: --resume: {tmp_path / 'b'} was trained with research settings: "
+                                               f"continue it with python -m research.train --resume {tmp_path / 'b'}")
+
+
+def test_init_from_starts_from_another_runs_networks(core_run, tmp_path):
+    """--init-from (demonstrations followed by RL, ours): the new run's networks start as the
+    given run's final ones, except the Master's exploration, which restarts at --log-std-init; a
+    run whose networks do not fit is one error line."""
+    src = core_run
+    player = R.Player(smoke(tmp_path / "b", init_from=str(src), log_std_init=-1.6))
+    master = player.master.state_dict()
+    assert torch.equal(master.pop("log_std"), torch.full((4,), -1.6))
+    assert_same(master, {k: v for k, v in load(src)["master"].items() if k != "log_std"}, "master")
+    assert_same(player.worker.state_dict(), load(src)["worker"], "worker")
+    with pytest.raises(SystemExit, match="do not fit"):
+        R.Player(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
+
+
+def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
+    """--master-ent-coef (ours): a large entropy bonus on the Master's Gaussian widens it (log-std
+    rises), while the Workers' updates are the same as without it."""
+    def after_phase1(master_ent_coef):
+        cfg = smoke(tmp_path / str(master_ent_coef), master_ent_coef=master_ent_coef, cycles=1)
+        R.train(cfg)
+        state = load(cfg.out)
+        return state["master"]["log_std"].mean().item(), updates(cfg.out)[0]["worker/policy_loss"]
+    (std_0, worker_0), (std_10, worker_10) = after_phase1(0.0), after_phase1(10.0)
+    assert std_10 > std_0
+    assert worker_0 == worker_10    # the first update: identical data, identical Worker loss
+
+
+
+
+def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
+    """--worker-reward team: each stored Worker reward is the Master's Eq. 8 reward of that step
+    (the min over active learners), so all learners active at a step get the same number."""
+    cfg, _, _ = R.parse_args(["--preset", "smoke", "--worker-reward", "team", "--out", str(tmp_path / "a")])
+    player = R.Player(cfg)
+    buffers = {"master": T.RolloutBuffer(0.99, 0.95), "workers": [T.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
+    T.run_episode(player.envs["phase2"], player.master, player.worker, buffers, T.episode_streams(42, 1))
+    master_rewards = buffers["master"].rewards
+    for b in buffers["workers"]:
+        assert b.rewards == master_rewards[:len(b.rewards)]   # a learner's steps are the episode's first ones
+
+
+
+
+# --- training on generated configurations, and the imitation's teacher ------------------
+def train_configurations(path, names):
+    """A scenario file of the named configurations of splits/train.json, in that order."""
+    split = {s["name"]: s for s in json.loads((REPO / "splits" / "train.json").read_text())}
+    path.write_text(json.dumps([split[n] for n in names]))
+    return str(path)
+
+
+def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path):
+    """--scenarios trains on the file's configurations alone; --teacher picks the policy that
+    --imitate copies. On g0-000010 of splits/train.json the rule policy collides and the planner
+    crosses all three learners (in 5, 6, 3 steps); the first IMITATE_ROUND episodes are the
+    teacher's own, so 2 imitation episodes show which teacher drove them."""
+    path = train_configurations(tmp_path / "one.json", ["g0-000010"])
+    outcomes = {}
+    for teacher in ("rule", "planner"):
+        out = tmp_path / teacher
+        R.train(smoke(out, imitate=True, imitate_episodes=2, teacher=teacher, scenarios=path))
+        outcomes[teacher] = [(r["scenario"], r["success"], r["collision"], r["travel_time"]) for r in rows(out)]
+    assert [o[:3] for o in outcomes["rule"]] == [("g0-000010", "0", "1")] * 2
+    assert outcomes["planner"] == [("g0-000010", "1", "0", "4.66667")] * 2          # (5 + 6 + 3) / 3
+    assert updates(tmp_path / "planner")[0]["imitate/samples"] == 2 * (5 + 6 + 3)    # a label per learner-step
+
+
+@pytest.mark.parametrize("what", ["the file", "a renamed copy of one of its configurations"])
+def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):
+    """--scenarios refuses splits/test.json itself, and any file that shares a configuration with
+    it (the same vehicles under another name, among training configurations): one error line,
+    exit 2, nothing written."""
+    if what == "the file":
+        path = str(REPO / "splits" / "test.json")
+        message = f"--scenarios {path}: is the test split"
+    else:
+        test = json.loads((REPO / "splits" / "test.json").read_text())[5]
+        path = tmp_path / "mixed.json"
+        train_configurations(path, ["g0-000004", "g0-000010"])
+        path.write_text(json.dumps(json.loads(path.read_text()) + [{**test, "name": "mine"}]))
+        path, message = str(path), f"--scenarios {path}: shares 1 configurations with the test split"
+    with pytest.raises(SystemExit) as exit_:
+        R.main(["--preset", "smoke", "--scenarios", path, "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and len(errors) == 1, err
+    assert errors[0].endswith(f"error: {message} (splits/test.json), which is never trained on"), err
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--teacher", "oracle", "--imitate"], "argument --teacher: invalid choice: 'oracle'"),
+    (["--teacher", "planner"], "--teacher is the policy --imitate copies: add --imitate"),
+    (["--scenarios", "MISSING"], "cannot read scenarios"),
+])
+def test_bad_teacher_or_scenarios_is_one_error_line(argv, message, tmp_path, capsys):
+    argv = [str(tmp_path / "missing.json") if a == "MISSING" else a for a in argv]
+    with pytest.raises(SystemExit) as exit_:
+        R.main(["--preset", "smoke", *argv, "--out", str(tmp_path / "run")])
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and len(errors) == 1 and message in errors[0]
+    assert not (tmp_path / "run").exists()
+
+
+# --- the levers (docs/levers.md) ---------------------------------------------------------
+def test_differentiable_proto_moves_the_masters_policy_in_a_workers_only_cycle_and_nothing_else_of_it(
+        tmp_path, monkeypatch):
+    """Lever a: in cycle 1 of Algorithm 1 (the Workers learn, the Master's own PPO does not) every
+    update with --differentiable-proto moves every parameter of the Master's policy net, through
+    z, and leaves its value net and log-std bit-identical; without the flag the whole Master
+    stays put there (test_frozen_module_keeps_its_weights_master_in_cycle_1_workers_in_cycle_2)."""
+    snapshot = lambda t: {n: p.detach().clone() for n, p in t.master.named_parameters()}
+    calls = spy_on_updates(monkeypatch, snapshot)
+    R.train(smoke(tmp_path, phase1=False, cycles=2, differentiable_proto=True))
+    in_cycle_1 = [(before, after) for (_, cycle, _, _), before, after in calls if cycle == 1]
+    assert len(in_cycle_1) == 2
+    for before, after in in_cycle_1:
+        moved = {n for n in before if not torch.equal(before[n], after[n])}
+        assert moved == {n for n in before if n.startswith("policy_net")}
+
+
+def test_central_value_rows_carry_s_m_its_statistics_learn_and_the_run_evaluates(tmp_path):
+    """Lever b: with --central-value the Workers' rows are [kinematics, z, s^M] (4 + 4 + 20), the
+    s^M of the Master's own steps; after a run the checkpoint holds the 28-input value net and
+    value statistics that took in the returns, and evaluate.py rebuilds and drives it."""
+    cfg = smoke(tmp_path, phase1=False, cycles=1, central_value=True)
+    result = R.Player(cfg).play(("phase2", 1, True, True, None))
+    rows, master_obs = result["workers"]["obs"], result["master"]["obs"]
+    assert rows.shape[1] == 28
+    assert {tuple(r) for r in rows[:, 8:].tolist()} <= {tuple(r) for r in master_obs.tolist()}
+    R.train(cfg)
+    state = load(tmp_path)
+    assert state["worker"]["value_net.0.weight"].shape == (64, 28) and state["worker"]["value_norm.count"] > 1
+    _, policy = evaluate.load_policy(str(tmp_path))
+    assert evaluate.evaluate(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)["episodes"] == 2
+
+
+def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_for_one_or_two_processes_and_resume(
+        tmp_path, monkeypatch):
+    """Lever c: episode n plays the configuration the sampler draws with the third word of
+    SeedSequence([seed, n]), from the outcomes of the batches before (replayed here from
+    episodes.csv); the checkpoint holds the sampler's state. Two processes, interrupted
+    during the third update and resumed, give the same run bit for bit."""
+    base = dict(phase1=False, cycles=1, episodes_per_cycle=9, episodes_per_update=3, checkpoint_seconds=0.0,
+                prioritized_scenarios=True)
+    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", processes=2, **base)
+    R.train(reference)
+    names, sampler, eps = [c.name for c in S.configurations()], S.PrioritizedSampler(72), rows(reference.out)
+    for start in range(0, 9, 3):
+        for r in eps[start:start + 3]:
+            n = int(r["episode"])
+            rng = np.random.default_rng(np.random.SeedSequence([42, n]).generate_state(3, np.uint64)[2])
+            assert r["scenario"] == names[sampler.draw(rng, n)]
+        for r in eps[start:start + 3]:
+            sampler.record(names.index(r["scenario"]), int(r["success"]), int(r["episode"]))
+    assert load(reference.out)["sampler"] == sampler.state_dict()
+    train_interrupted(monkeypatch, cfg, 3)
+    assert load(cfg.out)["progress"]["episode"] == 6
+    R.train(R.parse_args(["--resume", cfg.out])[0], resume=True)
+    assert_same_run(reference.out, cfg.out)
+
+
+def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_get_k_paths(tmp_path, monkeypatch):
+    """Lever f: with --vary-learners each Phase 2 episode draws its k (all of 1..5 within 60
+    episodes; Phase 1 keeps its one learner) and is played on the k-learner env: k Worker
+    buffers, one path each, besides the Master's. Without the flag every episode is Phase 2's."""
+    player = R.Player(smoke(tmp_path, vary_learners=True))
+    ks = [player.job("phase2", n, True, True)[0] for n in range(1, 61)]
+    assert set(ks) == {1, 2, 3, 4, 5}
+    assert {player.job("phase1", n, True, True)[0] for n in range(1, 21)} == {"phase1"}
+    assert R.Player(smoke(tmp_path)).job("phase2", 1, True, True) == ("phase2", 1, True, True, None)
+    buffers = []
+
+    class CountingBuffer(RolloutBuffer):
+        def __init__(self, *args):
+            super().__init__(*args)
+            self.paths = 0
+            buffers.append(self)
+
+        def finish_path(self, *args, **kwargs):
+            self.paths += 1
+            super().finish_path(*args, **kwargs)
+    monkeypatch.setattr(T, "RolloutBuffer", CountingBuffer)
+    for k in range(1, 6):
+        buffers.clear()
+        player.play((k, ks.index(k) + 1, True, True, None))
+        master, workers = buffers[0], buffers[1:]
+        assert player.envs[k].n_learners == k and len(workers) == k
+        assert master.paths == 1 and [b.paths for b in workers] == [1] * k
+
+
+# --- diagnostic g: --route-obs ----------------------------------------------------------
+def test_a_route_obs_run_trains_and_evaluate_py_and_experiments_observe_its_routes(tmp_path, capsys):
+    """With --route-obs the run's envs observe 7 features per vehicle, its checkpoint holds a
+    35-input Master and an 11-input Worker, and `python evaluate.py RUN` and
+    research.experiments.evaluate_conditions build the env with the run's route_obs (a 4-feature env
+    would not fit the networks)."""
+    from research import experiments
+    cfg = smoke(tmp_path, route_obs=True)
+    assert R.Player(cfg).envs["phase2"].observation_space["workers"].shape == (3, 7)
+    R.train(cfg)
+    state = load(tmp_path)
+    assert state["master"]["policy_net.0.weight"].shape == (128, 35)
+    assert state["worker"]["policy_net.0.weight"].shape == (64, 11)
+    assert evaluate.main([str(tmp_path), "--episodes", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["episodes"] == 2
+    results = experiments.evaluate_conditions(str(tmp_path), [("k5", 5, "trained"), ("zero", None, "zero")],
+                                              S.configurations(), 2, 0)
+    assert [results[k]["learners"] for k in ("k5", "zero")] == [5, 3]
+
+
+def test_route_obs_with_central_value_differentiable_proto_and_obs_norm_trains(tmp_path):
+    """--route-obs with levers a and b and --obs-norm: the Workers' rows are [7 features, z, s^M]
+    (7 + 4 + 35 = 46), the value net reads all 46, the observation statistics take in 7 columns,
+    and a smoke run finishes."""
+    cfg = smoke(tmp_path, phase1=False, cycles=2, route_obs=True, central_value=True, differentiable_proto=True,
+                obs_norm=True)
+    result = R.Player(cfg).play(("phase2", 1, True, True, None))
+    assert result["workers"]["obs"].shape[1] == 46 and result["master"]["obs"].shape[1] == 35
+    summary = R.train(cfg)
+    assert summary["train_episodes"] == 8
+    state = load(tmp_path)
+    assert state["worker"]["value_net.0.weight"].shape == (64, 46)
+    assert state["worker"]["obs_norm.mean"].shape == (7,) and state["worker"]["obs_norm.count"] > 1
