@@ -433,7 +433,7 @@ def schedule_name(cfg):
     """What the run's Algorithm 1 does, in words (the first line a run prints)."""
     phase = f"Phase 1 (1 learner, up to {cfg.phase1_max_episodes} episodes), then " if cfg.phase1 else ""
     cycles = ("one joint cycle" if cfg.cycles == 1 else f"{cfg.cycles} joint cycles") if cfg.schedule == "joint" \
-        else f"{cfg.cycles} cycles of Algorithm 1 (0: joint, odd: Workers, even: Master)"
+        else f"{cfg.cycles} cycle{'s' * (cfg.cycles > 1)} of Algorithm 1 (0: joint, odd: Workers, even: Master)"
     return f"{phase}{cycles} of {cfg.episodes_per_cycle} episodes, {cfg.learners} learners"
 
 

@@ -6,7 +6,6 @@ import csv
 import functools
 import json
 import os
-import pathlib
 import shutil
 import signal
 import subprocess
@@ -215,7 +214,7 @@ def test_ctrl_c_ends_a_sweep_with_one_line_and_exit_130(backend, tmp_path):
 # --- how far each method generalizes --------------------------------------------------
 def two_configurations(path, first=0):
     """A scenario file of two configurations of splits/test.json (from index `first`)."""
-    split = json.loads((pathlib.Path(X.__file__).parent / "splits" / "test.json").read_text())
+    split = json.loads((REPO / "splits" / "test.json").read_text())
     path.write_text(json.dumps(split[first:first + 2]))
     return str(path)
 

@@ -217,7 +217,7 @@ def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_for_one_o
         for r in eps[start:start + 3]:
             sampler.record(names.index(r["scenario"]), int(r["success"]), int(r["episode"]))
     assert load(reference.out)["sampler"] == sampler.state_dict()
-    train_interrupted(monkeypatch, cfg, 3)
+    train_interrupted(monkeypatch, cfg, 3, R.train)
     assert load(cfg.out)["progress"]["episode"] == 6
     R.train(R.parse_args(["--resume", cfg.out])[0], resume=True)
     assert_same_run(reference.out, cfg.out)

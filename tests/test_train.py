@@ -420,8 +420,8 @@ def test_two_worker_processes_train_the_run_that_one_process_trains(tmp_path, mo
     assert [u["episode"] for u in updates(runs[2].out)] == [1, 4, 6, 9, 11, 14, 16]
 
 
-def train_interrupted(monkeypatch, cfg, at_update):
-    """train.train(cfg) stopped by Ctrl-C during its `at_update`-th PPO update; returns the
+def train_interrupted(monkeypatch, cfg, at_update, run=train.train):
+    """run(cfg) (train.train) stopped by Ctrl-C during its `at_update`-th PPO update; returns the
     SystemExit (train's own update_ppo is back in place afterwards)."""
     calls, update_ppo = [], train.update_ppo
 
@@ -432,7 +432,7 @@ def train_interrupted(monkeypatch, cfg, at_update):
         return update_ppo(*args)
     monkeypatch.setattr(train, "update_ppo", interrupting_update)
     with pytest.raises(SystemExit) as exit_:
-        train.train(cfg)
+        run(cfg)
     monkeypatch.setattr(train, "update_ppo", update_ppo)
     return exit_.value
 
@@ -536,12 +536,12 @@ ROW = {"episode": 1, "phase": "phase1", "cycle": -1, "scenario": "s01-r0", "succ
 def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_bytes(tmp_path):
     """On resume, RunLog keeps the header and the first `episodes` rows exactly as written, so
     a resumed episodes.csv can equal an uninterrupted one byte for byte."""
-    log = train.RunLog(str(tmp_path))
+    log = runfolder.RunLog(str(tmp_path))
     for n in range(1, 4):
         log.episode({**ROW, "episode": n})
     log.close()
     written = (tmp_path / "episodes.csv").read_bytes()
-    train.RunLog(str(tmp_path), episodes=2, updates=0).close()
+    runfolder.RunLog(str(tmp_path), episodes=2, updates=0).close()
     header_and_two_rows = b"".join(written.splitlines(keepends=True)[:3])
     assert (tmp_path / "episodes.csv").read_bytes() == header_and_two_rows
 
@@ -655,6 +655,7 @@ def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, 
     its weights stay as they were initialized."""
     cfg, _, _ = train.parse_args(["--preset", "smoke", "--no-master", "--out", str(tmp_path / "a")])
     assert cfg.master is False           # "--no-master" must not read as the negation of a "no_master"
+    runfolder.seed_everything(cfg.seed)           # as the run does before it builds the networks
     player = train.Player(cfg)
     before = {k: v.clone() for k, v in player.master.state_dict().items()}
     buffers = {"master": None, "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
@@ -768,8 +769,8 @@ def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults(tmp
 
 # --- what `python train.py` prints ----------------------------------------------------------------
 def test_a_run_ends_with_a_human_summary_and_the_evaluate_command_to_run_next(tmp_path):
-    """Without --json, stdout is for people: a line when it starts, then the episodes, the wall
-    time, the training success rate, the run folder and the exact evaluate.py command (quoted:
+    """Without --json, stdout is for people: a line when it starts, naming the schedule it runs
+    (Phase 1, then Algorithm 1's cycles), then the episodes, the wall time, the training success rate, the run folder and the exact evaluate.py command (quoted:
     this folder has a space in its name), which runs. The config is in config.json, not stdout."""
     out = tmp_path / "my run"
     proc = run_script("--preset", "smoke", "--cycles", "1", "--out", str(out))
@@ -780,7 +781,8 @@ def test_a_run_ends_with_a_human_summary_and_the_evaluate_command_to_run_next(tm
     eps = rows(out)
     phase2 = [int(r["success"]) for r in eps if r["phase"] == "phase2"]
     assert proc.stdout.splitlines() == [
-        f"training {out} (every setting is in its config.json)",
+        f"training {out}: Phase 1 (1 learner, up to 4 episodes), then 1 cycle of Algorithm 1 (0: joint, odd: "
+        "Workers, even: Master) of 4 episodes, 3 learners (every setting is in its config.json)",
         f"trained {len(eps)} episodes (Phase 1: {len(eps) - len(phase2)}) in {summary['wall_seconds']:.0f} s",
         f"training success rate over the last {len(phase2)} episodes: {np.mean(phase2):.1%}",
         f"run folder: {out}",
@@ -796,7 +798,7 @@ def test_a_run_ends_with_a_human_summary_and_the_evaluate_command_to_run_next(tm
 def test_the_summarys_success_rate_is_over_the_last_500_training_episodes(tmp_path):
     """100 failures, then 500 successes in Phase 2 (and a Phase 1 that does not count): 100%, not
     the 83% of all 600."""
-    log = train.RunLog(str(tmp_path))
+    log = runfolder.RunLog(str(tmp_path))
     for n in range(1, 611):
         phase = "phase1" if n <= 10 else "phase2"
         log.episode({**ROW, "episode": n, "phase": phase, "cycle": 0, "success": int(n > 110)})
