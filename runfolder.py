@@ -314,7 +314,7 @@ def copy_networks(run_dir, master, worker):
 
 
 # --- a MAPS training command ---------------------------------------------------------------------
-def parse_run_args(argv, config, presets, default_preset, description):
+def parse_run_args(argv, config, presets, default_preset, description, prog=None):
     """A training command's CLI over the Config dataclass `config`: one --kebab-case flag per field
     (under its GROUPS), on top of --preset (one of `presets`); plus --resume and --json. Returns
     (config, resume?, json?). Bad input or a --resume folder without a usable checkpoint is an
@@ -323,7 +323,7 @@ def parse_run_args(argv, config, presets, default_preset, description):
     first = Parser(add_help=False)      # the preset first, so --help shows its values
     first.add_argument("--preset", default=default_preset)
     preset = presets.get(first.parse_known_args(argv)[0].preset, {})
-    parser = Parser(description=description)
+    parser = Parser(description=description, prog=prog)
     parser.add_argument("--preset", choices=sorted(presets), default=default_preset,
                         help="starting values: the recipe that learns, the paper's configuration (paper), "
                              "the prototype's recipe, or a tiny smoke run (on the paper's values) "

@@ -279,7 +279,7 @@ def dynamics_analysis(groups):
 
 @entry_point
 def main(argv=None):
-    parser = Parser(description=__doc__.split("\n")[0])
+    parser = Parser(description=__doc__.split("\n")[0], prog="python -m research.analyses")
     parser.add_argument("--only", nargs="+", choices=ANALYSES, default=ANALYSES, help="which analyses")
     parser.add_argument("--seeds", type=number(int, SEEDS), nargs="+", default=[42, 1, 2, 3, 4])
     parser.add_argument("--episodes", type=number(int, "[10, inf)"), default=400,

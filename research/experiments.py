@@ -667,7 +667,7 @@ def generalization(root, ceiling_root, seeds, jobs=1, split=TEST_SPLIT):
 
 @entry_point
 def main(argv=None):
-    parser = Parser(description=__doc__.split("\n")[0])
+    parser = Parser(description=__doc__.split("\n")[0], prog="python -m research.experiments")
     sub = parser.add_subparsers(dest="command", required=True)
     seeds, jobs = dict(type=number(int, SEEDS), nargs="+"), dict(type=number(int, "[1, inf)"), default=2)
     t2 = sub.add_parser("table2", help="Table 2 side by side: every method over seeds")

@@ -312,7 +312,7 @@ def write_docs(root=".", check=False):
 
 @entry_point
 def main(argv=None):
-    parser = Parser(description=__doc__.split("\n")[0])
+    parser = Parser(description=__doc__.split("\n")[0], prog="python -m research.tables")
     parser.add_argument("--check", action="store_true", help="write nothing; exit 1 if a table is stale")
     args = parser.parse_args(argv)
     stale = write_docs(ROOT, check=args.check)

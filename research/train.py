@@ -194,7 +194,7 @@ def train(cfg, resume=False):
 def parse_args(argv):
     """(config, resume?, json?) from the command line: train.py's flags and the research switches."""
     return parse_run_args(argv, Config, T.PRESETS, T.DEFAULT_PRESET, "Train MAPS with the research switches "
-                          "(docs/levers.md).")
+                          "(docs/levers.md).", prog="python -m research.train")
 
 
 @entry_point

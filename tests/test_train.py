@@ -344,7 +344,7 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
         assert_same(a[key], b[key], key)
 
 
-# --- the random streams of an episode and the worker processes ---------------------------
+# --- the random streams of an episode and the player processes ---------------------------
 def test_an_episodes_streams_depend_on_the_seed_and_its_number_alone():
     """episode_streams(seed, n): the same pair for the same (seed, n), another for another n or
     seed; a Generator, not torch's global RNG, so drawing elsewhere changes nothing."""
@@ -496,12 +496,12 @@ def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error
     assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]
 
 
-def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_run(tmp_path):
+def test_ctrl_c_from_a_shell_stops_every_player_process_and_resume_finishes_the_run(tmp_path):
     """`python train.py --processes 2`, and Ctrl-C (SIGINT to the whole process group, as a terminal
-    sends it) after its second update: exit 130 with one line and no traceback, the workers are
-    gone too, and --resume (with its two workers) finishes the run the uninterrupted one-process
-    run trains."""
-    flags = ["--preset", "smoke", "--no-phase1", "--cycles", "1", "--episodes-per-cycle", "24",
+    sends it) after its second update: exit 130 with one line and no traceback, the player
+    processes are gone too, and --resume (with its two processes) finishes the run the
+    uninterrupted one-process run trains."""
+    flags = ["--preset", "smoke", "--no-phase1", "--cycles", "1", "--episodes-per-cycle", "48",
              "--episodes-per-update", "4", "--checkpoint-seconds", "0"]
     out = tmp_path / "b"
     proc = subprocess.Popen([sys.executable, "train.py", *flags, "--processes", "2", "--out", str(out)], cwd=REPO,
@@ -513,17 +513,17 @@ def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_
     returncode, err = proc.wait(timeout=60), proc.stderr.read()
     assert returncode == 130, err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith(f"interrupted: {out}/checkpoint.pt")
-    for _ in range(100):            # the group is empty once every worker has exited
+    for _ in range(100):            # the group is empty once every player process has exited
         try:
             os.killpg(proc.pid, 0)
         except ProcessLookupError:
             break
         time.sleep(0.05)
     else:
-        raise AssertionError("worker processes outlived their main process")
-    assert load(out)["progress"]["episode"] < 24
+        raise AssertionError("player processes outlived their main process")
+    assert load(out)["progress"]["episode"] < 48
     train.train(train.parse_args(["--resume", str(out)])[0], resume=True)
-    reference = smoke(tmp_path / "a", phase1=False, cycles=1, episodes_per_cycle=24, episodes_per_update=4,
+    reference = smoke(tmp_path / "a", phase1=False, cycles=1, episodes_per_cycle=48, episodes_per_update=4,
                       checkpoint_seconds=0.0)
     train.train(reference)
     assert_same_run(reference.out, out)
