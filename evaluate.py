@@ -8,6 +8,8 @@
     python evaluate.py runs/baselines/qmixwd-seed42   # a baseline's run folder (issue 6), alike
     python evaluate.py RUN_DIR --scenarios splits/test.json --each   # unseen configurations (issue 10):
                                                # each of the 200 of the test split once, in file order
+    python evaluate.py RUN_DIR --sim vector    # the same metrics, the episodes played in lockstep as
+                                               # arrays (vector_env.py), bit-identical to highway-env
 
 Episodes: by default `--episodes` draws uniform over the configurations (the 72, or a --scenarios
 file) with `--seed`, the paper's protocol (§4.2.4); --each instead plays every configuration once,
@@ -32,6 +34,7 @@ import torch
 import env as E
 import planner
 import scenarios as S
+import vector_env as V
 from cli import SEEDS, Parser, entry_point, fail, number
 from maps import proto_plan, worker_obs
 from runfolder import METHODS, load_run, make_env
@@ -82,7 +85,7 @@ def load_policy(run_dir, proto="trained", seed=0):
 def evaluate(env, policy, episodes, seed, each=False):
     """Run `episodes` episodes, scenarios drawn uniformly with `seed`, or with each=True every
     scenario of env once, in order (`episodes` and `seed` unused); returns the §4.4 metrics."""
-    rows, travel = [], []
+    finals = []
     episodes = len(env.scenarios) if each else episodes
     for n in range(episodes):
         if each:
@@ -93,10 +96,30 @@ def evaluate(env, policy, episodes, seed, each=False):
         while not done:
             obs, _, terminated, truncated, info = env.step(policy(obs, env))
             done = terminated or truncated
-        rows.append(E.episode_stats(info))
-        travel.extend(info["travel_time"][info["arrived"]].tolist())
+        finals.append(info)
+    return summarize(finals, env.n_learners)
+
+
+def evaluate_vector(env, policy, episodes, seed, each=False):
+    """evaluate() with the episodes played at once in lockstep on the vector env (vector_env.py):
+    the same scenarios in the same order (env's list; drawn as env.reset(seed) draws them, or
+    each once), the same per-row policy calls (vector_env.row_by_row), so the same metrics."""
+    kwargs = {"master_reward": env.master_reward, "route_obs": env.route_obs}
+    if each:
+        info = V.play(env.scenarios, env.n_learners, V.row_by_row(policy), **kwargs)
+    else:
+        info = V.play(env.scenarios, env.n_learners, V.row_by_row(policy), draws=episodes, seed=seed, **kwargs)
+    finals = [{key: value[b] for key, value in info.items()} for b in range(len(info["steps"]))]
+    return summarize(finals, env.n_learners)
+
+
+def summarize(finals, learners):
+    """The §4.4 metrics of episodes from their last infos (module docstring)."""
+    rows = [E.episode_stats(info) for info in finals]
+    travel = [t for info in finals for t in info["travel_time"][info["arrived"]].tolist()]
+    episodes = len(rows)
     successes = sum(r["success"] for r in rows)
-    return {"episodes": episodes, "learners": env.n_learners, "success_rate": successes / episodes,
+    return {"episodes": episodes, "learners": learners, "success_rate": successes / episodes,
             "collision_rate": 1 - successes / episodes, "collisions": sum(r["collision"] for r in rows),
             "timeouts": sum(not r["success"] and not r["collision"] for r in rows),
             "mean_reward": float(np.mean([r["reward"] for r in rows])),
@@ -163,11 +186,18 @@ def main(argv=None):
                            help="evaluate the privileged receding-horizon planner (planner.py) instead")
     parser.add_argument("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    parser.add_argument("--sim", choices=["highway", "vector"], default="highway",
+                        help="play the episodes on highway-env one by one, or all at once on the vector env "
+                             "(vector_env.py: the same numbers, checked against highway-env at start-up)")
     args = parser.parse_args(argv)
     if args.each and args.episodes is not None:
         parser.error("--each plays every configuration once: drop --episodes")
     if args.gif:
         check_gif(args.gif)
+    if args.sim == "vector" and (args.rule or args.planner):
+        fail(f"--sim vector: the {'rule policy' if args.rule else 'planner'} reads highway-env's vehicles; use --sim highway")
+    if args.sim == "vector" and args.proto == "random":
+        fail("--sim vector: --proto random draws z in episode order, one episode after another; use --sim highway")
     scenarios = read_scenarios(args.scenarios) if args.scenarios else S.configurations()
     torch.set_num_threads(1)
 
@@ -188,7 +218,10 @@ def main(argv=None):
         fail(f"{learners} learners ({given}): some scenarios have fewer vehicles")
     env = make_env(cfg, scenarios, learners)          # observed as the run was (--route-obs)
     with torch.no_grad():
-        metrics = evaluate(env, policy, args.episodes or 100, args.seed, args.each)
+        vector = args.sim == "vector" and V.check_against_highway(scenarios, learners, route_obs=env.route_obs)
+        if args.sim == "vector" and not vector:
+            print("evaluating on highway-env instead", file=sys.stderr)
+        metrics = (evaluate_vector if vector else evaluate)(env, policy, args.episodes or 100, args.seed, args.each)
         if args.gif:
             first = {"scenario": scenarios[0]} if args.each else {"seed": args.seed}
             E.record_episode(make_env(cfg, scenarios, learners), policy, args.gif, **first)

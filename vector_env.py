@@ -540,12 +540,14 @@ class VectorIntersectionEnv:
 
 
 # --- playing a fixed batch of episodes once ---------------------------------------------------------
-def play(scenarios, n_learners, policy, **env_kwargs):
-    """One episode of each scenario (row b plays scenarios[b]), in lockstep, to their ends, with
-    `policy(obs, venv) -> (B, k) actions`. Returns the final info of every row (VectorIntersectionEnv._info)."""
-    venv = VectorIntersectionEnv(scenarios, n_learners, len(scenarios), autoreset_mode=AutoresetMode.DISABLED,
-                                 **env_kwargs)
-    obs, info = venv.reset(options={"scenarios": scenarios})
+def play(scenarios, n_learners, policy, draws=None, seed=None, **env_kwargs):
+    """One episode of each scenario (row b plays scenarios[b]), or with draws=n, n episodes whose
+    scenarios are drawn uniformly from `scenarios` with `seed`, in the order env.IntersectionEnv's
+    reset(seed=seed) then reset() draws them; all in lockstep, to their ends, with
+    `policy(obs, venv) -> (B, k) actions`. Returns the final info of every row (as arrays)."""
+    rows = len(scenarios) if draws is None else draws
+    venv = VectorIntersectionEnv(scenarios, n_learners, rows, autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
+    obs, info = venv.reset(seed=seed, options=None if draws else {"scenarios": scenarios})
     while venv.running.any():
         obs, _, _, _, info = venv.step(policy(obs, venv))
     return info
@@ -560,6 +562,20 @@ def play_actions(scenarios, n_learners, actions, **env_kwargs):
     b = np.arange(len(scenarios))
     return play(scenarios, n_learners, lambda obs, venv: actions[b, np.minimum(venv.steps, E.MAX_STEPS - 1)],
                 **env_kwargs)
+
+
+def row_by_row(policy):
+    """policy(obs, venv) -> (B, k) from a one-episode policy(obs, env) -> (k,) that reads only
+    its observation (MAPS, the baselines): each running row's networks run on that row alone, in
+    the shapes env.IntersectionEnv gives them. A batched forward pass of the same networks rounds
+    differently (torch picks other kernels for other batch sizes: one-ulp differences), which
+    could flip a near-tie argmax; row by row the actions are highway-env's exactly."""
+    def batched(obs, venv):
+        actions = np.zeros((venv.num_envs, venv.n_learners), int)
+        for b in np.flatnonzero(venv.running):
+            actions[b] = policy({key: value[b] for key, value in obs.items()}, None)
+        return actions
+    return batched
 
 
 # --- against highway-env: the same episodes both ways ------------------------------------------------
@@ -647,3 +663,21 @@ def lockstep(scenarios, n_learners, actions, **env_kwargs):
         if not running.any():
             break
     return report
+
+
+def check_against_highway(scenarios, n_learners=3, n_episodes=3, seed=0, **env_kwargs):
+    """The start-up check: play n_episodes of `scenarios` (spread over the list) with seeded random
+    actions, half of them mostly decelerating (the sensitive, nearly stopped cars), in both sims;
+    True when every step is bit-identical. Otherwise prints one line saying so and returns False:
+    the machine's numeric stack (CPU, libm, NumPy build) rounds differently. The caller decides:
+    training may go on (the same physics up to rounding), but a number reported as highway-env's
+    must then come from env.IntersectionEnv. About half a CPU second."""
+    chosen = list(scenarios)[::max(1, len(scenarios) // n_episodes)][:n_episodes]
+    chosen = [s for s in chosen if len(E.select_learners(s.vehicles, n_learners)) >= n_learners] or chosen
+    p_accelerate = np.where(np.arange(len(chosen)) % 2 == 0, 0.2, 0.5)[:, None, None]
+    actions = (np.random.default_rng(seed).random((len(chosen), E.MAX_STEPS, n_learners)) < p_accelerate).astype(int)
+    report = lockstep(chosen, n_learners, actions, **env_kwargs)
+    if report["first"] is not None:
+        print(f"warning: the vector env is not bit-identical to highway-env on this machine ({report['first']}): "
+              "another CPU or numeric build; numbers reported as highway-env's must come from highway-env")
+    return report["first"] is None

@@ -343,3 +343,34 @@ def test_planner_option_evaluates_the_planner_each_once_where_the_rule_collides(
 ])
 def test_each_with_episodes_and_rule_with_planner_are_one_error_line(argv, message, capsys):
     assert message in error_line(argv, capsys)
+
+
+# --- the vector env (--sim vector) ----------------------------------------------------------------
+def test_vector_sim_gives_highways_metrics_on_the_pretrained_networks(capsys):
+    """--sim vector plays the same episodes in lockstep on vector_env.py (bit-identical physics,
+    the networks run row by row): every metric and every episode's reward equals --sim highway's,
+    for the run's 3 learners (20 draws, a collision among them) and the zero-shot 5 (§5.3)."""
+    runs = []
+    for extra in (["--episodes", "20"], ["--episodes", "6", "--learners", "5"]):
+        runs.append(run_json(extra, capsys))
+        assert run_json([*extra, "--sim", "vector"], capsys) == runs[-1]
+    assert runs[0]["collisions"] > 0 and runs[1]["learners"] == 5
+
+
+def test_vector_sim_falls_back_to_highway_where_this_machine_rounds_differently(monkeypatch, capsys):
+    """Where the start-up check finds the vector env differs from highway-env (another CPU or
+    numeric build), the numbers still come from highway-env, and stderr says so."""
+    monkeypatch.setattr(evaluate.V, "check_against_highway", lambda *args, **kwargs: False)
+    assert evaluate.main(["--episodes", "3", "--json", "--sim", "vector"]) == 0
+    captured = capsys.readouterr()
+    assert "evaluating on highway-env instead" in captured.err
+    assert json.loads(captured.out) == run_json(["--episodes", "3"], capsys)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--rule"], "--sim vector: the rule policy reads highway-env's vehicles; use --sim highway"),
+    (["--planner"], "--sim vector: the planner reads highway-env's vehicles; use --sim highway"),
+    (["--proto", "random"], "--sim vector: --proto random draws z in episode order"),
+])
+def test_vector_sim_refuses_what_it_cannot_play_exactly(argv, message, capsys):
+    assert message in error_line([*argv, "--sim", "vector"], capsys)
