@@ -250,23 +250,37 @@ def interval_distance(min_a, max_a, min_b, max_b):
     return np.where(min_a < min_b, min_b - max_a, min_a - max_b)
 
 
+def collision_test(a, b):
+    """RoadObject._is_colliding(a, b, DT) for n pairs of vehicles at once, a the first of each
+    pair in Road.step's loop order. a, b: (x, y, heading, speed), each (n,). Returns
+    (intersecting, will_intersect, translation x, translation y), each (n,).
+
+    The spherical pre-check uses a's speed only (highway-env's); only the pairs it passes get
+    the exact polygon test. A NaN state (a vehicle off the road) never collides."""
+    (xa, ya, ha, va), (xb, yb, hb, vb) = a, b
+    gap_x, gap_y = xb - xa, yb - ya
+    with np.errstate(invalid="ignore"):
+        near = np.flatnonzero(np.sqrt(gap_x * gap_x + gap_y * gap_y) <= (DIAGONAL + DIAGONAL) / 2 + va * DT)
+    hit, will, tx, ty = np.zeros(len(xa), bool), np.zeros(len(xa), bool), np.zeros(len(xa)), np.zeros(len(xa))
+    if len(near):
+        xa, ya, ha, va, xb, yb, hb, vb = (v[near] for v in (xa, ya, ha, va, xb, yb, hb, vb))
+        hit[near], will[near], tx[near], ty[near] = are_polygons_intersecting(
+            corners(xa, ya, ha), corners(xb, yb, hb),
+            (va * np.cos(ha) * DT, va * np.sin(ha) * DT), (vb * np.cos(hb) * DT, vb * np.sin(hb) * DT))
+    return hit, will, tx, ty
+
+
 def handle_collisions(first, second, x, y, heading, speed, crashed, impact, impact_x, impact_y):
     """Road.step's collision loop over pairs of vehicles (indices into the 1-D vehicle arrays;
     pairs of one row in loop order, rows concatenated), updating crashed and the impacts in place.
 
-    RoadObject._is_colliding's spherical pre-check uses the first vehicle's speed only. A pair
-    that will intersect within DT sets an impact on both, half the translation each, to be added
-    at the next Vehicle.step, and later pairs overwrite earlier impacts (so they are applied in
-    loop order); a pair that intersects now makes both crashed at once."""
-    gap_x, gap_y = x[second] - x[first], y[second] - y[first]
-    near = np.sqrt(gap_x * gap_x + gap_y * gap_y) <= (DIAGONAL + DIAGONAL) / 2 + speed[first] * DT
-    if not near.any():
+    A pair that will intersect within DT sets an impact on both, half the translation each, to
+    be added at the next Vehicle.step, and later pairs overwrite earlier impacts (so they are
+    applied in loop order); a pair that intersects now makes both crashed at once."""
+    if not len(first):
         return
-    first, second = first[near], second[near]
-    velocity = lambda v: (speed[v] * np.cos(heading[v]) * DT, speed[v] * np.sin(heading[v]) * DT)
-    hit, will, tx, ty = are_polygons_intersecting(corners(x[first], y[first], heading[first]),
-                                                  corners(x[second], y[second], heading[second]),
-                                                  velocity(first), velocity(second))
+    state = lambda v: (x[v], y[v], heading[v], speed[v])
+    hit, will, tx, ty = collision_test(state(first), state(second))
     crashed[first[hit]] = crashed[second[hit]] = True
     for p in np.flatnonzero(will):       # loop order: a later pair's impact replaces an earlier one
         impact[[first[p], second[p]]] = True
@@ -576,6 +590,110 @@ def row_by_row(policy):
             actions[b] = policy({key: value[b] for key, value in obs.items()}, None)
         return actions
     return batched
+
+
+# --- vehicles alone: tracks and their pairwise collisions ---------------------------------------------
+# In env.py no vehicle reacts to another, so until the first impact each vehicle's trajectory
+# depends on its own actions only: an episode's outcome follows from each vehicle driven alone
+# and highway-env's collision test on each pair of those tracks (planner.py's argument).
+@dataclass
+class Tracks:
+    """N vehicles each driven alone: the state after every simulation sub-step while on the road
+    (NaN after), and the decision at whose end each crossed (0: not within its actions)."""
+    x: np.ndarray            # (N, S) [m], S = decisions * SUBSTEPS
+    y: np.ndarray
+    heading: np.ndarray      # (N, S) [rad]
+    speed: np.ndarray        # (N, S) [m/s]
+    arrival: np.ndarray      # (N,) 1-based decision, 0 if it has not crossed
+
+    def take(self, index):
+        """The tracks `index` (an index array), e.g. to line up pairs for pair_crash."""
+        return Tracks(self.x[index], self.y[index], self.heading[index], self.speed[index], self.arrival[index])
+
+
+def initial_state(scenario, n_learners):
+    """The vehicles of a scenario at reset (env.IntersectionEnv.reset), slot by slot:
+    {"lane", "x", "y", "heading", "speed", "target_speed", "learner"} of shape (n,), the
+    start of drive_alone; n the vehicles taking part for k = n_learners."""
+    row = place(scenario, n_learners)
+    n = int(row.present.sum())
+    return {"lane": row.lane[:n], "x": row.x[:n], "y": row.y[:n], "heading": row.heading[:n],
+            "speed": np.full(n, E.INITIAL_SPEED), "target_speed": np.full(n, E.INITIAL_SPEED),
+            "learner": row.learner[:n]}
+
+
+def drive_alone(start, actions):
+    """Drive N vehicles, each alone on the road, from `start` (initial_state's keys, each (N,))
+    with actions (N, T): DECELERATE, ACCELERATE, or -1 to keep the target speed (background
+    traffic), one per decision, as env.IntersectionEnv.step applies them; a vehicle leaves the
+    road at the end of the decision at which it has crossed. Returns Tracks over T decisions."""
+    actions = np.asarray(actions)
+    n, decisions = actions.shape
+    lane, x, y, heading, speed, target = (np.array(start[k], dtype=float if k != "lane" else int)
+                                          for k in ("lane", "x", "y", "heading", "speed", "target_speed"))
+    out = {k: np.full((n, decisions * SUBSTEPS), np.nan) for k in ("x", "y", "heading", "speed")}
+    arrival = np.zeros(n, int)
+    none, never = np.zeros(0, int), np.zeros(n, bool)
+    for t in range(decisions):
+        on = np.flatnonzero(arrival == 0)
+        if not len(on):
+            break
+        act_now = on[actions[on, t] >= 0]
+        delta = np.where(actions[act_now, t] == E.ACCELERATE, E.DELTA_SPEED, -E.DELTA_SPEED)
+        target[act_now] = np.clip(target[act_now] + delta, *E.SPEED_RANGE)
+        record = []
+        lane[on], x[on], y[on], heading[on], speed[on], *_ = simulate(
+            lane[on], x[on], y[on], heading[on], speed[on], target[on], never[on], never[on],
+            np.zeros(len(on)), np.zeros(len(on)), none, none, record)
+        for sub, state in enumerate(record):
+            for key, value in zip(("x", "y", "heading", "speed"), state):
+                out[key][on, t * SUBSTEPS + sub] = value
+        longitudinal, _ = local_coordinates(lane[on], x[on], y[on])
+        crossed = (lane[on] % 3 == EXIT_STAGE) & (longitudinal >= E.ARRIVAL_DISTANCE)
+        arrival[on[crossed]] = t + 1
+    return Tracks(**out, arrival=arrival)
+
+
+def pair_crash(a, b):
+    """The decision (1-based) at which two vehicles, driven alone along tracks a and b (lined up,
+    N pairs; a the vehicle earlier in env.IntersectionEnv's car order, as Road.step pairs them),
+    would be crashed on the road; np.inf if never within the tracks. (N,) float.
+
+    highway-env's semantics: the first sub-step at which both are on the road and the pair
+    will intersect within DT (or intersects now) decides. Intersecting now crashes both at once;
+    an impact alone is applied at the next sub-step, in the same decision, except at a decision's
+    last sub-step: then it is applied at the next decision's first sub-step, to each of the two
+    still on the road, so it never becomes a crash when both cross at that decision's end (they
+    leave the road first) and is a crash at the next decision otherwise. Whether the episode is
+    still running then (all learners crossed, the step limit) is the caller's to decide."""
+    hit, will, _, _ = collision_test((a.x.ravel(), a.y.ravel(), a.heading.ravel(), a.speed.ravel()),
+                                     (b.x.ravel(), b.y.ravel(), b.heading.ravel(), b.speed.ravel()))
+    hit, will = hit.reshape(a.x.shape), will.reshape(a.x.shape)
+    touched = will.any(1)
+    first = will.argmax(1)                                  # the first sub-step of contact
+    decision = first // SUBSTEPS + 1
+    at_once = hit[np.arange(len(first)), first] | (first % SUBSTEPS != SUBSTEPS - 1)
+    both_leave = (a.arrival == decision) & (b.arrival == decision)
+    crash = np.where(at_once, decision, np.where(both_leave, np.inf, decision + 1))
+    return np.where(touched, crash, np.inf)
+
+
+def predict_outcome(scenario, n_learners, actions):
+    """An episode's outcome from its vehicles driven alone: (success, collision, steps) as
+    env.IntersectionEnv would end the episode of `scenario` with k = n_learners and the learners'
+    actions (MAX_STEPS, k). The first pair crash ends it as a collision if it comes no later than
+    the decision at which the last learner crosses (§3.5.3 (i), (ii)) and the step limit (iii)."""
+    start = initial_state(scenario, n_learners)
+    plan = np.full((len(start["x"]), E.MAX_STEPS), -1)
+    plan[start["learner"]] = np.asarray(actions).T
+    tracks = drive_alone(start, plan)
+    first, second = np.triu_indices(len(start["x"]), 1)          # Road.step's pair order
+    crash = pair_crash(tracks.take(first), tracks.take(second)).min(initial=np.inf)
+    crossed = tracks.arrival[start["learner"]]
+    done = crossed.max() if (crossed > 0).all() else np.inf
+    if crash <= min(done, E.MAX_STEPS):
+        return False, True, int(crash)
+    return (True, False, int(done)) if done < np.inf else (False, False, E.MAX_STEPS)
 
 
 # --- against highway-env: the same episodes both ways ------------------------------------------------

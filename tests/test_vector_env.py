@@ -160,3 +160,42 @@ def test_bad_actions_and_reset_options_raise_a_clear_error():
         venv.reset(options={"reset_mask": np.ones(3, bool)})
     with pytest.raises(ValueError, match=r"expected actions of shape \(2, 50, 3\)"):
         V.play_actions(configurations()[:2], 3, np.ones((2, 10, 3), int))
+
+
+# --- vehicles alone: tracks and the pair test ----------------------------------------------------------
+def test_a_lone_vehicles_track_is_highway_envs_trajectory():
+    """drive_alone records every sub-step; at each decision's end it is where env.IntersectionEnv
+    puts the same vehicle alone on the road, bit for bit, and it leaves the road at the same step."""
+    scenario = hand(Veh("W", 30, "left", L))
+    actions = np.array([[0, 0, 1, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]])
+    tracks = V.drive_alone(V.initial_state(scenario, 1), actions)
+    env = E.IntersectionEnv([scenario], 1)
+    env.reset(seed=0)
+    body, t = env.learners[0].body, 0
+    while env.learners[0].on_road:
+        env.step(actions[:, t])
+        end = (t + 1) * V.SUBSTEPS - 1
+        assert (tracks.x[0, end], tracks.y[0, end], tracks.heading[0, end], tracks.speed[0, end]) == \
+               (body.position[0], body.position[1], body.heading, body.speed)
+        t += 1
+    assert tracks.arrival[0] == t and np.isnan(tracks.x[0, t * V.SUBSTEPS:]).all()
+
+
+def test_outcomes_predicted_from_vehicles_alone_are_the_episodes_outcomes():
+    """predict_outcome (drive_alone + pair_crash over every pair) gives each episode's success,
+    collision and step count as the joint simulation does, over a spread of the 72 and two
+    action mixes for k = 3; and on s01 at 180 deg, k = 1, always accelerating, where the first
+    contact is an impact flagged at a decision's last sub-step, so the crash is the next decision's."""
+    scenarios = configurations()[::8]
+    for p in (MIXES["uniform"], MIXES["mostly-decelerate"]):
+        actions = random_actions(len(scenarios), 3, p, seed=4)
+        info = V.play_actions(scenarios, 3, actions)
+        for b, scenario in enumerate(scenarios):
+            assert V.predict_outcome(scenario, 3, actions[b]) == \
+                   (info["success"][b], info["collision"][b], info["steps"][b]), scenario.name
+    s01 = next(c for c in configurations() if c.name == "s01-r180")
+    env = E.IntersectionEnv([s01], 1)
+    env.reset(seed=0)
+    steps = [env.step([E.ACCELERATE]) for _ in range(2)]
+    assert not steps[0][2] and steps[1][2] and steps[1][4]["collision"]     # crashed at decision 2
+    assert V.predict_outcome(s01, 1, np.ones((E.MAX_STEPS, 1), int)) == (False, True, 2)
