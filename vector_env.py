@@ -207,42 +207,43 @@ def corners(x, y, heading):
     return c * CORNER_X + -s * CORNER_Y + x[:, None], s * CORNER_X + c * CORNER_Y + y[:, None]
 
 
+EDGE_START = np.arange(8)                                # the 4 edges of a, then the 4 of b,
+EDGE_END = np.array([1, 2, 3, 0, 5, 6, 7, 4])             # in utils.are_polygons_intersecting's order
+
+
 def are_polygons_intersecting(a, b, displacement_a, displacement_b):
-    """utils.are_polygons_intersecting for n pairs of rectangles at once: separating axes over
-    the 4 edges of a then of b, with a's interval swept by the relative displacement.
+    """utils.are_polygons_intersecting for n pairs of rectangles at once: separating axes along
+    the normals of the 4 edges of a then of b, a's interval swept by the relative displacement.
 
     a, b: (corner x (n, 4), corner y (n, 4)); displacements: (dx (n,), dy (n,)) [m].
     Returns (intersecting (n,), will_intersect (n,), translation x, translation y (n,)).
     highway-env stops at the first axis that separates both now and after the sweep; when
     will_intersect holds no axis did, so every axis counted, and the translation is the least
-    overlap |distance| (ties: the first axis) along the normal that points from b to a."""
+    overlap |distance| (ties: the first axis) along the normal that points from b to a. All 8
+    axes are computed at once here, each with highway-env's own operations."""
     (ax, ay), (bx, by) = a, b
+    px, py = np.concatenate([ax, bx], 1), np.concatenate([ay, by], 1)            # (n, 8)
+    p1x, p1y, p2x, p2y = px[:, EDGE_START], py[:, EDGE_START], px[:, EDGE_END], py[:, EDGE_END]
+    nx, ny = -p2y + p1y, p2x - p1x                                               # (n, 8) edge normals
+    norm = np.sqrt(nx * nx + ny * ny)
+    nx, ny = nx / norm, ny / norm
+    on_a = ax[:, None, :] * nx[..., None] + ay[:, None, :] * ny[..., None]       # (n, 8, 4) projections
+    on_b = bx[:, None, :] * nx[..., None] + by[:, None, :] * ny[..., None]
+    min_a, max_a, min_b, max_b = on_a.min(2), on_a.max(2), on_b.min(2), on_b.max(2)
+    intersecting = ~(interval_distance(min_a, max_a, min_b, max_b) > 0).any(1)
     dvx, dvy = displacement_a[0] - displacement_b[0], displacement_a[1] - displacement_b[1]
+    velocity_projection = nx * dvx[:, None] + ny * dvy[:, None]
+    swept = velocity_projection < 0
+    min_a, max_a = np.where(swept, min_a + velocity_projection, min_a), np.where(swept, max_a, max_a + velocity_projection)
+    distance = interval_distance(min_a, max_a, min_b, max_b)
+    will_intersect = ~(distance > 0).any(1)
+    rows = np.arange(len(ax))
+    axis = np.abs(distance).argmin(1)                     # the first least overlap
+    best, nx, ny = np.abs(distance)[rows, axis], nx[rows, axis], ny[rows, axis]
     center_x = (((ax[:, 0] + ax[:, 1]) + ax[:, 2]) + ax[:, 3]) / 4 - (((bx[:, 0] + bx[:, 1]) + bx[:, 2]) + bx[:, 3]) / 4
     center_y = (((ay[:, 0] + ay[:, 1]) + ay[:, 2]) + ay[:, 3]) / 4 - (((by[:, 0] + by[:, 1]) + by[:, 2]) + by[:, 3]) / 4
-    intersecting = will_intersect = np.ones(len(ax), bool)
-    best = np.full(len(ax), np.inf)
-    axis_x, axis_y = np.zeros(len(ax)), np.zeros(len(ax))
-    for px, py in ((ax, ay), (bx, by)):
-        for e in range(4):
-            p1x, p1y, p2x, p2y = px[:, e], py[:, e], px[:, (e + 1) % 4], py[:, (e + 1) % 4]
-            nx, ny = -p2y + p1y, p2x - p1x
-            norm = np.sqrt(nx * nx + ny * ny)
-            nx, ny = nx / norm, ny / norm
-            on_a, on_b = ax * nx[:, None] + ay * ny[:, None], bx * nx[:, None] + by * ny[:, None]
-            min_a, max_a, min_b, max_b = on_a.min(1), on_a.max(1), on_b.min(1), on_b.max(1)
-            intersecting = intersecting & ~(interval_distance(min_a, max_a, min_b, max_b) > 0)
-            velocity_projection = nx * dvx + ny * dvy
-            min_a = np.where(velocity_projection < 0, min_a + velocity_projection, min_a)
-            max_a = np.where(velocity_projection < 0, max_a, max_a + velocity_projection)
-            distance = interval_distance(min_a, max_a, min_b, max_b)
-            will_intersect = will_intersect & ~(distance > 0)
-            closer = np.abs(distance) < best
-            best = np.where(closer, np.abs(distance), best)
-            toward_a = center_x * nx + center_y * ny > 0
-            axis_x = np.where(closer, np.where(toward_a, nx, -nx), axis_x)
-            axis_y = np.where(closer, np.where(toward_a, ny, -ny), axis_y)
-    return intersecting, will_intersect, best * axis_x, best * axis_y
+    sign = np.where(center_x * nx + center_y * ny > 0, 1.0, -1.0)                # d.dot(normal) > 0
+    return intersecting, will_intersect, best * (sign * nx), best * (sign * ny)
 
 
 def interval_distance(min_a, max_a, min_b, max_b):
@@ -282,10 +283,16 @@ def handle_collisions(first, second, x, y, heading, speed, crashed, impact, impa
     state = lambda v: (x[v], y[v], heading[v], speed[v])
     hit, will, tx, ty = collision_test(state(first), state(second))
     crashed[first[hit]] = crashed[second[hit]] = True
-    for p in np.flatnonzero(will):       # loop order: a later pair's impact replaces an earlier one
-        impact[[first[p], second[p]]] = True
-        impact_x[first[p]], impact_y[first[p]] = tx[p] / 2, ty[p] / 2
-        impact_x[second[p]], impact_y[second[p]] = -tx[p] / 2, -ty[p] / 2
+    will = np.flatnonzero(will)
+    if len(will):    # each vehicle keeps the impact of its last pair in loop order
+        vehicle = np.concatenate([first[will], second[will]])
+        order = np.argsort(np.concatenate([will, will]), kind="stable")
+        vehicle = vehicle[order]
+        dx, dy = np.concatenate([tx[will] / 2, -tx[will] / 2])[order], np.concatenate([ty[will] / 2, -ty[will] / 2])[order]
+        _, last = np.unique(vehicle[::-1], return_index=True)
+        last = len(vehicle) - 1 - last
+        impact[vehicle[last]] = True
+        impact_x[vehicle[last]], impact_y[vehicle[last]] = dx[last], dy[last]
 
 
 def simulate(lane, x, y, heading, speed, target_speed, crashed, impact, impact_x, impact_y, first, second,

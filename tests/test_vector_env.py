@@ -199,3 +199,16 @@ def test_outcomes_predicted_from_vehicles_alone_are_the_episodes_outcomes():
     steps = [env.step([E.ACCELERATE]) for _ in range(2)]
     assert not steps[0][2] and steps[1][2] and steps[1][4]["collision"]     # crashed at decision 2
     assert V.predict_outcome(s01, 1, np.ones((E.MAX_STEPS, 1), int)) == (False, True, 2)
+
+
+def test_an_impact_flagged_as_both_cars_cross_never_becomes_a_crash():
+    """A learner closing on the car ahead on its approach (both turning right) touches it at the
+    last sub-step of decision 3, at whose end both have crossed: they leave the road before the
+    impact is applied, so highway-env ends the episode a success, and so does predict_outcome."""
+    scenario = hand(Veh("E", 34.7, "right", L), Veh("E", 10.5, "right", B), Veh("N", 51.9, "right", B))
+    actions = np.ones((E.MAX_STEPS, 1), int)
+    env = E.IntersectionEnv([scenario], 1)
+    env.reset(seed=0)
+    steps = [env.step(actions[t]) for t in range(3)]
+    assert steps[2][4]["success"] and all(c.body.impact is not None for c in env.cars[:2])   # flagged, not applied
+    assert V.predict_outcome(scenario, 1, actions) == (True, False, 3)
