@@ -42,7 +42,6 @@ from functools import lru_cache
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
-from highway_env import utils
 from highway_env.road.lane import AbstractLane, CircularLane
 from highway_env.vehicle.controller import ControlledVehicle as CV
 
@@ -86,16 +85,16 @@ class Lanes:
 
 
 def lane_table():
+    """Lanes of the 12 routes' 3 lanes each (shared lanes appear once per route using them)."""
     network = E.intersection_network()
     lanes = [network.get_lane(index) for a, t in ROUTES for index in E.route_for(a, t)]
-    field = lambda f, default=0.0: np.array([f(lane) if not isinstance(lane, CircularLane) else default
-                                             for lane in lanes], float)
+    straight = lambda f: np.array([0.0 if isinstance(lane, CircularLane) else f(lane) for lane in lanes])
     arc = lambda f: np.array([f(lane) if isinstance(lane, CircularLane) else 0.0 for lane in lanes], float)
     return Lanes(circular=np.array([isinstance(lane, CircularLane) for lane in lanes]),
-                 start_x=field(lambda l: l.start[0]), start_y=field(lambda l: l.start[1]),
-                 dir_x=field(lambda l: l.direction[0]), dir_y=field(lambda l: l.direction[1]),
-                 lat_x=field(lambda l: l.direction_lateral[0]), lat_y=field(lambda l: l.direction_lateral[1]),
-                 heading=field(lambda l: l.heading),
+                 start_x=straight(lambda l: l.start[0]), start_y=straight(lambda l: l.start[1]),
+                 dir_x=straight(lambda l: l.direction[0]), dir_y=straight(lambda l: l.direction[1]),
+                 lat_x=straight(lambda l: l.direction_lateral[0]), lat_y=straight(lambda l: l.direction_lateral[1]),
+                 heading=straight(lambda l: l.heading),
                  center_x=arc(lambda l: l.center[0]), center_y=arc(lambda l: l.center[1]),
                  radius=arc(lambda l: l.radius), start_phase=arc(lambda l: l.start_phase),
                  sense=arc(lambda l: l.direction),
