@@ -92,6 +92,14 @@ class RunningNorm(nn.Module):
         return ((x - self.mean) / torch.sqrt(self.var + self.eps)).clamp(-self.clip, self.clip)
 
 
+def row_draws(draw, generator, *tensors):
+    """draw(*tensors, generator=generator); with a list of generators, one per row of the tensors
+    (the episodes of a lockstep, train.run_episode), each row drawn from its own, as if alone."""
+    if not isinstance(generator, list):
+        return draw(*tensors, generator=generator)
+    return torch.stack([draw(*row, generator=g) for *row, g in zip(*tensors, generator)])
+
+
 class Master(nn.Module):
     """Centralized Master: global state s^M -> proto-plan z (MAPS §3.4.1, §3.6, Eq. 5).
 
@@ -153,7 +161,7 @@ class Master(nn.Module):
         log_prob is summed over the d dims. Shapes: (B, d), (B,), (B,).
         """
         dist = self.distribution(master_obs)
-        action = dist.mean if deterministic else torch.normal(dist.mean, dist.stddev, generator=generator)
+        action = dist.mean if deterministic else row_draws(torch.normal, generator, dist.mean, dist.stddev)
         return action, self.log_prob(dist, action), self.value(master_obs)
 
     def evaluate_actions(self, master_obs, actions):
@@ -252,8 +260,8 @@ class Worker(nn.Module):
         if deterministic:
             action = dist.logits.argmax(-1)
         else:
-            rows = dist.probs.reshape(-1, 2)                                  # (B, 2)
-            action = torch.multinomial(rows, 1, True, generator=generator).reshape(dist.batch_shape)
+            draw = lambda probs, generator: torch.multinomial(probs.reshape(-1, 2), 1, True, generator=generator)
+            action = row_draws(draw, generator, dist.probs).reshape(dist.batch_shape)
         return action, dist.log_prob(action), self.value(obs)
 
     def evaluate_actions(self, obs, actions):

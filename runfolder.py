@@ -180,6 +180,7 @@ METHODS = {"maps": "train", "qmixwd": "baselines.qmixwd", "vn-maddpg": "baseline
 # the module whose Config the run's config is; a MAPS config names no algo
 RESEARCH = "research.train"     # the module whose Config holds a MAPS run's research settings (as METHODS)
 RENAMED = {"workers": "processes"}      # settings an older config names otherwise
+BEFORE = {"lockstep": 1}                # settings an older config lacks: the value its run played with
 
 
 def load_checkpoint(run_dir, algo="maps", needs=()):
@@ -202,7 +203,9 @@ def load_checkpoint(run_dir, algo="maps", needs=()):
     if found != algo:
         raise CheckpointError(f"{path} is not a {name} checkpoint (its config says {found})")
     cls = config_class(config, algo)
-    unknown = [k for k in config if k not in {f.name for f in dataclasses.fields(cls)} | {"algo"}]
+    fields = {f.name for f in dataclasses.fields(cls)}
+    config.update({k: v for k, v in BEFORE.items() if k in fields and k not in config})
+    unknown = [k for k in config if k not in fields | {"algo"}]
     missing = [k for k in needs if k not in config]
     if unknown or missing:
         raise unusable(f"its config has an unknown setting {unknown[0]!r}" if unknown else f"its config has no {missing[0]!r}")

@@ -21,15 +21,18 @@ protocol (§3.7.1: one learner until it converges; Phase 2 is Algorithm 1 with t
 the whole run. The plumbing (the run folder, checkpoints, --resume, the progress bar, the processes
 that play the episodes) is runfolder.Run's; the research switches are research/train.py's.
 """
+import copy
 import dataclasses
 import os
 import sys
 
 import numpy as np
 import torch
+from gymnasium.utils import seeding
 
 import env as E
 import scenarios as S
+import vector_env as V
 from cli import SEEDS, entry_point, option, validate
 from maps import RunningNorm, proto_plan, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
@@ -79,8 +82,11 @@ class Config:
     out: str = option("", "run folder (default runs/seed<SEED>)")
     force: bool = option(False, "overwrite --out if it already holds a run (its summary.json goes first)")
     progress: bool = option(True, "show a tqdm progress bar")
-    processes: int = option(0, "processes that play each batch's episodes; 0: one per core this process may use. "
-                            "The numbers do not depend on it (ours)", "[0, inf)")
+    processes: int = option(0, "processes that play each batch's episodes; 0: one per core this process may use "
+                            "(one with --lockstep above 1). The numbers do not depend on it (ours)", "[0, inf)")
+    lockstep: int = option(32, "episodes played at once on the vector env (vector_env.py), their forward passes "
+                           "batched: the recipe's whole batch; 1 plays them one at a time, the numbers of the "
+                           "highway-env loop, more round the forward passes differently (ours)", "[1, inf)")
     checkpoint_seconds: float = option(60.0, "write checkpoint.pt between two batches once this many seconds "
                                        "have passed since the last save (it is also written after every stage; "
                                        "ours)", "[0, inf)")
@@ -90,12 +96,13 @@ class Config:
 
     def checks(self):
         """(ok, message) pairs that relate fields (cli.validate)."""
-        return []
+        return [(self.lockstep == 1 or self.processes <= 1,
+                 f"--lockstep {self.lockstep} plays a batch's episodes together in one process: use --processes 1")]
 
     def __post_init__(self):
         validate(self, self.checks())
         self.out = self.out or f"runs/seed{self.seed}"
-        self.processes = self.processes or available_cores()
+        self.processes = self.processes or (available_cores() if self.lockstep == 1 else 1)
 
 
 def available_cores():
@@ -129,8 +136,11 @@ class RewardScale:
         self.stats = RunningNorm(())        # of the discounted return
         self.returns, self.seen = {}, []
 
-    def start_episode(self):
-        self.returns, self.seen = {}, []
+    def for_episode(self):
+        """A scale for one episode: these statistics, its own returns and `seen`."""
+        episode = copy.copy(self)
+        episode.returns, episode.seen = {}, []
+        return episode
 
     def __call__(self, key, reward):
         if not self.enabled:
@@ -154,62 +164,79 @@ def episode_streams(seed, episode):
     return int(env_seed), torch.Generator().manual_seed(int(torch_seed))
 
 
-def run_episode(env, master, worker, buffers, streams, reward_scale=None, use_master=True, options=None):
-    """Play one episode with both modules stochastic; store the Master's and each learner's steps.
+def run_episode(venv, master, worker, buffers, streams, reward_scale=None, use_master=True, scenarios=None):
+    """Play venv.num_envs episodes at once, in lockstep on the vector env (vector_env.py), both
+    modules stochastic; store each episode's Master steps and each of its learners' steps.
 
     Each step the Master samples a proto-plan (Eq. 5) from s^M, every learner's Worker reads
-    [its x, y, vx, vy, z] (Eq. 4) and samples an action (Eq. 6). A learner's path ends at its own
-    terminal step (it arrived or crashed, §3.5.3): finished with V = 0. At the episode's end the
-    open paths (the Master's, and the learners still on the road) are finished the same way if
-    the episode terminated, and bootstrapped if it was cut at the time limit: the Master with
-    V_M(s_T), each Worker with V_W at s_T read with the Master's mean z (PPO paths that are
-    truncated, not ended).
+    [its x, y, vx, vy, z] (Eq. 4) and samples an action (Eq. 6), for the episodes still running,
+    their forward passes batched. A learner's path ends at its own terminal step (it arrived or
+    crashed, §3.5.3): finished with V = 0. At an episode's end its open paths (the Master's, and
+    the learners still on the road) are finished the same way if it terminated, and bootstrapped
+    if it was cut at the time limit: the Master with V_M(s_T), each Worker with V_W at s_T read
+    with the Master's mean z (PPO paths that are truncated, not ended).
 
-    buffers: {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or None}; None is a
-        module that is not learning now. evaluate.py has the deterministic policy.
-    streams: (env seed, torch.Generator), from episode_streams: every random draw of the episode.
+    buffers: per episode, {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or
+        None}; None is a module that is not learning now. evaluate.py has the deterministic policy.
+    streams: per episode, (env seed, torch.Generator) from episode_streams: its every random draw.
+        Each episode samples from its own generator, so its draws do not depend on which episodes
+        share its lockstep; with one episode at a time the numbers are highway-env's own (the
+        vector env is bit-identical to env.IntersectionEnv), with more the batched forward passes
+        round differently (within a few ulps).
     reward_scale: {"master": RewardScale, "workers": RewardScale}, or None for the raw rewards.
     use_master=False: the no-Master control, the Workers get z = 0 (the Master still samples, unused).
-    options: env.reset's options (a configuration to play; None: the reset draws it).
-    Returns the episode's statistics (one row of episodes.csv) and the last info.
+    scenarios: per episode, its configuration, or None to draw it from venv.scenarios with its
+        env seed (as env.IntersectionEnv.reset(seed=...) draws it).
+    Returns each episode's statistics (a row of episodes.csv) and the discounted returns each
+    RewardScale saw in it.
     """
-    env_seed, generator = streams
+    rows = range(venv.num_envs)
     scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
-    for s in scale.values():
-        s.start_episode()
+    scales = [{key: s.for_episode() for key, s in scale.items()} for _ in rows]     # its own returns
+    generators = [generator for _, generator in streams]
+    drawn = [venv.scenarios[int(seeding.np_random(env_seed)[0].integers(len(venv.scenarios)))]
+             for env_seed, _ in streams]
+    scenarios = [s if s is not None else d for s, d in zip(scenarios or [None] * len(drawn), drawn)]
     master_rows = worker.reads_master_obs               # s^M in every Worker row too (maps.worker_obs)
-    obs, info = env.reset(seed=env_seed, options=options)                               # line 20
-    open_paths = np.zeros(env.n_learners, bool)      # learners with an unfinished path in their buffer
-    while True:
-        m_obs = torch.as_tensor(obs["master"])
-        m_action, m_log_prob, m_value = master.act(m_obs, generator=generator)   # (d,) sampled, Eq. 5
-        z = proto_plan(master, m_obs, use_master, action=m_action)
-        w_obs = worker_obs(obs["workers"], z, m_obs if master_rows else None)   # (k, 4 + d), Eq. 4
-        actions, w_log_probs, w_values = worker.act(w_obs, generator=generator)  # (k,), Eq. 6
-        obs, reward, terminated, truncated, info = env.step(actions.numpy())
-        if buffers["master"] is not None:
-            buffers["master"].store(m_obs, m_action, scale["master"]("master", reward["master"]), m_value, m_log_prob)
-        if buffers["workers"] is not None:
-            for i in np.flatnonzero(info["active"]):
-                r = scale["workers"](i, reward["workers"][i])
-                buffers["workers"][i].store(w_obs[i], actions[i], r, w_values[i], w_log_probs[i])
-                open_paths[i] = True
-                if info["arrived"][i] or info["crashed"][i]:     # this learner's terminal step
-                    buffers["workers"][i].finish_path(0.0, terminated=True)
-                    open_paths[i] = False
-        if terminated or truncated:
-            break
-    if buffers["master"] is not None or open_paths.any():
-        m_obs = torch.as_tensor(obs["master"])
-        with torch.no_grad():
-            last_master = 0.0 if terminated else master.value(m_obs).item()
-            z_mean = proto_plan(master, m_obs, use_master)
-            last_workers = worker.value(worker_obs(obs["workers"], z_mean, m_obs if master_rows else None))
-        if buffers["master"] is not None:
-            buffers["master"].finish_path(last_master, terminated=terminated)
-        for i in np.flatnonzero(open_paths):
-            buffers["workers"][i].finish_path(0.0 if terminated else last_workers[i].item(), terminated=terminated)
-    return E.episode_stats(info), info
+    obs, info = venv.reset(options={"scenarios": scenarios})                             # line 20
+    open_paths = np.zeros((venv.num_envs, venv.n_learners), bool)   # learners with an unfinished path
+    ended = np.zeros(venv.num_envs, bool)            # terminated (not cut at the time limit)
+    while venv.running.any():
+        playing = np.flatnonzero(venv.running)                                   # the R rows still running
+        m_obs = torch.as_tensor(obs["master"][playing])                          # (R, 4 * N_max)
+        m_action, m_log_prob, m_value = master.act(m_obs, generator=[generators[b] for b in playing])  # Eq. 5
+        z = proto_plan(master, m_obs, use_master, action=m_action)               # (R, d)
+        w_obs = worker_obs(obs["workers"][playing], z[:, None], m_obs[:, None] if master_rows else None)  # Eq. 4
+        actions, w_log_probs, w_values = worker.act(w_obs, generator=[generators[b] for b in playing])  # (R, k), Eq. 6
+        step_actions = np.zeros((venv.num_envs, venv.n_learners), int)
+        step_actions[playing] = actions.numpy()
+        obs, reward, terminated, truncated, info = venv.step(step_actions)
+        for n, b in enumerate(playing):
+            episode_buffers, episode_scale = buffers[b], scales[b]
+            if episode_buffers["master"] is not None:
+                episode_buffers["master"].store(m_obs[n], m_action[n], episode_scale["master"]("master", reward["master"][b]),
+                                                m_value[n], m_log_prob[n])
+            if episode_buffers["workers"] is not None:
+                for i in np.flatnonzero(info["active"][b]):
+                    r = episode_scale["workers"](i, reward["workers"][b, i])
+                    episode_buffers["workers"][i].store(w_obs[n, i], actions[n, i], r, w_values[n, i], w_log_probs[n, i])
+                    open_paths[b, i] = True
+                    if info["arrived"][b, i] or info["crashed"][b, i]:     # this learner's terminal step
+                        episode_buffers["workers"][i].finish_path(0.0, terminated=True)
+                        open_paths[b, i] = False
+        ended[playing] = terminated[playing]
+    m_obs = torch.as_tensor(obs["master"])                                       # every episode's s_T
+    with torch.no_grad():
+        last_master = master.value(m_obs)
+        z_mean = proto_plan(master, m_obs, use_master)
+        last_workers = worker.value(worker_obs(obs["workers"], z_mean[:, None], m_obs[:, None] if master_rows else None))
+    for b in rows:
+        if buffers[b]["master"] is not None:
+            buffers[b]["master"].finish_path(0.0 if ended[b] else last_master[b].item(), terminated=bool(ended[b]))
+        for i in np.flatnonzero(open_paths[b]):
+            buffers[b]["workers"][i].finish_path(0.0 if ended[b] else last_workers[b, i].item(), terminated=bool(ended[b]))
+    stats = [E.episode_stats({key: value[b] for key, value in info.items()}) for b in rows]
+    return stats, [{key: s.seen for key, s in episode_scale.items()} for episode_scale in scales]
 
 
 class Player:
@@ -248,26 +275,46 @@ class Player:
         return phase, episode, learn_master, learn_workers, None
 
     def play(self, job):
-        """Play one job's episode with its own streams, storing the steps of the modules that learn.
-        Returns its episodes.csv statistics, a batch per learning module (RolloutBuffer.get; the
-        Workers' learner by learner) or None, the discounted returns each RewardScale saw, and the
-        reset options of the job."""
-        env_key, episode, learn_master, learn_workers, options = job
-        cfg, env = self.cfg, self.envs[env_key]
-        new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
-        buffers = {"master": new_buffer() if learn_master else None,                # line 2, for the modules
-                   "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
-        stats, _ = run_episode(env, self.master, self.worker, buffers, episode_streams(cfg.seed, episode),
-                               self.reward_scale, cfg.master, options)
-        master, workers = buffers["master"], buffers["workers"]
-        arrays = lambda batch: {k: v.numpy() for k, v in batch.items()}
-        return {"stats": stats, "master": None if master is None else arrays(master.get()),
-                "workers": None if workers is None else arrays(concat_batches([b.get() for b in workers if len(b)])),
-                "seen": {k: v.seen for k, v in self.reward_scale.items()}, "options": options}
+        """One job's result (a player process plays one job at a time)."""
+        return self.play_batch([job])[0]
 
     def play_batch(self, jobs):
-        """The jobs' results in order (a batched player may play them in lockstep)."""
-        return [self.play(job) for job in jobs]
+        """The jobs' results in order: cfg.lockstep episodes at a time in lockstep on the vector
+        env (the episodes of one env together), each with its own streams, storing the steps of
+        the modules that learn. A result: its episodes.csv statistics, a batch per learning module
+        (RolloutBuffer.get; the Workers' learner by learner) or None, the discounted returns each
+        RewardScale saw, and the reset options of the job."""
+        results = [None] * len(jobs)
+        for start in range(0, len(jobs), self.cfg.lockstep):
+            group = range(start, min(start + self.cfg.lockstep, len(jobs)))
+            for env_key in dict.fromkeys(jobs[n][0] for n in group):
+                members = [n for n in group if jobs[n][0] == env_key]
+                for n, result in zip(members, self.play_lockstep([jobs[n] for n in members])):
+                    results[n] = result
+        return results
+
+    def play_lockstep(self, jobs):
+        """play_batch for jobs of one env, all at once (train.run_episode)."""
+        cfg, env = self.cfg, self.envs[jobs[0][0]]
+        new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
+        buffers = [{"master": new_buffer() if learn_master else None,                # line 2, for the modules
+                    "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
+                   for _, _, learn_master, learn_workers, _ in jobs]
+        stats, seen = run_episode(self.make_vector_env(env, len(jobs)), self.master, self.worker, buffers,
+                                  [episode_streams(cfg.seed, episode) for _, episode, *_ in jobs], self.reward_scale,
+                                  cfg.master, [options and options["scenario"] for *_, options in jobs])
+        arrays = lambda batch: {k: v.numpy() for k, v in batch.items()}
+        return [{"stats": episode_stats, "master": None if b["master"] is None else arrays(b["master"].get()),
+                 "workers": None if b["workers"] is None else
+                 arrays(concat_batches([w.get() for w in b["workers"] if len(w)])),
+                 "seen": episode_seen, "options": job[4]}
+                for job, b, episode_stats, episode_seen in zip(jobs, buffers, stats, seen)]
+
+    def make_vector_env(self, env, width):
+        """The vector env that plays `width` of env's episodes at once: its configurations, k and
+        rewards, each episode once (no autoreset)."""
+        return V.VectorIntersectionEnv(env.scenarios, env.n_learners, width, env.master_reward, env.route_obs,
+                                       autoreset_mode=V.AutoresetMode.DISABLED)
 
     def learner(self, module, run):
         """(model, optimizer, extra ppo_update arguments) that UpdatePPO trains for `module`."""
@@ -439,6 +486,7 @@ def schedule_name(cfg):
 
 @entry_point
 def main(argv=None):
+    V.check_against_highway(S.configurations())    # one line where this machine rounds otherwise; training goes on
     return run_command(argv, parse_args, train, schedule_name)
 
 

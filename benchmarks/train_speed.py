@@ -1,14 +1,15 @@
-"""How fast `python train.py` trains with --processes 1 and with more, side by side.
+"""How fast `python train.py` trains one episode at a time in N processes, and with episodes in lockstep.
 
-    python benchmarks/train_speed.py                    # `python train.py`'s default (the recipe), N = 1 and 2
+    python benchmarks/train_speed.py                    # the recipe: --lockstep 1 with N = 1 and 2, --lockstep 32
     python benchmarks/train_speed.py --episodes 2000    # the same, 2,000 episodes (a couple of minutes)
-    python benchmarks/train_speed.py --preset paper --processes 1 2 4
+    python benchmarks/train_speed.py --preset paper --runs 1x1 1x2 1x4
 
-Trains the preset once per N in a temporary folder, one after the other, and reports the wall
-seconds, episodes per second, the share of the wall time spent playing episodes (collection:
-env.step and the networks' forward passes, in N processes) and in PPO updates (in the main
-process, with logging and checkpoints), and each N's speed-up over the first. It also checks that
-every N wrote the same episodes.csv, as the numbers must not depend on N.
+Trains the preset once per run LxN (--lockstep L, --processes N) in a temporary folder, one after
+the other, and reports the wall seconds, episodes per second, the share of the wall time spent
+playing episodes (collection: the vector env and the networks' forward passes, in N processes)
+and in PPO updates (in the main process, with logging and checkpoints), and each run's speed-up
+over the first. It also checks that runs with the same L wrote the same episodes.csv, as the
+numbers must not depend on N, and says whether another L wrote the same one too.
 
 On a machine shared with other jobs the wall time is an upper bound, and with Linux's autogroup
 scheduling (/proc/sys/kernel/sched_autogroup_enabled) the other sessions' jobs get the same share
@@ -48,11 +49,13 @@ def train_timed(cfg):
     """train.train(cfg), with each episode's CPU time taken where it is played (the player
     processes are forked, so they inherit the timing); returns (summary, CPU seconds in all processes,
     critical-path CPU seconds)."""
-    play, play_batch, slowest = train.Player.play, runfolder.Run.play, []
+    play, play_batch, slowest = train.Player.play_lockstep, runfolder.Run.play, []
 
-    def timed_play(self, job):
+    def timed_play(self, jobs):
         start = time.process_time()
-        return {**play(self, job), "cpu": time.process_time() - start, "pid": os.getpid()}
+        results = play(self, jobs)
+        cpu = time.process_time() - start          # the lockstep's, counted on its first episode
+        return [{**r, "cpu": cpu if n == 0 else 0.0, "pid": os.getpid()} for n, r in enumerate(results)]
 
     def timed_play_batch(self, *args):
         episodes = play_batch(self, *args)
@@ -61,13 +64,13 @@ def train_timed(cfg):
             per_process[e["pid"]] = per_process.get(e["pid"], 0.0) + e["cpu"]
         slowest.append(max(per_process.values()))
         return episodes
-    train.Player.play, runfolder.Run.play = timed_play, timed_play_batch
+    train.Player.play_lockstep, runfolder.Run.play = timed_play, timed_play_batch
     try:
         main_start, total_start = time.process_time(), cpu_seconds()
         summary = train.train(cfg)
         main, total = time.process_time() - main_start, cpu_seconds() - total_start
     finally:
-        train.Player.play, runfolder.Run.play = play, play_batch
+        train.Player.play_lockstep, runfolder.Run.play = play, play_batch
     return summary, total, main + (sum(slowest) if cfg.processes > 1 else 0.0)
 
 
@@ -76,34 +79,40 @@ def main():
     parser.add_argument("--seed", type=int, default=42)
     parser.add_argument("--preset", choices=sorted(train.PRESETS), default=train.DEFAULT_PRESET)
     parser.add_argument("--episodes", type=int, help="episodes per cycle instead of the preset's")
-    parser.add_argument("--processes", type=int, nargs="+", default=[1, 2], help="the N to compare")
+    parser.add_argument("--runs", nargs="+", default=["1x1", "1x2", "32x1"],
+                        help="the runs to compare, each LxN: --lockstep L, --processes N")
     args = parser.parse_args()
-    if any(n < 1 for n in args.processes) or (args.episodes is not None and args.episodes < 1):
-        parser.error("--processes and --episodes must be >= 1")
+    try:
+        runs = [tuple(int(v) for v in run.split("x")) for run in args.runs]
+    except ValueError:
+        parser.error("--runs: each run is LxN, e.g. 32x1")
+    if any(n < 1 for run in runs for n in run) or (args.episodes is not None and args.episodes < 1):
+        parser.error("--runs' L and N and --episodes must be >= 1")
     overrides = {"episodes_per_cycle": args.episodes} if args.episodes else {}
     print(f"machine: {platform.platform()}, {train.available_cores()} cores for this process, torch threads 1")
     episodes = f", {args.episodes} episodes per cycle" if args.episodes else ""
     print(f"preset {args.preset}{episodes}, seed {args.seed}; load average (1, 5, 15 min) before: {load()}")
-    print("| processes | episodes | wall [s] | episodes / s | playing episodes | PPO updates etc. | speed-up "
-          "| CPU, all processes [s] | CPU, critical path [s] | speed-up on idle cores (critical path) |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    first, first_log = None, None
-    for n in args.processes:
+    print("| lockstep | processes | episodes | wall [s] | episodes / s | playing episodes | PPO updates etc. | speed-up "
+          "| CPU, all processes [s] | CPU, critical path [s] | speed-up on idle cores (critical path) "
+          "| episodes.csv as the first run's |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    first, logs = None, {}
+    for lockstep, n in runs:
         with tempfile.TemporaryDirectory() as out:
             cfg = train.Config(**{**train.PRESETS[args.preset], **overrides, "seed": args.seed, "out": out,
-                                  "progress": False, "processes": n})
+                                  "progress": False, "processes": n, "lockstep": lockstep})
             s, cpu, path = train_timed(cfg)
             with open(f"{out}/episodes.csv", "rb") as f:
                 log = f.read()
         episodes, wall = s["train_episodes"] + s["phase1_episodes"], s["wall_seconds"]
-        first, first_log = first or (wall, path), first_log or log
-        print(f"| {n} | {episodes:,} | {wall:.1f} | {episodes / wall:.1f} | {s['sim_seconds'] / wall:.0%} "
+        first = first or (wall, path, log)
+        print(f"| {lockstep} | {n} | {episodes:,} | {wall:.1f} | {episodes / wall:.1f} | {s['sim_seconds'] / wall:.0%} "
               f"| {s['learn_seconds'] / wall:.0%} | {first[0] / wall:.2f}x | {cpu:.1f} | {path:.1f} "
-              f"| {first[1] / path:.2f}x |", flush=True)
-        if log != first_log:
-            print(f"error: --processes {n} wrote another episodes.csv than --processes {args.processes[0]}")
+              f"| {first[1] / path:.2f}x | {'same' if log == first[2] else 'differs'} |", flush=True)
+        if logs.setdefault(lockstep, log) != log:
+            print(f"error: --lockstep {lockstep} --processes {n} wrote another episodes.csv than with fewer processes")
             return 1
-    print(f"every N wrote the same episodes.csv; load average after: {load()}")
+    print(f"runs with the same lockstep wrote the same episodes.csv; load average after: {load()}")
     return 0
 
 

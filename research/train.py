@@ -114,7 +114,7 @@ class TeamReward:
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.env.step(actions)
-        team = np.full(len(reward["workers"]), reward["master"])
+        team = np.broadcast_to(np.asarray(reward["master"])[..., None], np.shape(reward["workers"])).copy()
         return obs, {**reward, "workers": team}, terminated, truncated, info
 
 
@@ -139,6 +139,10 @@ class Player(T.Player):
     def make_env(self, learners):
         env = E.IntersectionEnv(self.configs, learners, self.cfg.master_reward, route_obs=self.cfg.route_obs)
         return TeamReward(env) if self.cfg.worker_reward == "team" else env
+
+    def make_vector_env(self, env, width):
+        venv = super().make_vector_env(env, width)
+        return TeamReward(venv) if self.cfg.worker_reward == "team" else venv
 
     def job(self, phase, episode, learn_master, learn_workers):
         """What the levers draw for episode number `episode` before it is played: the env it plays

@@ -96,7 +96,8 @@ def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
     cfg, _, _ = R.parse_args(["--preset", "smoke", "--worker-reward", "team", "--out", str(tmp_path / "a")])
     player = R.Player(cfg)
     buffers = {"master": T.RolloutBuffer(0.99, 0.95), "workers": [T.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
-    T.run_episode(player.envs["phase2"], player.master, player.worker, buffers, T.episode_streams(42, 1))
+    venv = player.make_vector_env(player.envs["phase2"], 1)
+    T.run_episode(venv, player.master, player.worker, [buffers], [T.episode_streams(42, 1)])
     master_rewards = buffers["master"].rewards
     for b in buffers["workers"]:
         assert b.rewards == master_rewards[:len(b.rewards)]   # a learner's steps are the episode's first ones
@@ -205,7 +206,7 @@ def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_for_one_o
     episodes.csv); the checkpoint holds the sampler's state. Two processes, interrupted
     during the third update and resumed, give the same run bit for bit."""
     base = dict(phase1=False, cycles=1, episodes_per_cycle=9, episodes_per_update=3, checkpoint_seconds=0.0,
-                prioritized_scenarios=True)
+                prioritized_scenarios=True, lockstep=1)
     reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", processes=2, **base)
     R.train(reference)
     names, sampler, eps = [c.name for c in S.configurations()], S.PrioritizedSampler(72), rows(reference.out)

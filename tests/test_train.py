@@ -133,21 +133,22 @@ def test_frozen_module_keeps_its_weights_master_in_cycle_1_workers_in_cycle_2(tm
 
 # --- run_episode: where each learner's path ends, and the bootstrap at the time limit -------------
 class ScriptedEnv:
-    """Two learners on the interface of env.IntersectionEnv: learner 0 arrives on step 2; on step
-    3 learner 1, still driving, is cut by the time limit (truncated) or arrives too (terminated).
-    s^M and the kinematics are fixed random numbers, a different set after every step."""
+    """Two learners in one row on the interface of vector_env.VectorIntersectionEnv (no
+    autoreset): learner 0 arrives on step 2; on step 3 learner 1, still driving, is cut by the time
+    limit (truncated) or arrives too (terminated). s^M and the kinematics are fixed random numbers,
+    a different set after every step."""
 
-    n_learners = 2
+    n_learners, num_envs, scenarios = 2, 1, [None]
 
     def __init__(self, terminated):
         self.terminated, self.rng = terminated, np.random.default_rng(0)
 
     def observe(self):
-        return {"master": self.rng.normal(size=20).astype(np.float32),
-                "workers": self.rng.normal(size=(2, 4)).astype(np.float32)}
+        return {"master": self.rng.normal(size=(1, 20)).astype(np.float32),
+                "workers": self.rng.normal(size=(1, 2, 4)).astype(np.float32)}
 
     def reset(self, seed=None, options=None):    # gymnasium's signature
-        self.steps, self.last = 0, self.observe()
+        self.steps, self.last, self.running = 0, self.observe(), np.ones(1, bool)
         return self.last, {}
 
     def step(self, actions):
@@ -158,8 +159,10 @@ class ScriptedEnv:
                 "success": bool(arrived.all()), "collision": False, "travel_time": np.array([2.0, 3.0]),
                 "episode_reward": 0.0, "episode_master_reward": 0.0, "steps": self.steps}
         self.last = self.observe()
-        reward = {"master": -5.0, "workers": np.where(arrived, 50.0, -5.0)}
-        return self.last, reward, self.steps == 3 and self.terminated, self.steps == 3 and not self.terminated, info
+        reward = {"master": np.array([-5.0]), "workers": np.where(arrived, 50.0, -5.0)[None]}
+        terminated, truncated = self.steps == 3 and self.terminated, self.steps == 3 and not self.terminated
+        self.running[0] = not (terminated or truncated)
+        return self.last, reward, np.array([terminated]), np.array([truncated]), {k: np.array([v]) for k, v in info.items()}
 
 
 class RecordingBuffer(RolloutBuffer):
@@ -178,8 +181,8 @@ def play_scripted(terminated, no_master=False):
     torch.manual_seed(0)
     master, worker, env = Master(), Worker(), ScriptedEnv(terminated)
     buffers = {"master": RecordingBuffer(), "workers": [RecordingBuffer(), RecordingBuffer()]}
-    train.run_episode(env, master, worker, buffers, train.episode_streams(0, 1), use_master=not no_master)
-    return master, worker, env.last, buffers
+    train.run_episode(env, master, worker, [buffers], [train.episode_streams(0, 1)], use_master=not no_master)
+    return master, worker, {k: v[0] for k, v in env.last.items()}, buffers
 
 
 def test_a_learner_that_arrives_ends_its_path_there_with_no_bootstrap():
@@ -224,8 +227,8 @@ def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_p
     script, run_episode = iter([0, 1, 1, 1] + [0] * 100), train.run_episode
 
     def scripted(*args, **kwargs):
-        stats, info = run_episode(*args, **kwargs)
-        return {**stats, "success": next(script)}, info
+        stats, seen = run_episode(*args, **kwargs)
+        return [{**s, "success": next(script)} for s in stats], seen
     monkeypatch.setattr(train, "run_episode", scripted)
     cfg = smoke(tmp_path, phase1_window=3, phase1_target=1.0, phase1_max_episodes=20, cycles=1)
     summary = train.train(cfg)
@@ -315,11 +318,11 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
     before_cycle_1 = load(out_a)["progress"]["phase1_episodes"] + 4      # Phase 1, then cycle 0
     played, run_episode = [], train.run_episode
 
-    def interrupting_episode(*args, **kwargs):
-        if len(played) == before_cycle_1 + 3:
+    def interrupting_episode(venv, master, worker, buffers, *args, **kwargs):   # a batch's episodes at once
+        if len(played) + len(buffers) > before_cycle_1 + 3:
             raise KeyboardInterrupt
-        played.append(1)
-        return run_episode(*args, **kwargs)
+        played.extend([1] * len(buffers))
+        return run_episode(venv, master, worker, buffers, *args, **kwargs)
 
     monkeypatch.setattr(train, "run_episode", interrupting_episode)
     with pytest.raises(SystemExit) as exit_:
@@ -370,6 +373,22 @@ def test_master_and_worker_sample_from_the_generator_they_are_given():
     assert_same(samples[0], samples[1], "samples")
 
 
+def test_lockstep_plays_a_batch_at_once_and_each_episode_keeps_its_own_draws(tmp_path):
+    """--lockstep 4: a batch's 4 episodes in lockstep on the vector env, the forward passes batched.
+    Each episode still draws from its own streams (train.episode_streams), so the configurations
+    are the ones played one at a time, in the same order; the batched forward passes round within
+    a few ulps of the one-row passes, so the learning statistics agree to 4 digits."""
+    runs = {}
+    for lockstep in (1, 4):
+        runs[lockstep] = tmp_path / f"lockstep{lockstep}"
+        train.train(smoke(runs[lockstep], episodes_per_update=4, lockstep=lockstep))
+    assert [r["scenario"] for r in rows(runs[1])] == [r["scenario"] for r in rows(runs[4])]
+    for one, four in zip(updates(runs[1]), updates(runs[4]), strict=True):
+        assert one.keys() == four.keys()
+        for key in ("master/value_loss", "worker/value_loss"):
+            assert four.get(key) == pytest.approx(one.get(key), rel=1e-4), key
+
+
 def without_seconds(progress):
     return {k: v for k, v in progress.items() if not k.endswith("seconds")}
 
@@ -398,18 +417,19 @@ def test_two_worker_processes_train_the_run_that_one_process_trains(tmp_path, mo
     --processes 1's: the same episodes.csv, updates.jsonl and final weights. Phase 1 converges on
     its first episode (window 1, target 0), in the middle of a batch whose other two episodes are
     dropped, by either."""
-    played_by, play = [], train.Player.play
+    played_by, play = [], train.Player.play_lockstep
 
-    def recording_play(self, job):                       # forked: the workers inherit it
-        return {**play(self, job), "pid": os.getpid()}
+    def recording_play(self, jobs):                      # forked: the workers inherit it
+        return [{**result, "pid": os.getpid()} for result in play(self, jobs)]
 
     def recording_collate(episodes):
         played_by.extend(e["pid"] for e in episodes)
         return collate(episodes)
     collate = train.collate
-    monkeypatch.setattr(train.Player, "play", recording_play)
+    monkeypatch.setattr(train.Player, "play_lockstep", recording_play)
     monkeypatch.setattr(train, "collate", recording_collate)
-    runs = {n: smoke(tmp_path / str(n), processes=n, phase1_window=1, phase1_target=0.0, **BATCHES) for n in (1, 2)}
+    runs = {n: smoke(tmp_path / str(n), processes=n, lockstep=1, phase1_window=1, phase1_target=0.0, **BATCHES)
+            for n in (1, 2)}
     for n, cfg in runs.items():
         played_by.clear()
         train.train(cfg)
@@ -443,7 +463,7 @@ def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_p
     a batch. One stage of 12 episodes in batches of 3, with 2 processes: Ctrl-C during its
     third update leaves a checkpoint of the first 6 episodes, and --resume gives the run that
     was never interrupted (played in one process), byte for byte."""
-    base = dict(BATCHES, phase1=False, cycles=1, episodes_per_cycle=12, checkpoint_seconds=0.0)
+    base = dict(BATCHES, phase1=False, cycles=1, episodes_per_cycle=12, checkpoint_seconds=0.0, lockstep=1)
     reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", processes=2, **base)
     train.train(reference)
     assert train_interrupted(monkeypatch, cfg, 3).code == 130
@@ -461,12 +481,12 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
     episode; '|' is the checkpoint after the first batch of 3) a window of 3 at target 1 is
     reached at episode 4, only if episodes 2 and 3 still count after --resume."""
     script = {1: 0, 2: 1, 3: 1, 4: 1}
-    play = train.Player.play
+    play = train.Player.play_lockstep
 
-    def scripted_play(self, job):
-        result = play(self, job)
-        return {**result, "stats": {**result["stats"], "success": script.get(job[1], 0)}}
-    monkeypatch.setattr(train.Player, "play", scripted_play)
+    def scripted_play(self, jobs):
+        return [{**result, "stats": {**result["stats"], "success": script.get(job[1], 0)}}
+                for job, result in zip(jobs, play(self, jobs))]
+    monkeypatch.setattr(train.Player, "play_lockstep", scripted_play)
     base = dict(phase1_window=3, phase1_target=1.0, phase1_max_episodes=12, episodes_per_update=3, cycles=1,
                 checkpoint_seconds=0.0)
     reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", **base)
@@ -502,7 +522,7 @@ def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_
     gone too, and --resume (with its two workers) finishes the run the uninterrupted one-process
     run trains."""
     flags = ["--preset", "smoke", "--no-phase1", "--cycles", "1", "--episodes-per-cycle", "24",
-             "--episodes-per-update", "4", "--checkpoint-seconds", "0"]
+             "--episodes-per-update", "4", "--checkpoint-seconds", "0", "--lockstep", "1"]
     out = tmp_path / "b"
     proc = subprocess.Popen([sys.executable, "train.py", *flags, "--processes", "2", "--out", str(out)], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -524,7 +544,7 @@ def test_ctrl_c_from_a_shell_stops_every_worker_process_and_resume_finishes_the_
     assert load(out)["progress"]["episode"] < 24
     train.train(train.parse_args(["--resume", str(out)])[0], resume=True)
     reference = smoke(tmp_path / "a", phase1=False, cycles=1, episodes_per_cycle=24, episodes_per_update=4,
-                      checkpoint_seconds=0.0)
+                      checkpoint_seconds=0.0, lockstep=1)
     train.train(reference)
     assert_same_run(reference.out, out)
 
@@ -555,6 +575,8 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--learners", "6"], "--learners must be in [1, 5], got 6"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
     (["--processes", "-1"], "--processes must be >= 0, got -1"),
+    (["--lockstep", "0"], "--lockstep must be >= 1, got 0"),
+    (["--lockstep", "4", "--processes", "2"], "--lockstep 4 plays a batch's episodes together in one process"),
     (["--checkpoint-seconds", "nan"], "--checkpoint-seconds must be a finite number, got nan"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
@@ -638,8 +660,7 @@ def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_cl
     G_t = gamma G_{t-1} + r_t per trajectory; rewards are divided by the std of the G seen before
     the last update, and clipped to +-10. Disabled, it passes rewards through."""
     assert train.RewardScale(0.5, enabled=False)("a", -300.0) == -300.0
-    scale = train.RewardScale(0.5, enabled=True)
-    scale.start_episode()
+    scale = train.RewardScale(0.5, enabled=True).for_episode()      # its statistics, its own returns
     assert scale("a", 4.0) == pytest.approx(4.0 / (1.0 + 1e-8) ** 0.5)   # statistics still var 1
     assert scale("a", 2.0) == pytest.approx(2.0)                          # G: 4, then 0.5 * 4 + 2 = 4
     assert scale.seen == [4.0, 4.0]
@@ -659,8 +680,8 @@ def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, 
     player = train.Player(cfg)
     before = {k: v.clone() for k, v in player.master.state_dict().items()}
     buffers = {"master": None, "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
-    train.run_episode(player.envs["phase2"], player.master, player.worker, buffers, train.episode_streams(42, 1),
-                      use_master=False)
+    train.run_episode(player.make_vector_env(player.envs["phase2"], 1), player.master, player.worker, [buffers],
+                      [train.episode_streams(42, 1)], use_master=False)
     batch = train.concat_batches([b.get() for b in buffers["workers"] if len(b)])
     assert torch.all(batch["obs"][:, 4:] == 0)
     calls = spy_on_updates(monkeypatch)
@@ -701,10 +722,10 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
         real_init(self, *args, **kwargs)
         trainer["t"] = self
 
-    def watched_episode(*args, **kwargs):
+    def watched_episode(venv, master, worker, buffers, *args, **kwargs):   # a batch's episodes at once
         before = normalization_statistics(trainer["t"])
-        result = run_episode(*args, **kwargs)
-        episodes.append((before, normalization_statistics(trainer["t"])))
+        result = run_episode(venv, master, worker, buffers, *args, **kwargs)
+        episodes.extend([(before, normalization_statistics(trainer["t"]))] * len(buffers))
         return result
 
     steps, learning = [], []
