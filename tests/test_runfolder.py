@@ -101,6 +101,7 @@ def test_the_loader_checks_the_config_against_the_methods_config(tmp_path):
     with pytest.raises(R.CheckpointError, match="its config's clip_range must be a finite number, got nan"):
         R.load_checkpoint(tmp_path)
     R.save_checkpoint(tmp_path, {"config": {"proto_dim": 4}})
-    assert R.load_checkpoint(tmp_path)["config"] == {"proto_dim": 4}        # the rest: Config's defaults
+    assert R.load_checkpoint(tmp_path)["config"] == {"proto_dim": 4, "lockstep": 1}   # the rest: Config's defaults,
+    # but a config from before --lockstep existed was played one episode at a time
     with pytest.raises(R.CheckpointError, match="its config has no 'learners'"):
         R.load_checkpoint(tmp_path, needs=("learners",))
