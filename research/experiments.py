@@ -303,6 +303,25 @@ def in_directory(cwd, fn, item):
     return fn(item)
 
 
+interrupted = False     # in a sweep process: Ctrl-C came (outlive_interrupt)
+
+
+def outlive_interrupt(signum, frame):
+    """A sweep process's SIGINT handler: it notes Ctrl-C and lets the process live on, so it ends
+    the job in hand (the train.py it started gets the signal too and stops) and starts no other
+    (unless_interrupted); a process killed by the signal instead would break the pool before the
+    driver handles Ctrl-C. A handler, not SIG_IGN, so the train.py it starts handles Ctrl-C again."""
+    global interrupted
+    interrupted = True
+
+
+def unless_interrupted(fn, item):
+    """fn(item) in a sweep process, unless Ctrl-C came before the job started."""
+    if interrupted:
+        raise KeyboardInterrupt
+    return fn(item)
+
+
 @contextlib.contextmanager
 def job_pool(jobs, ray_address=None):
     """Where a sweep's runs go: yields map_jobs(fn, items) -> [fn(item) for item in items], computed in
@@ -311,13 +330,13 @@ def job_pool(jobs, ray_address=None):
     started if there is none). ray is optional and imported only then. Ray puts the driver's script
     folder and working directory on the tasks' sys.path, and each task runs in the driver's working
     directory: every node must see the repository and the run folders at the same paths.
-    Ctrl-C ends the sweep with one line and exit status 130: the finished runs are kept, and no
-    queued run starts."""
+    Ctrl-C ends the sweep with one line and exit status 130: the finished runs are kept, a run in
+    flight stops at once, an evaluation in flight finishes first, and no queued job starts."""
     try:
         if ray_address is None:
-            pool = ProcessPoolExecutor(jobs, initializer=signal.signal, initargs=(signal.SIGINT, signal.SIG_DFL))
-            try:      # Ctrl-C ends a worker at once and silently; its train.py says nothing either (train_run)
-                yield lambda fn, items: list(pool.map(fn, items))
+            pool = ProcessPoolExecutor(jobs, initializer=signal.signal, initargs=(signal.SIGINT, outlive_interrupt))
+            try:      # Ctrl-C ends each train.py at once and silently (train_run), then the job it ran
+                yield lambda fn, items: list(pool.map(functools.partial(unless_interrupted, fn), items))
             finally:
                 pool.shutdown(cancel_futures=True)
         else:
