@@ -6,8 +6,7 @@ student may skip it. In the order a run uses it:
     parse_run_args, run_command       a training command: its CLI over a Config, its first and last lines
     Run                               a MAPS training run: seeding, its learner state (networks,
                                       optimizers, PPO generator, counters), the run folder, the
-                                      checkpoint and --resume, the progress bar and the processes
-                                      that play the episodes (collect.py)
+                                      checkpoint and --resume, the progress bar
     check_out, start_run              before a run writes: a folder that holds a run is refused
                                       unless --force, and a run being written has no summary.json
     seed_everything                   Python's, NumPy's and torch's global RNGs
@@ -30,7 +29,6 @@ The command line itself (flags from a Config, their ranges, one-line errors) is 
 import contextlib
 import csv
 import dataclasses
-import functools
 import importlib
 import io
 import json
@@ -47,7 +45,6 @@ from tqdm import tqdm
 
 import env as E
 from cli import ConfigError, InputError, Parser, add_config_flags, check_folder, fail
-from collect import ProcessPool
 from maps import Master, Worker
 
 
@@ -179,8 +176,10 @@ class CheckpointError(InputError):
 METHODS = {"maps": "train", "qmixwd": "baselines.qmixwd", "vn-maddpg": "baselines.vn_maddpg"}   # config's "algo":
 # the module whose Config the run's config is; a MAPS config names no algo
 RESEARCH = "research.train"     # the module whose Config holds a MAPS run's research settings (as METHODS)
-RENAMED = {"workers": "processes"}      # settings an older config names otherwise
 BEFORE = {"lockstep": 1}                # settings an older config lacks: the value its run played with
+# settings an older config has that runs no longer take: how many processes played a batch's
+# episodes (the numbers never depended on it)
+DROPPED = ("processes", "workers")
 
 
 def load_checkpoint(run_dir, algo="maps", needs=()):
@@ -198,7 +197,7 @@ def load_checkpoint(run_dir, algo="maps", needs=()):
         raise unusable(type(e).__name__) from None
     if not isinstance(state, dict) or not isinstance(state.get("config"), dict):
         raise unusable("it holds no config")
-    config = state["config"] = {RENAMED.get(k, k): v for k, v in state["config"].items()}
+    config = state["config"] = {k: v for k, v in state["config"].items() if k not in DROPPED}
     found = config.get("algo", "maps")
     if found != algo:
         raise CheckpointError(f"{path} is not a {name} checkpoint (its config says {found})")
@@ -377,12 +376,6 @@ def run_command(argv, parse, train, schedule_name):
 
 
 # --- a MAPS training run -------------------------------------------------------------------------
-def process_player(make_player, cfg):
-    """A player process's player (collect.ProcessPool's make_player)."""
-    torch.set_num_threads(1)
-    return make_player(cfg)
-
-
 class Run:
     """A MAPS training run: what Algorithm 1 carries from batch to batch (lines 1-4: the networks,
     their Adam optimizers, the PPO shuffle generator, the counters; the buffers are made per
@@ -392,16 +385,16 @@ class Run:
       (`make_player(cfg)`: the networks, reward scales and envs, train.Player) and the optimizers;
     - new: refuses an --out that holds a run (check_out), writes config.json, empty logs and a
       first checkpoint; resume: loads checkpoint.pt and cuts the logs back to it;
-    - with cfg.processes > 1 (and `pool`), starts the processes that play the episodes;
     - `going(total)`: the progress bar around the training loop; Ctrl-C keeps the last checkpoint
       and ends with one line; at the end summary.json and curves.png (`summary`).
 
-    Each episode draws from its own random streams (train.episode_streams), so the numbers do
-    not depend on which process plays it. checkpoint.pt is written after every stage (Phase 1, a
-    cycle) and between two batches once cfg.checkpoint_seconds have passed since the last save.
+    Each episode draws from its own random streams (train.episode_streams), so its draws do not
+    depend on the episodes it is played beside (--lockstep). checkpoint.pt is written after every
+    stage (Phase 1, a cycle) and between two batches once cfg.checkpoint_seconds have passed
+    since the last save.
     """
 
-    def __init__(self, cfg, make_player, resume=False, pool=True):
+    def __init__(self, cfg, make_player, resume=False):
         torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
         if not resume:
             check_out(cfg.out, cfg.force)
@@ -418,7 +411,7 @@ class Run:
                          "phase1_converged": False, "updates": 0, "sim_seconds": 0.0, "learn_seconds": 0.0,
                          "wall_seconds": 0.0}
         self.started = self.saved = self.learning = time.perf_counter()
-        self.saved_episode, self.pool, self.bar, self.summary = 0, None, None, None
+        self.saved_episode, self.bar, self.summary = 0, None, None
         if resume:
             state = load_checkpoint(cfg.out)
             with checkpoint_fits(cfg.out, "cannot be resumed"):
@@ -430,8 +423,6 @@ class Run:
             atomic_write(f"{cfg.out}/config.json", lambda f: json.dump(dataclasses.asdict(cfg), f, indent=1))
             self.log = RunLog(cfg.out)
             self.save()
-        if pool and cfg.processes > 1:      # forked before tqdm starts its thread
-            self.pool = ProcessPool(cfg.processes, functools.partial(process_player, make_player, cfg))
 
     # --- the checkpoint
     def state_dict(self):
@@ -476,18 +467,15 @@ class Run:
     # --- the episodes
     def play(self, phase, size, learn_master, learn_workers):
         """Algorithm 1, lines 6-8, for the next `size` episodes of `phase`: ExecuteEpisode for each,
-        here with the run's networks (--processes 1) or in the processes with copies of them. The
-        results are the same either way and come in episode order. Saves first if it is due."""
+        with the run's networks, --lockstep at a time (train.Player.play_batch). The results come
+        in episode order. Saves first if it is due."""
         self.learned()
         if time.perf_counter() - self.saved >= self.cfg.checkpoint_seconds:    # between two batches
             self.save()
         first = self.progress["episode"] + 1
         jobs = [self.player.job(phase, n, learn_master, learn_workers) for n in range(first, first + size)]
         start = time.perf_counter()
-        if self.pool is None:
-            results = self.player.play_batch(jobs)
-        else:
-            results = self.pool.map(self.player.state(), jobs)
+        results = self.player.play_batch(jobs)
         self.learning = time.perf_counter()
         self.progress["sim_seconds"] += self.learning - start
         return results
@@ -528,9 +516,6 @@ class Run:
             print(f"\ninterrupted: {self.cfg.out}/checkpoint.pt holds the first {self.saved_episode} episodes; "
                   f"continue with --resume {self.cfg.out}", file=sys.stderr)
             raise SystemExit(130)
-        finally:
-            if self.pool is not None:
-                self.pool.close()
         self.bar.close()
         self.log.close()
         self.summary = summarize(self.cfg.out, self.progress)

@@ -18,12 +18,11 @@ Beside the paper (MAPS §3.7, Algorithm 1 / alg:joint-training): `run_episode` i
 `update_ppo` UpdatePPO, `which_modules_learn` lines 13-19 (cycle 0 both modules, odd cycles the
 Workers, even cycles the Master), `algorithm_1` the loop, `phase1` Phase 1 of the incremental
 protocol (§3.7.1: one learner until it converges; Phase 2 is Algorithm 1 with three) and `train`
-the whole run. The plumbing (the run folder, checkpoints, --resume, the progress bar, the processes
-that play the episodes) is runfolder.Run's; the research switches are research/train.py's.
+the whole run. The plumbing (the run folder, checkpoints, --resume, the progress bar) is
+runfolder.Run's; the research switches are research/train.py's.
 """
 import copy
 import dataclasses
-import os
 import sys
 
 import numpy as np
@@ -82,8 +81,6 @@ class Config:
     out: str = option("", "run folder (default runs/seed<SEED>)")
     force: bool = option(False, "overwrite --out if it already holds a run (its summary.json goes first)")
     progress: bool = option(True, "show a tqdm progress bar")
-    processes: int = option(0, "processes that play each batch's episodes; 0: one per core this process may use "
-                            "(one with --lockstep above 1). The numbers do not depend on it (ours)", "[0, inf)")
     lockstep: int = option(32, "episodes played at once on the vector env (vector_env.py), their forward passes "
                            "batched: the recipe's whole batch; 1 plays them one at a time, the numbers of the "
                            "highway-env loop, more round the forward passes differently (ours)", "[1, inf)")
@@ -96,18 +93,11 @@ class Config:
 
     def checks(self):
         """(ok, message) pairs that relate fields (cli.validate)."""
-        return [(self.lockstep == 1 or self.processes <= 1,
-                 f"--lockstep {self.lockstep} plays a batch's episodes together in one process: use --processes 1")]
+        return []
 
     def __post_init__(self):
         validate(self, self.checks())
         self.out = self.out or f"runs/seed{self.seed}"
-        self.processes = self.processes or (available_cores() if self.lockstep == 1 else 1)
-
-
-def available_cores():
-    """The CPU cores this process may run on (its affinity mask where the OS has one)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 # the prototype's recipe (docs/investigation.md): normalization, entropy bonus, large batches, no
@@ -118,8 +108,7 @@ PRESETS = {
     "paper": {},                                               # Config's defaults: the paper's recipe
     "recipe": dict(PROTOTYPE, log_std_init=-1.6),              # the CLI's default: + proto-plan std 0.2
     "prototype": PROTOTYPE,
-    "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False,
-                  processes=1),                                # a pool would take longer to start
+    "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False),
 }
 DEFAULT_PRESET = "recipe"
 
@@ -159,7 +148,7 @@ def episode_streams(seed, episode):
     """The random streams of episode number `episode` of a run (ours): the env's reset seed, which
     draws the scenario (uniformly from the env's), and a torch.Generator for every action the
     Master and the Workers sample, both from np.random.SeedSequence([seed, episode]). An episode's
-    draws depend on nothing else, so any process can play it (--processes)."""
+    draws depend on nothing else, so it plays the same alone or beside others (--lockstep)."""
     env_seed, torch_seed = np.random.SeedSequence([seed, episode]).generate_state(2, np.uint64)
     return int(env_seed), torch.Generator().manual_seed(int(torch_seed))
 
@@ -241,10 +230,9 @@ def run_episode(venv, master, worker, buffers, streams, reward_scale=None, use_m
 
 class Player:
     """What playing an episode needs: the networks, the reward scales and the two envs (Phase 1:
-    one learner; Phase 2: cfg.learners). The run's own player plays with the run's networks; with
-    --processes N each process builds one (collect.py) and loads the run's networks and reward
-    statistics (`state`) before every batch. A job is (env, episode number, learn the Master?,
-    learn the Workers?, reset options)."""
+    one learner; Phase 2: cfg.learners); they are the run's own, saved and loaded with its
+    checkpoint (`state`, `load`). A job is (env, episode number, learn the Master?, learn the
+    Workers?, reset options)."""
 
     def __init__(self, cfg):
         self.cfg = cfg
@@ -273,10 +261,6 @@ class Player:
     def job(self, phase, episode, learn_master, learn_workers):
         """Episode number `episode` of `phase` as a job for play (called in episode order)."""
         return phase, episode, learn_master, learn_workers, None
-
-    def play(self, job):
-        """One job's result (a player process plays one job at a time)."""
-        return self.play_batch([job])[0]
 
     def play_batch(self, jobs):
         """The jobs' results in order: cfg.lockstep episodes at a time in lockstep on the vector
@@ -408,10 +392,10 @@ def algorithm_1(run, phase, cycles, episodes_per_cycle, schedule=which_modules_l
     converged(successes) -> bool: Phase 1's criterion, on the stage's successes so far. It is
     checked after each episode in episode order once the batch is back; the episodes after the
     first one that satisfies it are dropped, unlogged and unlearned from, and the stage ends
-    after the update on the rest, as if it had been checked while playing (so the result does
-    not depend on --processes). The comments are Algorithm 1's line numbers, counted as the
-    algorithmic package prints them (end-if and end-for lines too); lines 1-4 are runfolder.Run's,
-    line 20's E.Reset() opens each run_episode.
+    after the update on the rest, as if it had been checked while playing episode by episode.
+    The comments are Algorithm 1's line numbers, counted as the algorithmic package prints them
+    (end-if and end-for lines too); lines 1-4 are runfolder.Run's, line 20's E.Reset() opens
+    each run_episode.
     """
     cfg, progress = run.cfg, run.progress
     for cycle in cycles:                                                        # line 5

@@ -32,7 +32,7 @@ import torch
 import scenarios as S
 from cli import SEEDS, Parser, check_folder, entry_point, number
 from evaluate import evaluate, load_policy, maps_policy
-from research.experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, pyplot, sweep_train_run
+from research.experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, pyplot, train_run
 from runfolder import load_run, make_env, moving_average, read_episodes
 
 ANALYSES = ["master", "pca", "dim", "reward", "dynamics"]
@@ -296,8 +296,7 @@ def main(argv=None):
     variants = list(dict.fromkeys(v for a in args.only for v in needed[a]))
     with job_pool(args.jobs, args.ray) as map_jobs:
         if not args.no_train:
-            map_jobs(sweep_train_run(args.jobs, args.ray), [(v, s, f"{args.root}/{v}-seed{s}") for v in variants
-                                                            for s in args.seeds])
+            map_jobs(train_run, [(v, s, f"{args.root}/{v}-seed{s}") for v in variants for s in args.seeds])
         missing = [v for v in variants if not runs_of(args.root, v, args.seeds)]
         if missing:
             parser.error(f"no finished runs of {', '.join(missing)} under {args.root} (run without --no-train)")

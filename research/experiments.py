@@ -169,12 +169,6 @@ CURVES = {"investigate": INVESTIGATION,          # the variants drawn in results
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
-def sweep_train_run(jobs, ray_address=None):
-    """train_run as a sweep of `jobs` runs at once (or on Ray) maps it: each run's train.py plays
-    its episodes in one process, so the runs do not oversubscribe the cores."""
-    return functools.partial(train_run, processes=1 if jobs > 1 or ray_address is not None else 0)
-
-
 def entry(variant):
     """The command that trains a variant: a baseline's module, `python -m research.train` for flags
     that only it has, else train.py."""
@@ -184,19 +178,16 @@ def entry(variant):
     return ["-m", "research.train"] if research else [os.path.join(ROOT, "train.py")]
 
 
-def train_run(args, processes=0):
-    """Train one (variant, seed, out) unless out has finished; processes: train.py's --processes (0:
-    its default, a process per core; a sweep of several runs at once gives each one: the numbers
-    do not depend on it)."""
+def train_run(args):
+    """Train one (variant, seed, out) unless out has finished."""
     variant, seed, out = args
     flags = list(VARIANTS[variant][1])
     if variant in INIT_FROM:                     # starts from another variant's run of the same seed
         start = INIT_FROM[variant]
-        flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"), processes)]
+        flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"))]
     if not os.path.isfile(f"{out}/summary.json"):    # --force: an unfinished run starts over
-        playing = ["--processes", str(processes)] if processes and variant not in ENTRY else []
         cmd = [sys.executable, *entry(variant), "--seed", str(seed), "--out", out, "--no-progress", "--force",
-               *playing, *flags]
+               *flags]
         path = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p)
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                               env={**os.environ, "PYTHONPATH": path})
@@ -367,7 +358,7 @@ def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, epis
         missing = [v for v in variants if v not in {r[0] for r in runs}]
         if missing:        # as research.analyses: no report of runs that are not there
             fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
-        outs = map_jobs(sweep_train_run(jobs, ray_address), runs)
+        outs = map_jobs(train_run, runs)
         evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes, split=split), outs)
     return dict(zip(outs, evaluations))
 

@@ -150,7 +150,7 @@ class Player(T.Player):
         the configuration (the env's reset draws it uniformly; with --prioritized-scenarios the
         sampler, from the batches before). In the main process, in episode order, from the third
         word of the episode's SeedSequence (train.episode_streams uses the first two): the same
-        draws for any --processes."""
+        draws for any --lockstep."""
         cfg = self.cfg
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode]).generate_state(3, np.uint64)[2])
         env = int(rng.integers(1, E.N_MAX + 1)) if cfg.vary_learners and phase == "phase2" else phase
@@ -187,7 +187,7 @@ def train(cfg, resume=False):
     """train.train with the research player, or --imitate's one stage of DAgger (research/imitate.py)."""
     if not cfg.imitate:
         return T.train(cfg, resume, Player)
-    run = Run(cfg, Player, resume, pool=False)
+    run = Run(cfg, Player, resume)
     with run.going(cfg.imitate_episodes):
         if run.progress["stage"] == 0:
             imitate(run)

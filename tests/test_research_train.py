@@ -188,7 +188,7 @@ def test_central_value_rows_carry_s_m_its_statistics_learn_and_the_run_evaluates
     s^M of the Master's own steps; after a run the checkpoint holds the 28-input value net and
     value statistics that took in the returns, and evaluate.py rebuilds and drives it."""
     cfg = smoke(tmp_path, phase1=False, cycles=1, central_value=True)
-    result = R.Player(cfg).play(("phase2", 1, True, True, None))
+    result = R.Player(cfg).play_batch([("phase2", 1, True, True, None)])[0]
     rows, master_obs = result["workers"]["obs"], result["master"]["obs"]
     assert rows.shape[1] == 28
     assert {tuple(r) for r in rows[:, 8:].tolist()} <= {tuple(r) for r in master_obs.tolist()}
@@ -199,15 +199,15 @@ def test_central_value_rows_carry_s_m_its_statistics_learn_and_the_run_evaluates
     assert evaluate.evaluate(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)["episodes"] == 2
 
 
-def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_for_one_or_two_processes_and_resume(
-        tmp_path, monkeypatch):
+def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_and_survive_resume(tmp_path, monkeypatch):
     """Lever c: episode n plays the configuration the sampler draws with the third word of
     SeedSequence([seed, n]), from the outcomes of the batches before (replayed here from
-    episodes.csv); the checkpoint holds the sampler's state. Two processes, interrupted
-    during the third update and resumed, give the same run bit for bit."""
+    episodes.csv), though a batch's episodes are played together (--lockstep); the checkpoint
+    holds the sampler's state. A run interrupted during the third update and resumed gives the
+    same run bit for bit."""
     base = dict(phase1=False, cycles=1, episodes_per_cycle=9, episodes_per_update=3, checkpoint_seconds=0.0,
-                prioritized_scenarios=True, lockstep=1)
-    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", processes=2, **base)
+                prioritized_scenarios=True)
+    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", **base)
     R.train(reference)
     names, sampler, eps = [c.name for c in S.configurations()], S.PrioritizedSampler(72), rows(reference.out)
     for start in range(0, 9, 3):
@@ -247,7 +247,7 @@ def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_ge
     monkeypatch.setattr(T, "RolloutBuffer", CountingBuffer)
     for k in range(1, 6):
         buffers.clear()
-        player.play((k, ks.index(k) + 1, True, True, None))
+        player.play_batch([(k, ks.index(k) + 1, True, True, None)])
         master, workers = buffers[0], buffers[1:]
         assert player.envs[k].n_learners == k and len(workers) == k
         assert master.paths == 1 and [b.paths for b in workers] == [1] * k
@@ -279,7 +279,7 @@ def test_route_obs_with_central_value_differentiable_proto_and_obs_norm_trains(t
     and a smoke run finishes."""
     cfg = smoke(tmp_path, phase1=False, cycles=2, route_obs=True, central_value=True, differentiable_proto=True,
                 obs_norm=True)
-    result = R.Player(cfg).play(("phase2", 1, True, True, None))
+    result = R.Player(cfg).play_batch([("phase2", 1, True, True, None)])[0]
     assert result["workers"]["obs"].shape[1] == 46 and result["master"]["obs"].shape[1] == 35
     summary = R.train(cfg)
     assert summary["train_episodes"] == 8

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 import runfolder as R
+import train
 
 
 def test_a_missing_checkpoint_is_one_error_line_as_a_system_exit(tmp_path):
@@ -105,3 +106,16 @@ def test_the_loader_checks_the_config_against_the_methods_config(tmp_path):
     # but a config from before --lockstep existed was played one episode at a time
     with pytest.raises(R.CheckpointError, match="its config has no 'learners'"):
         R.load_checkpoint(tmp_path, needs=("learners",))
+
+
+@pytest.mark.parametrize("name", ["processes", "workers"])
+def test_a_config_that_names_its_player_processes_still_loads_and_resumes(name, tmp_path):
+    """Runs once played a batch's episodes in several processes (the setting `processes`, earlier
+    `workers`). Their numbers never depended on it, so a checkpoint whose config names it loads
+    without it, and --resume continues the run in one process (with lockstep 1 where the config
+    has none, as it was played)."""
+    R.save_checkpoint(tmp_path, {"config": {"proto_dim": 4, name: 2}})
+    assert R.load_checkpoint(tmp_path)["config"] == {"proto_dim": 4, "lockstep": 1}
+    assert R.resumed_config(str(tmp_path), train.Config) == train.Config(proto_dim=4, lockstep=1, out=str(tmp_path))
+    R.save_checkpoint(tmp_path, {"config": {"proto_dim": 4, "lockstep": 32, name: 1}})
+    assert R.load_checkpoint(tmp_path)["config"] == {"proto_dim": 4, "lockstep": 32}

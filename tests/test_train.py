@@ -9,6 +9,7 @@ import csv
 import dataclasses
 import json
 import os
+import random
 import re
 import shlex
 import shutil
@@ -347,7 +348,7 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
         assert_same(a[key], b[key], key)
 
 
-# --- the random streams of an episode and the player processes ---------------------------
+# --- the random streams of an episode, and what a run's numbers depend on ------------------
 def test_an_episodes_streams_depend_on_the_seed_and_its_number_alone():
     """episode_streams(seed, n): the same pair for the same (seed, n), another for another n or
     seed; a Generator, not torch's global RNG, so drawing elsewhere changes nothing."""
@@ -411,33 +412,32 @@ def assert_same_run(a, b):
 BATCHES = dict(episodes_per_update=3, episodes_per_cycle=5, obs_norm=True, reward_norm=True)
 
 
-def test_two_worker_processes_train_the_run_that_one_process_trains(tmp_path, monkeypatch):
-    """--processes 2: each batch's episodes are played by two processes (both play some),
-    but every episode draws from its own streams and comes back in episode order, so the run is
-    --processes 1's: the same episodes.csv, updates.jsonl and final weights. Phase 1 converges on
-    its first episode (window 1, target 0), in the middle of a batch whose other two episodes are
-    dropped, by either."""
-    played_by, play = [], train.Player.play_lockstep
+def test_a_run_depends_on_its_seed_and_lockstep_alone(tmp_path, monkeypatch):
+    """The numbers are the seed's and --lockstep's: a run whose global RNGs (Python's, NumPy's,
+    torch's) are drawn from before every group of episodes it plays, and that writes its checkpoint
+    after every batch, is the plain run: the same episodes.csv, updates.jsonl and final weights,
+    episodes played one at a time (--lockstep 1) or a batch of 3 at once (--lockstep 3). Phase 1
+    converges on its first episode (window 1, target 0), in the middle of a batch whose other two
+    episodes are dropped, in either."""
+    groups, play = [], train.Player.play_lockstep
 
-    def recording_play(self, jobs):                      # forked: the workers inherit it
-        return [{**result, "pid": os.getpid()} for result in play(self, jobs)]
-
-    def recording_collate(episodes):
-        played_by.extend(e["pid"] for e in episodes)
-        return collate(episodes)
-    collate = train.collate
-    monkeypatch.setattr(train.Player, "play_lockstep", recording_play)
-    monkeypatch.setattr(train, "collate", recording_collate)
-    runs = {n: smoke(tmp_path / str(n), processes=n, lockstep=1, phase1_window=1, phase1_target=0.0, **BATCHES)
-            for n in (1, 2)}
-    for n, cfg in runs.items():
-        played_by.clear()
-        train.train(cfg)
-        assert len(set(played_by)) == n and (n == 1) == (played_by[0] == os.getpid())
-    assert_same_run(runs[1].out, runs[2].out)
-    eps = rows(runs[2].out)
-    assert [r["phase"] for r in eps] == ["phase1"] + ["phase2"] * 15
-    assert [u["episode"] for u in updates(runs[2].out)] == [1, 4, 6, 9, 11, 14, 16]
+    def disturbed_play(self, jobs):
+        groups.append(len(jobs))
+        random.random(), np.random.random(), torch.rand(1)
+        return play(self, jobs)
+    for lockstep, sizes in ((1, [1] * 18), (3, [3] + [3, 2] * 3)):
+        base = dict(BATCHES, lockstep=lockstep, phase1_window=1, phase1_target=0.0)
+        plain, disturbed = smoke(tmp_path / f"{lockstep}", **base), smoke(tmp_path / f"{lockstep}-disturbed", **base,
+                                                                          checkpoint_seconds=0.0)
+        train.train(plain)
+        with monkeypatch.context() as patch:
+            patch.setattr(train.Player, "play_lockstep", disturbed_play)
+            groups.clear()
+            train.train(disturbed)
+        assert groups == sizes
+        assert_same_run(plain.out, disturbed.out)
+        assert [r["phase"] for r in rows(plain.out)] == ["phase1"] + ["phase2"] * 15
+        assert [u["episode"] for u in updates(plain.out)] == [1, 4, 6, 9, 11, 14, 16]
 
 
 def train_interrupted(monkeypatch, cfg, at_update, run=train.train):
@@ -460,11 +460,11 @@ def train_interrupted(monkeypatch, cfg, at_update, run=train.train):
 def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_path, monkeypatch, capsys):
     """A checkpoint between batches within a stage (--checkpoint-seconds 0: after
     every update), so Ctrl-C in a long stage (the recipe is one of 10,000 episodes) loses at most
-    a batch. One stage of 12 episodes in batches of 3, with 2 processes: Ctrl-C during its
-    third update leaves a checkpoint of the first 6 episodes, and --resume gives the run that
-    was never interrupted (played in one process), byte for byte."""
-    base = dict(BATCHES, phase1=False, cycles=1, episodes_per_cycle=12, checkpoint_seconds=0.0, lockstep=1)
-    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", processes=2, **base)
+    a batch. One stage of 12 episodes in batches of 3, each played in lockstep: Ctrl-C during
+    its third update leaves a checkpoint of the first 6 episodes, and --resume gives the run
+    that was never interrupted, byte for byte."""
+    base = dict(BATCHES, phase1=False, cycles=1, episodes_per_cycle=12, checkpoint_seconds=0.0)
+    reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", **base)
     train.train(reference)
     assert train_interrupted(monkeypatch, cfg, 3).code == 130
     assert capsys.readouterr().err.strip().splitlines() == [
@@ -516,15 +516,15 @@ def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error
     assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]
 
 
-def test_ctrl_c_from_a_shell_stops_every_player_process_and_resume_finishes_the_run(tmp_path):
-    """`python train.py --processes 2`, and Ctrl-C (SIGINT to the whole process group, as a terminal
-    sends it) after its second update: exit 130 with one line and no traceback, the player
-    processes are gone too, and --resume (with its two processes) finishes the run the
-    uninterrupted one-process run trains."""
+def test_ctrl_c_from_a_shell_stops_the_run_cleanly_and_resume_finishes_it(tmp_path):
+    """`python train.py` (one process, a batch's episodes in lockstep), and Ctrl-C (SIGINT to the
+    whole process group, as a terminal sends it) after its second update: exit 130 with one line
+    and no traceback, nothing of its process group left running, and --resume finishes the run
+    the uninterrupted one trains."""
     flags = ["--preset", "smoke", "--no-phase1", "--cycles", "1", "--episodes-per-cycle", "48",
-             "--episodes-per-update", "4", "--checkpoint-seconds", "0", "--lockstep", "1"]
+             "--episodes-per-update", "4", "--checkpoint-seconds", "0"]
     out = tmp_path / "b"
-    proc = subprocess.Popen([sys.executable, "train.py", *flags, "--processes", "2", "--out", str(out)], cwd=REPO,
+    proc = subprocess.Popen([sys.executable, "train.py", *flags, "--out", str(out)], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     while not (out / "updates.jsonl").exists() or len(updates(out)) < 2:
         assert proc.poll() is None, proc.stderr.read()
@@ -533,18 +533,18 @@ def test_ctrl_c_from_a_shell_stops_every_player_process_and_resume_finishes_the_
     returncode, err = proc.wait(timeout=60), proc.stderr.read()
     assert returncode == 130, err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith(f"interrupted: {out}/checkpoint.pt")
-    for _ in range(100):            # the group is empty once every player process has exited
+    for _ in range(100):            # the group is empty once every process in it has exited
         try:
             os.killpg(proc.pid, 0)
         except ProcessLookupError:
             break
         time.sleep(0.05)
     else:
-        raise AssertionError("player processes outlived their main process")
+        raise AssertionError("a process of the run's group outlived it")
     assert load(out)["progress"]["episode"] < 48
     train.train(train.parse_args(["--resume", str(out)])[0], resume=True)
     reference = smoke(tmp_path / "a", phase1=False, cycles=1, episodes_per_cycle=48, episodes_per_update=4,
-                      checkpoint_seconds=0.0, lockstep=1)
+                      checkpoint_seconds=0.0)
     train.train(reference)
     assert_same_run(reference.out, out)
 
@@ -574,9 +574,7 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--learners", "0"], "--learners must be in [1, 5], got 0"),
     (["--learners", "6"], "--learners must be in [1, 5], got 6"),          # N_max = 5 (§3.7.1)
     (["--episodes-per-cycle", "0"], "--episodes-per-cycle must be >= 1"),
-    (["--processes", "-1"], "--processes must be >= 0, got -1"),
     (["--lockstep", "0"], "--lockstep must be >= 1, got 0"),
-    (["--lockstep", "4", "--processes", "2"], "--lockstep 4 plays a batch's episodes together in one process"),
     (["--checkpoint-seconds", "nan"], "--checkpoint-seconds must be a finite number, got nan"),
     (["--resume", "MISSING"], "--resume: no checkpoint at"),
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
