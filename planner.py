@@ -128,49 +128,104 @@ def corners(position, heading, body):
     return np.stack([c * x - s * y, s * x + c * y], axis=-1) + position[:, None]
 
 
-def may_touch(a, b, body_a, body_b):
-    """Which of n state pairs highway-env's separating-axis test (utils.are_polygons_intersecting)
-    could find intersecting now or within DT (a swept by the relative displacement), widened by
-    REACH_SLACK: a vectorized filter, confirmed exactly by contact_table. a, b: (position (n, 2),
-    heading (n,), speed (n,))."""
+def touch(a, b, body_a, body_b):
+    """What highway-env's RoadObject.handle_collisions(b, DT) (a checking b, as Road.step calls it)
+    finds for n state pairs: (impact, crash), each (n,) bool. impact: the bodies will intersect
+    within DT (both get an impact, and are crashed at their next sub-step); crash: they intersect
+    now (crashed at once). a, b: (position (n, 2), heading (n,), speed (n,)).
+
+    The spherical pre-check of RoadObject._is_colliding and the separating-axis test of
+    utils.are_polygons_intersecting, vectorized; any pair within REACH_SLACK of a decision goes to
+    the exact scalar test on scratch copies of the bodies, so the answer is highway-env's own."""
+    n = len(a[2])
     pa, pb = corners(a[0], a[1], body_a), corners(b[0], b[1], body_b)
     velocity = lambda t: t[2][:, None] * np.stack([np.cos(t[1]), np.sin(t[1])], -1)
     sweep = (velocity(a) - velocity(b)) * DT                        # (n, 2) [m]
-    apart = np.zeros(len(sweep), bool)
+    static, swept = np.full(n, -np.inf), np.full(n, -np.inf)       # largest gap over the axes [m]
     for edge in (pa[:, 1] - pa[:, 0], pa[:, 2] - pa[:, 1], pb[:, 1] - pb[:, 0], pb[:, 2] - pb[:, 1]):
         normal = np.stack([-edge[:, 1], edge[:, 0]], -1) / np.linalg.norm(edge, axis=1, keepdims=True)
         on_a, on_b = np.einsum("nck,nk->nc", pa, normal), np.einsum("nck,nk->nc", pb, normal)
         shift = np.einsum("nk,nk->n", sweep, normal)
-        low_a, high_a = on_a.min(1) + np.minimum(shift, 0), on_a.max(1) + np.maximum(shift, 0)
-        apart |= np.maximum(on_b.min(1) - high_a, low_a - on_b.max(1)) > REACH_SLACK
-    return ~apart
+        low_a, high_a = on_a.min(1), on_a.max(1)
+        static = np.maximum(static, np.maximum(on_b.min(1) - high_a, low_a - on_b.max(1)))
+        low_a, high_a = low_a + np.minimum(shift, 0), high_a + np.maximum(shift, 0)
+        swept = np.maximum(swept, np.maximum(on_b.min(1) - high_a, low_a - on_b.max(1)))
+    centre = np.linalg.norm(b[0] - a[0], axis=1) - (body_a.diagonal + body_b.diagonal) / 2 - a[2] * DT
+    far = (centre > REACH_SLACK) | (swept > REACH_SLACK)
+    impact = (centre < -REACH_SLACK) & (swept < -REACH_SLACK)
+    crash = impact & (static < -REACH_SLACK)
+    unsure = ~far & ~(impact & (np.abs(static) > REACH_SLACK))
+    scratch_a, scratch_b = clone(body_a), clone(body_b)
+    for k in np.flatnonzero(unsure):
+        for body, x in ((scratch_a, a), (scratch_b, b)):
+            body.position, body.heading, body.speed = x[0][k], x[1][k], x[2][k]
+            body.crashed, body.impact = False, None
+        scratch_a.handle_collisions(scratch_b, DT)
+        impact[k], crash[k] = scratch_a.impact is not None, scratch_a.crashed
+    return impact, crash
+
+
+def states(tracks):
+    """(P, S, 4) states [x, y, heading, speed] of stacked tracks (stack's three arrays)."""
+    return np.concatenate([tracks[0], tracks[1][..., None], tracks[2][..., None]], -1)
+
+
+def groups(rows):
+    """Rows (n, 4) grouped by identical state (tracks that share their past, bit for bit):
+    (first row of each group (g,), group of each row (n,), rows sorted by group, group starts (g + 1,))."""
+    keys = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, first, group, counts = np.unique(keys, return_index=True, return_inverse=True, return_counts=True)
+    return first, group, np.argsort(group, kind="stable"), np.concatenate([[0], np.cumsum(counts)])
+
+
+def contacts(a, b, body_a, body_b):
+    """The first contact of every pair of tracks: (first, crash), each (Pa, Pb). first: the sub-step
+    at which highway-env's collision test (touch, a checking b) first finds an impact or a crash
+    while both are on the road (np.inf: never); crash: whether that first contact is a crash (the
+    bodies intersect) rather than an impact only, which becomes a crash at the next sub-step unless
+    the vehicle has left the road by then. a, b: stack's three arrays (NaN once a track ended).
+
+    Sub-step by sub-step: tracks that share their past share their state, so each distinct state
+    is tested once; a bounding-box filter and the spherical pre-check leave few pairs for touch."""
+    sa, sb = states(a), states(b)
+    first = np.full((len(sa), len(sb)), np.inf)
+    crash = np.zeros(first.shape, bool)
+    reach = (body_a.diagonal + body_b.diagonal) / 2 + REACH_SLACK
+    for s in range(min(sa.shape[1], sb.shape[1])):
+        ia, ib = np.flatnonzero(~np.isnan(sa[:, s, 3])), np.flatnonzero(~np.isnan(sb[:, s, 3]))
+        if not len(ia) or not len(ib):
+            continue
+        ra = reach + np.nanmax(sa[ia, s, 3]) * DT          # no pair farther apart can touch now
+        pa, pb = sa[ia, s, :2], sb[ib, s, :2]
+        ia = ia[np.all((pa >= pb.min(0) - ra) & (pa <= pb.max(0) + ra), 1)]
+        ib = ib[np.all((pb >= pa.min(0) - ra) & (pb <= pa.max(0) + ra), 1)]
+        if not len(ia) or not len(ib):
+            continue
+        (fa, ga, oa, ca), (fb, gb, ob, cb) = groups(sa[ia, s]), groups(sb[ib, s])
+        xa, xb = sa[ia[fa], s], sb[ib[fb], s]                        # one state per group
+        gap = np.linalg.norm(xb[None, :, :2] - xa[:, None, :2], axis=-1)
+        u, v = np.nonzero(gap <= reach + xa[:, 3:4] * DT)
+        if not len(u):
+            continue
+        single = (ca[u + 1] - ca[u] == 1) & (cb[v + 1] - cb[v] == 1)
+        open_ = ~single | np.isinf(first[ia[fa[u]], ib[fb[v]]])     # pairs with no contact yet
+        u, v = u[open_], v[open_]
+        impact, hard = touch((xa[u, :2], xa[u, 2], xa[u, 3]), (xb[v, :2], xb[v, 2], xb[v, 3]), body_a, body_b)
+        for g, h, c in zip(u[impact], v[impact], hard[impact]):
+            rows_a, rows_b = ia[oa[ca[g]:ca[g + 1]]], ib[ob[cb[h]:cb[h + 1]]]
+            block = np.ix_(rows_a, rows_b)
+            new = np.isinf(first[block])
+            first[block] = np.where(new, s, first[block])
+            crash[block] = np.where(new, c, crash[block])
+    return first, crash
 
 
 def contact_table(tracks_a, tracks_b, body_a, body_b):
     """(len(tracks_a), len(tracks_b)): the first sub-step at which each pair of tracks touches
     (np.inf: never while both are on the road), by highway-env's own test with the vehicle earlier
-    on the road (a) checking the later one (b), as Road.step does. Two vectorized filters (the
-    spherical pre-check of RoadObject._is_colliding, then may_touch) leave few states for the
-    exact RoadObject.handle_collisions on scratch copies of the bodies."""
+    on the road (a) checking the later one (b), as Road.step does (contacts)."""
     length = max(len(t.speed) for t in (*tracks_a, *tracks_b))
-    a, b = stack(tracks_a, length), stack(tracks_b, length)
-    with np.errstate(invalid="ignore"):     # NaN: one of the two has left the road
-        gap = np.linalg.norm(b[0][None] - a[0][:, None], axis=-1)                 # (Pa, Pb, S) [m]
-        near = gap <= (body_a.diagonal + body_b.diagonal) / 2 + a[2][:, None] * DT + REACH_SLACK
-    i, j, s = np.nonzero(near)                                                     # in (i, j, s) order
-    keep = may_touch([x[i, s] for x in a], [x[j, s] for x in b], body_a, body_b)
-    table = np.full((len(tracks_a), len(tracks_b)), np.inf)
-    scratch_a, scratch_b = clone(body_a), clone(body_b)
-    for i, j, s in zip(i[keep], j[keep], s[keep]):
-        if table[i, j] < np.inf:
-            continue
-        for body, x, n in ((scratch_a, a, i), (scratch_b, b, j)):
-            body.position, body.heading, body.speed = x[0][n, s], x[1][n, s], x[2][n, s]
-            body.crashed, body.impact = False, None
-        scratch_a.handle_collisions(scratch_b, DT)
-        if scratch_a.crashed or scratch_a.impact is not None:
-            table[i, j] = s
-    return table
+    return contacts(stack(tracks_a, length), stack(tracks_b, length), body_a, body_b)[0]
 
 
 # --- the joint plan -----------------------------------------------------------------------------
