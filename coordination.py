@@ -249,8 +249,9 @@ def learner_tables(solos, tables):
 
 
 def joint_search(per, pairs):
-    """With 3 learners: (the number of joint plans that succeed, the first one in plan order as
-    (q0, q1, q2), or None). A joint plan succeeds when each plan is valid, every pair is ok and
+    """With 3 learners: (the number of joint plans that succeed, one of them as (q0, q1, q2), or
+    None): the last in plan order, the one that accelerates most, among those that need no
+    deadline if there are any. A joint plan succeeds when each plan is valid, every pair is ok and
     the latest arrival is no later than the earliest deadline; counted by boolean matrix products
     over the distinct deadlines (d: every deadline >= d and every arrival <= d, minus every
     deadline > d), so no joint plan is enumerated."""
@@ -268,12 +269,47 @@ def joint_search(per, pairs):
             ways = through * c02
             counts.append(int(ways.astype(np.int64).sum()))
             if not strict and found is None and counts[0] > 0:
-                found = _first_plan(ways, c01, c12, m)
+                found = _last_plan(ways, c01, c12, m)
         total += counts[0] - counts[1]
     return total, found
 
 
-def _first_plan(ways, c01, c12, m):
-    i, k = np.argwhere(ways > 0)[0]
-    j = np.flatnonzero((c01[i] * m[1] * c12[:, k]) > 0)[0]
+def _last_plan(ways, c01, c12, m):
+    """The last joint plan in plan order (the one that accelerates most) among `ways` > 0."""
+    i, k = np.argwhere(ways > 0)[-1]
+    j = np.flatnonzero((c01[i] * m[1] * c12[:, k]) > 0)[-1]
     return int(i), int(j), int(k)
+
+
+# --- one configuration --------------------------------------------------------------------------
+@dataclass
+class Examined:
+    """What examine found on one configuration."""
+    simple: str = None       # the first simple behaviour that succeeds (simple_behaviours order); None: none
+    plan: tuple = None       # a joint plan that succeeds, one plan name per learner (3 learners); None: none found
+    successes: int = None    # how many joint plans succeed (3 learners; None: not searched)
+    replayed: bool = None    # the plan succeeded when played in env.IntersectionEnv
+
+    def chance(self, length=SEQUENCE_LENGTH, learners=3):
+        return None if self.successes is None else self.successes / 2 ** (length * learners)
+
+
+def examine(scenario, n_learners=3, length=SEQUENCE_LENGTH, search=True):
+    """Try every simple behaviour on `scenario` with k = n_learners, stopping at the first that
+    succeeds (the reactive ones played as episodes, the common plans predicted from the solo
+    tracks); then, with 3 learners and `search`, search the joint plans and replay the one found."""
+    for name, policy in reactive_behaviours():
+        if play(scenario, n_learners, [policy])[0]:
+            return Examined(simple=name)
+    solos = solo_tracks(scenario, n_learners, length)
+    tables = pair_tables(solos)
+    common = common_plan_successes(solos, tables)
+    if common.any():
+        return Examined(simple="common-" + plan_name(sequences(length)[np.argmax(common)]))
+    if not search or n_learners != 3:
+        return Examined()
+    successes, found = joint_search(*learner_tables(solos, tables))
+    if found is None:
+        return Examined(successes=0)
+    plan = tuple(plan_name(sequences(length)[q]) for q in found)
+    return Examined(plan=plan, successes=successes, replayed=play(scenario, 3, [open_loop(plan)])[0])

@@ -207,13 +207,15 @@ def contacts(a, b, body_a, body_b):
         u, v = np.nonzero(gap <= reach + xa[:, 3:4] * DT)
         if not len(u):
             continue
-        single = (ca[u + 1] - ca[u] == 1) & (cb[v + 1] - cb[v] == 1)
-        open_ = ~single | np.isinf(first[ia[fa[u]], ib[fb[v]]])     # pairs with no contact yet
+        open_ = np.isinf(first[ia[fa[u]], ib[fb[v]]])   # no contact yet (a group shares its past)
         u, v = u[open_], v[open_]
+        single = (ca[u + 1] - ca[u] == 1) & (cb[v + 1] - cb[v] == 1)
         impact, hard = touch((xa[u, :2], xa[u, 2], xa[u, 3]), (xb[v, :2], xb[v, 2], xb[v, 3]), body_a, body_b)
-        for g, h, c in zip(u[impact], v[impact], hard[impact]):
-            rows_a, rows_b = ia[oa[ca[g]:ca[g + 1]]], ib[ob[cb[h]:cb[h + 1]]]
-            block = np.ix_(rows_a, rows_b)
+        alone = impact & single                 # one track each side: set directly (no contact yet)
+        first[ia[fa[u[alone]]], ib[fb[v[alone]]]] = s
+        crash[ia[fa[u[alone]]], ib[fb[v[alone]]]] = hard[alone]
+        for g, h, c in zip(u[impact & ~alone], v[impact & ~alone], hard[impact & ~alone]):
+            block = np.ix_(ia[oa[ca[g]:ca[g + 1]]], ib[ob[cb[h]:cb[h + 1]]])
             new = np.isinf(first[block])
             first[block] = np.where(new, s, first[block])
             crash[block] = np.where(new, c, crash[block])

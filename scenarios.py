@@ -53,6 +53,7 @@ from functools import lru_cache
 
 import numpy as np
 
+import coordination as C
 import env as E
 import planner as P
 from cli import SEEDS, Parser, entry_point, fail, number
@@ -345,64 +346,17 @@ def rule_policy(obs, env):
     return actions
 
 
-# --- scripted policies for the non-triviality checks ----------------------------------------------
-def keep_speed(obs, env):
-    """'Keep speed' without a keep action: accelerate, decelerate, accelerate, ... (all learners)."""
-    return np.full(env.n_learners, E.ACCELERATE if env.steps % 2 == 0 else E.DECELERATE)
-
-
+# --- episodes ----------------------------------------------------------------------------------
 def always_accelerate(obs, env):
+    """Every learner accelerates at every decision (a constant policy)."""
     return np.full(env.n_learners, E.ACCELERATE)
 
 
-def fixed_yield(obs, env):
-    """A reactive rule: decelerate while another vehicle is within 20 m and nearer the centre."""
-    actions = np.full(env.n_learners, E.ACCELERATE)
-    for i, car in enumerate(env.learners):
-        if not car.on_road:
-            continue
-        r = np.linalg.norm(car.body.position)
-        for other in env.cars:
-            if other is not car and other.on_road and np.linalg.norm(other.body.position) < r and \
-                    np.linalg.norm(other.body.position - car.body.position) < 20:
-                actions[i] = E.DECELERATE
-    return actions
-
-
-def run_episode(env, policy, scenario):
-    """One episode of `policy(obs, env)` on `scenario`; returns the last info."""
-    obs, info = env.reset(options={"scenario": scenario})
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(policy(obs, env))
-        done = terminated or truncated
-    return info
+run_episode = C.run_episode
 
 
 def outcome(info):
     return "success" if info["success"] else ("collision" if info["collision"] else "timeout")
-
-
-# --- the checks of §4.2.2 ------------------------------------------------------------------------
-NAIVE = (("keep_speed", keep_speed), ("always_accelerate", always_accelerate), ("fixed_yield", fixed_yield))
-
-
-def open_loop(decelerations):
-    """The joint open-loop plan "learner i decelerates decelerations[i] times, then accelerates"
-    as a policy (planner.py's plans, played from the start of an episode)."""
-    return lambda obs, env: np.array([P.plan_action(n, env.steps) for n in decelerations])
-
-
-def solve(env, scenario):
-    """Solvable by search (§4.2.2, decided without the rule policy): 'open-loop' when some joint
-    plan "decelerate n, then accelerate" (n = 0..8 per learner, all 9^k combinations, predicted by
-    planner.search) succeeds when played in the env, else 'planner' when the receding-horizon
-    planner (re-planning every decision) succeeds, else None."""
-    env.reset(options={"scenario": scenario})
-    plan = P.search(env)
-    if plan.success and run_episode(env, open_loop(plan.decelerations), scenario)["success"]:
-        return "open-loop"
-    return "planner" if run_episode(env, P.planner_policy, scenario)["success"] else None
 
 
 def background_collides(env, scenario):
@@ -414,54 +368,40 @@ def background_collides(env, scenario):
                for u in range(len(cars)) for w in range(u + 1, len(cars)))
 
 
-def check(scenarios, n_learners):
-    """Outcome of each scripted policy, of the rule policy and of the search, for k learners."""
-    env = E.IntersectionEnv(scenarios, n_learners)
-    rows = []
-    for sc in scenarios:
-        row = {"name": sc.name, "base": sc.base or sc.name, "rotation": 90 * sc.rotation}
-        for label, policy in (*NAIVE, ("rule", rule_policy)):
-            info = run_episode(env, policy, sc)
-            row[label] = outcome(info)
-            if label == "rule":
-                row["rule_travel_time"] = float(info["travel_time"].mean())
-        row["search"] = solve(env, sc)
-        row["background_collides"] = background_collides(env, sc)
-        row["solvable"] = row["rule"] == "success" or row["search"] is not None
-        # the rule the 72 were frozen under, and the generator's (module docstring)
-        row["trivial"] = row["keep_speed"] != "collision" or row["always_accelerate"] == "success"
-        row["trivial_any_naive"] = any(row[label] == "success" for label, _ in NAIVE)
-        rows.append(row)
-    return rows
+# --- the filters (§4.2.2) -------------------------------------------------------------------------
+FILTERS = ("gap", "background", "simple", "unsolvable")   # in the order rejection() applies them
 
 
-def search_bases(seed, count, tries=20000):
-    """Draw random base scenarios and keep those whose 4 rotations pass every check under the rule
-    the 72 were frozen under (rule policy solvable, old non-triviality): how BASE_SCENARIOS was found."""
-    rng = np.random.default_rng(seed)
-    kept = []
-    for _ in range(tries):
-        if len(kept) == count:
-            break
-        vehicles = tuple(V(str(rng.choice(E.APPROACHES)), 5 * int(rng.integers(0, 16)),
-                           str(rng.choice(E.TURNS)), n < 3) for n in range(5))
-        try:
-            base = validate(Scenario(f"s{len(kept) + 1:02d}", vehicles))
-        except ScenarioError:
-            continue
-        rows = {k: check(configurations([base]), k) for k in (1, 3, 5)}
-        if all(r["rule"] == "success" for rs in rows.values() for r in rs) and all(
-                not r["trivial"] for k in (1, 3) for r in rows[k]):
-            kept.append(base)
-            print(base, flush=True)
-    return kept
+def rejection(scenario):
+    """The first filter `scenario` fails with 3 learners (FILTERS; the module docstring), what
+    failed it (the simple behaviour that solves it, else None), and coordination.examine's record
+    (None for gap and background). A plan that the search predicts but that fails when replayed in
+    the env is a bug of the prediction: RuntimeError."""
+    try:
+        validate(scenario)
+    except ScenarioError:
+        return "gap", None, None
+    if background_collides(E.IntersectionEnv([scenario], 3), scenario):
+        return "background", None, None
+    found = C.examine(scenario, 3)
+    if found.simple:
+        return "simple", found.simple, found
+    if found.plan is None:
+        return "unsolvable", None, found
+    if not found.replayed:
+        raise RuntimeError(f"{scenario.name}: the joint plan {found.plan} was predicted to succeed and fails in the env")
+    return None, None, found
 
 
-# --- generated configurations (issue 10) ----------------------------------------------------------
-FILTERS = ("gap", "background", "trivial", "unsolvable")   # in the order generate() applies them
+def record(scenario, found, simple_5, **extra):
+    """The JSON entry of an accepted configuration: to_json's, the extra fields, its plan, how
+    many of the 2^30 joint plans succeed (and that share, the chance floor) and the first simple
+    behaviour that solves it with 5 learners (None: none)."""
+    return to_json(scenario, **extra, plan=list(found.plan), joint_successes=found.successes,
+                   chance=float(f"{found.chance():.4g}"), simple_5=simple_5)
 
 
-def draw(seed, index, n_learners):
+def draw(seed, index, n_learners=3):
     """Draw `index` of stream `seed`, from its own generator (so any draw is cheap to redo): five
     vehicles, each with an approach and a turn uniform over their values and a distance uniform on
     0.0, 0.1, ..., 75.0 m; the first n_learners learn, the rest are background."""
@@ -471,57 +411,67 @@ def draw(seed, index, n_learners):
     return Scenario(f"g{seed}-{index:06d}", vehicles)
 
 
-def rejection(env, scenario):
-    """The first filter a drawn scenario fails (FILTERS) and, if none, how it was solved:
-    (None, 'open-loop' | 'planner'). `env` is an IntersectionEnv with the generator's k."""
-    try:
-        validate(scenario)
-    except ScenarioError:
-        return "gap", None
-    if background_collides(env, scenario):
-        return "background", None
-    if any(run_episode(env, policy, scenario)["success"] for _, policy in NAIVE):
-        return "trivial", None
-    solved = solve(env, scenario)
-    return ("unsolvable", None) if solved is None else (None, solved)
+def generate(count, seed, rotations=False, five=False):
+    """The first `count` draws of stream `seed` that need coordination (module docstring).
 
-
-def generate(count, seed, n_learners=3):
-    """The first `count` draws of stream `seed` that pass every filter (module docstring).
-
-    Returns (kept, rejected, draws): JSON entries in to_json's shape with the draw index and how the
-    configuration was solved, the number of draws each filter rejected, and the draws made. Draws
-    are taken in order, so the first m of `generate(n, seed)` are `generate(m, seed)`."""
-    env = E.IntersectionEnv([draw(seed, 0, n_learners)], n_learners)
-    kept, rejected, index = [], dict.fromkeys(FILTERS, 0), 0
-    while len(kept) < count:
-        scenario = draw(seed, index, n_learners)
-        failed, solved = rejection(env, scenario)
-        if failed:
-            rejected[failed] += 1
+    rotations: each draw is a base scenario, kept when all four of its rotations pass, and named
+    s01, s02, ... (the 72: count 18); five: also rejected when a simple behaviour solves it with 5
+    learners. Returns (kept, rejected, draws): JSON entries (record), the rejections (every
+    filter's count, and the simple behaviours' one by one), the draws made. Draws are taken in
+    order, so the first m of `generate(n, seed)` are `generate(m, seed)`."""
+    kept, index = [], 0
+    rejected = {"gap": 0, "background": 0, "simple": 0, "unsolvable": 0, "simple with 5 learners": 0, "by behaviour": {}}
+    while len(kept) < count * (4 if rotations else 1):
+        drawn = draw(seed, index, 3)
+        if rotations:
+            drawn = Scenario(f"s{len(kept) // 4 + 1:02d}", drawn.vehicles)
+        entries = []
+        for k in range(4) if rotations else [None]:
+            scenario = drawn if k is None else rotate(drawn, k)
+            failed, behaviour, found = rejection(scenario)
+            if failed is None:
+                simple_5 = C.examine(scenario, 5).simple
+                if five and simple_5:
+                    failed, behaviour = "simple with 5 learners", simple_5
+            if failed:
+                rejected[failed] += 1
+                if behaviour:
+                    family = "common plan" if behaviour.startswith("common-") else behaviour
+                    rejected["by behaviour"][family] = rejected["by behaviour"].get(family, 0) + 1
+                break
+            extra = dict(draw=index) if k is None else dict(base=drawn.name, rotation=90 * k, draw=index)
+            entries.append(record(scenario, found, simple_5, **extra))
         else:
-            kept.append(to_json(scenario, draw=index, solved_by=solved))
+            kept += entries
         index += 1
+    rejected["by behaviour"] = dict(sorted(rejected["by behaviour"].items()))
     return kept, rejected, index
 
 
 def write_generated(args):
-    """--generate: draw, filter, write the JSON (stdout without --out), report on stderr."""
+    """--generate / --bases: draw, filter, write the JSON (stdout without --out) and, beside an
+    --out FILE, FILE's rejection counts (FILE with .counts.json); report on stderr."""
     start = time.perf_counter()
-    kept, rejected, draws = generate(args.generate, args.seed, args.learners)
+    count = args.bases if args.bases is not None else args.generate
+    kept, rejected, draws = generate(count, args.seed, rotations=args.bases is not None, five=args.five_learners)
     seconds = time.perf_counter() - start
     text = "[\n" + ",\n".join(json.dumps(entry) for entry in kept) + "\n]\n"   # one configuration a line
+    command = " ".join(["python scenarios.py"] + sys.argv[1:]) if args.out else None
     if args.out:
         with open(args.out, "w") as f:
             f.write(text)
+        with open(counts_path(args.out), "w") as f:
+            json.dump({"command": command, "kept": len(kept), "draws": draws, "rejected": rejected}, f, indent=1)
+            f.write("\n")
     else:
         sys.stdout.write(text)
-    solved = {how: sum(e["solved_by"] == how for e in kept) for how in ("open-loop", "planner")}
-    print(f"kept {len(kept)} of {draws} draws (seed {args.seed}, {args.learners} learners) in {seconds:.0f} s: "
-          f"{len(kept) / seconds:.2f} configurations/s, {draws / seconds:.1f} draws/s; rejected: "
-          + ", ".join(f"{n} {name}" for name, n in rejected.items())
-          + f"; solved by open-loop plans {solved['open-loop']}, by the planner only {solved['planner']}",
-          file=sys.stderr)
+    print(f"kept {len(kept)} of {draws} draws (seed {args.seed}) in {seconds:.0f} s; rejected: "
+          + ", ".join(f"{n} {name}" for name, n in rejected.items() if name != "by behaviour"), file=sys.stderr)
+
+
+def counts_path(path):
+    """Where the rejection counts of a generated FILE go: FILE with .counts.json for .json."""
+    return (path[:-len(".json")] if path.endswith(".json") else path) + ".counts.json"
 
 
 def check_out(path):
@@ -531,62 +481,97 @@ def check_out(path):
         fail(f"--out {path}: cannot write there")
 
 
+# --- canonical forms: one configuration under another name ---------------------------------------
+MIRROR = {"N": "N", "S": "S", "E": "W", "W": "E"}             # the map reflected about its N-S axis
+MIRROR_TURN = {"straight": "straight", "left": "right", "right": "left"}
+
+
+def canonical(scenario):
+    """One key for a configuration and every copy of it: any rotation, the mirror image (east and
+    west swap, so do left and right turns) and any order of the vehicles of one role. Two
+    scenarios are the same configuration when their keys are equal."""
+    forms = []
+    for mirrored in (False, True):
+        vehicles = scenario.vehicles if not mirrored else tuple(
+            Vehicle(MIRROR[v.approach], v.distance, MIRROR_TURN[v.turn], v.learner) for v in scenario.vehicles)
+        for k in range(4):
+            turned = rotate(Scenario("", vehicles), k).vehicles
+            forms.append(tuple(tuple(sorted((v.approach, v.distance, v.turn) for v in turned if v.learner == role))
+                               for role in (True, False)))
+    return min(forms)
+
+
+def shared_configurations(scenarios, others):
+    """How many of `scenarios` are (canonical) configurations of `others`."""
+    keys = {canonical(s) for s in others}
+    return sum(canonical(s) in keys for s in scenarios)
+
+
 # --- the check table ------------------------------------------------------------------------------
+def check(scenario):
+    """Every filter on one configuration: a row of the filter table."""
+    failed, behaviour, found = rejection(scenario)
+    row = {"name": scenario.name, "rejected": failed, "simple": behaviour,
+           "plan": None if found is None or found.plan is None else list(found.plan),
+           "chance": None if found is None or found.successes is None else found.chance(),
+           "replayed": None if found is None else found.replayed}
+    row["simple_5"] = C.examine(scenario, 5).simple if failed is None else None
+    return row
+
+
 def print_table(rows):
-    """One row per configuration (k = 3, with the rule policy's outcome for k = 1 and 5), then
-    the counts per k: the rule the 72 were frozen under, then the search and the generator's rule."""
-    print(f"{'configuration':15} {'rot':>4} {'keep-speed':>10} {'always-acc':>10} {'fixed-yield':>11}"
-          f" {'rule':>9} {'ATT':>5} {'search':>9} {'non-trivial':>11} | {'k=1 rule':>9} {'k=5 rule':>9}")
-    for r, r1, r5 in zip(rows[3], rows[1], rows[5]):
-        print(f"{r['name']:15} {r['rotation']:4d} {r['keep_speed']:>10} {r['always_accelerate']:>10}"
-              f" {r['fixed_yield']:>11} {r['rule']:>9} {r['rule_travel_time']:5.1f} {r['search'] or '-':>9}"
-              f" {'no' if r['trivial_any_naive'] else 'yes':>11} | {r1['rule']:>9} {r5['rule']:>9}")
-    for k, rs in rows.items():
-        n = len(rs)
-        print(f"k={k}: solvable {sum(r['solvable'] for r in rs)}/{n}, non-trivial "
-              f"{sum(not r['trivial'] for r in rs)}/{n}, keep-speed successes "
-              f"{sum(r['keep_speed'] == 'success' for r in rs)}, always-accelerate successes "
-              f"{sum(r['always_accelerate'] == 'success' for r in rs)}, fixed-yield successes "
-              f"{sum(r['fixed_yield'] == 'success' for r in rs)}")
-        print(f"     search solves {sum(r['search'] is not None for r in rs)}/{n} (open-loop "
-              f"{sum(r['search'] == 'open-loop' for r in rs)}, planner only {sum(r['search'] == 'planner' for r in rs)}),"
-              f" rule policy {sum(r['rule'] == 'success' for r in rs)}/{n}; background collides alone in "
-              f"{sum(r['background_collides'] for r in rs)}; non-trivial by the generator's rule "
-              f"(keep-speed, always-accelerate and fixed-yield all fail) {sum(not r['trivial_any_naive'] for r in rs)}/{n}")
+    """One row per configuration: the filter that rejects it (none: it needs coordination), the
+    simple behaviour that solves it, the chance floor, the plan, the 5-learner check; then counts."""
+    print(f"{'configuration':15} {'rejected by':>11} {'simple behaviour (k=3)':>24} {'chance':>8} "
+          f"{'replayed':>8} {'simple behaviour (k=5)':>24}  plan")
+    for r in rows:
+        chance = "-" if r["chance"] is None else f"{r['chance']:.4f}"
+        print(f"{r['name']:15} {r['rejected'] or '-':>11} {r['simple'] or '-':>24} {chance:>8} "
+              f"{str(r['replayed'] if r['replayed'] is not None else '-'):>8} {r['simple_5'] or '-':>24}  "
+              + " ".join(r["plan"] or ["-"]))
+    chances = [r["chance"] for r in rows if r["rejected"] is None]
+    print(f"need coordination (k=3): {sum(r['rejected'] is None for r in rows)}/{len(rows)}; rejected: "
+          + ", ".join(f"{sum(r['rejected'] == f for r in rows)} {f}" for f in FILTERS)
+          + f"; also with 5 learners: {sum(r['rejected'] is None and not r['simple_5'] for r in rows)}/{len(rows)}"
+          + (f"; chance floor median {np.median(chances):.4f}, range {min(chances):.4f}-{max(chances):.4f}" if chances else ""))
 
 
 @entry_point
 def main(argv=None):
     parser = Parser(description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print the 72 configurations as JSON")
-    parser.add_argument("--search", type=number(int, "[1, inf)"), metavar="N",
-                        help="draw N new base scenarios (how the 18 were found)")
+    parser.add_argument("--scenarios", metavar="FILE", help="check the configurations of FILE instead of the 72")
     parser.add_argument("--generate", type=number(int, "[1, inf)"), metavar="N",
-                        help="draw configurations until N pass every filter")
-    parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of --search and --generate")
-    parser.add_argument("--learners", type=number(int, f"[1, {E.N_MAX}]"), default=3,
-                        help="learners of --generate (the rest: background)")
-    parser.add_argument("--out", metavar="FILE", help="where --generate writes its JSON (default: stdout)")
+                        help="draw configurations until N need coordination")
+    parser.add_argument("--bases", type=number(int, "[1, inf)"), metavar="N",
+                        help="draw base scenarios until N have four rotations that need coordination (the 72: 18)")
+    parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of --generate and --bases")
+    parser.add_argument("--five-learners", action="store_true",
+                        help="--generate/--bases: also reject what a simple behaviour solves with 5 learners")
+    parser.add_argument("--out", metavar="FILE", help="where --generate/--bases write their JSON (default: stdout)")
     args = parser.parse_args(argv)
-    if args.generate is not None:
+    if args.generate is not None and args.bases is not None:
+        fail("--generate and --bases: give one")
+    if args.generate is not None or args.bases is not None:
         if args.out:
             check_out(args.out)
         write_generated(args)
         return 0
-    if args.search is not None:
-        search_bases(args.seed, args.search)
-        return 0
-    scenarios = configurations()
-    rows = {k: check(scenarios, k) for k in (3, 1, 5)}
     if args.json:
-        print(json.dumps([to_json(s, base=r["base"], rotation=r["rotation"], solvable=r["solvable"],
-                                  trivial=r["trivial"]) for s, r in zip(scenarios, rows[3])], indent=1))
+        print(json.dumps([to_json(s, base=s.base, rotation=90 * s.rotation) for s in configurations()], indent=1))
+        return 0
+    if args.scenarios:
+        try:
+            scenarios = load_scenarios(args.scenarios)
+        except ScenarioError as e:
+            fail(str(e))
     else:
-        print_table(rows)
-    bad = [f"{r['name']} (k={k})" for k, rs in rows.items() for r in rs
-           if not r["solvable"] or (r["trivial"] and k != 5)]
+        scenarios = configurations()
+    rows = [check(s) for s in scenarios]
+    print_table(rows)
+    bad = [r["name"] for r in rows if r["rejected"] or not r["replayed"]]
     if bad:
-        print("unsolvable or trivial: " + ", ".join(bad), file=sys.stderr)
+        print("do not need coordination: " + ", ".join(bad), file=sys.stderr)
         return 1
     return 0
 
