@@ -46,6 +46,7 @@ import numpy as np
 
 import env as E
 import planner as P
+import vector_env as VE
 
 SEQUENCE_LENGTH = 10                 # actions of a plan before it accelerates to the end
 RADII = tuple(range(5, 55, 5))       # [m] of fixed yielding and of priority to the right
@@ -75,44 +76,60 @@ def open_loop(plans):
     return lambda obs, env: np.array([a[env.steps] if env.steps < len(a) else E.ACCELERATE for a in actions])
 
 
-def keep_speed(start):
-    """Every learner alternates accelerate and decelerate, starting with `start`, all episode."""
-    other = E.DECELERATE if start == E.ACCELERATE else E.ACCELERATE
-    return lambda obs, env: np.full(env.n_learners, start if env.steps % 2 == 0 else other)
-
-
-def yielding(radius, right_only=False):
-    """Every learner decelerates while another vehicle nearer the centre is within `radius` of it
-    (right_only: a vehicle coming from the approach on its right), else accelerates."""
-    def policy(obs, env):
-        actions = np.full(env.n_learners, E.ACCELERATE)
-        for i, car in enumerate(env.learners):
-            if not car.on_road:
-                continue
-            r = np.linalg.norm(car.body.position)
-            for other in env.cars:
-                if other is car or not other.on_road or (right_only and other.approach != RIGHT_OF[car.approach]):
-                    continue
-                if np.linalg.norm(other.body.position) < r and \
-                        np.linalg.norm(other.body.position - car.body.position) < radius:
-                    actions[i] = E.DECELERATE
-                    break
-        return actions
-    return policy
+KEEP_A, KEEP_D, YIELD, YIELD_RIGHT = range(4)          # the kinds of reactive behaviour
+APPROACH_OF_LANE = np.array([E.APPROACHES.index(a) for a, _ in VE.ROUTES for _ in range(3)])
+RIGHT_INDEX = np.array([E.APPROACHES.index(RIGHT_OF[a]) for a in E.APPROACHES])
 
 
 def reactive_behaviours():
-    """The simple behaviours that are not plans, played as episodes: [(name, policy)]."""
-    return ([(f"keep-speed-{LETTERS[a]}", keep_speed(a)) for a in (E.ACCELERATE, E.DECELERATE)]
-            + [(f"fixed-yield-{r}m", yielding(r)) for r in RADII]
-            + [(f"yield-right-{r}m", yielding(r, right_only=True)) for r in RADII])
+    """The simple behaviours that are not plans, played as episodes: [(name, kind, radius [m])]."""
+    return ([("keep-speed-A", KEEP_A, 0.0), ("keep-speed-D", KEEP_D, 0.0)]
+            + [(f"fixed-yield-{r}m", YIELD, float(r)) for r in RADII]
+            + [(f"yield-right-{r}m", YIELD_RIGHT, float(r)) for r in RADII])
+
+
+def reactive_actions(kind, radius, steps, x, y, on_road, approach, learner_slots):
+    """(B, k) actions of B episodes, row b behaving as reactive behaviour kind[b] with radius[b]:
+    keep-speed alternates accelerate and decelerate for the whole episode (there is no keep
+    action), starting with accelerate (KEEP_A) or decelerate (KEEP_D); fixed yielding decelerates
+    while another vehicle nearer the centre is within the radius, else accelerates; priority to
+    the right only yields to a vehicle coming from the approach on the learner's right.
+    steps (B,): decisions taken; x, y, on_road, approach (an index into env.APPROACHES): (B, 5)
+    per vehicle in road order; learner_slots (B, k): the vehicle of each learner."""
+    keep = np.where((steps % 2 == 0) == (kind == KEEP_A), E.ACCELERATE, E.DECELERATE)[:, None]
+    r = np.sqrt(x * x + y * y)                                         # (B, 5) [m] from the centre
+    d = np.sqrt((x[:, :, None] - x[:, None]) ** 2 + (y[:, :, None] - y[:, None]) ** 2)    # (B, 5, 5)
+    yields = on_road[:, None, :] & (r[:, None, :] < r[:, :, None]) & (d < radius[:, None, None])
+    yields &= ~np.eye(x.shape[1], dtype=bool)
+    yields &= (approach[:, None, :] == RIGHT_INDEX[approach][:, :, None]) | (kind != YIELD_RIGHT)[:, None, None]
+    react = np.where(np.take_along_axis(yields.any(-1), learner_slots, 1), E.DECELERATE, E.ACCELERATE)
+    return np.where((kind <= KEEP_D)[:, None], keep, react)
+
+
+def batched_policy(kinds, radii):
+    """policy(obs, venv) of a vector_env batch, row b behaving as kinds[b], radii[b]."""
+    kinds, radii = np.asarray(kinds), np.asarray(radii, float)
+    return lambda obs, venv: reactive_actions(kinds, radii, venv.steps, venv.x, venv.y, venv.on_road,
+                                              APPROACH_OF_LANE[venv.lane], venv.learner_slots)
+
+
+def env_policy(kind, radius):
+    """policy(obs, env) of one env.IntersectionEnv episode (the same actions as in a batch)."""
+    def policy(obs, env):
+        x, y = (np.array([[c.body.position[i] for c in env.cars]]) for i in (0, 1))
+        on_road = np.array([[c.on_road for c in env.cars]])
+        approach = np.array([[E.APPROACHES.index(c.approach) for c in env.cars]])
+        slots = np.array([[env.cars.index(c) for c in env.learners]])
+        return reactive_actions(np.array([kind]), np.array([radius]), np.array([env.steps]), x, y, on_road,
+                                approach, slots)[0]
+    return policy
 
 
 def simple_behaviours(length=SEQUENCE_LENGTH):
     """Every simple behaviour: [(name, kind, what it does)], the reactive ones first."""
     what = {"keep": "alternate accelerate and decelerate", "fixed": "yield to whoever is nearer the centre",
             "yield": "yield to the right"}
-    return ([(name, "reactive", what[name.split("-")[0]]) for name, _ in reactive_behaviours()]
+    return ([(name, "reactive", what[name.split("-")[0]]) for name, _, _ in reactive_behaviours()]
             + [(f"common-{plan_name(s)}", "common plan", "every learner takes this plan") for s in sequences(length)])
 
 
@@ -120,7 +137,7 @@ def behaviour_policy(name):
     """The policy(obs, env) of a simple behaviour by name (simple_behaviours)."""
     if name.startswith("common-"):
         return lambda obs, env: open_loop([name[len("common-"):]] * env.n_learners)(obs, env)
-    return dict(reactive_behaviours())[name]
+    return {name: env_policy(kind, radius) for name, kind, radius in reactive_behaviours()}[name]
 
 
 # --- playing episodes and simulating vehicles alone -----------------------------------------------
@@ -134,18 +151,19 @@ def run_episode(env, policy, scenario):
     return info
 
 
-def play(scenario, n_learners, policies):
-    """Whether each policy succeeds on `scenario` with k = n_learners (one episode each)."""
-    env = E.IntersectionEnv([scenario], n_learners)
-    return [bool(run_episode(env, policy, scenario)["success"]) for policy in policies]
+def play(scenarios, n_learners, behaviours):
+    """Whether each episode succeeds: row b plays scenarios[b] with k = n_learners, every learner
+    behaving as reactive behaviour behaviours[b] (a name), in one vector_env batch."""
+    by_name = {name: (kind, radius) for name, kind, radius in reactive_behaviours()}
+    kinds, radii = zip(*(by_name[name] for name in behaviours))
+    return VE.play(list(scenarios), n_learners, batched_policy(kinds, radii))["success"]
 
 
 @dataclass
 class Solo:
     """One vehicle driven alone under each of its plans (one row each; background: one row)."""
-    position: np.ndarray     # (Q, S, 2) [m] after each sub-step, NaN once it has crossed
-    heading: np.ndarray      # (Q, S) [rad]
-    speed: np.ndarray        # (Q, S) [m/s]
+    state: np.ndarray        # (Q, S, 4) [x, y [m], heading [rad], speed [m/s]] after each sub-step,
+                             # NaN once it has crossed
     arrival: np.ndarray      # (Q,) decision at whose end it crossed (1 = the first); inf: never
     learner: bool
     body: object             # its highway-env body at reset (size, for the collision test)
@@ -162,13 +180,11 @@ def solo_tracks(scenario, n_learners, length=SEQUENCE_LENGTH):
     out = []
     for car in env.cars:
         rows = 2 ** length if car.learner else 1
-        solo = Solo(np.full((rows, steps, 2), np.nan), np.full((rows, steps), np.nan),
-                    np.full((rows, steps), np.nan), np.full(rows, np.inf), car.learner, car.body)
+        solo = Solo(np.full((rows, steps, 4), np.nan), np.full(rows, np.inf), car.learner, car.body)
 
         def fill(track, lo, hi):
             n = len(track.speed)
-            solo.position[lo:hi, :n], solo.heading[lo:hi, :n], solo.speed[lo:hi, :n] = \
-                track.position, track.heading, track.speed
+            solo.state[lo:hi, :n] = P.states((track.position, track.heading, track.speed))
             solo.arrival[lo:hi] = np.inf if track.arrival is None else track.arrival
 
         def grow(body, track, depth, lo, hi):
@@ -192,60 +208,78 @@ def solo_tracks(scenario, n_learners, length=SEQUENCE_LENGTH):
 
 
 # --- pairs of vehicles and joint plans ------------------------------------------------------------
-def pair_status(u, w):
+def take(solo, rows):
+    """The Solo of the plans `rows` only."""
+    return Solo(solo.state[rows], solo.arrival[rows], solo.learner, solo.body)
+
+
+def pair_status(u, w, lined=False):
     """Which plan pairs of two vehicles (u before w on the road) stay clear of each other:
-    (ok, deadline), each (Qu, Qw). ok: no collision between them; deadline: the decision by whose
-    end every learner must have crossed for ok to hold (inf: none), for an impact at the last
-    sub-step of a decision in which the learner crosses and the background vehicle does not."""
-    first, crash = P.contacts((u.position, u.heading, u.speed), (w.position, w.heading, w.speed), u.body, w.body)
+    (ok, deadline), each (Qu, Qw), or (Q,) for plans lined up (lined: plan i of u with plan i of
+    w). ok: no collision between them; deadline: the decision by whose end every learner must have
+    crossed for ok to hold (inf: none), for an impact at the last sub-step of a decision in which
+    the learner crosses and the background vehicle does not."""
+    first, crash = (P.contacts_lined if lined else P.contacts)(u.state, w.state, u.body, w.body)
+    arrival_u, arrival_w = (u.arrival, w.arrival) if lined else (u.arrival[:, None], w.arrival[None, :])
     with np.errstate(invalid="ignore"):
         decision = first // P.SUBSTEPS + 1                                  # the decision of the contact
         last = np.isfinite(first) & ~crash & (first % P.SUBSTEPS == P.SUBSTEPS - 1)
-    crosses_u, crosses_w = u.arrival[:, None] == decision, w.arrival[None, :] == decision
+    crosses_u, crosses_w = arrival_u == decision, arrival_w == decision
     ok = np.isinf(first) | (last & crosses_u & crosses_w)
     deadline = np.full(first.shape, np.inf)
     if u.learner != w.learner:
         learner_crosses, background_crosses = (crosses_u, crosses_w) if u.learner else (crosses_w, crosses_u)
         late = last & learner_crosses & ~background_crosses
-        ok |= late
+        ok = ok | late
         deadline[late] = decision[late]
     return ok, deadline
 
 
-def pair_tables(solos):
-    """pair_status of every pair of vehicles but two background ones: {(u, w): (ok, deadline)}."""
-    return {(u, w): pair_status(solos[u], solos[w]) for u, w in itertools.combinations(range(len(solos)), 2)
-            if solos[u].learner or solos[w].learner}
+def with_background(solos):
+    """Per learner (valid (Q,), deadline (Q,), arrival (Q,)): its plans that cross within the step
+    limit and meet no background vehicle, and the deadline those meetings set (pair_status)."""
+    per = []
+    for i, solo in enumerate(solos):
+        if not solo.learner:
+            continue
+        valid, deadline = np.isfinite(solo.arrival), np.full(len(solo.arrival), np.inf)
+        for b, other in enumerate(solos):
+            if not other.learner:          # its one track, lined up with each plan
+                other = Solo(np.broadcast_to(other.state, solo.state.shape), np.broadcast_to(other.arrival, solo.arrival.shape),
+                             False, other.body)
+                ok, due = pair_status(*((solo, other) if i < b else (other, solo)), lined=True)
+                valid &= ok
+                deadline = np.minimum(deadline, due)
+        per.append((valid, deadline, solo.arrival))
+    return per
 
 
-def common_plan_successes(solos, tables):
+def common_plan_successes(solos, per):
     """(Q,) bool: which common plans (every learner the same plan) succeed."""
     learners = [s for s in solos if s.learner]
-    success = np.all([np.isfinite(s.arrival) for s in learners], axis=0)
-    latest = np.max([s.arrival for s in learners], axis=0)
-    deadline = np.full(len(success), np.inf)
-    for (u, w), (ok, due) in tables.items():
-        pick = np.diagonal if solos[u].learner and solos[w].learner else np.ravel
-        success &= pick(ok)
-        deadline = np.minimum(deadline, pick(due))
-    return success & (latest <= deadline)
+    success = np.all([v for v, _, _ in per], axis=0)
+    latest = np.max([a for _, _, a in per], axis=0)
+    deadline = np.min([d for _, d, _ in per], axis=0)
+    rows = np.flatnonzero(success & (latest <= deadline))
+    for u, w in itertools.combinations(learners, 2):
+        ok = pair_status(take(u, rows), take(w, rows), lined=True)[0]
+        rows = rows[ok]
+    success[:] = False
+    success[rows] = True
+    return success
 
 
-def learner_tables(solos, tables):
-    """The joint search's inputs: per learner (valid (Q,), deadline (Q,), arrival (Q,)), from its
-    pairs with the background; per pair of learners (a, b), numbered among the learners, the ok
-    table (Q, Q)."""
-    learners = [i for i, s in enumerate(solos) if s.learner]
-    per = []
-    for i in learners:
-        valid, deadline = np.isfinite(solos[i].arrival), np.full(len(solos[i].arrival), np.inf)
-        for (u, w), (ok, due) in tables.items():
-            if i in (u, w) and not solos[w if u == i else u].learner:
-                valid &= ok.ravel()
-                deadline = np.minimum(deadline, due.ravel())
-        per.append((valid, deadline, solos[i].arrival))
-    pairs = {(a, b): tables[learners[a], learners[b]][0] for a, b in itertools.combinations(range(len(learners)), 2)}
-    return per, pairs
+def learner_pairs(solos, per):
+    """Per pair of learners (a, b), numbered among the learners: the ok table (Q, Q), computed
+    for the plans valid for both only (the others are False)."""
+    learners = [s for s in solos if s.learner]
+    pairs = {}
+    for a, b in itertools.combinations(range(len(learners)), 2):
+        ra, rb = np.flatnonzero(per[a][0]), np.flatnonzero(per[b][0])
+        table = np.zeros((len(per[a][0]), len(per[b][0])), bool)
+        table[np.ix_(ra, rb)] = pair_status(take(learners[a], ra), take(learners[b], rb))[0]
+        pairs[a, b] = table
+    return pairs
 
 
 def joint_search(per, pairs):
@@ -294,22 +328,34 @@ class Examined:
         return None if self.successes is None else self.successes / 2 ** (length * learners)
 
 
-def examine(scenario, n_learners=3, length=SEQUENCE_LENGTH, search=True):
+def first_reactive(scenarios, n_learners):
+    """For each scenario, the first reactive behaviour that succeeds on it with k = n_learners
+    (reactive_behaviours order), or None: every behaviour on every scenario in one batch."""
+    names = [name for name, _, _ in reactive_behaviours()]
+    success = play([s for s in scenarios for _ in names], n_learners, names * len(scenarios)).reshape(-1, len(names))
+    return [names[int(np.argmax(row))] if row.any() else None for row in success]
+
+
+def examine(scenario, n_learners=3, length=SEQUENCE_LENGTH, search=True, reactive=False):
     """Try every simple behaviour on `scenario` with k = n_learners, stopping at the first that
     succeeds (the reactive ones played as episodes, the common plans predicted from the solo
-    tracks); then, with 3 learners and `search`, search the joint plans and replay the one found."""
-    for name, policy in reactive_behaviours():
-        if play(scenario, n_learners, [policy])[0]:
-            return Examined(simple=name)
+    tracks); then, with 3 learners and `search`, search the joint plans and replay the one found.
+    reactive: first_reactive's answer for this scenario when it is known already (False: not)."""
+    simple = first_reactive([scenario], n_learners)[0] if reactive is False else reactive
+    if simple:
+        return Examined(simple=simple)
     solos = solo_tracks(scenario, n_learners, length)
-    tables = pair_tables(solos)
-    common = common_plan_successes(solos, tables)
+    per = with_background(solos)
+    common = common_plan_successes(solos, per)
     if common.any():
         return Examined(simple="common-" + plan_name(sequences(length)[np.argmax(common)]))
     if not search or n_learners != 3:
         return Examined()
-    successes, found = joint_search(*learner_tables(solos, tables))
+    if not all(v.any() for v, _, _ in per):
+        return Examined(successes=0)
+    successes, found = joint_search(per, learner_pairs(solos, per))
     if found is None:
         return Examined(successes=0)
     plan = tuple(plan_name(sequences(length)[q]) for q in found)
-    return Examined(plan=plan, successes=successes, replayed=play(scenario, 3, [open_loop(plan)])[0])
+    replayed = run_episode(E.IntersectionEnv([scenario], 3), open_loop(plan), scenario)["success"]
+    return Examined(plan=plan, successes=successes, replayed=bool(replayed))

@@ -178,16 +178,15 @@ def groups(rows):
     return first, group, np.argsort(group, kind="stable"), np.concatenate([[0], np.cumsum(counts)])
 
 
-def contacts(a, b, body_a, body_b):
+def contacts(sa, sb, body_a, body_b):
     """The first contact of every pair of tracks: (first, crash), each (Pa, Pb). first: the sub-step
     at which highway-env's collision test (touch, a checking b) first finds an impact or a crash
     while both are on the road (np.inf: never); crash: whether that first contact is a crash (the
     bodies intersect) rather than an impact only, which becomes a crash at the next sub-step unless
-    the vehicle has left the road by then. a, b: stack's three arrays (NaN once a track ended).
+    the vehicle has left the road by then. sa, sb: (Pa, S, 4), (Pb, S, 4) states (`states`).
 
     Sub-step by sub-step: tracks that share their past share their state, so each distinct state
     is tested once; a bounding-box filter and the spherical pre-check leave few pairs for touch."""
-    sa, sb = states(a), states(b)
     first = np.full((len(sa), len(sb)), np.inf)
     crash = np.zeros(first.shape, bool)
     reach = (body_a.diagonal + body_b.diagonal) / 2 + REACH_SLACK
@@ -222,12 +221,26 @@ def contacts(a, b, body_a, body_b):
     return first, crash
 
 
+def contacts_lined(sa, sb, body_a, body_b):
+    """contacts for n pairs of tracks lined up (track i of sa with track i of sb): (first, crash), each (n,)."""
+    with np.errstate(invalid="ignore"):     # NaN: one of the two has left the road
+        gap = np.sqrt((sb[..., 0] - sa[..., 0]) ** 2 + (sb[..., 1] - sa[..., 1]) ** 2)   # (n, S) [m]
+        near = gap <= (body_a.diagonal + body_b.diagonal) / 2 + sa[..., 3] * DT + REACH_SLACK
+    i, s = np.nonzero(near)                                                        # in (i, s) order
+    impact, hard = touch((sa[i, s, :2], sa[i, s, 2], sa[i, s, 3]), (sb[i, s, :2], sb[i, s, 2], sb[i, s, 3]),
+                         body_a, body_b)
+    rows, at = np.unique(i[impact], return_index=True)                             # each pair's first
+    first, crash = np.full(len(sa), np.inf), np.zeros(len(sa), bool)
+    first[rows], crash[rows] = s[impact][at], hard[impact][at]
+    return first, crash
+
+
 def contact_table(tracks_a, tracks_b, body_a, body_b):
     """(len(tracks_a), len(tracks_b)): the first sub-step at which each pair of tracks touches
     (np.inf: never while both are on the road), by highway-env's own test with the vehicle earlier
     on the road (a) checking the later one (b), as Road.step does (contacts)."""
     length = max(len(t.speed) for t in (*tracks_a, *tracks_b))
-    return contacts(stack(tracks_a, length), stack(tracks_b, length), body_a, body_b)[0]
+    return contacts(states(stack(tracks_a, length)), states(stack(tracks_b, length)), body_a, body_b)[0]
 
 
 # --- the joint plan -----------------------------------------------------------------------------

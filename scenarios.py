@@ -372,18 +372,16 @@ def background_collides(env, scenario):
 FILTERS = ("gap", "background", "simple", "unsolvable")   # in the order rejection() applies them
 
 
-def rejection(scenario):
+def rejection(scenario, reactive=False, cheap=None):
     """The first filter `scenario` fails with 3 learners (FILTERS; the module docstring), what
     failed it (the simple behaviour that solves it, else None), and coordination.examine's record
-    (None for gap and background). A plan that the search predicts but that fails when replayed in
-    the env is a bug of the prediction: RuntimeError."""
-    try:
-        validate(scenario)
-    except ScenarioError:
-        return "gap", None, None
-    if background_collides(E.IntersectionEnv([scenario], 3), scenario):
-        return "background", None, None
-    found = C.examine(scenario, 3)
+    (None for gap and background). reactive: examine's; cheap: cheap_rejection's answer when known.
+    A plan that the search predicts but that fails when replayed in the env is a bug of the
+    prediction: RuntimeError."""
+    failed = cheap_rejection(scenario) if cheap is None else cheap
+    if failed:
+        return failed, None, None
+    found = C.examine(scenario, 3, reactive=reactive)
     if found.simple:
         return "simple", found.simple, found
     if found.plan is None:
@@ -391,6 +389,16 @@ def rejection(scenario):
     if not found.replayed:
         raise RuntimeError(f"{scenario.name}: the joint plan {found.plan} was predicted to succeed and fails in the env")
     return None, None, found
+
+
+def cheap_rejection(scenario):
+    """'gap': two vehicles on one approach closer than 10 m (validate); 'background': the
+    background vehicles collide alone; else '' (the cheap filters pass)."""
+    try:
+        validate(scenario)
+    except ScenarioError:
+        return "gap"
+    return "background" if background_collides(E.IntersectionEnv([scenario], 3), scenario) else ""
 
 
 def record(scenario, found, simple_5, **extra):
@@ -411,6 +419,9 @@ def draw(seed, index, n_learners=3):
     return Scenario(f"g{seed}-{index:06d}", vehicles)
 
 
+BLOCK = 16      # draws whose reactive behaviours the generator plays in one batch
+
+
 def generate(count, seed, rotations=False, five=False):
     """The first `count` draws of stream `seed` that need coordination (module docstring).
 
@@ -419,16 +430,22 @@ def generate(count, seed, rotations=False, five=False):
     learners. Returns (kept, rejected, draws): JSON entries (record), the rejections (every
     filter's count, and the simple behaviours' one by one), the draws made. Draws are taken in
     order, so the first m of `generate(n, seed)` are `generate(m, seed)`."""
-    kept, index = [], 0
+    kept, index, block = [], 0, []
     rejected = {"gap": 0, "background": 0, "simple": 0, "unsolvable": 0, "simple with 5 learners": 0, "by behaviour": {}}
     while len(kept) < count * (4 if rotations else 1):
+        if not block:       # the next BLOCK draws; their reactive behaviours played in one batch
+            drawn = [draw(seed, i, 3) for i in range(index, index + BLOCK)]
+            cheap = [cheap_rejection(d) for d in drawn]
+            answers = iter(C.first_reactive([d for d, failed in zip(drawn, cheap) if not failed], 3))
+            block = [(failed, None if failed else next(answers)) for failed in cheap]
+        cheap, reactive = block.pop(0)
         drawn = draw(seed, index, 3)
         if rotations:
             drawn = Scenario(f"s{len(kept) // 4 + 1:02d}", drawn.vehicles)
         entries = []
         for k in range(4) if rotations else [None]:
             scenario = drawn if k is None else rotate(drawn, k)
-            failed, behaviour, found = rejection(scenario)
+            failed, behaviour, found = rejection(scenario, reactive, cheap) if k in (None, 0) else rejection(scenario)
             if failed is None:
                 simple_5 = C.examine(scenario, 5).simple
                 if five and simple_5:
