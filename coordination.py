@@ -166,51 +166,27 @@ class Solo:
                              # NaN once it has crossed
     arrival: np.ndarray      # (Q,) decision at whose end it crossed (1 = the first); inf: never
     learner: bool
-    body: object             # its highway-env body at reset (size, for the collision test)
 
 
 def solo_tracks(scenario, n_learners, length=SEQUENCE_LENGTH):
-    """Every vehicle of `scenario` (k = n_learners) driven alone from reset, in road order: a
-    learner under each of the 2^length plans (a tree: plans that share a prefix share its
-    simulation; once it has crossed the rest of a plan does not matter), a background vehicle
-    holding its speed. Steps copies of the env's bodies as IntersectionEnv does (planner.drive)."""
-    env = E.IntersectionEnv([scenario], n_learners)
-    env.reset(options={"scenario": scenario})
-    steps = E.MAX_STEPS * P.SUBSTEPS
+    """Every vehicle of `scenario` (k = n_learners) driven alone from reset, in road order (env.cars):
+    a learner under each of the 2^length plans, a background vehicle holding its speed, for the
+    whole episode (vector_env.drive_alone, bit for bit env.IntersectionEnv's trajectories)."""
+    start = VE.initial_state(scenario, n_learners)
+    plans = np.concatenate([sequences(length), np.full((2 ** length, E.MAX_STEPS - length), E.ACCELERATE)], 1)
     out = []
-    for car in env.cars:
-        rows = 2 ** length if car.learner else 1
-        solo = Solo(np.full((rows, steps, 4), np.nan), np.full(rows, np.inf), car.learner, car.body)
-
-        def fill(track, lo, hi):
-            n = len(track.speed)
-            solo.state[lo:hi, :n] = P.states((track.position, track.heading, track.speed))
-            solo.arrival[lo:hi] = np.inf if track.arrival is None else track.arrival
-
-        def grow(body, track, depth, lo, hi):
-            if track.arrival is not None or depth == length:
-                if track.arrival is None:
-                    track = track + P.drive(car, body, E.ACCELERATE, E.MAX_STEPS - depth)
-                fill(track, lo, hi)
-                return
-            middle = (lo + hi) // 2
-            for action, (a, b) in ((E.DECELERATE, (lo, middle)), (E.ACCELERATE, (middle, hi))):
-                twin = P.clone(body)
-                grow(twin, track + P.drive(car, twin, action, 1), depth + 1, a, b)
-
-        empty = P.Track(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
-        if car.learner:
-            grow(P.clone(car.body), empty, 0, 0, rows)
-        else:
-            fill(P.drive(car, P.clone(car.body), None, E.MAX_STEPS), 0, 1)
-        out.append(solo)
+    for i, learner in enumerate(start["learner"]):
+        actions = plans if learner else np.full((1, E.MAX_STEPS), -1)
+        tracks = VE.drive_alone({key: np.repeat(value[i:i + 1], len(actions)) for key, value in start.items()}, actions)
+        out.append(Solo(np.stack([tracks.x, tracks.y, tracks.heading, tracks.speed], -1),
+                        np.where(tracks.arrival == 0, np.inf, tracks.arrival).astype(float), bool(learner)))
     return out
 
 
 # --- pairs of vehicles and joint plans ------------------------------------------------------------
 def take(solo, rows):
     """The Solo of the plans `rows` only."""
-    return Solo(solo.state[rows], solo.arrival[rows], solo.learner, solo.body)
+    return Solo(solo.state[rows], solo.arrival[rows], solo.learner)
 
 
 def pair_status(u, w, lined=False):
@@ -219,7 +195,7 @@ def pair_status(u, w, lined=False):
     w). ok: no collision between them; deadline: the decision by whose end every learner must have
     crossed for ok to hold (inf: none), for an impact at the last sub-step of a decision in which
     the learner crosses and the background vehicle does not."""
-    first, crash = (P.contacts_lined if lined else P.contacts)(u.state, w.state, u.body, w.body)
+    first, crash = (P.contacts_lined if lined else P.contacts)(u.state, w.state)
     arrival_u, arrival_w = (u.arrival, w.arrival) if lined else (u.arrival[:, None], w.arrival[None, :])
     with np.errstate(invalid="ignore"):
         decision = first // P.SUBSTEPS + 1                                  # the decision of the contact
@@ -245,8 +221,8 @@ def with_background(solos):
         valid, deadline = np.isfinite(solo.arrival), np.full(len(solo.arrival), np.inf)
         for b, other in enumerate(solos):
             if not other.learner:          # its one track, lined up with each plan
-                other = Solo(np.broadcast_to(other.state, solo.state.shape), np.broadcast_to(other.arrival, solo.arrival.shape),
-                             False, other.body)
+                other = Solo(np.broadcast_to(other.state, solo.state.shape),
+                             np.broadcast_to(other.arrival, solo.arrival.shape), False)
                 ok, due = pair_status(*((solo, other) if i < b else (other, solo)), lined=True)
                 valid &= ok
                 deadline = np.minimum(deadline, due)

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import env as E
+import vector_env as VE
 
 N_DECELERATE = 8        # longest deceleration prefix of a plan [decisions] (issue 10: n = 0..8)
 PLANS = N_DECELERATE + 1
@@ -120,48 +121,13 @@ def stack(tracks, length):
     return out
 
 
-def corners(position, heading, body):
-    """(n, 4, 2) corners of the body's rectangle at n states, as RoadObject.polygon."""
-    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    x = np.array([-1, -1, 1, 1]) * body.LENGTH / 2
-    y = np.array([-1, 1, 1, -1]) * body.WIDTH / 2
-    return np.stack([c * x - s * y, s * x + c * y], axis=-1) + position[:, None]
-
-
-def touch(a, b, body_a, body_b):
+def touch(a, b):
     """What highway-env's RoadObject.handle_collisions(b, DT) (a checking b, as Road.step calls it)
     finds for n state pairs: (impact, crash), each (n,) bool. impact: the bodies will intersect
     within DT (both get an impact, and are crashed at their next sub-step); crash: they intersect
-    now (crashed at once). a, b: (position (n, 2), heading (n,), speed (n,)).
-
-    The spherical pre-check of RoadObject._is_colliding and the separating-axis test of
-    utils.are_polygons_intersecting, vectorized; any pair within REACH_SLACK of a decision goes to
-    the exact scalar test on scratch copies of the bodies, so the answer is highway-env's own."""
-    n = len(a[2])
-    pa, pb = corners(a[0], a[1], body_a), corners(b[0], b[1], body_b)
-    velocity = lambda t: t[2][:, None] * np.stack([np.cos(t[1]), np.sin(t[1])], -1)
-    sweep = (velocity(a) - velocity(b)) * DT                        # (n, 2) [m]
-    static, swept = np.full(n, -np.inf), np.full(n, -np.inf)       # largest gap over the axes [m]
-    for edge in (pa[:, 1] - pa[:, 0], pa[:, 2] - pa[:, 1], pb[:, 1] - pb[:, 0], pb[:, 2] - pb[:, 1]):
-        normal = np.stack([-edge[:, 1], edge[:, 0]], -1) / np.linalg.norm(edge, axis=1, keepdims=True)
-        on_a, on_b = np.einsum("nck,nk->nc", pa, normal), np.einsum("nck,nk->nc", pb, normal)
-        shift = np.einsum("nk,nk->n", sweep, normal)
-        low_a, high_a = on_a.min(1), on_a.max(1)
-        static = np.maximum(static, np.maximum(on_b.min(1) - high_a, low_a - on_b.max(1)))
-        low_a, high_a = low_a + np.minimum(shift, 0), high_a + np.maximum(shift, 0)
-        swept = np.maximum(swept, np.maximum(on_b.min(1) - high_a, low_a - on_b.max(1)))
-    centre = np.linalg.norm(b[0] - a[0], axis=1) - (body_a.diagonal + body_b.diagonal) / 2 - a[2] * DT
-    far = (centre > REACH_SLACK) | (swept > REACH_SLACK)
-    impact = (centre < -REACH_SLACK) & (swept < -REACH_SLACK)
-    crash = impact & (static < -REACH_SLACK)
-    unsure = ~far & ~(impact & (np.abs(static) > REACH_SLACK))
-    scratch_a, scratch_b = clone(body_a), clone(body_b)
-    for k in np.flatnonzero(unsure):
-        for body, x in ((scratch_a, a), (scratch_b, b)):
-            body.position, body.heading, body.speed = x[0][k], x[1][k], x[2][k]
-            body.crashed, body.impact = False, None
-        scratch_a.handle_collisions(scratch_b, DT)
-        impact[k], crash[k] = scratch_a.impact is not None, scratch_a.crashed
+    now (crashed at once). a, b: (n, 4) states [x, y, heading, speed]; vector_env.collision_test,
+    bit for bit highway-env's test."""
+    crash, impact, _, _ = VE.collision_test(tuple(a.T), tuple(b.T))
     return impact, crash
 
 
@@ -178,7 +144,7 @@ def groups(rows):
     return first, group, np.argsort(group, kind="stable"), np.concatenate([[0], np.cumsum(counts)])
 
 
-def contacts(sa, sb, body_a, body_b):
+def contacts(sa, sb):
     """The first contact of every pair of tracks: (first, crash), each (Pa, Pb). first: the sub-step
     at which highway-env's collision test (touch, a checking b) first finds an impact or a crash
     while both are on the road (np.inf: never); crash: whether that first contact is a crash (the
@@ -189,7 +155,7 @@ def contacts(sa, sb, body_a, body_b):
     is tested once; a bounding-box filter and the spherical pre-check leave few pairs for touch."""
     first = np.full((len(sa), len(sb)), np.inf)
     crash = np.zeros(first.shape, bool)
-    reach = (body_a.diagonal + body_b.diagonal) / 2 + REACH_SLACK
+    reach = VE.DIAGONAL + REACH_SLACK
     for s in range(min(sa.shape[1], sb.shape[1])):
         ia, ib = np.flatnonzero(~np.isnan(sa[:, s, 3])), np.flatnonzero(~np.isnan(sb[:, s, 3]))
         if not len(ia) or not len(ib):
@@ -209,7 +175,7 @@ def contacts(sa, sb, body_a, body_b):
         open_ = np.isinf(first[ia[fa[u]], ib[fb[v]]])   # no contact yet (a group shares its past)
         u, v = u[open_], v[open_]
         single = (ca[u + 1] - ca[u] == 1) & (cb[v + 1] - cb[v] == 1)
-        impact, hard = touch((xa[u, :2], xa[u, 2], xa[u, 3]), (xb[v, :2], xb[v, 2], xb[v, 3]), body_a, body_b)
+        impact, hard = touch(xa[u], xb[v])
         alone = impact & single                 # one track each side: set directly (no contact yet)
         first[ia[fa[u[alone]]], ib[fb[v[alone]]]] = s
         crash[ia[fa[u[alone]]], ib[fb[v[alone]]]] = hard[alone]
@@ -221,26 +187,25 @@ def contacts(sa, sb, body_a, body_b):
     return first, crash
 
 
-def contacts_lined(sa, sb, body_a, body_b):
+def contacts_lined(sa, sb):
     """contacts for n pairs of tracks lined up (track i of sa with track i of sb): (first, crash), each (n,)."""
     with np.errstate(invalid="ignore"):     # NaN: one of the two has left the road
         gap = np.sqrt((sb[..., 0] - sa[..., 0]) ** 2 + (sb[..., 1] - sa[..., 1]) ** 2)   # (n, S) [m]
-        near = gap <= (body_a.diagonal + body_b.diagonal) / 2 + sa[..., 3] * DT + REACH_SLACK
+        near = gap <= VE.DIAGONAL + sa[..., 3] * DT + REACH_SLACK
     i, s = np.nonzero(near)                                                        # in (i, s) order
-    impact, hard = touch((sa[i, s, :2], sa[i, s, 2], sa[i, s, 3]), (sb[i, s, :2], sb[i, s, 2], sb[i, s, 3]),
-                         body_a, body_b)
+    impact, hard = touch(sa[i, s], sb[i, s])
     rows, at = np.unique(i[impact], return_index=True)                             # each pair's first
     first, crash = np.full(len(sa), np.inf), np.zeros(len(sa), bool)
     first[rows], crash[rows] = s[impact][at], hard[impact][at]
     return first, crash
 
 
-def contact_table(tracks_a, tracks_b, body_a, body_b):
+def contact_table(tracks_a, tracks_b):
     """(len(tracks_a), len(tracks_b)): the first sub-step at which each pair of tracks touches
     (np.inf: never while both are on the road), by highway-env's own test with the vehicle earlier
     on the road (a) checking the later one (b), as Road.step does (contacts)."""
     length = max(len(t.speed) for t in (*tracks_a, *tracks_b))
-    return contacts(states(stack(tracks_a, length)), states(stack(tracks_b, length)), body_a, body_b)[0]
+    return contacts(states(stack(tracks_a, length)), states(stack(tracks_b, length)))[0]
 
 
 # --- the joint plan -----------------------------------------------------------------------------
@@ -276,7 +241,7 @@ def predict(env):
     first = np.full((PLANS,) * len(learners), np.inf)
     for u in range(len(cars)):
         for w in range(u + 1, len(cars)):
-            table = contact_table(tracks[u], tracks[w], cars[u].body, cars[w].body)
+            table = contact_table(tracks[u], tracks[w])
             first = np.minimum(first, table.reshape(view(cars[u], cars[w])))
     travel = np.zeros_like(first)
     for car, ts in zip(cars, tracks):

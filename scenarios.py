@@ -55,7 +55,7 @@ import numpy as np
 
 import coordination as C
 import env as E
-import planner as P
+import vector_env as VE
 from cli import SEEDS, Parser, entry_point, fail, number
 
 
@@ -359,13 +359,15 @@ def outcome(info):
     return "success" if info["success"] else ("collision" if info["collision"] else "timeout")
 
 
-def background_collides(env, scenario):
-    """Two background vehicles collide when they drive alone (each holds 20 m/s to its exit)."""
-    env.reset(options={"scenario": scenario})
-    cars = [c for c in env.cars if not c.learner]
-    tracks = [P.drive(c, P.clone(c.body), None, E.MAX_STEPS) for c in cars]
-    return any(P.contact_table([tracks[u]], [tracks[w]], cars[u].body, cars[w].body)[0, 0] < np.inf
-               for u in range(len(cars)) for w in range(u + 1, len(cars)))
+def background_collides(scenario):
+    """Two background vehicles collide when they drive alone (each holds 20 m/s to its exit;
+    vector_env.pair_crash, highway-env's collision rule)."""
+    start = VE.initial_state(scenario, 3)
+    background = np.flatnonzero(~start["learner"])
+    tracks = VE.drive_alone({key: value[background] for key, value in start.items()},
+                            np.full((len(background), E.MAX_STEPS), -1))
+    first, second = np.triu_indices(len(background), 1)
+    return bool(np.isfinite(VE.pair_crash(tracks.take(first), tracks.take(second))).any())
 
 
 # --- the filters (§4.2.2) -------------------------------------------------------------------------
@@ -398,7 +400,7 @@ def cheap_rejection(scenario):
         validate(scenario)
     except ScenarioError:
         return "gap"
-    return "background" if background_collides(E.IntersectionEnv([scenario], 3), scenario) else ""
+    return "background" if background_collides(scenario) else ""
 
 
 def record(scenario, found, simple_5, **extra):
