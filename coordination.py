@@ -168,14 +168,19 @@ class Solo:
     learner: bool
 
 
-def solo_tracks(scenario, n_learners, length=SEQUENCE_LENGTH):
+def solo_tracks(scenario, n_learners, length=SEQUENCE_LENGTH, known=None):
     """Every vehicle of `scenario` (k = n_learners) driven alone from reset, in road order (env.cars):
     a learner under each of the 2^length plans, a background vehicle holding its speed, for the
-    whole episode (vector_env.drive_alone, bit for bit env.IntersectionEnv's trajectories)."""
+    whole episode (vector_env.drive_alone, bit for bit env.IntersectionEnv's trajectories).
+    known: solo_tracks of the same scenario for a smaller k (the same vehicles in the same order),
+    whose learners are not driven again."""
     start = VE.initial_state(scenario, n_learners)
     plans = np.concatenate([sequences(length), np.full((2 ** length, E.MAX_STEPS - length), E.ACCELERATE)], 1)
     out = []
     for i, learner in enumerate(start["learner"]):
+        if known and learner and known[i].learner:
+            out.append(known[i])
+            continue
         actions = plans if learner else np.full((1, E.MAX_STEPS), -1)
         tracks = VE.drive_alone({key: np.repeat(value[i:i + 1], len(actions)) for key, value in start.items()}, actions)
         out.append(Solo(np.stack([tracks.x, tracks.y, tracks.heading, tracks.speed], -1),
@@ -299,6 +304,7 @@ class Examined:
     plan: tuple = None       # a joint plan that succeeds, one plan name per learner (3 learners); None: none found
     successes: int = None    # how many joint plans succeed (3 learners; None: not searched)
     replayed: bool = None    # the plan succeeded when played in env.IntersectionEnv
+    solos: list = None       # the solo tracks it used (solo_tracks), if it needed them
 
     def chance(self, length=SEQUENCE_LENGTH, learners=3):
         return None if self.successes is None else self.successes / 2 ** (length * learners)
@@ -312,26 +318,27 @@ def first_reactive(scenarios, n_learners):
     return [names[int(np.argmax(row))] if row.any() else None for row in success]
 
 
-def examine(scenario, n_learners=3, length=SEQUENCE_LENGTH, search=True, reactive=False):
+def examine(scenario, n_learners=3, length=SEQUENCE_LENGTH, search=True, reactive=False, known=None):
     """Try every simple behaviour on `scenario` with k = n_learners, stopping at the first that
     succeeds (the reactive ones played as episodes, the common plans predicted from the solo
     tracks); then, with 3 learners and `search`, search the joint plans and replay the one found.
-    reactive: first_reactive's answer for this scenario when it is known already (False: not)."""
+    reactive: first_reactive's answer for this scenario when it is known already (False: not);
+    known: an Examined of the same scenario with fewer learners, whose solo tracks are reused."""
     simple = first_reactive([scenario], n_learners)[0] if reactive is False else reactive
     if simple:
         return Examined(simple=simple)
-    solos = solo_tracks(scenario, n_learners, length)
+    solos = solo_tracks(scenario, n_learners, length, known.solos if known else None)
     per = with_background(solos)
     common = common_plan_successes(solos, per)
     if common.any():
-        return Examined(simple="common-" + plan_name(sequences(length)[np.argmax(common)]))
+        return Examined(simple="common-" + plan_name(sequences(length)[np.argmax(common)]), solos=solos)
     if not search or n_learners != 3:
-        return Examined()
+        return Examined(solos=solos)
     if not all(v.any() for v, _, _ in per):
-        return Examined(successes=0)
+        return Examined(successes=0, solos=solos)
     successes, found = joint_search(per, learner_pairs(solos, per))
     if found is None:
-        return Examined(successes=0)
+        return Examined(successes=0, solos=solos)
     plan = tuple(plan_name(sequences(length)[q]) for q in found)
     replayed = run_episode(E.IntersectionEnv([scenario], 3), open_loop(plan), scenario)["success"]
-    return Examined(plan=plan, successes=successes, replayed=bool(replayed))
+    return Examined(plan=plan, successes=successes, replayed=bool(replayed), solos=solos)

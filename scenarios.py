@@ -359,15 +359,21 @@ def outcome(info):
     return "success" if info["success"] else ("collision" if info["collision"] else "timeout")
 
 
-def background_collides(scenario):
-    """Two background vehicles collide when they drive alone (each holds 20 m/s to its exit;
-    vector_env.pair_crash, highway-env's collision rule)."""
-    start = VE.initial_state(scenario, 3)
-    background = np.flatnonzero(~start["learner"])
-    tracks = VE.drive_alone({key: value[background] for key, value in start.items()},
-                            np.full((len(background), E.MAX_STEPS), -1))
-    first, second = np.triu_indices(len(background), 1)
-    return bool(np.isfinite(VE.pair_crash(tracks.take(first), tracks.take(second))).any())
+def background_collides(scenarios):
+    """For each scenario: two of its background vehicles collide when they drive alone (each holds
+    20 m/s to its exit; vector_env.pair_crash, highway-env's collision rule). All in one batch."""
+    if not scenarios:
+        return []
+    starts = [VE.initial_state(s, 3) for s in scenarios]
+    background = [np.flatnonzero(~start["learner"]) for start in starts]
+    rows = np.cumsum([0] + [len(b) for b in background])
+    tracks = VE.drive_alone({key: np.concatenate([start[key][b] for start, b in zip(starts, background)])
+                             for key in starts[0]}, np.full((rows[-1], E.MAX_STEPS), -1))
+    pairs = [(rows[n] + u, rows[n] + w) for n, b in enumerate(background) for u, w in zip(*np.triu_indices(len(b), 1))]
+    first, second = (np.array([p[i] for p in pairs], int) for i in (0, 1))
+    crash = np.isfinite(VE.pair_crash(tracks.take(first), tracks.take(second))) if pairs else np.zeros(0, bool)
+    owner = np.searchsorted(rows, first, side="right") - 1
+    return [bool(crash[owner == n].any()) for n in range(len(scenarios))]
 
 
 # --- the filters (§4.2.2) -------------------------------------------------------------------------
@@ -377,10 +383,10 @@ FILTERS = ("gap", "background", "simple", "unsolvable")   # in the order rejecti
 def rejection(scenario, reactive=False, cheap=None):
     """The first filter `scenario` fails with 3 learners (FILTERS; the module docstring), what
     failed it (the simple behaviour that solves it, else None), and coordination.examine's record
-    (None for gap and background). reactive: examine's; cheap: cheap_rejection's answer when known.
+    (None for gap and background). reactive: examine's; cheap: cheap_rejections' answer when known.
     A plan that the search predicts but that fails when replayed in the env is a bug of the
     prediction: RuntimeError."""
-    failed = cheap_rejection(scenario) if cheap is None else cheap
+    failed = cheap_rejections([scenario])[0] if cheap is None else cheap
     if failed:
         return failed, None, None
     found = C.examine(scenario, 3, reactive=reactive)
@@ -393,14 +399,18 @@ def rejection(scenario, reactive=False, cheap=None):
     return None, None, found
 
 
-def cheap_rejection(scenario):
-    """'gap': two vehicles on one approach closer than 10 m (validate); 'background': the
-    background vehicles collide alone; else '' (the cheap filters pass)."""
-    try:
-        validate(scenario)
-    except ScenarioError:
-        return "gap"
-    return "background" if background_collides(scenario) else ""
+def cheap_rejections(scenarios):
+    """For each scenario 'gap': two vehicles on one approach closer than 10 m (validate);
+    'background': the background vehicles collide alone; else '' (the cheap filters pass)."""
+    def gap(scenario):
+        try:
+            validate(scenario)
+        except ScenarioError:
+            return True
+        return False
+    gaps = [gap(s) for s in scenarios]
+    collides = iter(background_collides([s for s, g in zip(scenarios, gaps) if not g]))
+    return ["gap" if g else ("background" if next(collides) else "") for g in gaps]
 
 
 def record(scenario, found, simple_5, **extra):
@@ -437,7 +447,7 @@ def generate(count, seed, rotations=False, five=False):
     while len(kept) < count * (4 if rotations else 1):
         if not block:       # the next BLOCK draws; their reactive behaviours played in one batch
             drawn = [draw(seed, i, 3) for i in range(index, index + BLOCK)]
-            cheap = [cheap_rejection(d) for d in drawn]
+            cheap = cheap_rejections(drawn)
             answers = iter(C.first_reactive([d for d, failed in zip(drawn, cheap) if not failed], 3))
             block = [(failed, None if failed else next(answers)) for failed in cheap]
         cheap, reactive = block.pop(0)
@@ -449,7 +459,7 @@ def generate(count, seed, rotations=False, five=False):
             scenario = drawn if k is None else rotate(drawn, k)
             failed, behaviour, found = rejection(scenario, reactive, cheap) if k in (None, 0) else rejection(scenario)
             if failed is None:
-                simple_5 = C.examine(scenario, 5).simple
+                simple_5 = C.examine(scenario, 5, known=found).simple
                 if five and simple_5:
                     failed, behaviour = "simple with 5 learners", simple_5
             if failed:
