@@ -434,14 +434,15 @@ def draw(seed, index, n_learners=3):
 BLOCK = 16      # draws whose reactive behaviours the generator plays in one batch
 
 
-def generate(count, seed, rotations=False, five=False):
+def generate(count, seed, rotations=False, five=False, progress=None):
     """The first `count` draws of stream `seed` that need coordination (module docstring).
 
     rotations: each draw is a base scenario, kept when all four of its rotations pass, and named
     s01, s02, ... (the 72: count 18); five: also rejected when a simple behaviour solves it with 5
     learners. Returns (kept, rejected, draws): JSON entries (record), the rejections (every
-    filter's count, and the simple behaviours' one by one), the draws made. Draws are taken in
-    order, so the first m of `generate(n, seed)` are `generate(m, seed)`."""
+    filter's count, and the simple behaviours' one by one), the draws made; progress(entries,
+    rejected, draws) is called with each draw kept. Draws are taken in order, so the first m of
+    `generate(n, seed)` are `generate(m, seed)`."""
     kept, index, block = [], 0, []
     rejected = {"gap": 0, "background": 0, "simple": 0, "unsolvable": 0, "simple with 5 learners": 0, "by behaviour": {}}
     while len(kept) < count * (4 if rotations else 1):
@@ -472,28 +473,40 @@ def generate(count, seed, rotations=False, five=False):
             entries.append(record(scenario, found, simple_5, **extra))
         else:
             kept += entries
+            if progress:
+                progress(entries, rejected, index + 1)
         index += 1
     rejected["by behaviour"] = dict(sorted(rejected["by behaviour"].items()))
     return kept, rejected, index
 
 
 def write_generated(args):
-    """--generate / --bases: draw, filter, write the JSON (stdout without --out) and, beside an
-    --out FILE, FILE's rejection counts (FILE with .counts.json); report on stderr."""
+    """--generate / --bases: draw, filter, write the JSON (stdout without --out) one configuration a
+    line as each is kept (so a run stopped after m holds those of --generate m but the closing
+    bracket), a progress line on stderr for each, and, beside an --out FILE, FILE's rejection
+    counts (FILE with .counts.json)."""
     start = time.perf_counter()
     count = args.bases if args.bases is not None else args.generate
-    kept, rejected, draws = generate(count, args.seed, rotations=args.bases is not None, five=args.five_learners)
-    seconds = time.perf_counter() - start
-    text = "[\n" + ",\n".join(json.dumps(entry) for entry in kept) + "\n]\n"   # one configuration a line
-    command = " ".join(["python scenarios.py"] + sys.argv[1:]) if args.out else None
+    out = open(args.out, "w") if args.out else sys.stdout
+    written = []
+
+    def progress(entries, rejected, draws):
+        for entry in entries:
+            out.write(("[\n" if not written else ",\n") + json.dumps(entry))
+            written.append(entry)
+        out.flush()
+        print(f"kept {len(written)} of {draws} draws: {json.dumps(rejected)}", file=sys.stderr, flush=True)
+
+    kept, rejected, draws = generate(count, args.seed, rotations=args.bases is not None, five=args.five_learners,
+                                     progress=progress)
+    out.write("\n]\n")
     if args.out:
-        with open(args.out, "w") as f:
-            f.write(text)
+        out.close()
         with open(counts_path(args.out), "w") as f:
-            json.dump({"command": command, "kept": len(kept), "draws": draws, "rejected": rejected}, f, indent=1)
+            json.dump({"command": " ".join(["python scenarios.py"] + sys.argv[1:]), "kept": len(kept),
+                       "draws": draws, "rejected": rejected}, f, indent=1)
             f.write("\n")
-    else:
-        sys.stdout.write(text)
+    seconds = time.perf_counter() - start
     print(f"kept {len(kept)} of {draws} draws (seed {args.seed}) in {seconds:.0f} s; rejected: "
           + ", ".join(f"{n} {name}" for name, n in rejected.items() if name != "by behaviour"), file=sys.stderr)
 
