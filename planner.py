@@ -1,16 +1,17 @@
-"""A privileged centralized planner: receding-horizon search over joint open-loop plans (issue 10).
+"""A privileged centralized planner: receding-horizon search over joint open-loop plans.
 
 Not the paper's method. It reads every vehicle's simulator state (highway-env bodies), which no
 MAPS agent sees, and plans for all learners at once: the reference row of the generalization table,
-the teacher of imitation, and (with scenarios.py) the search oracle that decides whether a
-configuration is solvable (MAPS §4.2.2).
+the teacher of imitation. Its single-vehicle tracks and pairwise contact tables (contacts,
+contacts_lined) are also what coordination.py decides solvability with (MAPS §4.2.2), over a
+broader plan family than the planner's.
 
     import planner
     actions = planner.planner_policy(obs, env)   # same signature as scenarios.rule_policy
     plan = planner.search(env)                   # the best joint plan from env's current state
 
 Plans. Each learner's candidate plans are "decelerate for n decisions, then accelerate until it
-has crossed", n = 0..N_DECELERATE (the issue's family); a joint plan picks one per learner (9^k of
+has crossed", n = 0..N_DECELERATE; a joint plan picks one per learner (9^k of
 them). Re-planned at every decision, the plan's first actions are taken. A plan n > 0 one
 decision later is plan n - 1, so a joint plan that succeeds stays available: once the planner
 has found a success it keeps one, and each re-plan can only shorten the predicted travel time.
@@ -21,15 +22,18 @@ Until the first collision a vehicle's trajectory therefore depends on its own ac
 a joint plan succeeds iff every learner arrives within the step limit and no two vehicles touch
 while both are on the road. So each vehicle is simulated alone (a copy of its body, stepped as
 IntersectionEnv._simulate steps it) under each of its plans, and each pair of trajectories is
-checked with highway-env's own collision test (RoadObject.handle_collisions, as Road.step calls
-it): 9 single-vehicle rollouts per learner (sharing their deceleration prefix) and 81 plan pairs
-per pair of learners stand for 9^k joint rollouts, with the same floating-point trajectories. One conservative difference: a pair about to touch within
-the next 1/15 s ("will intersect") counts as a collision even when the simulator would have
-removed an arriving vehicle first. tests/test_planner.py checks the prediction against env.step.
+checked with highway-env's collision test (RoadObject.handle_collisions as Road.step calls it,
+vectorized bit for bit by vector_env.collision_test): 9 single-vehicle rollouts per learner
+(sharing their deceleration prefix) and 81 plan pairs per pair of learners stand for 9^k joint
+rollouts, with the same floating-point trajectories. One conservative difference: a pair about to
+touch within the next 1/15 s ("will intersect") counts as a collision even when the simulator
+would have removed an arriving vehicle first (coordination.pair_status makes that exception).
+tests/test_planner.py checks the prediction against env.step.
 
 Objective. Among joint plans that succeed, the smallest sum of learner travel times [steps] (ties:
-the first in plan order, fewest decelerations for the first learner, then the second, ...); when none succeeds, the one whose first collision comes
-latest, so that the next re-plan starts from the most room. Needs env.py beside it.
+the first in plan order, fewest decelerations for the first learner, then the second, ...); when
+none succeeds, the one whose first collision comes latest, so that the next re-plan starts from
+the most room. Needs env.py and vector_env.py beside it.
 """
 import copy
 from dataclasses import dataclass
@@ -39,7 +43,7 @@ import numpy as np
 import env as E
 import vector_env as VE
 
-N_DECELERATE = 8        # longest deceleration prefix of a plan [decisions] (issue 10: n = 0..8)
+N_DECELERATE = 8        # longest deceleration prefix of a plan [decisions]: n = 0..8
 PLANS = N_DECELERATE + 1
 DT = 1.0 / E.SIMULATION_FREQUENCY     # [s] one simulation sub-step
 SUBSTEPS = E.SIMULATION_FREQUENCY // E.POLICY_FREQUENCY

@@ -1,48 +1,47 @@
-"""The intersection configurations of MAPS (§4.2): the paper's 72 (18 base scenarios x 4
-rotations) and configurations drawn at random in the paper's ranges (issue 10). Needs env.py and
-planner.py beside it.
+"""The intersection configurations of MAPS (§4.2): the 72 (18 base scenarios x 4 rotations) and
+configurations drawn at random in the paper's ranges, all of them ones that need coordination.
+Needs env.py, planner.py, coordination.py and vector_env.py beside it.
 
 A scenario lists five vehicles (approach N/E/S/W, distance in metres back from the intersection
 entry, turn, learner or background). The paper hand-designed its 18 scenarios; they are published
 in the authors' repository (DRL-Research/RL, README "Status"), where a constant always-accelerate
-policy solves all 72, so ours are our own: drawn at random (`python scenarios.py --search 18
---seed 0`) and kept only where the checks below held under the rule of that time (solvable by the
-rule policy, the old non-triviality), then frozen in the table with the conflict each poses.
+policy solves all 72, so ours are our own: base scenarios drawn at random and kept when all four
+rotations need coordination (`python scenarios.py --bases 18 --seed 72 --out splits/72.json`),
+then frozen in BASE_SCENARIOS.
 
-    python scenarios.py          # one row per configuration; exit 1 if any is unsolvable or trivial
-    python scenarios.py --json   # the 72 configurations in the JSON shape load_scenarios() reads
+    python scenarios.py                    # the filter table of the 72; exit 1 if one fails a filter
+    python scenarios.py --scenarios FILE   # the same for the configurations of FILE
+    python scenarios.py --json             # the 72 configurations in the JSON shape load_scenarios() reads
     python scenarios.py --generate 200 --seed 1000 --out splits/test.json   # the test split
 
-Checks (§4.2.2), run on every configuration, with 3 learners (the main setting), 1 (Phase 1) and
-5 (the zero-shot test):
-- solvable: some joint plan gets every learner across with no collision within 50 steps. The
-  rule-based reference policy (rule_policy) finding one is enough; the search (solve()) decides
-  without it: every combination of per-learner open-loop plans "decelerate n times, then
-  accelerate" (n = 0..8, 9^k combinations, predicted by planner.search and played in the env),
-  then the receding-horizon planner of planner.py;
-- non-trivial, as the 72 were frozen (the exit status): learners that only keep their speed
-  (alternating accelerate/decelerate) collide, and learners that only accelerate collide or fail,
-  with 3 learners and (our addition, so that Phase 1 is no "always accelerate" task either) with 1;
-- non-trivial, the generator's rule (reported in the table, not enforced on the 72): keep-speed,
-  always-accelerate and fixed-yield (§4.2.2's "simple reactive behaviors such as fixed yielding")
-  all fail;
-- background vehicles alone do not collide (reported; enforced by the generator).
+Needs coordination (§4.2.2, decided by coordination.py with 3 learners): solvable, some joint plan
+of per-learner action sequences gets every learner across with no collision, and no simple
+behaviour solves it: every learner taking the same plan (1,024 of them), keep-speed, fixed
+yielding and priority to the right at 5-50 m (coordination's docstring lists them and says why
+these). With 5 learners (the zero-shot test) the simple behaviours are checked too and the first
+that succeeds is recorded (simple_5); --five-learners makes that a filter.
 
-Generated configurations (`--generate N --seed S [--learners K] [--out FILE]`, ours). Draw d of
-seed S comes from np.random.default_rng([S, d]): five vehicles, each with an approach uniform over
-N, E, S, W, a turn uniform over straight, left, right and a distance uniform on 0.0, 0.1, ..., 75.0 m
-(§4.2.3); the first K (default 3) are learners, the rest constant-speed background. Draws d = 0,
-1, 2, ... are kept in order while they pass, for k = K learners, the filters in this order:
+The filters, in the order the generator applies them (rejection()):
   gap         two vehicles on one approach less than 10 m apart (validate(): they would overlap);
   background  background vehicles collide when they drive alone;
-  trivial     keep-speed, always-accelerate or fixed-yield succeeds;
-  unsolvable  the search finds no joint plan.
-Same seed, same file, byte for byte; the first m configurations of N are those of --generate m.
-Each entry also records its draw index and what solved it ("open-loop" or "planner").
+  simple      a simple behaviour succeeds (counted one by one in the counts file);
+  unsolvable  no joint plan succeeds.
+The joint plan found is replayed in env.IntersectionEnv, and must succeed there.
+
+Generated configurations (`--generate N --seed S [--out FILE]`, ours). Draw d of seed S comes
+from np.random.default_rng([S, d]): five vehicles, each with an approach uniform over N, E, S, W,
+a turn uniform over straight, left, right and a distance uniform on 0.0, 0.1, ..., 75.0 m
+(§4.2.3); the first 3 are learners, the rest constant-speed background. Draws d = 0, 1, 2, ... are
+kept in order while they pass every filter; `--bases N` keeps a draw when all four of its
+rotations do (named s01, s02, ...). Same seed, same file, byte for byte; the first m
+configurations of N are those of --generate m. Beside --out FILE the rejection counts go to
+FILE.counts.json (FILE less .json).
 
 JSON shape: [{"name": str, "vehicles": [{"approach": "N|E|S|W", "distance": metres,
-"turn": "straight|left|right", "learner": bool}, ...]}, ...]; --generate writes one configuration
-a line.
+"turn": "straight|left|right", "learner": bool}, ...]}, ...]; the generator writes one
+configuration a line and adds, per configuration: base and rotation (--bases), its draw, its plan
+(one A/D sequence per learner, then accelerate), joint_successes and chance (how many of the
+1,024^3 joint plans succeed, and that share: a chance floor) and simple_5.
 """
 import json
 import os
@@ -220,7 +219,7 @@ def to_json(scenario, **extra):
                           "learner": v.learner} for v in scenario.vehicles], **extra}
 
 
-# --- prioritized configuration sampling (train.py --prioritized-scenarios; ours, issue 11 lever c) -
+# --- prioritized configuration sampling (train.py --prioritized-scenarios; ours) -----------------
 PLR_WINDOW = 5          # a configuration's score: its failure rate over its last 5 episodes (ours)
 PLR_TEMPERATURE = 1.0   # beta: h(S_i)^(1/beta) = 1 / rank (ours; PLR's 0.1, tuned for continuous value-loss
                         # scores, puts nearly every draw on the top group of tied failure rates)
