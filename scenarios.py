@@ -556,24 +556,27 @@ def check(scenario):
            "plan": None if found is None or found.plan is None else list(found.plan),
            "chance": None if found is None or found.successes is None else found.chance(),
            "replayed": None if found is None else found.replayed}
-    row["simple_5"] = C.examine(scenario, 5).simple if failed is None else None
+    row["simple_5"] = C.examine(scenario, 5, known=found).simple if failed is None else None
+    row["rule"] = outcome(run_episode(E.IntersectionEnv([scenario], 3), rule_policy, scenario)) if failed != "gap" else None
     return row
 
 
 def print_table(rows):
     """One row per configuration: the filter that rejects it (none: it needs coordination), the
-    simple behaviour that solves it, the chance floor, the plan, the 5-learner check; then counts."""
+    simple behaviour that solves it, the chance floor, whether the plan replayed, the 5-learner
+    check, the rule policy's outcome (3 learners) and the plan; then the counts."""
     print(f"{'configuration':15} {'rejected by':>11} {'simple behaviour (k=3)':>24} {'chance':>8} "
-          f"{'replayed':>8} {'simple behaviour (k=5)':>24}  plan")
+          f"{'replayed':>8} {'simple behaviour (k=5)':>24} {'rule':>9}  plan")
     for r in rows:
         chance = "-" if r["chance"] is None else f"{r['chance']:.4f}"
         print(f"{r['name']:15} {r['rejected'] or '-':>11} {r['simple'] or '-':>24} {chance:>8} "
-              f"{str(r['replayed'] if r['replayed'] is not None else '-'):>8} {r['simple_5'] or '-':>24}  "
-              + " ".join(r["plan"] or ["-"]))
+              f"{str(r['replayed'] if r['replayed'] is not None else '-'):>8} {r['simple_5'] or '-':>24} "
+              f"{r['rule'] or '-':>9}  " + " ".join(r["plan"] or ["-"]))
     chances = [r["chance"] for r in rows if r["rejected"] is None]
     print(f"need coordination (k=3): {sum(r['rejected'] is None for r in rows)}/{len(rows)}; rejected: "
           + ", ".join(f"{sum(r['rejected'] == f for r in rows)} {f}" for f in FILTERS)
           + f"; also with 5 learners: {sum(r['rejected'] is None and not r['simple_5'] for r in rows)}/{len(rows)}"
+          + f"; the rule policy succeeds on {sum(r['rule'] == 'success' for r in rows)}/{len(rows)}"
           + (f"; chance floor median {np.median(chances):.4f}, range {min(chances):.4f}-{max(chances):.4f}" if chances else ""))
 
 

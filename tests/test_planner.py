@@ -1,9 +1,10 @@
-"""Tests for planner.py: the privileged receding-horizon planner of issue 10 (not the paper's method).
+"""Tests for planner.py: the privileged receding-horizon planner (not the paper's method).
 
 Its predictions are checked against env.step, and it is shown solving a conflict that the rule
 policy of scenarios.py (MAPS §4.2.2's "rule-based policies") fails."""
 import numpy as np
 
+import coordination as C
 import env as E
 import planner as P
 import scenarios as S
@@ -12,11 +13,20 @@ import scenarios as S
 # right: both leave by the west exit at the same moment. The rule policy yields once, then speeds
 # up into the background car's tail on the exit lane; decelerating twice lets it cross behind.
 MERGE = S.Scenario("merge", (S.V("E", 30, "straight", True), S.V("N", 30, "right", False)))
+# Two configurations of 3 learners and 2 background vehicles that plans "decelerate n, then
+# accelerate" solve (the planner's family); simple behaviours solve them too.
+CROSSING = S.Scenario("crossing", (S.V("S", 25, "straight", True), S.V("E", 65, "right", True),
+                                   S.V("N", 40, "right", True), S.V("E", 20, "straight", False),
+                                   S.V("N", 70, "straight", False)))
+LEFT_TURNS = S.Scenario("left-turns", (S.V("W", 25, "left", True), S.V("S", 65, "left", True),
+                                       S.V("N", 40, "left", True), S.V("E", 60, "right", False),
+                                       S.V("E", 20, "right", False)))
 
 
 def play(env, scenario, decelerations):
-    """The open-loop joint plan played in the env; returns the last info."""
-    return S.run_episode(env, S.open_loop(decelerations), scenario)
+    """The open-loop joint plan "learner i decelerates decelerations[i] times, then accelerates"
+    played in the env; returns the last info."""
+    return S.run_episode(env, C.open_loop(["D" * n for n in decelerations]), scenario)
 
 
 def test_a_plan_decelerates_n_times_then_accelerates():
@@ -26,11 +36,11 @@ def test_a_plan_decelerates_n_times_then_accelerates():
 
 
 def test_predictions_match_the_env_for_joint_plans():
-    """Module docstring (exact prediction): for every joint plan tried on s02-r0 (3 learners, 2
+    """Module docstring (exact prediction): for every joint plan tried on CROSSING (3 learners, 2
     background cars), the predicted success equals the env's, a predicted collision is one the env
     has within the same or next decision (a pair about to touch is a collision a sub-step later),
     and predicted travel times are the env's."""
-    scenario = {c.name: c for c in S.configurations()}["s02-r0"]
+    scenario = CROSSING
     env = E.IntersectionEnv([scenario], 3)
     env.reset(options={"scenario": scenario})
     first, travel, learners = P.predict(env)
@@ -47,12 +57,12 @@ def test_predictions_match_the_env_for_joint_plans():
 
 
 def test_the_planner_solves_a_merge_that_the_rule_policy_fails():
-    """Issue 10 item 3: the receding-horizon planner gets the learner across MERGE; the rule policy
-    and the naive policies of the non-triviality check collide."""
+    """The receding-horizon planner gets the learner across MERGE; the rule policy, always
+    accelerating, keep-speed and fixed yielding at 20 m collide."""
     env = E.IntersectionEnv([MERGE], 1)
     assert S.outcome(S.run_episode(env, S.rule_policy, MERGE)) == "collision"
-    for _, policy in S.NAIVE:
-        assert S.outcome(S.run_episode(env, policy, MERGE)) == "collision"
+    for name in ("common-AAAAAAAAAA", "keep-speed-A", "fixed-yield-20m"):
+        assert S.outcome(S.run_episode(env, C.behaviour_policy(name), MERGE)) == "collision", name
     info = S.run_episode(env, P.planner_policy, MERGE)
     assert info["success"] and info["travel_time"].tolist() == [5]
 
@@ -60,8 +70,8 @@ def test_the_planner_solves_a_merge_that_the_rule_policy_fails():
 def test_a_found_plan_stays_a_success_and_re_planning_only_shortens_it():
     """Module docstring: plan n > 0 is plan n - 1 a decision later, so once the planner predicts a
     success it does at every later decision, and the predicted sum of remaining travel times falls
-    by at least one per learner still on the road (s05-r0, 3 learners)."""
-    scenario = {c.name: c for c in S.configurations()}["s05-r0"]
+    by at least one per learner still on the road (LEFT_TURNS, 3 learners)."""
+    scenario = LEFT_TURNS
     env = E.IntersectionEnv([scenario], 3)
     obs, info = env.reset(options={"scenario": scenario})
     plan, done = P.search(env), False

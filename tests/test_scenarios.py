@@ -1,9 +1,10 @@
 """Tests for scenarios.py: the 72 configurations of MAPS §4.2 (18 bases x 4 rotations), their
-geometry in the env, scenario files, the solvable / non-trivial checks of §4.2.2, and the
-generated configurations and test split of issue 10."""
+geometry in the env, scenario files, the configurations that need coordination (§4.2.2: solvable,
+solved by no simple behaviour) re-checked from the committed files, the generator and the splits."""
 
 import json
 import os
+from dataclasses import replace
 import subprocess
 import sys
 
@@ -11,8 +12,10 @@ import numpy as np
 import pytest
 
 
+import coordination as C
 import env as E
 import scenarios as S
+import vector_env as VE
 
 
 def rotation_matrix(k):
@@ -165,65 +168,11 @@ def test_the_72_configurations_round_trip_through_a_json_file(tmp_path):
         S.V("S", 20.0, "straight", True), S.V("E", 5.5, "left", False))
 
 
-# --- solvable and non-trivial (§4.2.2) --------------------------------------------------------------
-FAST_SUBSET = ["s01-r0", "s04-r90", "s07-r180", "s10-r270", "s13-r0", "s16-r90"]
-
-
-def test_rule_policy_solves_configurations_on_which_naive_policies_crash():
-    """§4.2.2: solvable (a rule-based policy gets all 3 learners across, no collision) and
-    non-trivial (always accelerating, or keeping speed, collides), on 6 of the 72; `python
-    scenarios.py` runs the full check."""
-    configs = {c.name: c for c in S.configurations()}
-    env = E.IntersectionEnv(list(configs.values()), n_learners=3)
-    for name in FAST_SUBSET:
-        assert S.outcome(S.run_episode(env, S.rule_policy, configs[name])) == "success", name
-        assert S.outcome(S.run_episode(env, S.always_accelerate, configs[name])) == "collision", name
-        assert S.outcome(S.run_episode(env, S.keep_speed, configs[name])) == "collision", name
-
-
-def test_keep_speed_alternates_accelerate_and_decelerate():
-    """§3.4.2: there is no "maintain speed" action, so keeping speed means alternating."""
-    env = E.IntersectionEnv([S.BASE_SCENARIOS[0]])
-    env.reset()
-    seen = []
-    for _ in range(4):
-        seen.append(S.keep_speed(None, env).tolist())
-        env.step(seen[-1])
-    assert seen == [[1, 1, 1], [0, 0, 0], [1, 1, 1], [0, 0, 0]]
-
-
-def test_every_configuration_is_solvable_for_1_3_and_5_learners_and_non_trivial_for_1_and_3(capsys):
-    """§4.2.2 on all 72 configurations, k = 3, 1 and 5 (`python scenarios.py`): solvable for every
-    k, by the rule policy and by the search; non-trivial (the rule the 72 were frozen under) for
-    k = 1 and 3, not for 5 (every vehicle learns: keep-speed or always-accelerate often succeeds).
-    The generator's stricter rule (fixed-yield must fail too) is reported: fixed-yield solves 12."""
-    assert S.main([]) == 0
-    out = capsys.readouterr().out
-    assert "k=3: solvable 72/72, non-trivial 72/72" in out
-    assert "k=1: solvable 72/72, non-trivial 72/72" in out
-    assert "k=5: solvable 72/72, non-trivial 32/72" in out
-    assert out.count("search solves 72/72") == 3
-    assert out.count("non-trivial by the generator's rule (keep-speed, always-accelerate and "
-                     "fixed-yield all fail) 60/72") == 2
-
-
-def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
-    """§4.2.1: a rotation changes only the approach directions, so the rule policy must give the
-    same outcome and the same per-learner travel times at 0, 90, 180 and 270 degrees. (A vehicle
-    placed exactly at the entry once started on a turn lane on one approach only.)"""
-    env = E.IntersectionEnv(S.configurations(), 3)
-    for base in S.BASE_SCENARIOS:
-        runs = [S.run_episode(env, S.rule_policy, S.rotate(base, k)) for k in range(4)]
-        for info in runs[1:]:
-            assert info["success"] == runs[0]["success"], base.name
-            assert info["travel_time"].tolist() == runs[0]["travel_time"].tolist(), base.name
-
-
-# --- generated configurations and the test split (issue 10) ----------------------------------------
+# --- configurations that need coordination (§4.2.2) -----------------------------------------------
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# the committed splits and their commands: python scenarios.py --generate N --seed S --out FILE
+# the committed sets and their commands: python scenarios.py --generate N --seed S --out FILE
 SPLITS = {"test": ("splits/test.json", 200, 1000), "train": ("splits/train.json", 1000, 0)}
-TEST_SEED = SPLITS["test"][2]
+THE_72 = "splits/72.json"       # python scenarios.py --bases 18 --seed 72 --out splits/72.json
 
 
 def scenarios_cli(*args):
@@ -231,79 +180,168 @@ def scenarios_cli(*args):
                           capture_output=True, text=True, cwd=ROOT)
 
 
-def split_lines(split="test"):
-    with open(os.path.join(ROOT, SPLITS[split][0])) as f:
+def lines_of(path):
+    with open(os.path.join(ROOT, path)) as f:
         return f.read().splitlines()
 
 
-def test_a_draw_is_five_vehicles_in_the_paper_ranges_with_the_first_k_learning():
+def records(path):
+    return [json.loads(line.rstrip(",")) for line in lines_of(path)[1:-1]]
+
+
+def recheck(tmp_path, record, draw_seed=None):
+    """Every filter on a committed configuration, read back through load_scenarios: no vehicles
+    closer than 10 m on one approach, background alone safe, no simple behaviour succeeds with 3
+    learners, the joint search finds as many successful joint plans as the file says, its plan
+    succeeds when replayed in env.IntersectionEnv, and the 5-learner check gives the file's answer."""
+    scenario = S.load_scenarios(write(tmp_path, [record]))[0]
+    if draw_seed is not None:
+        assert scenario.vehicles == S.draw(draw_seed, record["draw"], 3).vehicles
+    assert S.cheap_rejections([scenario]) == [""]
+    found = C.examine(scenario, 3)
+    assert found.simple is None and found.successes == record["joint_successes"] > 0
+    assert record["chance"] == float(f"{found.successes / 2 ** 30:.4g}")
+    env = E.IntersectionEnv([scenario], 3)
+    assert S.run_episode(env, C.open_loop(record["plan"]), scenario)["success"]
+    assert C.examine(scenario, 5, known=found).simple == record["simple_5"]
+
+
+def test_the_72_are_the_committed_configurations_with_their_plans():
+    """splits/72.json holds the 72 of configurations() in order, each with its base, rotation,
+    draw and plan; the four rotations of a base share its draw."""
+    entries = records(THE_72)
+    assert [(e["name"], e["base"], e["rotation"]) for e in entries] == \
+        [(c.name, c.base, 90 * c.rotation) for c in S.configurations()]
+    loaded = S.load_scenarios(os.path.join(ROOT, THE_72))
+    assert [s.vehicles for s in loaded] == [c.vehicles for c in S.configurations()]
+    assert all(len(e["plan"]) == 3 and all(len(p) == C.SEQUENCE_LENGTH for p in e["plan"]) for e in entries)
+    assert all(len({e["draw"] for e in entries[i:i + 4]}) == 1 for i in range(0, 72, 4))
+
+
+@pytest.mark.parametrize("name", ["s01-r0", "s18-r270"])
+def test_a_configuration_of_the_72_needs_coordination_when_re_checked_from_its_json(tmp_path, name):
+    """Every filter on two of the 72 (`python scenarios.py` re-checks all 72)."""
+    recheck(tmp_path, next(e for e in records(THE_72) if e["name"] == name))
+
+
+@pytest.mark.parametrize("split, entry", [("test", 0), ("test", -1), ("train", 0)])
+def test_a_configuration_of_a_split_needs_coordination_when_re_checked_from_its_json(tmp_path, split, entry):
+    """Every filter on the first and last of the test split and the first of the train split, each
+    the draw it names (`python scenarios.py --scenarios FILE` re-checks a whole file)."""
+    recheck(tmp_path, records(SPLITS[split][0])[entry], draw_seed=SPLITS[split][2])
+
+
+def test_every_committed_plan_succeeds_when_played():
+    """Every configuration of the 72 and of both splits with its committed plan, all in one
+    vector_env batch (bit for bit env.IntersectionEnv; the generator replayed each in the env)."""
+    entries = records(THE_72) + records(SPLITS["test"][0]) + records(SPLITS["train"][0])
+    scenarios = [S.Scenario(e["name"], tuple(S.V(**v) for v in e["vehicles"])) for e in entries]
+    actions = np.full((len(entries), E.MAX_STEPS, 3), E.ACCELERATE)
+    for n, e in enumerate(entries):
+        actions[n, :C.SEQUENCE_LENGTH] = np.array([C.plan_actions(p) for p in e["plan"]]).T
+    assert VE.play_actions(scenarios, 3, actions)["success"].all()
+
+
+def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
+    """§4.2.1: a rotation changes only the approach directions, so the rule policy must give the
+    same outcome and the same per-learner travel times at 0, 90, 180 and 270 degrees (6 of the
+    18 bases; the generator checks every rotation of every base)."""
+    env = E.IntersectionEnv(S.configurations(), 3)
+    for base in S.BASE_SCENARIOS[::3]:
+        runs = [S.run_episode(env, S.rule_policy, S.rotate(base, k)) for k in range(4)]
+        for info in runs[1:]:
+            assert info["success"] == runs[0]["success"], base.name
+            assert info["travel_time"].tolist() == runs[0]["travel_time"].tolist(), base.name
+
+
+def test_the_filter_table_names_what_rejects_a_configuration_and_exits_1(tmp_path, capsys):
+    """`python scenarios.py --scenarios FILE`: one row per configuration and the counts; a
+    configuration a simple behaviour solves is named with it, and the exit status is 1."""
+    trivial = S.Scenario("alone", (S.V("E", 30, "straight", True), S.V("W", 60, "right", True),
+                                   S.V("N", 60, "right", True), S.V("S", 70, "right", False)))
+    path = write(tmp_path, [records(SPLITS["test"][0])[0], S.to_json(trivial)])
+    assert S.main(["--scenarios", str(path)]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].startswith(records(SPLITS["test"][0])[0]["name"]) and " simple " in out[2]
+    assert out[-1].startswith("need coordination (k=3): 1/2; rejected: 0 gap, 0 background, 1 simple, 0 unsolvable")
+
+
+# --- generated configurations and the splits ------------------------------------------------------
+def test_a_draw_is_five_vehicles_in_the_paper_ranges_with_the_first_3_learning():
     """Module docstring (§4.2.3 ranges): approach N/E/S/W, a turn, 0-75 m on a 0.1 m grid; draws
     of one seed differ, and each draw is the same every time."""
-    draws = [S.draw(7, d, 2) for d in range(50)]
-    assert S.draw(7, 3, 2) == draws[3] and len({d.vehicles for d in draws}) == 50
+    draws = [S.draw(7, d) for d in range(50)]
+    assert S.draw(7, 3) == draws[3] and len({d.vehicles for d in draws}) == 50
     for d in draws:
-        assert [v.learner for v in d.vehicles] == [True, True, False, False, False]
+        assert [v.learner for v in d.vehicles] == [True, True, True, False, False]
         for v in d.vehicles:
             assert v.approach in E.APPROACHES and v.turn in E.TURNS
             assert 0 <= v.distance <= 75 and round(v.distance * 10) == v.distance * 10
 
 
-def test_the_same_seed_generates_the_same_configurations():
-    """Module docstring: same seed, same configurations (two runs in one process); another seed
-    gives others. Every kept draw passed every filter, so it comes after the rejected ones."""
-    kept, rejected, draws = S.generate(2, 5)
-    again, rejected_again, _ = S.generate(2, 5)
-    assert kept == again and rejected == rejected_again
-    assert draws == kept[-1]["draw"] + 1 == sum(rejected.values()) + 2
-    assert {e["name"] for e in S.generate(2, 6)[0]}.isdisjoint(e["name"] for e in kept)
-
-
-@pytest.mark.parametrize("entry", [0, 1, 99, 199])
-def test_a_configuration_of_the_test_split_passes_every_filter_when_re_checked_from_its_json(tmp_path, entry):
-    """Every accepted configuration, read back through load_scenarios: it is the draw it names,
-    no vehicles closer than 10 m on one approach, background alone safe, keep-speed,
-    always-accelerate and fixed-yield fail, and the search solves it as the file says."""
-    record = json.loads(split_lines()[1 + entry].rstrip(","))
-    scenario = S.load_scenarios(write(tmp_path, [record]))[0]
-    assert scenario.vehicles == S.draw(TEST_SEED, record["draw"], 3).vehicles
-    env = E.IntersectionEnv([scenario], 3)
-    assert not S.background_collides(env, scenario)
-    for _, policy in S.NAIVE:
-        assert not S.run_episode(env, policy, scenario)["success"]
-    assert S.solve(env, scenario) == record["solved_by"]
-    assert S.rejection(env, scenario) == (None, record["solved_by"])
-
-
 @pytest.mark.parametrize("split", SPLITS)
 def test_a_split_file_is_the_output_of_its_command_on_a_prefix(split):
-    """splits/test.json holds 200 configurations with 3 learners (seed 1000), splits/train.json 1000
-    (seed 0); `--generate 2 --seed S` prints the file's first 2 lines byte for byte (the generator
-    keeps draws in order, so a prefix is cheap to redo)."""
+    """Each split holds its configurations with 3 learners, in draw order; `--generate 1 --seed S`
+    prints the file's first configuration byte for byte (the generator keeps draws in order, so
+    a prefix is cheap to redo)."""
     path, size, seed = SPLITS[split]
-    lines = split_lines(split)
+    lines = lines_of(path)
     assert lines[0] == "[" and lines[-1] == "]" and len(lines) == size + 2
-    records = [json.loads(line.rstrip(",")) for line in lines[1:-1]]
-    assert len({r["name"] for r in records}) == size and all(r["name"].startswith(f"g{seed}-") for r in records)
-    assert all(sum(v["learner"] for v in r["vehicles"]) == 3 for r in records)
-    run = scenarios_cli("--generate", "2", "--seed", str(seed))
+    entries = records(path)
+    assert len({r["name"] for r in entries}) == size and all(r["name"].startswith(f"g{seed}-") for r in entries)
+    assert all(sum(v["learner"] for v in r["vehicles"]) == 3 for r in entries)
+    assert [r["draw"] for r in entries] == sorted(r["draw"] for r in entries)
+    run = scenarios_cli("--generate", "1", "--seed", str(seed))
     assert run.returncode == 0, run.stderr
-    assert run.stdout == "\n".join(lines[:2] + [lines[2].rstrip(","), "]"]) + "\n"
-    assert "kept 2 of" in run.stderr and "rejected:" in run.stderr
+    assert run.stdout == "\n".join([lines[0], lines[1].rstrip(","), "]"]) + "\n"
+    assert "kept 1 of" in run.stderr and "rejected:" in run.stderr
 
 
-def test_the_test_split_shares_no_configuration_with_the_train_pool():
-    """Issue 10 item 2: the test split is never trained on; the train pool is its own seed's draws."""
-    vehicles = {split: {json.dumps(json.loads(line.rstrip(","))["vehicles"]) for line in split_lines(split)[1:-1]}
-                for split in SPLITS}
-    assert vehicles["test"].isdisjoint(vehicles["train"])
+@pytest.mark.parametrize("path", [THE_72, SPLITS["test"][0], SPLITS["train"][0]])
+def test_the_rejection_counts_beside_a_file_add_up(path):
+    """FILE.counts.json: the command, and every draw is kept or rejected by one filter; the simple
+    behaviours' counts add up to the simple filter's."""
+    with open(os.path.join(ROOT, S.counts_path(path))) as f:
+        counts = json.load(f)
+    entries = records(path)
+    assert counts["command"].endswith(f"--out {path}") and counts["kept"] == len(entries)
+    per_draw = 4 if path == THE_72 else 1
+    assert counts["draws"] == entries[-1]["draw"] + 1
+    rejected = counts["rejected"]
+    assert sum(v for k, v in rejected.items() if k != "by behaviour") + len(entries) // per_draw == counts["draws"]
+    assert sum(rejected["by behaviour"].values()) == rejected["simple"] + rejected["simple with 5 learners"]
+
+
+def test_the_test_split_shares_no_configuration_with_the_train_split_or_the_72():
+    """The test split is never trained on: no configuration of it is one of the train split or
+    of the 72 in any rotation, mirror image or order of vehicles (canonical forms)."""
+    test = S.load_scenarios(os.path.join(ROOT, SPLITS["test"][0]))
+    assert S.shared_configurations(S.load_scenarios(os.path.join(ROOT, SPLITS["train"][0])), test) == 0
+    assert S.shared_configurations(S.configurations(), test) == 0
+
+
+def test_a_copy_turned_mirrored_or_reordered_is_the_same_configuration():
+    """canonical: a rotation, the mirror image (E and W swap, and left and right turns) and another
+    order of the learners or of the background are one configuration; another role is not."""
+    base = S.draw(1000, 36)
+    v = base.vehicles
+    mirrored = S.Scenario("m", tuple(S.Vehicle(S.MIRROR[x.approach], x.distance, S.MIRROR_TURN[x.turn], x.learner)
+                                     for x in v))
+    copies = [S.rotate(base, 3), mirrored, S.rotate(mirrored, 1),
+              S.Scenario("order", (v[2], v[0], v[1], v[4], v[3]))]
+    assert all(S.canonical(c) == S.canonical(base) for c in copies)
+    swapped = S.Scenario("roles", (v[0], v[1], replace(v[2], learner=False), replace(v[3], learner=True), v[4]))
+    assert S.canonical(swapped) != S.canonical(base)
+    assert S.shared_configurations(copies + [swapped], [base]) == 4
 
 
 @pytest.mark.parametrize("args", [
     ["--generate", "0"], ["--generate", "2", "--seed", "-1"], ["--generate", "2", "--seed", str(2 ** 32)],
-    ["--generate", "2", "--learners", "6"], ["--generate", "2", "--out", "/no/such/folder/split.json"],
-    ["--generate", "two"]],
-    ids=["N-0", "seed-minus-1", "seed-2-32", "learners-6", "out-no-folder", "N-not-a-number"])
-def test_bad_generate_arguments_give_one_error_line_and_exit_2(args):
+    ["--generate", "2", "--bases", "2"], ["--generate", "2", "--out", "/no/such/folder/split.json"],
+    ["--generate", "two"], ["--bases", "0"], ["--scenarios", "/no/such/file.json"]],
+    ids=["N-0", "seed-minus-1", "seed-2-32", "generate-and-bases", "out-no-folder", "N-not-a-number",
+         "bases-0", "scenarios-missing"])
+def test_bad_generator_arguments_give_one_error_line_and_exit_2(args):
     """`python scenarios.py --generate ...` with a bad argument: exit 2, one `error: ...` line on
     stderr, nothing on stdout, no traceback, before any draw."""
     run = scenarios_cli(*args)
@@ -311,20 +349,23 @@ def test_bad_generate_arguments_give_one_error_line_and_exit_2(args):
     assert len(run.stderr.splitlines()) == 1 and run.stderr.startswith("error: ")
 
 
-def test_the_filters_reject_close_vehicles_colliding_background_and_trivial_draws():
-    """rejection(): the first filter a scenario fails, in the module docstring's order."""
-    env = E.IntersectionEnv([S.BASE_SCENARIOS[0]], 1)
-    close = S.Scenario("close", (S.V("S", 20, "straight", True), S.V("S", 25, "left", False)))
-    assert S.rejection(env, close) == ("gap", None)
+def test_the_filters_reject_close_vehicles_colliding_background_and_simple_behaviours():
+    """rejection(): the first filter a scenario fails, in the module docstring's order, and the
+    simple behaviour that solves it."""
+    close = S.Scenario("close", (S.V("S", 20, "straight", True), S.V("S", 25, "left", True),
+                                 S.V("N", 30, "left", True), S.V("E", 30, "left", False)))
+    assert S.rejection(close)[0] == "gap"
     # two background cars from S and W going straight reach the centre at the same moment
-    crash = S.Scenario("crash", (S.V("E", 70, "right", True), S.V("S", 30, "straight", False),
+    crash = S.Scenario("crash", (S.V("E", 70, "right", True), S.V("N", 70, "right", True),
+                                 S.V("W", 70, "right", True), S.V("S", 30, "straight", False),
                                  S.V("W", 30, "straight", False)))
-    assert S.background_collides(env, crash) and S.rejection(env, crash) == ("background", None)
-    alone = S.Scenario("alone", (S.V("E", 30, "straight", True), S.V("W", 60, "right", False)))
-    assert S.rejection(env, alone) == ("trivial", None)
-    from test_planner import MERGE
-    assert S.rejection(env, MERGE) == (None, "open-loop")
-# --- prioritized configuration sampling (train.py --prioritized-scenarios; issue 11 lever c) ----------
+    assert S.background_collides([crash]) == [True] and S.rejection(crash)[0] == "background"
+    alone = S.Scenario("alone", (S.V("E", 30, "straight", True), S.V("W", 60, "right", True),
+                                 S.V("N", 60, "right", True), S.V("S", 70, "right", False)))
+    assert S.rejection(alone)[:2] == ("simple", "keep-speed-A")
+
+
+# --- prioritized configuration sampling (train.py --prioritized-scenarios) ------------------------------
 def sampler_with_history():
     """Three configurations: 0 failed its 5 episodes (1-5), 1 and 2 succeeded in theirs (6-10, 11-15)."""
     sampler = S.PrioritizedSampler(3)
