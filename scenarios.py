@@ -1,6 +1,7 @@
-"""The intersection configurations of MAPS (§4.2): the 72 (18 base scenarios x 4 rotations) and
-configurations drawn at random in the paper's ranges, all of them ones that need coordination.
-Needs env.py, planner.py, coordination.py and vector_env.py beside it.
+"""The intersection configurations of MAPS (§4.2), all of them ones that need coordination.
+
+The 72 (18 base scenarios x 4 rotations) and configurations drawn at random in the paper's
+ranges. Needs env.py, planner.py, coordination.py and vector_env.py beside it.
 
 A scenario lists five vehicles (approach N/E/S/W, distance in metres back from the intersection
 entry, turn, learner or background). The paper hand-designed its 18 scenarios; they are published
@@ -79,70 +80,67 @@ def V(approach, distance, turn, learner):
 
 
 L, B = True, False   # learner, background
-# Each entry: the conflict it poses (what "always accelerate" runs into), then the scenario:
-# V(approach, distance from the entry [m], turn, L = learner | B = background). The first learner
-# is the one Phase 1 trains (k = 1); "must yield" means the rule policy lets the other go first.
+# The 18 base scenarios: draws of seed 72 whose four rotations need coordination (module
+# docstring; splits/72.json holds every rotation with its plan). Each entry: the draw, a joint plan
+# that succeeds (one A/D sequence per learner, then accelerate), the chance floor (the share of
+# the 1,024^3 joint plans that succeed) and the first simple behaviour that solves it with 5
+# learners (-: none); then V(approach, distance from the entry [m], turn, L = learner | B = background).
+# The first learner is the one Phase 1 trains (k = 1).
 BASE_SCENARIOS = [
-    # First learner must yield to E-left (paths cross)
-    Scenario("s01", (V("S", 20, "straight", L), V("N", 60, "straight", L), V("S", 70, "right", L),
-                     V("E", 5, "left", B), V("W", 45, "straight", B))),
-    # First learner must yield to E-straight (paths cross);
-    # accelerating learners also meet each other (S-straight, N-right)
-    Scenario("s02", (V("S", 25, "straight", L), V("E", 65, "right", L), V("N", 40, "right", L),
-                     V("E", 20, "straight", B), V("N", 70, "straight", B))),
-    # First learner must yield to N-straight (paths cross)
-    Scenario("s03", (V("S", 75, "left", L), V("N", 20, "left", L), V("S", 0, "left", L),
-                     V("N", 50, "right", B), V("N", 60, "straight", B))),
-    # First learner must yield to S-right (rear-end on the same approach)
-    Scenario("s04", (V("S", 65, "right", L), V("W", 65, "right", L), V("E", 70, "left", L),
-                     V("W", 5, "straight", B), V("S", 55, "right", B))),
-    # First learner must yield to E-right (paths cross)
-    Scenario("s05", (V("W", 25, "left", L), V("S", 65, "left", L), V("N", 40, "left", L),
-                     V("E", 60, "right", B), V("E", 20, "right", B))),
-    # First learner must yield to W-left (paths cross);
-    # accelerating learners also meet each other (N-straight, W-right)
-    Scenario("s06", (V("N", 20, "straight", L), V("S", 75, "left", L), V("W", 35, "right", L),
-                     V("S", 60, "straight", B), V("W", 10, "left", B))),
-    # First learner must yield to E-left (paths cross)
-    Scenario("s07", (V("W", 65, "right", L), V("W", 40, "straight", L), V("N", 70, "left", L),
-                     V("W", 25, "left", B), V("E", 45, "left", B))),
-    # First learner must yield to W-straight (paths cross);
-    # accelerating learners also meet each other (S-left, W-right)
-    Scenario("s08", (V("S", 45, "left", L), V("W", 30, "right", L), V("S", 5, "straight", L),
-                     V("E", 40, "right", B), V("W", 40, "straight", B))),
-    # First learner must yield to E-straight (paths cross);
-    # accelerating learners also meet each other (N-straight, E-left)
-    Scenario("s09", (V("N", 35, "straight", L), V("S", 55, "left", L), V("E", 40, "left", L),
-                     V("S", 15, "left", B), V("E", 20, "straight", B))),
-    # First learner must yield to W-left (paths cross)
-    Scenario("s10", (V("S", 65, "left", L), V("N", 55, "left", L), V("E", 70, "left", L),
-                     V("W", 30, "right", B), V("W", 55, "left", B))),
-    # First learner must yield to W-left (paths cross);
-    # accelerating learners also meet each other (E-straight, W-straight, N-right)
-    Scenario("s11", (V("E", 45, "straight", L), V("W", 70, "straight", L), V("N", 50, "right", L),
-                     V("W", 40, "left", B), V("E", 5, "right", B))),
-    # First learner must yield to N-straight (rear-end on the same approach)
-    Scenario("s12", (V("N", 50, "straight", L), V("E", 55, "straight", L), V("E", 75, "left", L),
-                     V("N", 40, "straight", B), V("W", 55, "left", B))),
-    # First learner must yield to E-straight (paths cross)
-    Scenario("s13", (V("N", 50, "left", L), V("S", 0, "right", L), V("N", 30, "right", L),
-                     V("E", 30, "left", B), V("E", 40, "straight", B))),
-    # First learner must yield to W-left (paths cross)
-    Scenario("s14", (V("N", 75, "straight", L), V("N", 45, "straight", L), V("E", 0, "straight", L),
-                     V("S", 50, "straight", B), V("W", 60, "left", B))),
-    # First learner must yield to W-left (paths cross);
-    # accelerating learners also meet each other (N-straight, S-left, W-right)
-    Scenario("s15", (V("N", 65, "straight", L), V("S", 60, "left", L), V("W", 65, "right", L),
-                     V("W", 30, "left", B), V("W", 50, "left", B))),
-    # First learner must yield to E-straight (rear-end on the same approach)
-    Scenario("s16", (V("E", 75, "straight", L), V("W", 70, "straight", L), V("W", 25, "left", L),
-                     V("E", 60, "straight", B), V("S", 35, "left", B))),
-    # First learner must yield to S-left (paths cross)
-    Scenario("s17", (V("N", 60, "right", L), V("S", 70, "right", L), V("S", 10, "straight", L),
-                     V("S", 40, "left", B), V("E", 0, "right", B))),
-    # First learner must yield to N-left (paths cross)
-    Scenario("s18", (V("E", 40, "left", L), V("S", 0, "right", L), V("W", 15, "right", L),
-                     V("N", 25, "left", B), V("S", 60, "left", B))),
+    # draw 43: plan ADAAAAAAAA DAAAAAAAAA AAAAAAAAAA, chance 0.270, 5 learners: -
+    Scenario("s01", (V("S", 74.8, "right", L), V("N", 26.3, "straight", L), V("S", 28.1, "left", L),
+                     V("S", 57.2, "straight", B), V("N", 58.7, "right", B))),
+    # draw 45: plan AAAAAAAAAA DAAAAAAAAA ADAAAAAAAA, chance 0.138, 5 learners: -
+    Scenario("s02", (V("W", 39.9, "right", L), V("N", 31.3, "straight", L), V("E", 34.2, "left", L),
+                     V("S", 60.3, "left", B), V("S", 27.9, "right", B))),
+    # draw 49: plan AAAAAAAAAA AADAAAAAAA ADAAAAAAAA, chance 0.046, 5 learners: -
+    Scenario("s03", (V("W", 51.8, "left", L), V("E", 45.3, "right", L), V("N", 71.1, "left", L),
+                     V("N", 53.2, "straight", B), V("W", 69.9, "left", B))),
+    # draw 50: plan AAAAAAAAAA DAADAAAAAA ADAAAAAAAA, chance 0.142, 5 learners: -
+    Scenario("s04", (V("N", 72.2, "left", L), V("N", 32.2, "left", L), V("E", 71.2, "straight", L),
+                     V("N", 3.5, "right", B), V("S", 32, "right", B))),
+    # draw 67: plan AAAAAAAAAA AAAAAAAAAA ADAAAAAAAA, chance 0.321, 5 learners: -
+    Scenario("s05", (V("N", 61.9, "straight", L), V("S", 16.1, "straight", L), V("E", 68, "left", L),
+                     V("W", 59.8, "left", B), V("W", 41.7, "straight", B))),
+    # draw 75: plan AAAAAAAAAA DAAAAAAAAA DDDAAAAAAA, chance 0.069, 5 learners: fixed-yield-45m
+    Scenario("s06", (V("E", 53, "straight", L), V("W", 45.3, "left", L), V("S", 46.8, "straight", L),
+                     V("E", 31.1, "left", B), V("W", 58, "straight", B))),
+    # draw 88: plan DAAAAAAAAA AAAAAAAAAA AAAAAAAAAA, chance 0.152, 5 learners: -
+    Scenario("s07", (V("E", 13.5, "right", L), V("W", 5.9, "left", L), V("N", 58.6, "straight", L),
+                     V("E", 69.6, "left", B), V("W", 62.8, "right", B))),
+    # draw 98: plan AAAAAAAAAA ADAAAAAAAA DAAAAAAAAA, chance 0.216, 5 learners: -
+    Scenario("s08", (V("E", 64.7, "straight", L), V("S", 62.8, "left", L), V("E", 32.9, "left", L),
+                     V("S", 24.9, "straight", B), V("W", 5.9, "straight", B))),
+    # draw 101: plan AAAAAAAAAA DADAAAAAAA AAAAAAAAAA, chance 0.195, 5 learners: -
+    Scenario("s09", (V("S", 45.7, "straight", L), V("E", 37.9, "left", L), V("W", 1.1, "left", L),
+                     V("E", 61.8, "straight", B), V("W", 25.1, "right", B))),
+    # draw 109: plan AAAAAAAAAA DAAAAAAAAA AAAAAAAAAA, chance 0.113, 5 learners: yield-right-35m
+    Scenario("s10", (V("W", 38.8, "left", L), V("N", 37, "left", L), V("S", 23.1, "left", L),
+                     V("S", 71.9, "right", B), V("E", 30.7, "left", B))),
+    # draw 118: plan AAAAAAAAAA DDDAAAAAAA AAAAAAAAAA, chance 0.081, 5 learners: -
+    Scenario("s11", (V("E", 30.2, "right", L), V("W", 27.1, "left", L), V("E", 72.4, "right", L),
+                     V("S", 17.7, "left", B), V("S", 2.7, "right", B))),
+    # draw 126: plan ADADAAAAAA DAAAAAAAAA AAAAAAAAAA, chance 0.107, 5 learners: -
+    Scenario("s12", (V("S", 63, "right", L), V("W", 15.7, "straight", L), V("N", 13.8, "left", L),
+                     V("S", 42.7, "right", B), V("E", 22.4, "right", B))),
+    # draw 133: plan DAAAAAAAAA ADAAAAAAAA AAAAAAAAAA, chance 0.078, 5 learners: -
+    Scenario("s13", (V("E", 35.6, "straight", L), V("S", 41.5, "right", L), V("W", 28.3, "straight", L),
+                     V("N", 28.8, "straight", B), V("S", 57.6, "right", B))),
+    # draw 137: plan ADAAAAAAAA AAAAAAAAAA DAADAAAAAA, chance 0.047, 5 learners: -
+    Scenario("s14", (V("W", 65, "straight", L), V("S", 8, "left", L), V("E", 21.8, "left", L),
+                     V("N", 15.3, "straight", B), V("E", 42.6, "left", B))),
+    # draw 149: plan AAAAAAAAAA AAAAAAAAAA DAAAAAAAAA, chance 0.250, 5 learners: -
+    Scenario("s15", (V("N", 52.8, "left", L), V("W", 5.6, "right", L), V("N", 2.3, "straight", L),
+                     V("E", 9, "straight", B), V("N", 36.3, "right", B))),
+    # draw 178: plan AAAAAAAAAA AAAAAAAAAA ADDAAAAAAA, chance 0.530, 5 learners: -
+    Scenario("s16", (V("S", 73, "straight", L), V("N", 25.4, "left", L), V("E", 66.5, "left", L),
+                     V("N", 52.9, "straight", B), V("S", 10.2, "left", B))),
+    # draw 179: plan DAAAAAAAAA ADAAAAAAAA AAAAAAAAAA, chance 0.055, 5 learners: -
+    Scenario("s17", (V("N", 8.9, "left", L), V("N", 31.2, "left", L), V("E", 11.2, "left", L),
+                     V("N", 45, "straight", B), V("S", 73.4, "right", B))),
+    # draw 213: plan AAAAAAAAAA DAAAAAAAAA AAAAAAAAAA, chance 0.166, 5 learners: -
+    Scenario("s18", (V("S", 0.1, "right", L), V("E", 48.6, "left", L), V("S", 55.2, "left", L),
+                     V("W", 65.2, "straight", B), V("N", 30.3, "left", B))),
 ]
 
 
