@@ -1,7 +1,7 @@
 """Configurations that need coordination (MAPS §4.2.2): the simple behaviours, solvability over
 per-learner plans, and the check that puts them together. Not the paper's method: the paper asks
 that every scenario be solvable and that "simple reactive behaviors such as fixed yielding" not
-resolve it; this module decides both. Needs env.py and planner.py beside it.
+resolve it; this module decides both. Needs env.py, planner.py and vector_env.py beside it.
 
     import coordination as C
     C.simple_behaviours()              # [(name, kind, what)]: every behaviour below, by name
@@ -318,10 +318,10 @@ def first_reactive(scenarios, n_learners):
     return [names[int(np.argmax(row))] if row.any() else None for row in success]
 
 
-def examine(scenario, n_learners=3, length=SEQUENCE_LENGTH, search=True, reactive=False, known=None):
+def examine(scenario, n_learners=3, length=SEQUENCE_LENGTH, reactive=False, known=None):
     """Try every simple behaviour on `scenario` with k = n_learners, stopping at the first that
     succeeds (the reactive ones played as episodes, the common plans predicted from the solo
-    tracks); then, with 3 learners and `search`, search the joint plans and replay the one found.
+    tracks); then, with 3 learners, search the joint plans and replay the one found in the env.
     reactive: first_reactive's answer for this scenario when it is known already (False: not);
     known: an Examined of the same scenario with fewer learners, whose solo tracks are reused."""
     simple = first_reactive([scenario], n_learners)[0] if reactive is False else reactive
@@ -332,7 +332,7 @@ def examine(scenario, n_learners=3, length=SEQUENCE_LENGTH, search=True, reactiv
     common = common_plan_successes(solos, per)
     if common.any():
         return Examined(simple="common-" + plan_name(sequences(length)[np.argmax(common)]), solos=solos)
-    if not search or n_learners != 3:
+    if n_learners != 3:
         return Examined(solos=solos)
     if not all(v.any() for v, _, _ in per):
         return Examined(successes=0, solos=solos)

@@ -607,6 +607,9 @@ def main(argv=None):
             scenarios = load_scenarios(args.scenarios)
         except ScenarioError as e:
             fail(str(e))
+        few = [s.name for s in scenarios if len(s.vehicles) < 3]
+        if few:
+            fail(f"--scenarios {args.scenarios}: scenario {few[0]!r} has fewer than 3 vehicles (the check needs 3 learners)")
     else:
         scenarios = configurations()
     rows = [check(s) for s in scenarios]

@@ -25,7 +25,7 @@ from maps import Master
 
 REPO = Path(__file__).resolve().parent.parent
 # s01 at 0 deg and s03 at 0 deg: the rule crosses all 3 learners, always-accelerate crashes
-TWO_CONFIGURATIONS = [c for c in S.configurations() if c.name in ("s01-r0", "s03-r0")]
+TWO_CONFIGURATIONS = [c for c in S.configurations() if c.name in ("s01-r0", "s04-r0")]   # the rule policy solves both
 METRICS = {"episodes", "learners", "success_rate", "collision_rate", "collisions", "timeouts",
            "mean_reward", "episode_rewards", "avg_travel_time"}
 
