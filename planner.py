@@ -142,10 +142,10 @@ def states(tracks):
 
 def groups(rows):
     """Rows (n, 4) grouped by identical state (tracks that share their past, bit for bit):
-    (first row of each group (g,), group of each row (n,), rows sorted by group, group starts (g + 1,))."""
+    (first row of each group (g,), the rows sorted by group (n,), where each group starts there (g + 1,))."""
     keys = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
     _, first, group, counts = np.unique(keys, return_index=True, return_inverse=True, return_counts=True)
-    return first, group, np.argsort(group, kind="stable"), np.concatenate([[0], np.cumsum(counts)])
+    return first, np.argsort(group, kind="stable"), np.concatenate([[0], np.cumsum(counts)])
 
 
 def contacts(sa, sb):
@@ -170,7 +170,7 @@ def contacts(sa, sb):
         ib = ib[np.all((pb >= pa.min(0) - ra) & (pb <= pa.max(0) + ra), 1)]
         if not len(ia) or not len(ib):
             continue
-        (fa, ga, oa, ca), (fb, gb, ob, cb) = groups(sa[ia, s]), groups(sb[ib, s])
+        (fa, oa, ca), (fb, ob, cb) = groups(sa[ia, s]), groups(sb[ib, s])
         xa, xb = sa[ia[fa], s], sb[ib[fb], s]                        # one state per group
         gap = np.linalg.norm(xb[None, :, :2] - xa[:, None, :2], axis=-1)
         u, v = np.nonzero(gap <= reach + xa[:, 3:4] * DT)
