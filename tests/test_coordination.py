@@ -15,6 +15,11 @@ import scenarios as S
 # yet a crash): highway-env removes them before the impact is applied, so the joint plan succeeds.
 LAST_SUBSTEP = S.draw(2000, 15, 3)
 LAST_SUBSTEP_PLANS = (55, 198, 0)
+# Learner 0 under plan 544 touches a background vehicle at the last sub-step of the decision in
+# which it crosses (the 5th) and the background vehicle does not: no crash if the episode ends
+# then (the others accelerate throughout and have crossed), a crash otherwise.
+DEADLINE = S.draw(2000, 46, 3)
+DEADLINE_PLANS = ((544, 1023, 1023), (544, 0b0000111111, 0b0000111111))
 
 
 def test_a_plan_is_ten_actions_then_accelerate_and_there_are_1024():
@@ -97,12 +102,12 @@ def joint_success(per, pairs, plan):
 
 
 def test_predicted_joint_plans_succeed_exactly_when_they_do_in_the_env():
-    """Module docstring (solvable): from solo tracks and pair tables, 24 random joint plans (and the
-    one with a last-sub-step impact) are predicted to succeed exactly when env.IntersectionEnv
-    says so (the pair tables only for the plans tried)."""
+    """Module docstring (solvable): from solo tracks and pair tables, 24 random joint plans (and those
+    with a last-sub-step impact) are predicted to succeed exactly when env.IntersectionEnv says so
+    (the pair tables only for the plans tried)."""
     rng = np.random.default_rng(0)
     for scenario, plans in ((S.draw(1000, 36, 3), [tuple(rng.integers(0, 1024, 3)) for _ in range(24)]),
-                            (LAST_SUBSTEP, [LAST_SUBSTEP_PLANS])):
+                            (LAST_SUBSTEP, [LAST_SUBSTEP_PLANS]), (DEADLINE, DEADLINE_PLANS)):
         solos = C.solo_tracks(scenario, 3)
         per = C.with_background(solos)
         tried = [np.isin(np.arange(1024), [p[i] for p in plans]) for i in range(3)]
@@ -114,6 +119,9 @@ def test_predicted_joint_plans_succeed_exactly_when_they_do_in_the_env():
             assert joint_success(per, pairs, plan) == info["success"], (scenario.name, plan)
             seen.add(info["success"])
         assert seen == ({True, False} if len(plans) > 1 else {True})
+        if scenario is DEADLINE:
+            latest = [max(per[i][2][q] for i, q in enumerate(plan)) for plan in DEADLINE_PLANS]
+            assert latest[0] <= per[0][1][544] == 5 < latest[1]     # every learner across by then, or not
 
 
 def test_an_impact_at_the_last_sub_step_of_a_crossing_is_no_crash():
