@@ -1,16 +1,17 @@
-"""A privileged centralized planner: receding-horizon search over joint open-loop plans (issue 10).
+"""A privileged centralized planner: receding-horizon search over joint open-loop plans.
 
 Not the paper's method. It reads every vehicle's simulator state (highway-env bodies), which no
 MAPS agent sees, and plans for all learners at once: the reference row of the generalization table,
-the teacher of imitation, and (with scenarios.py) the search oracle that decides whether a
-configuration is solvable (MAPS §4.2.2).
+the teacher of imitation. Its single-vehicle tracks and pairwise contact tables (contacts,
+contacts_lined) are also what coordination.py decides solvability with (MAPS §4.2.2), over a
+broader plan family than the planner's.
 
     import planner
     actions = planner.planner_policy(obs, env)   # same signature as scenarios.rule_policy
     plan = planner.search(env)                   # the best joint plan from env's current state
 
 Plans. Each learner's candidate plans are "decelerate for n decisions, then accelerate until it
-has crossed", n = 0..N_DECELERATE (the issue's family); a joint plan picks one per learner (9^k of
+has crossed", n = 0..N_DECELERATE; a joint plan picks one per learner (9^k of
 them). Re-planned at every decision, the plan's first actions are taken. A plan n > 0 one
 decision later is plan n - 1, so a joint plan that succeeds stays available: once the planner
 has found a success it keeps one, and each re-plan can only shorten the predicted travel time.
@@ -21,15 +22,18 @@ Until the first collision a vehicle's trajectory therefore depends on its own ac
 a joint plan succeeds iff every learner arrives within the step limit and no two vehicles touch
 while both are on the road. So each vehicle is simulated alone (a copy of its body, stepped as
 IntersectionEnv._simulate steps it) under each of its plans, and each pair of trajectories is
-checked with highway-env's own collision test (RoadObject.handle_collisions, as Road.step calls
-it): 9 single-vehicle rollouts per learner (sharing their deceleration prefix) and 81 plan pairs
-per pair of learners stand for 9^k joint rollouts, with the same floating-point trajectories. One conservative difference: a pair about to touch within
-the next 1/15 s ("will intersect") counts as a collision even when the simulator would have
-removed an arriving vehicle first. tests/test_planner.py checks the prediction against env.step.
+checked with highway-env's collision test (RoadObject.handle_collisions as Road.step calls it,
+vectorized bit for bit by vector_env.collision_test): 9 single-vehicle rollouts per learner
+(sharing their deceleration prefix) and 81 plan pairs per pair of learners stand for 9^k joint
+rollouts, with the same floating-point trajectories. One conservative difference: a pair about to
+touch within the next 1/15 s ("will intersect") counts as a collision even when the simulator
+would have removed an arriving vehicle first (coordination.pair_status makes that exception).
+tests/test_planner.py checks the prediction against env.step.
 
 Objective. Among joint plans that succeed, the smallest sum of learner travel times [steps] (ties:
-the first in plan order, fewest decelerations for the first learner, then the second, ...); when none succeeds, the one whose first collision comes
-latest, so that the next re-plan starts from the most room. Needs env.py beside it.
+the first in plan order, fewest decelerations for the first learner, then the second, ...); when
+none succeeds, the one whose first collision comes latest, so that the next re-plan starts from
+the most room. Needs env.py and vector_env.py beside it.
 """
 import copy
 from dataclasses import dataclass
@@ -37,8 +41,9 @@ from dataclasses import dataclass
 import numpy as np
 
 import env as E
+import vector_env as VE
 
-N_DECELERATE = 8        # longest deceleration prefix of a plan [decisions] (issue 10: n = 0..8)
+N_DECELERATE = 8        # longest deceleration prefix of a plan [decisions]: n = 0..8
 PLANS = N_DECELERATE + 1
 DT = 1.0 / E.SIMULATION_FREQUENCY     # [s] one simulation sub-step
 SUBSTEPS = E.SIMULATION_FREQUENCY // E.POLICY_FREQUENCY
@@ -120,57 +125,91 @@ def stack(tracks, length):
     return out
 
 
-def corners(position, heading, body):
-    """(n, 4, 2) corners of the body's rectangle at n states, as RoadObject.polygon."""
-    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    x = np.array([-1, -1, 1, 1]) * body.LENGTH / 2
-    y = np.array([-1, 1, 1, -1]) * body.WIDTH / 2
-    return np.stack([c * x - s * y, s * x + c * y], axis=-1) + position[:, None]
+def touch(a, b):
+    """What highway-env's RoadObject.handle_collisions(b, DT) (a checking b, as Road.step calls it)
+    finds for n state pairs: (impact, crash), each (n,) bool. impact: the bodies will intersect
+    within DT (both get an impact, and are crashed at their next sub-step); crash: they intersect
+    now (crashed at once). a, b: (n, 4) states [x, y, heading, speed]; vector_env.collision_test,
+    bit for bit highway-env's test."""
+    crash, impact, _, _ = VE.collision_test(tuple(a.T), tuple(b.T))
+    return impact, crash
 
 
-def may_touch(a, b, body_a, body_b):
-    """Which of n state pairs highway-env's separating-axis test (utils.are_polygons_intersecting)
-    could find intersecting now or within DT (a swept by the relative displacement), widened by
-    REACH_SLACK: a vectorized filter, confirmed exactly by contact_table. a, b: (position (n, 2),
-    heading (n,), speed (n,))."""
-    pa, pb = corners(a[0], a[1], body_a), corners(b[0], b[1], body_b)
-    velocity = lambda t: t[2][:, None] * np.stack([np.cos(t[1]), np.sin(t[1])], -1)
-    sweep = (velocity(a) - velocity(b)) * DT                        # (n, 2) [m]
-    apart = np.zeros(len(sweep), bool)
-    for edge in (pa[:, 1] - pa[:, 0], pa[:, 2] - pa[:, 1], pb[:, 1] - pb[:, 0], pb[:, 2] - pb[:, 1]):
-        normal = np.stack([-edge[:, 1], edge[:, 0]], -1) / np.linalg.norm(edge, axis=1, keepdims=True)
-        on_a, on_b = np.einsum("nck,nk->nc", pa, normal), np.einsum("nck,nk->nc", pb, normal)
-        shift = np.einsum("nk,nk->n", sweep, normal)
-        low_a, high_a = on_a.min(1) + np.minimum(shift, 0), on_a.max(1) + np.maximum(shift, 0)
-        apart |= np.maximum(on_b.min(1) - high_a, low_a - on_b.max(1)) > REACH_SLACK
-    return ~apart
+def states(tracks):
+    """(P, S, 4) states [x, y, heading, speed] of stacked tracks (stack's three arrays)."""
+    return np.concatenate([tracks[0], tracks[1][..., None], tracks[2][..., None]], -1)
 
 
-def contact_table(tracks_a, tracks_b, body_a, body_b):
+def groups(rows):
+    """Rows (n, 4) grouped by identical state (tracks that share their past, bit for bit):
+    (first row of each group (g,), the rows sorted by group (n,), where each group starts there (g + 1,))."""
+    keys = np.ascontiguousarray(rows).view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, first, group, counts = np.unique(keys, return_index=True, return_inverse=True, return_counts=True)
+    return first, np.argsort(group, kind="stable"), np.concatenate([[0], np.cumsum(counts)])
+
+
+def contacts(sa, sb):
+    """The first contact of every pair of tracks: (first, crash), each (Pa, Pb). first: the sub-step
+    at which highway-env's collision test (touch, a checking b) first finds an impact or a crash
+    while both are on the road (np.inf: never); crash: whether that first contact is a crash (the
+    bodies intersect) rather than an impact only, which becomes a crash at the next sub-step unless
+    the vehicle has left the road by then. sa, sb: (Pa, S, 4), (Pb, S, 4) states (`states`).
+
+    Sub-step by sub-step: tracks that share their past share their state, so each distinct state
+    is tested once; a bounding-box filter and the spherical pre-check leave few pairs for touch."""
+    first = np.full((len(sa), len(sb)), np.inf)
+    crash = np.zeros(first.shape, bool)
+    reach = VE.DIAGONAL + REACH_SLACK
+    for s in range(min(sa.shape[1], sb.shape[1])):
+        ia, ib = np.flatnonzero(~np.isnan(sa[:, s, 3])), np.flatnonzero(~np.isnan(sb[:, s, 3]))
+        if not len(ia) or not len(ib):
+            continue
+        ra = reach + np.nanmax(sa[ia, s, 3]) * DT          # no pair farther apart can touch now
+        pa, pb = sa[ia, s, :2], sb[ib, s, :2]
+        ia = ia[np.all((pa >= pb.min(0) - ra) & (pa <= pb.max(0) + ra), 1)]
+        ib = ib[np.all((pb >= pa.min(0) - ra) & (pb <= pa.max(0) + ra), 1)]
+        if not len(ia) or not len(ib):
+            continue
+        (fa, oa, ca), (fb, ob, cb) = groups(sa[ia, s]), groups(sb[ib, s])
+        xa, xb = sa[ia[fa], s], sb[ib[fb], s]                        # one state per group
+        gap = np.linalg.norm(xb[None, :, :2] - xa[:, None, :2], axis=-1)
+        u, v = np.nonzero(gap <= reach + xa[:, 3:4] * DT)
+        if not len(u):
+            continue
+        open_ = np.isinf(first[ia[fa[u]], ib[fb[v]]])   # no contact yet (a group shares its past)
+        u, v = u[open_], v[open_]
+        single = (ca[u + 1] - ca[u] == 1) & (cb[v + 1] - cb[v] == 1)
+        impact, hard = touch(xa[u], xb[v])
+        alone = impact & single                 # one track each side: set directly (no contact yet)
+        first[ia[fa[u[alone]]], ib[fb[v[alone]]]] = s
+        crash[ia[fa[u[alone]]], ib[fb[v[alone]]]] = hard[alone]
+        for g, h, c in zip(u[impact & ~alone], v[impact & ~alone], hard[impact & ~alone]):
+            block = np.ix_(ia[oa[ca[g]:ca[g + 1]]], ib[ob[cb[h]:cb[h + 1]]])
+            new = np.isinf(first[block])
+            first[block] = np.where(new, s, first[block])
+            crash[block] = np.where(new, c, crash[block])
+    return first, crash
+
+
+def contacts_lined(sa, sb):
+    """contacts for n pairs of tracks lined up (track i of sa with track i of sb): (first, crash), each (n,)."""
+    with np.errstate(invalid="ignore"):     # NaN: one of the two has left the road
+        gap = np.sqrt((sb[..., 0] - sa[..., 0]) ** 2 + (sb[..., 1] - sa[..., 1]) ** 2)   # (n, S) [m]
+        near = gap <= VE.DIAGONAL + sa[..., 3] * DT + REACH_SLACK
+    i, s = np.nonzero(near)                                                        # in (i, s) order
+    impact, hard = touch(sa[i, s], sb[i, s])
+    rows, at = np.unique(i[impact], return_index=True)                             # each pair's first
+    first, crash = np.full(len(sa), np.inf), np.zeros(len(sa), bool)
+    first[rows], crash[rows] = s[impact][at], hard[impact][at]
+    return first, crash
+
+
+def contact_table(tracks_a, tracks_b):
     """(len(tracks_a), len(tracks_b)): the first sub-step at which each pair of tracks touches
     (np.inf: never while both are on the road), by highway-env's own test with the vehicle earlier
-    on the road (a) checking the later one (b), as Road.step does. Two vectorized filters (the
-    spherical pre-check of RoadObject._is_colliding, then may_touch) leave few states for the
-    exact RoadObject.handle_collisions on scratch copies of the bodies."""
+    on the road (a) checking the later one (b), as Road.step does (contacts)."""
     length = max(len(t.speed) for t in (*tracks_a, *tracks_b))
-    a, b = stack(tracks_a, length), stack(tracks_b, length)
-    with np.errstate(invalid="ignore"):     # NaN: one of the two has left the road
-        gap = np.linalg.norm(b[0][None] - a[0][:, None], axis=-1)                 # (Pa, Pb, S) [m]
-        near = gap <= (body_a.diagonal + body_b.diagonal) / 2 + a[2][:, None] * DT + REACH_SLACK
-    i, j, s = np.nonzero(near)                                                     # in (i, j, s) order
-    keep = may_touch([x[i, s] for x in a], [x[j, s] for x in b], body_a, body_b)
-    table = np.full((len(tracks_a), len(tracks_b)), np.inf)
-    scratch_a, scratch_b = clone(body_a), clone(body_b)
-    for i, j, s in zip(i[keep], j[keep], s[keep]):
-        if table[i, j] < np.inf:
-            continue
-        for body, x, n in ((scratch_a, a, i), (scratch_b, b, j)):
-            body.position, body.heading, body.speed = x[0][n, s], x[1][n, s], x[2][n, s]
-            body.crashed, body.impact = False, None
-        scratch_a.handle_collisions(scratch_b, DT)
-        if scratch_a.crashed or scratch_a.impact is not None:
-            table[i, j] = s
-    return table
+    return contacts(states(stack(tracks_a, length)), states(stack(tracks_b, length)))[0]
 
 
 # --- the joint plan -----------------------------------------------------------------------------
@@ -206,7 +245,7 @@ def predict(env):
     first = np.full((PLANS,) * len(learners), np.inf)
     for u in range(len(cars)):
         for w in range(u + 1, len(cars)):
-            table = contact_table(tracks[u], tracks[w], cars[u].body, cars[w].body)
+            table = contact_table(tracks[u], tracks[w])
             first = np.minimum(first, table.reshape(view(cars[u], cars[w])))
     travel = np.zeros_like(first)
     for car, ts in zip(cars, tracks):

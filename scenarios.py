@@ -1,48 +1,48 @@
-"""The intersection configurations of MAPS (§4.2): the paper's 72 (18 base scenarios x 4
-rotations) and configurations drawn at random in the paper's ranges (issue 10). Needs env.py and
-planner.py beside it.
+"""The intersection configurations of MAPS (§4.2), all of them ones that need coordination.
+
+The 72 (18 base scenarios x 4 rotations) and configurations drawn at random in the paper's
+ranges. Needs env.py, planner.py, coordination.py and vector_env.py beside it.
 
 A scenario lists five vehicles (approach N/E/S/W, distance in metres back from the intersection
 entry, turn, learner or background). The paper hand-designed its 18 scenarios; they are published
 in the authors' repository (DRL-Research/RL, README "Status"), where a constant always-accelerate
-policy solves all 72, so ours are our own: drawn at random (`python scenarios.py --search 18
---seed 0`) and kept only where the checks below held under the rule of that time (solvable by the
-rule policy, the old non-triviality), then frozen in the table with the conflict each poses.
+policy solves all 72, so ours are our own: base scenarios drawn at random and kept when all four
+rotations need coordination (`python scenarios.py --bases 18 --seed 72 --out splits/72.json`),
+then frozen in BASE_SCENARIOS.
 
-    python scenarios.py          # one row per configuration; exit 1 if any is unsolvable or trivial
-    python scenarios.py --json   # the 72 configurations in the JSON shape load_scenarios() reads
+    python scenarios.py                    # the filter table of the 72; exit 1 if one fails a filter
+    python scenarios.py --scenarios FILE   # the same for the configurations of FILE
+    python scenarios.py --json             # the 72 configurations in the JSON shape load_scenarios() reads
     python scenarios.py --generate 200 --seed 1000 --out splits/test.json   # the test split
 
-Checks (§4.2.2), run on every configuration, with 3 learners (the main setting), 1 (Phase 1) and
-5 (the zero-shot test):
-- solvable: some joint plan gets every learner across with no collision within 50 steps. The
-  rule-based reference policy (rule_policy) finding one is enough; the search (solve()) decides
-  without it: every combination of per-learner open-loop plans "decelerate n times, then
-  accelerate" (n = 0..8, 9^k combinations, predicted by planner.search and played in the env),
-  then the receding-horizon planner of planner.py;
-- non-trivial, as the 72 were frozen (the exit status): learners that only keep their speed
-  (alternating accelerate/decelerate) collide, and learners that only accelerate collide or fail,
-  with 3 learners and (our addition, so that Phase 1 is no "always accelerate" task either) with 1;
-- non-trivial, the generator's rule (reported in the table, not enforced on the 72): keep-speed,
-  always-accelerate and fixed-yield (§4.2.2's "simple reactive behaviors such as fixed yielding")
-  all fail;
-- background vehicles alone do not collide (reported; enforced by the generator).
+Needs coordination (§4.2.2, decided by coordination.py with 3 learners): solvable, some joint plan
+of per-learner action sequences gets every learner across with no collision, and no simple
+behaviour solves it: every learner taking the same plan (1,024 of them), keep-speed, fixed
+yielding and priority to the right at 5-50 m (coordination's docstring lists them and says why
+these). With 5 learners (the zero-shot test) the simple behaviours are checked too and the first
+that succeeds is recorded (simple_5); --five-learners makes that a filter.
 
-Generated configurations (`--generate N --seed S [--learners K] [--out FILE]`, ours). Draw d of
-seed S comes from np.random.default_rng([S, d]): five vehicles, each with an approach uniform over
-N, E, S, W, a turn uniform over straight, left, right and a distance uniform on 0.0, 0.1, ..., 75.0 m
-(§4.2.3); the first K (default 3) are learners, the rest constant-speed background. Draws d = 0,
-1, 2, ... are kept in order while they pass, for k = K learners, the filters in this order:
+The filters, in the order the generator applies them (rejection()):
   gap         two vehicles on one approach less than 10 m apart (validate(): they would overlap);
   background  background vehicles collide when they drive alone;
-  trivial     keep-speed, always-accelerate or fixed-yield succeeds;
-  unsolvable  the search finds no joint plan.
-Same seed, same file, byte for byte; the first m configurations of N are those of --generate m.
-Each entry also records its draw index and what solved it ("open-loop" or "planner").
+  simple      a simple behaviour succeeds (counted one by one in the counts file);
+  unsolvable  no joint plan succeeds.
+The joint plan found is replayed in env.IntersectionEnv, and must succeed there.
+
+Generated configurations (`--generate N --seed S [--out FILE]`, ours). Draw d of seed S comes
+from np.random.default_rng([S, d]): five vehicles, each with an approach uniform over N, E, S, W,
+a turn uniform over straight, left, right and a distance uniform on 0.0, 0.1, ..., 75.0 m
+(§4.2.3); the first 3 are learners, the rest constant-speed background. Draws d = 0, 1, 2, ... are
+kept in order while they pass every filter; `--bases N` keeps a draw when all four of its
+rotations do (named s01, s02, ...). Same seed, same file, byte for byte; the first m
+configurations of N are those of --generate m. Beside --out FILE the rejection counts go to
+FILE.counts.json (FILE less .json).
 
 JSON shape: [{"name": str, "vehicles": [{"approach": "N|E|S|W", "distance": metres,
-"turn": "straight|left|right", "learner": bool}, ...]}, ...]; --generate writes one configuration
-a line.
+"turn": "straight|left|right", "learner": bool}, ...]}, ...]; the generator writes one
+configuration a line and adds, per configuration: base and rotation (--bases), its draw, its plan
+(one A/D sequence per learner, then accelerate), joint_successes and chance (how many of the
+1,024^3 joint plans succeed, and that share: a chance floor) and simple_5.
 """
 import json
 import os
@@ -53,8 +53,9 @@ from functools import lru_cache
 
 import numpy as np
 
+import coordination as C
 import env as E
-import planner as P
+import vector_env as VE
 from cli import SEEDS, Parser, entry_point, fail, number
 
 
@@ -79,70 +80,67 @@ def V(approach, distance, turn, learner):
 
 
 L, B = True, False   # learner, background
-# Each entry: the conflict it poses (what "always accelerate" runs into), then the scenario:
-# V(approach, distance from the entry [m], turn, L = learner | B = background). The first learner
-# is the one Phase 1 trains (k = 1); "must yield" means the rule policy lets the other go first.
+# The 18 base scenarios: draws of seed 72 whose four rotations need coordination (module
+# docstring; splits/72.json holds every rotation with its plan). Each entry: the draw, a joint plan
+# that succeeds (one A/D sequence per learner, then accelerate), the chance floor (the share of
+# the 1,024^3 joint plans that succeed) and the first simple behaviour that solves it with 5
+# learners (-: none); then V(approach, distance from the entry [m], turn, L = learner | B = background).
+# The first learner is the one Phase 1 trains (k = 1).
 BASE_SCENARIOS = [
-    # First learner must yield to E-left (paths cross)
-    Scenario("s01", (V("S", 20, "straight", L), V("N", 60, "straight", L), V("S", 70, "right", L),
-                     V("E", 5, "left", B), V("W", 45, "straight", B))),
-    # First learner must yield to E-straight (paths cross);
-    # accelerating learners also meet each other (S-straight, N-right)
-    Scenario("s02", (V("S", 25, "straight", L), V("E", 65, "right", L), V("N", 40, "right", L),
-                     V("E", 20, "straight", B), V("N", 70, "straight", B))),
-    # First learner must yield to N-straight (paths cross)
-    Scenario("s03", (V("S", 75, "left", L), V("N", 20, "left", L), V("S", 0, "left", L),
-                     V("N", 50, "right", B), V("N", 60, "straight", B))),
-    # First learner must yield to S-right (rear-end on the same approach)
-    Scenario("s04", (V("S", 65, "right", L), V("W", 65, "right", L), V("E", 70, "left", L),
-                     V("W", 5, "straight", B), V("S", 55, "right", B))),
-    # First learner must yield to E-right (paths cross)
-    Scenario("s05", (V("W", 25, "left", L), V("S", 65, "left", L), V("N", 40, "left", L),
-                     V("E", 60, "right", B), V("E", 20, "right", B))),
-    # First learner must yield to W-left (paths cross);
-    # accelerating learners also meet each other (N-straight, W-right)
-    Scenario("s06", (V("N", 20, "straight", L), V("S", 75, "left", L), V("W", 35, "right", L),
-                     V("S", 60, "straight", B), V("W", 10, "left", B))),
-    # First learner must yield to E-left (paths cross)
-    Scenario("s07", (V("W", 65, "right", L), V("W", 40, "straight", L), V("N", 70, "left", L),
-                     V("W", 25, "left", B), V("E", 45, "left", B))),
-    # First learner must yield to W-straight (paths cross);
-    # accelerating learners also meet each other (S-left, W-right)
-    Scenario("s08", (V("S", 45, "left", L), V("W", 30, "right", L), V("S", 5, "straight", L),
-                     V("E", 40, "right", B), V("W", 40, "straight", B))),
-    # First learner must yield to E-straight (paths cross);
-    # accelerating learners also meet each other (N-straight, E-left)
-    Scenario("s09", (V("N", 35, "straight", L), V("S", 55, "left", L), V("E", 40, "left", L),
-                     V("S", 15, "left", B), V("E", 20, "straight", B))),
-    # First learner must yield to W-left (paths cross)
-    Scenario("s10", (V("S", 65, "left", L), V("N", 55, "left", L), V("E", 70, "left", L),
-                     V("W", 30, "right", B), V("W", 55, "left", B))),
-    # First learner must yield to W-left (paths cross);
-    # accelerating learners also meet each other (E-straight, W-straight, N-right)
-    Scenario("s11", (V("E", 45, "straight", L), V("W", 70, "straight", L), V("N", 50, "right", L),
-                     V("W", 40, "left", B), V("E", 5, "right", B))),
-    # First learner must yield to N-straight (rear-end on the same approach)
-    Scenario("s12", (V("N", 50, "straight", L), V("E", 55, "straight", L), V("E", 75, "left", L),
-                     V("N", 40, "straight", B), V("W", 55, "left", B))),
-    # First learner must yield to E-straight (paths cross)
-    Scenario("s13", (V("N", 50, "left", L), V("S", 0, "right", L), V("N", 30, "right", L),
-                     V("E", 30, "left", B), V("E", 40, "straight", B))),
-    # First learner must yield to W-left (paths cross)
-    Scenario("s14", (V("N", 75, "straight", L), V("N", 45, "straight", L), V("E", 0, "straight", L),
-                     V("S", 50, "straight", B), V("W", 60, "left", B))),
-    # First learner must yield to W-left (paths cross);
-    # accelerating learners also meet each other (N-straight, S-left, W-right)
-    Scenario("s15", (V("N", 65, "straight", L), V("S", 60, "left", L), V("W", 65, "right", L),
-                     V("W", 30, "left", B), V("W", 50, "left", B))),
-    # First learner must yield to E-straight (rear-end on the same approach)
-    Scenario("s16", (V("E", 75, "straight", L), V("W", 70, "straight", L), V("W", 25, "left", L),
-                     V("E", 60, "straight", B), V("S", 35, "left", B))),
-    # First learner must yield to S-left (paths cross)
-    Scenario("s17", (V("N", 60, "right", L), V("S", 70, "right", L), V("S", 10, "straight", L),
-                     V("S", 40, "left", B), V("E", 0, "right", B))),
-    # First learner must yield to N-left (paths cross)
-    Scenario("s18", (V("E", 40, "left", L), V("S", 0, "right", L), V("W", 15, "right", L),
-                     V("N", 25, "left", B), V("S", 60, "left", B))),
+    # draw 43: plan ADAAAAAAAA DAAAAAAAAA AAAAAAAAAA, chance 0.270, 5 learners: -
+    Scenario("s01", (V("S", 74.8, "right", L), V("N", 26.3, "straight", L), V("S", 28.1, "left", L),
+                     V("S", 57.2, "straight", B), V("N", 58.7, "right", B))),
+    # draw 45: plan AAAAAAAAAA DAAAAAAAAA ADAAAAAAAA, chance 0.138, 5 learners: -
+    Scenario("s02", (V("W", 39.9, "right", L), V("N", 31.3, "straight", L), V("E", 34.2, "left", L),
+                     V("S", 60.3, "left", B), V("S", 27.9, "right", B))),
+    # draw 49: plan AAAAAAAAAA AADAAAAAAA ADAAAAAAAA, chance 0.046, 5 learners: -
+    Scenario("s03", (V("W", 51.8, "left", L), V("E", 45.3, "right", L), V("N", 71.1, "left", L),
+                     V("N", 53.2, "straight", B), V("W", 69.9, "left", B))),
+    # draw 50: plan AAAAAAAAAA DAADAAAAAA ADAAAAAAAA, chance 0.142, 5 learners: -
+    Scenario("s04", (V("N", 72.2, "left", L), V("N", 32.2, "left", L), V("E", 71.2, "straight", L),
+                     V("N", 3.5, "right", B), V("S", 32, "right", B))),
+    # draw 67: plan AAAAAAAAAA AAAAAAAAAA ADAAAAAAAA, chance 0.321, 5 learners: -
+    Scenario("s05", (V("N", 61.9, "straight", L), V("S", 16.1, "straight", L), V("E", 68, "left", L),
+                     V("W", 59.8, "left", B), V("W", 41.7, "straight", B))),
+    # draw 75: plan AAAAAAAAAA DAAAAAAAAA DDDAAAAAAA, chance 0.069, 5 learners: fixed-yield-45m
+    Scenario("s06", (V("E", 53, "straight", L), V("W", 45.3, "left", L), V("S", 46.8, "straight", L),
+                     V("E", 31.1, "left", B), V("W", 58, "straight", B))),
+    # draw 88: plan DAAAAAAAAA AAAAAAAAAA AAAAAAAAAA, chance 0.152, 5 learners: -
+    Scenario("s07", (V("E", 13.5, "right", L), V("W", 5.9, "left", L), V("N", 58.6, "straight", L),
+                     V("E", 69.6, "left", B), V("W", 62.8, "right", B))),
+    # draw 98: plan AAAAAAAAAA ADAAAAAAAA DAAAAAAAAA, chance 0.216, 5 learners: -
+    Scenario("s08", (V("E", 64.7, "straight", L), V("S", 62.8, "left", L), V("E", 32.9, "left", L),
+                     V("S", 24.9, "straight", B), V("W", 5.9, "straight", B))),
+    # draw 101: plan AAAAAAAAAA DADAAAAAAA AAAAAAAAAA, chance 0.195, 5 learners: -
+    Scenario("s09", (V("S", 45.7, "straight", L), V("E", 37.9, "left", L), V("W", 1.1, "left", L),
+                     V("E", 61.8, "straight", B), V("W", 25.1, "right", B))),
+    # draw 109: plan AAAAAAAAAA DAAAAAAAAA AAAAAAAAAA, chance 0.113, 5 learners: yield-right-35m
+    Scenario("s10", (V("W", 38.8, "left", L), V("N", 37, "left", L), V("S", 23.1, "left", L),
+                     V("S", 71.9, "right", B), V("E", 30.7, "left", B))),
+    # draw 118: plan AAAAAAAAAA DDDAAAAAAA AAAAAAAAAA, chance 0.081, 5 learners: -
+    Scenario("s11", (V("E", 30.2, "right", L), V("W", 27.1, "left", L), V("E", 72.4, "right", L),
+                     V("S", 17.7, "left", B), V("S", 2.7, "right", B))),
+    # draw 126: plan ADADAAAAAA DAAAAAAAAA AAAAAAAAAA, chance 0.107, 5 learners: -
+    Scenario("s12", (V("S", 63, "right", L), V("W", 15.7, "straight", L), V("N", 13.8, "left", L),
+                     V("S", 42.7, "right", B), V("E", 22.4, "right", B))),
+    # draw 133: plan DAAAAAAAAA ADAAAAAAAA AAAAAAAAAA, chance 0.078, 5 learners: -
+    Scenario("s13", (V("E", 35.6, "straight", L), V("S", 41.5, "right", L), V("W", 28.3, "straight", L),
+                     V("N", 28.8, "straight", B), V("S", 57.6, "right", B))),
+    # draw 137: plan ADAAAAAAAA AAAAAAAAAA DAADAAAAAA, chance 0.047, 5 learners: -
+    Scenario("s14", (V("W", 65, "straight", L), V("S", 8, "left", L), V("E", 21.8, "left", L),
+                     V("N", 15.3, "straight", B), V("E", 42.6, "left", B))),
+    # draw 149: plan AAAAAAAAAA AAAAAAAAAA DAAAAAAAAA, chance 0.250, 5 learners: -
+    Scenario("s15", (V("N", 52.8, "left", L), V("W", 5.6, "right", L), V("N", 2.3, "straight", L),
+                     V("E", 9, "straight", B), V("N", 36.3, "right", B))),
+    # draw 178: plan AAAAAAAAAA AAAAAAAAAA ADDAAAAAAA, chance 0.530, 5 learners: -
+    Scenario("s16", (V("S", 73, "straight", L), V("N", 25.4, "left", L), V("E", 66.5, "left", L),
+                     V("N", 52.9, "straight", B), V("S", 10.2, "left", B))),
+    # draw 179: plan DAAAAAAAAA ADAAAAAAAA AAAAAAAAAA, chance 0.055, 5 learners: -
+    Scenario("s17", (V("N", 8.9, "left", L), V("N", 31.2, "left", L), V("E", 11.2, "left", L),
+                     V("N", 45, "straight", B), V("S", 73.4, "right", B))),
+    # draw 213: plan AAAAAAAAAA DAAAAAAAAA AAAAAAAAAA, chance 0.166, 5 learners: -
+    Scenario("s18", (V("S", 0.1, "right", L), V("E", 48.6, "left", L), V("S", 55.2, "left", L),
+                     V("W", 65.2, "straight", B), V("N", 30.3, "left", B))),
 ]
 
 
@@ -219,7 +217,7 @@ def to_json(scenario, **extra):
                           "learner": v.learner} for v in scenario.vehicles], **extra}
 
 
-# --- prioritized configuration sampling (train.py --prioritized-scenarios; ours, issue 11 lever c) -
+# --- prioritized configuration sampling (train.py --prioritized-scenarios; ours) -----------------
 PLR_WINDOW = 5          # a configuration's score: its failure rate over its last 5 episodes (ours)
 PLR_TEMPERATURE = 1.0   # beta: h(S_i)^(1/beta) = 1 / rank (ours; PLR's 0.1, tuned for continuous value-loss
                         # scores, puts nearly every draw on the top group of tied failure rates)
@@ -345,123 +343,82 @@ def rule_policy(obs, env):
     return actions
 
 
-# --- scripted policies for the non-triviality checks ----------------------------------------------
-def keep_speed(obs, env):
-    """'Keep speed' without a keep action: accelerate, decelerate, accelerate, ... (all learners)."""
-    return np.full(env.n_learners, E.ACCELERATE if env.steps % 2 == 0 else E.DECELERATE)
-
-
+# --- episodes ----------------------------------------------------------------------------------
 def always_accelerate(obs, env):
+    """Every learner accelerates at every decision (a constant policy)."""
     return np.full(env.n_learners, E.ACCELERATE)
 
 
-def fixed_yield(obs, env):
-    """A reactive rule: decelerate while another vehicle is within 20 m and nearer the centre."""
-    actions = np.full(env.n_learners, E.ACCELERATE)
-    for i, car in enumerate(env.learners):
-        if not car.on_road:
-            continue
-        r = np.linalg.norm(car.body.position)
-        for other in env.cars:
-            if other is not car and other.on_road and np.linalg.norm(other.body.position) < r and \
-                    np.linalg.norm(other.body.position - car.body.position) < 20:
-                actions[i] = E.DECELERATE
-    return actions
-
-
-def run_episode(env, policy, scenario):
-    """One episode of `policy(obs, env)` on `scenario`; returns the last info."""
-    obs, info = env.reset(options={"scenario": scenario})
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(policy(obs, env))
-        done = terminated or truncated
-    return info
+run_episode = C.run_episode
 
 
 def outcome(info):
     return "success" if info["success"] else ("collision" if info["collision"] else "timeout")
 
 
-# --- the checks of §4.2.2 ------------------------------------------------------------------------
-NAIVE = (("keep_speed", keep_speed), ("always_accelerate", always_accelerate), ("fixed_yield", fixed_yield))
+def background_collides(scenarios):
+    """For each scenario: two of its background vehicles collide when they drive alone (each holds
+    20 m/s to its exit; vector_env.pair_crash, highway-env's collision rule). All in one batch."""
+    if not scenarios:
+        return []
+    starts = [VE.initial_state(s, 3) for s in scenarios]
+    background = [np.flatnonzero(~start["learner"]) for start in starts]
+    rows = np.cumsum([0] + [len(b) for b in background])
+    tracks = VE.drive_alone({key: np.concatenate([start[key][b] for start, b in zip(starts, background)])
+                             for key in starts[0]}, np.full((rows[-1], E.MAX_STEPS), -1))
+    pairs = [(rows[n] + u, rows[n] + w) for n, b in enumerate(background) for u, w in zip(*np.triu_indices(len(b), 1))]
+    first, second = (np.array([p[i] for p in pairs], int) for i in (0, 1))
+    crash = np.isfinite(VE.pair_crash(tracks.take(first), tracks.take(second))) if pairs else np.zeros(0, bool)
+    owner = np.searchsorted(rows, first, side="right") - 1
+    return [bool(crash[owner == n].any()) for n in range(len(scenarios))]
 
 
-def open_loop(decelerations):
-    """The joint open-loop plan "learner i decelerates decelerations[i] times, then accelerates"
-    as a policy (planner.py's plans, played from the start of an episode)."""
-    return lambda obs, env: np.array([P.plan_action(n, env.steps) for n in decelerations])
+# --- the filters (§4.2.2) -------------------------------------------------------------------------
+FILTERS = ("gap", "background", "simple", "unsolvable")   # in the order rejection() applies them
 
 
-def solve(env, scenario):
-    """Solvable by search (§4.2.2, decided without the rule policy): 'open-loop' when some joint
-    plan "decelerate n, then accelerate" (n = 0..8 per learner, all 9^k combinations, predicted by
-    planner.search) succeeds when played in the env, else 'planner' when the receding-horizon
-    planner (re-planning every decision) succeeds, else None."""
-    env.reset(options={"scenario": scenario})
-    plan = P.search(env)
-    if plan.success and run_episode(env, open_loop(plan.decelerations), scenario)["success"]:
-        return "open-loop"
-    return "planner" if run_episode(env, P.planner_policy, scenario)["success"] else None
+def rejection(scenario, reactive=False, cheap=None):
+    """The first filter `scenario` fails with 3 learners (FILTERS; the module docstring), what
+    failed it (the simple behaviour that solves it, else None), and coordination.examine's record
+    (None for gap and background). reactive: examine's; cheap: cheap_rejections' answer when known.
+    A plan that the search predicts but that fails when replayed in the env is a bug of the
+    prediction: RuntimeError."""
+    failed = cheap_rejections([scenario])[0] if cheap is None else cheap
+    if failed:
+        return failed, None, None
+    found = C.examine(scenario, 3, reactive=reactive)
+    if found.simple:
+        return "simple", found.simple, found
+    if found.plan is None:
+        return "unsolvable", None, found
+    if not found.replayed:
+        raise RuntimeError(f"{scenario.name}: the joint plan {found.plan} was predicted to succeed and fails in the env")
+    return None, None, found
 
 
-def background_collides(env, scenario):
-    """Two background vehicles collide when they drive alone (each holds 20 m/s to its exit)."""
-    env.reset(options={"scenario": scenario})
-    cars = [c for c in env.cars if not c.learner]
-    tracks = [P.drive(c, P.clone(c.body), None, E.MAX_STEPS) for c in cars]
-    return any(P.contact_table([tracks[u]], [tracks[w]], cars[u].body, cars[w].body)[0, 0] < np.inf
-               for u in range(len(cars)) for w in range(u + 1, len(cars)))
-
-
-def check(scenarios, n_learners):
-    """Outcome of each scripted policy, of the rule policy and of the search, for k learners."""
-    env = E.IntersectionEnv(scenarios, n_learners)
-    rows = []
-    for sc in scenarios:
-        row = {"name": sc.name, "base": sc.base or sc.name, "rotation": 90 * sc.rotation}
-        for label, policy in (*NAIVE, ("rule", rule_policy)):
-            info = run_episode(env, policy, sc)
-            row[label] = outcome(info)
-            if label == "rule":
-                row["rule_travel_time"] = float(info["travel_time"].mean())
-        row["search"] = solve(env, sc)
-        row["background_collides"] = background_collides(env, sc)
-        row["solvable"] = row["rule"] == "success" or row["search"] is not None
-        # the rule the 72 were frozen under, and the generator's (module docstring)
-        row["trivial"] = row["keep_speed"] != "collision" or row["always_accelerate"] == "success"
-        row["trivial_any_naive"] = any(row[label] == "success" for label, _ in NAIVE)
-        rows.append(row)
-    return rows
-
-
-def search_bases(seed, count, tries=20000):
-    """Draw random base scenarios and keep those whose 4 rotations pass every check under the rule
-    the 72 were frozen under (rule policy solvable, old non-triviality): how BASE_SCENARIOS was found."""
-    rng = np.random.default_rng(seed)
-    kept = []
-    for _ in range(tries):
-        if len(kept) == count:
-            break
-        vehicles = tuple(V(str(rng.choice(E.APPROACHES)), 5 * int(rng.integers(0, 16)),
-                           str(rng.choice(E.TURNS)), n < 3) for n in range(5))
+def cheap_rejections(scenarios):
+    """For each scenario 'gap': two vehicles on one approach closer than 10 m (validate);
+    'background': the background vehicles collide alone; else '' (the cheap filters pass)."""
+    def gap(scenario):
         try:
-            base = validate(Scenario(f"s{len(kept) + 1:02d}", vehicles))
+            validate(scenario)
         except ScenarioError:
-            continue
-        rows = {k: check(configurations([base]), k) for k in (1, 3, 5)}
-        if all(r["rule"] == "success" for rs in rows.values() for r in rs) and all(
-                not r["trivial"] for k in (1, 3) for r in rows[k]):
-            kept.append(base)
-            print(base, flush=True)
-    return kept
+            return True
+        return False
+    gaps = [gap(s) for s in scenarios]
+    collides = iter(background_collides([s for s, g in zip(scenarios, gaps) if not g]))
+    return ["gap" if g else ("background" if next(collides) else "") for g in gaps]
 
 
-# --- generated configurations (issue 10) ----------------------------------------------------------
-FILTERS = ("gap", "background", "trivial", "unsolvable")   # in the order generate() applies them
+def record(scenario, found, simple_5, **extra):
+    """The JSON entry of an accepted configuration: to_json's, the extra fields, its plan, how
+    many of the 2^30 joint plans succeed (and that share, the chance floor) and the first simple
+    behaviour that solves it with 5 learners (None: none)."""
+    return to_json(scenario, **extra, plan=list(found.plan), joint_successes=found.successes,
+                   chance=float(f"{found.chance():.4g}"), simple_5=simple_5)
 
 
-def draw(seed, index, n_learners):
+def draw(seed, index, n_learners=3):
     """Draw `index` of stream `seed`, from its own generator (so any draw is cheap to redo): five
     vehicles, each with an approach and a turn uniform over their values and a distance uniform on
     0.0, 0.1, ..., 75.0 m; the first n_learners learn, the rest are background."""
@@ -471,57 +428,89 @@ def draw(seed, index, n_learners):
     return Scenario(f"g{seed}-{index:06d}", vehicles)
 
 
-def rejection(env, scenario):
-    """The first filter a drawn scenario fails (FILTERS) and, if none, how it was solved:
-    (None, 'open-loop' | 'planner'). `env` is an IntersectionEnv with the generator's k."""
-    try:
-        validate(scenario)
-    except ScenarioError:
-        return "gap", None
-    if background_collides(env, scenario):
-        return "background", None
-    if any(run_episode(env, policy, scenario)["success"] for _, policy in NAIVE):
-        return "trivial", None
-    solved = solve(env, scenario)
-    return ("unsolvable", None) if solved is None else (None, solved)
+BLOCK = 16      # draws whose reactive behaviours the generator plays in one batch
 
 
-def generate(count, seed, n_learners=3):
-    """The first `count` draws of stream `seed` that pass every filter (module docstring).
+def generate(count, seed, rotations=False, five=False, progress=None):
+    """The first `count` draws of stream `seed` that need coordination (module docstring).
 
-    Returns (kept, rejected, draws): JSON entries in to_json's shape with the draw index and how the
-    configuration was solved, the number of draws each filter rejected, and the draws made. Draws
-    are taken in order, so the first m of `generate(n, seed)` are `generate(m, seed)`."""
-    env = E.IntersectionEnv([draw(seed, 0, n_learners)], n_learners)
-    kept, rejected, index = [], dict.fromkeys(FILTERS, 0), 0
-    while len(kept) < count:
-        scenario = draw(seed, index, n_learners)
-        failed, solved = rejection(env, scenario)
-        if failed:
-            rejected[failed] += 1
+    rotations: each draw is a base scenario, kept when all four of its rotations pass, and named
+    s01, s02, ... (the 72: count 18); five: also rejected when a simple behaviour solves it with 5
+    learners. Returns (kept, rejected, draws): JSON entries (record), the rejections (every
+    filter's count, and the simple behaviours' one by one), the draws made; progress(entries,
+    rejected, draws) is called with each draw kept. Draws are taken in order, so the first m of
+    `generate(n, seed)` are `generate(m, seed)`."""
+    kept, index, block = [], 0, []
+    rejected = {"gap": 0, "background": 0, "simple": 0, "unsolvable": 0, "simple with 5 learners": 0, "by behaviour": {}}
+    while len(kept) < count * (4 if rotations else 1):
+        if not block:       # the next BLOCK draws; their reactive behaviours played in one batch
+            drawn = [draw(seed, i, 3) for i in range(index, index + BLOCK)]
+            cheap = cheap_rejections(drawn)
+            answers = iter(C.first_reactive([d for d, failed in zip(drawn, cheap) if not failed], 3))
+            block = [(failed, None if failed else next(answers)) for failed in cheap]
+        cheap, reactive = block.pop(0)
+        drawn = draw(seed, index, 3)
+        if rotations:
+            drawn = Scenario(f"s{len(kept) // 4 + 1:02d}", drawn.vehicles)
+        entries = []
+        for k in range(4) if rotations else [None]:
+            scenario = drawn if k is None else rotate(drawn, k)
+            failed, behaviour, found = rejection(scenario, reactive, cheap) if k in (None, 0) else rejection(scenario)
+            if failed is None:
+                simple_5 = C.examine(scenario, 5, known=found).simple
+                if five and simple_5:
+                    failed, behaviour = "simple with 5 learners", simple_5
+            if failed:
+                rejected[failed] += 1
+                if behaviour:
+                    family = "common plan" if behaviour.startswith("common-") else behaviour
+                    rejected["by behaviour"][family] = rejected["by behaviour"].get(family, 0) + 1
+                break
+            extra = dict(draw=index) if k is None else dict(base=drawn.name, rotation=90 * k, draw=index)
+            entries.append(record(scenario, found, simple_5, **extra))
         else:
-            kept.append(to_json(scenario, draw=index, solved_by=solved))
+            kept += entries
+            if progress:
+                progress(entries, rejected, index + 1)
         index += 1
+    rejected["by behaviour"] = dict(sorted(rejected["by behaviour"].items()))
     return kept, rejected, index
 
 
 def write_generated(args):
-    """--generate: draw, filter, write the JSON (stdout without --out), report on stderr."""
+    """--generate / --bases: draw, filter, write the JSON (stdout without --out) one configuration a
+    line as each is kept (so a run stopped after m holds those of --generate m but the closing
+    bracket), a progress line on stderr for each, and, beside an --out FILE, FILE's rejection
+    counts (FILE with .counts.json)."""
     start = time.perf_counter()
-    kept, rejected, draws = generate(args.generate, args.seed, args.learners)
-    seconds = time.perf_counter() - start
-    text = "[\n" + ",\n".join(json.dumps(entry) for entry in kept) + "\n]\n"   # one configuration a line
+    count = args.bases if args.bases is not None else args.generate
+    out = open(args.out, "w") if args.out else sys.stdout
+    written = []
+
+    def progress(entries, rejected, draws):
+        for entry in entries:
+            out.write(("[\n" if not written else ",\n") + json.dumps(entry))
+            written.append(entry)
+        out.flush()
+        print(f"kept {len(written)} of {draws} draws: {json.dumps(rejected)}", file=sys.stderr, flush=True)
+
+    kept, rejected, draws = generate(count, args.seed, rotations=args.bases is not None, five=args.five_learners,
+                                     progress=progress)
+    out.write("\n]\n")
     if args.out:
-        with open(args.out, "w") as f:
-            f.write(text)
-    else:
-        sys.stdout.write(text)
-    solved = {how: sum(e["solved_by"] == how for e in kept) for how in ("open-loop", "planner")}
-    print(f"kept {len(kept)} of {draws} draws (seed {args.seed}, {args.learners} learners) in {seconds:.0f} s: "
-          f"{len(kept) / seconds:.2f} configurations/s, {draws / seconds:.1f} draws/s; rejected: "
-          + ", ".join(f"{n} {name}" for name, n in rejected.items())
-          + f"; solved by open-loop plans {solved['open-loop']}, by the planner only {solved['planner']}",
-          file=sys.stderr)
+        out.close()
+        with open(counts_path(args.out), "w") as f:
+            json.dump({"command": " ".join(["python scenarios.py"] + sys.argv[1:]), "kept": len(kept),
+                       "draws": draws, "rejected": rejected}, f, indent=1)
+            f.write("\n")
+    seconds = time.perf_counter() - start
+    print(f"kept {len(kept)} of {draws} draws (seed {args.seed}) in {seconds:.0f} s; rejected: "
+          + ", ".join(f"{n} {name}" for name, n in rejected.items() if name != "by behaviour"), file=sys.stderr)
+
+
+def counts_path(path):
+    """Where the rejection counts of a generated FILE go: FILE with .counts.json for .json."""
+    return (path[:-len(".json")] if path.endswith(".json") else path) + ".counts.json"
 
 
 def check_out(path):
@@ -531,62 +520,103 @@ def check_out(path):
         fail(f"--out {path}: cannot write there")
 
 
+# --- canonical forms: one configuration under another name ---------------------------------------
+MIRROR = {"N": "N", "S": "S", "E": "W", "W": "E"}             # the map reflected about its N-S axis
+MIRROR_TURN = {"straight": "straight", "left": "right", "right": "left"}
+
+
+def canonical(scenario):
+    """One key for a configuration and every copy of it: any rotation, the mirror image (east and
+    west swap, so do left and right turns) and any order of the vehicles of one role. Two
+    scenarios are the same configuration when their keys are equal."""
+    forms = []
+    for mirrored in (False, True):
+        vehicles = scenario.vehicles if not mirrored else tuple(
+            Vehicle(MIRROR[v.approach], v.distance, MIRROR_TURN[v.turn], v.learner) for v in scenario.vehicles)
+        for k in range(4):
+            turned = rotate(Scenario("", vehicles), k).vehicles
+            forms.append(tuple(tuple(sorted((v.approach, v.distance, v.turn) for v in turned if v.learner == role))
+                               for role in (True, False)))
+    return min(forms)
+
+
+def shared_configurations(scenarios, others):
+    """How many of `scenarios` are (canonical) configurations of `others`."""
+    keys = {canonical(s) for s in others}
+    return sum(canonical(s) in keys for s in scenarios)
+
+
 # --- the check table ------------------------------------------------------------------------------
+def check(scenario):
+    """Every filter on one configuration: a row of the filter table."""
+    failed, behaviour, found = rejection(scenario)
+    row = {"name": scenario.name, "rejected": failed, "simple": behaviour,
+           "plan": None if found is None or found.plan is None else list(found.plan),
+           "chance": None if found is None or found.successes is None else found.chance(),
+           "replayed": None if found is None else found.replayed}
+    row["simple_5"] = C.examine(scenario, 5, known=found).simple if failed is None else None
+    row["rule"] = outcome(run_episode(E.IntersectionEnv([scenario], 3), rule_policy, scenario)) if failed != "gap" else None
+    return row
+
+
 def print_table(rows):
-    """One row per configuration (k = 3, with the rule policy's outcome for k = 1 and 5), then
-    the counts per k: the rule the 72 were frozen under, then the search and the generator's rule."""
-    print(f"{'configuration':15} {'rot':>4} {'keep-speed':>10} {'always-acc':>10} {'fixed-yield':>11}"
-          f" {'rule':>9} {'ATT':>5} {'search':>9} {'non-trivial':>11} | {'k=1 rule':>9} {'k=5 rule':>9}")
-    for r, r1, r5 in zip(rows[3], rows[1], rows[5]):
-        print(f"{r['name']:15} {r['rotation']:4d} {r['keep_speed']:>10} {r['always_accelerate']:>10}"
-              f" {r['fixed_yield']:>11} {r['rule']:>9} {r['rule_travel_time']:5.1f} {r['search'] or '-':>9}"
-              f" {'no' if r['trivial_any_naive'] else 'yes':>11} | {r1['rule']:>9} {r5['rule']:>9}")
-    for k, rs in rows.items():
-        n = len(rs)
-        print(f"k={k}: solvable {sum(r['solvable'] for r in rs)}/{n}, non-trivial "
-              f"{sum(not r['trivial'] for r in rs)}/{n}, keep-speed successes "
-              f"{sum(r['keep_speed'] == 'success' for r in rs)}, always-accelerate successes "
-              f"{sum(r['always_accelerate'] == 'success' for r in rs)}, fixed-yield successes "
-              f"{sum(r['fixed_yield'] == 'success' for r in rs)}")
-        print(f"     search solves {sum(r['search'] is not None for r in rs)}/{n} (open-loop "
-              f"{sum(r['search'] == 'open-loop' for r in rs)}, planner only {sum(r['search'] == 'planner' for r in rs)}),"
-              f" rule policy {sum(r['rule'] == 'success' for r in rs)}/{n}; background collides alone in "
-              f"{sum(r['background_collides'] for r in rs)}; non-trivial by the generator's rule "
-              f"(keep-speed, always-accelerate and fixed-yield all fail) {sum(not r['trivial_any_naive'] for r in rs)}/{n}")
+    """One row per configuration: the filter that rejects it (none: it needs coordination), the
+    simple behaviour that solves it, the chance floor, whether the plan replayed, the 5-learner
+    check, the rule policy's outcome (3 learners) and the plan; then the counts."""
+    print(f"{'configuration':15} {'rejected by':>11} {'simple behaviour (k=3)':>24} {'chance':>8} "
+          f"{'replayed':>8} {'simple behaviour (k=5)':>24} {'rule':>9}  plan")
+    for r in rows:
+        chance = "-" if r["chance"] is None else f"{r['chance']:.4f}"
+        print(f"{r['name']:15} {r['rejected'] or '-':>11} {r['simple'] or '-':>24} {chance:>8} "
+              f"{str(r['replayed'] if r['replayed'] is not None else '-'):>8} {r['simple_5'] or '-':>24} "
+              f"{r['rule'] or '-':>9}  " + " ".join(r["plan"] or ["-"]))
+    chances = [r["chance"] for r in rows if r["rejected"] is None]
+    print(f"need coordination (k=3): {sum(r['rejected'] is None for r in rows)}/{len(rows)}; rejected: "
+          + ", ".join(f"{sum(r['rejected'] == f for r in rows)} {f}" for f in FILTERS)
+          + f"; also with 5 learners: {sum(r['rejected'] is None and not r['simple_5'] for r in rows)}/{len(rows)}"
+          + f"; the rule policy succeeds on {sum(r['rule'] == 'success' for r in rows)}/{len(rows)}"
+          + (f"; chance floor median {np.median(chances):.4f}, range {min(chances):.4f}-{max(chances):.4f}" if chances else ""))
 
 
 @entry_point
 def main(argv=None):
     parser = Parser(description=__doc__.split("\n")[0])
     parser.add_argument("--json", action="store_true", help="print the 72 configurations as JSON")
-    parser.add_argument("--search", type=number(int, "[1, inf)"), metavar="N",
-                        help="draw N new base scenarios (how the 18 were found)")
+    parser.add_argument("--scenarios", metavar="FILE", help="check the configurations of FILE instead of the 72")
     parser.add_argument("--generate", type=number(int, "[1, inf)"), metavar="N",
-                        help="draw configurations until N pass every filter")
-    parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of --search and --generate")
-    parser.add_argument("--learners", type=number(int, f"[1, {E.N_MAX}]"), default=3,
-                        help="learners of --generate (the rest: background)")
-    parser.add_argument("--out", metavar="FILE", help="where --generate writes its JSON (default: stdout)")
+                        help="draw configurations until N need coordination")
+    parser.add_argument("--bases", type=number(int, "[1, inf)"), metavar="N",
+                        help="draw base scenarios until N have four rotations that need coordination (the 72: 18)")
+    parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of --generate and --bases")
+    parser.add_argument("--five-learners", action="store_true",
+                        help="--generate/--bases: also reject what a simple behaviour solves with 5 learners")
+    parser.add_argument("--out", metavar="FILE", help="where --generate/--bases write their JSON (default: stdout)")
     args = parser.parse_args(argv)
-    if args.generate is not None:
+    if args.generate is not None and args.bases is not None:
+        fail("--generate and --bases: give one")
+    if args.generate is not None or args.bases is not None:
         if args.out:
             check_out(args.out)
         write_generated(args)
         return 0
-    if args.search is not None:
-        search_bases(args.seed, args.search)
-        return 0
-    scenarios = configurations()
-    rows = {k: check(scenarios, k) for k in (3, 1, 5)}
     if args.json:
-        print(json.dumps([to_json(s, base=r["base"], rotation=r["rotation"], solvable=r["solvable"],
-                                  trivial=r["trivial"]) for s, r in zip(scenarios, rows[3])], indent=1))
+        print(json.dumps([to_json(s, base=s.base, rotation=90 * s.rotation) for s in configurations()], indent=1))
+        return 0
+    if args.scenarios:
+        try:
+            scenarios = load_scenarios(args.scenarios)
+        except ScenarioError as e:
+            fail(str(e))
+        few = [s.name for s in scenarios if len(s.vehicles) < 3]
+        if few:
+            fail(f"--scenarios {args.scenarios}: scenario {few[0]!r} has fewer than 3 vehicles (the check needs 3 learners)")
     else:
-        print_table(rows)
-    bad = [f"{r['name']} (k={k})" for k, rs in rows.items() for r in rs
-           if not r["solvable"] or (r["trivial"] and k != 5)]
+        scenarios = configurations()
+    rows = [check(s) for s in scenarios]
+    print_table(rows)
+    bad = [r["name"] for r in rows if r["rejected"] or not r["replayed"]]
     if bad:
-        print("unsolvable or trivial: " + ", ".join(bad), file=sys.stderr)
+        print("do not need coordination: " + ", ".join(bad), file=sys.stderr)
         return 1
     return 0
 
