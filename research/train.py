@@ -84,14 +84,15 @@ class Config(T.Config):
 
 def training_scenarios(path):
     """The configurations of a --scenarios file; ConfigError (one line) if it cannot be read or if
-    it is the test split: the same file, or any configuration of it (a copy, a subset, renamed)."""
+    it is the test split: the same file, or any configuration of it (a copy, a subset, renamed, rotated,
+    mirrored, or with vehicles of the same role listed in another order)."""
     try:
         scenarios = S.load_scenarios(path)
     except (S.ScenarioError, UnicodeDecodeError) as e:
         raise ConfigError(None, f"--scenarios {path}: not a scenario file ({e})") from None
     same_file = os.path.isfile(TEST_SPLIT) and os.path.samefile(path, TEST_SPLIT)
-    test = {s.vehicles for s in S.load_scenarios(TEST_SPLIT)} if os.path.isfile(TEST_SPLIT) else set()
-    shared = sum(s.vehicles in test for s in scenarios)
+    test = S.load_scenarios(TEST_SPLIT) if os.path.isfile(TEST_SPLIT) else []
+    shared = S.shared_configurations(scenarios, test)   # as canonical forms: rotated, mirrored, reordered
     if same_file or shared:
         what = "is" if same_file else f"shares {shared} configurations with"
         raise ConfigError(None, f"--scenarios {path}: {what} the test split (splits/test.json), which is never "

@@ -97,7 +97,7 @@ def test_five_learners_run_zero_shot_on_the_three_learner_run(run_dir, capsys, r
     m = run_json([str(run_dir), "--episodes", "2", "--learners", "5"], capsys)
     _, policy = evaluate.load_policy(str(run_dir))
     env = E.IntersectionEnv(S.configurations(), 5)
-    assert json.dumps(m) == json.dumps(recount(env, policy, 2, 0))
+    assert m == json.loads(evaluate.as_json(recount(env, policy, 2, 0)))     # as --json prints it (NaN: null)
     assert len(env.learners) == len(env.cars) == 5               # every vehicle learns
     m3 = run_json([str(run_dir), "--episodes", "2"], capsys)
     assert m3["episode_rewards"] != m["episode_rewards"]
@@ -297,13 +297,28 @@ def test_json_gives_null_for_the_travel_time_when_no_learner_crossed(monkeypatch
 
 
 # --- the privileged planner and each configuration once -----------------------------------
+PAIR = [  # two generated configurations, written out here so the test does not depend on a split's file
+    {"name": "g1000-000051", "vehicles": [
+        {"approach": "E", "distance": 74.3, "turn": "left", "learner": True},
+        {"approach": "W", "distance": 34.2, "turn": "straight", "learner": True},
+        {"approach": "S", "distance": 63.1, "turn": "left", "learner": True},
+        {"approach": "E", "distance": 6.3, "turn": "straight", "learner": False},
+        {"approach": "N", "distance": 53.0, "turn": "straight", "learner": False}]},
+    {"name": "g1000-000007", "vehicles": [
+        {"approach": "E", "distance": 16.1, "turn": "straight", "learner": True},
+        {"approach": "W", "distance": 70.7, "turn": "right", "learner": True},
+        {"approach": "E", "distance": 58.5, "turn": "left", "learner": True},
+        {"approach": "W", "distance": 60.5, "turn": "straight", "learner": False},
+        {"approach": "N", "distance": 43.6, "turn": "left", "learner": False}]},
+]
+
+
 def split_pair(tmp_path):
-    """Two configurations of splits/test.json, in this order: g1000-000051, where the rule policy
+    """Two configurations as a scenario file, in this order: g1000-000051, where the rule policy
     collides and the planner crosses all three learners (travel times 6, 4, 5), then g1000-000007
     (both succeed; the planner in 3, 5, 6)."""
-    split = {s["name"]: s for s in json.loads((REPO / "splits" / "test.json").read_text())}
     path = tmp_path / "pair.json"
-    path.write_text(json.dumps([split["g1000-000051"], split["g1000-000007"]]))
+    path.write_text(json.dumps(PAIR))
     return path
 
 

@@ -129,16 +129,24 @@ def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path
     assert updates(tmp_path / "planner")[0]["imitate/samples"] == 2 * (5 + 6 + 3)    # a label per learner-step
 
 
-@pytest.mark.parametrize("what", ["the file", "a renamed copy of one of its configurations"])
+@pytest.mark.parametrize("what", ["the file", "a renamed copy of one of its configurations",
+                                  "a mirrored, rotated, reordered copy of one of its configurations"])
 def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):
     """--scenarios refuses splits/test.json itself, and any file that shares a configuration with
-    it (the same vehicles under another name, among training configurations): one error line,
-    exit 2, nothing written."""
+    it (the same vehicles under another name, or its mirror image turned by a quarter with its
+    learners listed in reverse, among training configurations): one error line, exit 2, nothing
+    written."""
     if what == "the file":
         path = str(REPO / "splits" / "test.json")
         message = f"--scenarios {path}: is the test split"
     else:
         test = json.loads((REPO / "splits" / "test.json").read_text())[5]
+        if what.startswith("a mirrored"):
+            mirror = {"E": "W", "W": "E", "left": "right", "right": "left"}     # east-west, and the turns
+            vehicles = [{**v, "approach": {"N": "E", "E": "S", "S": "W", "W": "N"}[mirror.get(v["approach"], v["approach"])],
+                         "turn": mirror.get(v["turn"], v["turn"])} for v in test["vehicles"]]
+            learners = [v for v in vehicles if v["learner"]]
+            test = {**test, "vehicles": learners[::-1] + [v for v in vehicles if not v["learner"]]}
         path = tmp_path / "mixed.json"
         train_configurations(path, ["g0-000004", "g0-000010"])
         path.write_text(json.dumps(json.loads(path.read_text()) + [{**test, "name": "mine"}]))
