@@ -5,6 +5,8 @@ The `recount` fixture recounts the §4.4 metrics of an evaluation from the env's
 (Eq. 7) alone, so tests can check evaluate.evaluate's bookkeeping against an independent count.
 `assert_same` compares checkpoints piece by piece (the determinism and resume tests).
 """
+import signal
+
 import numpy as np
 import pytest
 import torch
@@ -73,3 +75,10 @@ def assert_same(a, b, where="checkpoint"):
             assert_same(x, y, f"{where}[{n}]")
     else:
         assert a == b or (a != a and b != b), where        # NaN == NaN (a travel time with no arrival)
+
+
+def like_a_terminal():
+    """preexec_fn of a command a test interrupts with Ctrl-C: SIGINT's default action, as a
+    terminal's foreground command has it. A shell starts background jobs (`pytest &`) with SIGINT
+    ignored, and an ignored SIGINT stays ignored across exec, so the test would not test Ctrl-C."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

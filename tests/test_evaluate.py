@@ -259,14 +259,14 @@ def test_scenarios_file_that_is_not_json_gives_one_error_line(tmp_path, capsys):
 
 def test_the_committed_pretrained_run_drives_far_better_than_an_untrained_network(capsys):
     """`python evaluate.py` with no argument evaluates pretrained/ (README): it loads with
-    weights_only, and its weights really drive. Measured on these 50 episodes (seed 0): the
-    committed weights solve 46 (SR 0.92; 0.94 over 100); untrained networks of the same config
-    solve 0 to 2 (SR 0.00-0.04 over init seeds 0-5), always-accelerate and always-decelerate 0.
-    SR >= 0.8 sits well between the two."""
+    weights_only, and its weights really drive. Measured on these 50 episodes (seed 0) of the 72,
+    every one of which needs coordination: the committed weights solve 23 (SR 0.46; 0.39 over
+    100); untrained networks of the same config solve none (init seeds 0-5), and neither does
+    always-accelerate. SR >= 0.3 sits well between the two."""
     assert evaluate.main(["--episodes", "50", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)
     assert (m["episodes"], m["learners"]) == (50, 3)
-    assert m["success_rate"] >= 0.8, m
+    assert m["success_rate"] >= 0.3, m
     assert round(m["success_rate"] * 50) + m["collisions"] + m["timeouts"] == 50
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import like_a_terminal
 import train
 from research import analyses as A
 from research import experiments as X
@@ -196,7 +197,8 @@ def test_ctrl_c_ends_a_sweep_with_one_line_and_exit_130(backend, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "research.experiments", "investigate", "--variants", "paper",
                              "--seeds", "1", "2", "3", "--root", str(root), *(["--ray"] if backend == "ray" else [])],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+                            start_new_session=True, env={**os.environ, "PYTHONPATH": str(REPO)},
+                            preexec_fn=like_a_terminal)
     started = time.time()
     while not (root / "paper-seed1" / "checkpoint.pt").exists() and time.time() - started < 120:
         time.sleep(0.1)

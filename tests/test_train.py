@@ -26,7 +26,7 @@ from PIL import Image
 
 import runfolder
 import train
-from conftest import assert_same
+from conftest import assert_same, like_a_terminal
 from maps import Master, Worker, worker_obs
 from ppo import RolloutBuffer
 
@@ -525,7 +525,8 @@ def test_ctrl_c_from_a_shell_stops_the_run_cleanly_and_resume_finishes_it(tmp_pa
              "--episodes-per-update", "4", "--checkpoint-seconds", "0"]
     out = tmp_path / "b"
     proc = subprocess.Popen([sys.executable, "train.py", *flags, "--out", str(out)], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=like_a_terminal)
     while not (out / "updates.jsonl").exists() or len(updates(out)) < 2:
         assert proc.poll() is None, proc.stderr.read()
         time.sleep(0.01)
