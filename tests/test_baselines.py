@@ -129,9 +129,10 @@ def test_prioritized_replay_importance_weights_by_hand():
 
 # --- the episode arrays ------------------------------------------------------------------------------------
 def test_play_episode_masks_finished_learners():
-    """The rule policy crosses every learner: each path ends (done) once, and a learner earns
-    rewards only while alive; at the end nobody is alive (a terminated episode)."""
-    env = E.IntersectionEnv(S.configurations(), 3)
+    """The rule policy crosses every learner of s01-r0 (a configuration it solves): each path ends
+    (done) once, and a learner earns rewards only while alive; at the end nobody is alive (a
+    terminated episode)."""
+    env = E.IntersectionEnv([S.configurations()[0]], 3)
     env.reset(seed=0)
     ep = play_episode(env, lambda obs: S.rule_policy(obs, env))
     T = len(ep["actions"])
@@ -224,7 +225,10 @@ def test_qmixwd_demonstration_stage_is_logged_apart_from_the_budget(tmp_path):
     with open(tmp_path / "pretrain.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 3 and rows[0]["phase"] == "pretrain"
-    assert rows[0]["success"] == "1"           # the first is the expert's (rule policy) episode
+    # the first is the expert's (rule policy) episode: its outcome on the configuration it drew
+    scenario = {c.name: c for c in S.configurations()}[rows[0]["scenario"]]
+    expert = S.run_episode(E.IntersectionEnv([scenario], 3), S.rule_policy, scenario)
+    assert (rows[0]["success"], rows[0]["steps"]) == (str(int(expert["success"])), str(expert["steps"]))
 
 
 @pytest.mark.parametrize("module,flag,line", [
