@@ -170,7 +170,7 @@ CASES = [
     ("8-qmixwd-seed-negative", "qmixwd", ["--seed", "-1"], "--seed must be in [0, 4294967295], got -1"),
     ("8-vn-maddpg-seed-2-32", "vn_maddpg", ["--seed", "4294967296"], "--seed must be in [0, 4294967295], got 4294967296"),
     ("8-evaluate-seed-negative", "evaluate", ["--seed", "-1"], "argument --seed: must be in [0, 4294967295], got -1"),
-    ("8-scenarios-seed-negative", "scenarios", ["--search", "1", "--seed", "-1"],
+    ("8-scenarios-seed-negative", "scenarios", ["--bases", "1", "--seed", "-1"],
      "argument --seed: must be in [0, 4294967295], got -1"),
     ("8-table2-seeds-negative", "experiments", ["table2", "--seeds", "-1"],
      "argument --seeds: must be in [0, 4294967295], got -1"),
@@ -219,9 +219,10 @@ CASES = [
     ("16-algo-is-a-list", "evaluate", ["{W}/algo-list"], "{W}/algo-list: unknown algo ['qmixwd'] in config.json"),
     ("16-a-bare-tensor", "evaluate", ["{W}/bare-tensor"],
      "{W}/bare-tensor/checkpoint.pt is not a usable MAPS checkpoint: it holds no config"),
-    # row 17: scenarios.py --search N needs N >= 1
-    ("17-search-negative", "scenarios", ["--search", "-1"], "argument --search: must be >= 1, got -1"),
-    ("17-search-0", "scenarios", ["--search", "0"], "argument --search: must be >= 1, got 0"),
+    # row 17: scenarios.py --bases N and --generate N need N >= 1
+    ("17-bases-negative", "scenarios", ["--bases", "-1"], "argument --bases: must be >= 1, got -1"),
+    ("17-bases-0", "scenarios", ["--bases", "0"], "argument --bases: must be >= 1, got 0"),
+    ("17-generate-0", "scenarios", ["--generate", "0"], "argument --generate: must be >= 1, got 0"),
     # row 19: no prefix matching
     ("19-train-proto", "train", ["--proto", "8"], "unrecognized arguments: --proto 8"),
     ("19-evaluate-epi", "evaluate", ["--rule", "--epi", "1"], "unrecognized arguments: --epi"),   # 1 is RUN_DIR
