@@ -181,10 +181,18 @@ def test_a_lone_vehicles_track_is_highway_envs_trajectory():
     assert tracks.arrival[0] == t and np.isnan(tracks.x[0, t * V.SUBSTEPS:]).all()
 
 
+# A configuration whose first learner, always accelerating alone (k = 1), first touches a background
+# car by an impact flagged at a decision's last sub-step (a base scenario of an earlier table, turned
+# by 180 degrees).
+LAST_SUB_STEP = Scenario("last-sub-step", (Veh("N", 20, "straight", True), Veh("S", 60, "straight", True),
+                                           Veh("N", 70, "right", True), Veh("W", 5, "left", False),
+                                           Veh("E", 45, "straight", False)))
+
+
 def test_outcomes_predicted_from_vehicles_alone_are_the_episodes_outcomes():
     """predict_outcome (drive_alone + pair_crash over every pair) gives each episode's success,
     collision and step count as the joint simulation does, over a spread of the 72 and two
-    action mixes for k = 3; and on s01 at 180 deg, k = 1, always accelerating, where the first
+    action mixes for k = 3; and on LAST_SUB_STEP, k = 1, always accelerating, where the first
     contact is an impact flagged at a decision's last sub-step, so the crash is the next decision's."""
     scenarios = configurations()[::8]
     for p in (MIXES["uniform"], MIXES["mostly-decelerate"]):
@@ -193,7 +201,7 @@ def test_outcomes_predicted_from_vehicles_alone_are_the_episodes_outcomes():
         for b, scenario in enumerate(scenarios):
             assert V.predict_outcome(scenario, 3, actions[b]) == \
                    (info["success"][b], info["collision"][b], info["steps"][b]), scenario.name
-    s01 = next(c for c in configurations() if c.name == "s01-r180")
+    s01 = LAST_SUB_STEP
     env = E.IntersectionEnv([s01], 1)
     env.reset(seed=0)
     steps = [env.step([E.ACCELERATE]) for _ in range(2)]
