@@ -35,7 +35,6 @@ the first in plan order, fewest decelerations for the first learner, then the se
 none succeeds, the one whose first collision comes latest, so that the next re-plan starts from
 the most room. Needs env.py and vector_env.py beside it.
 """
-import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +47,10 @@ PLANS = N_DECELERATE + 1
 DT = 1.0 / E.SIMULATION_FREQUENCY     # [s] one simulation sub-step
 SUBSTEPS = E.SIMULATION_FREQUENCY // E.POLICY_FREQUENCY
 REACH_SLACK = 1e-6      # [m] widens the vectorized pre-check so no rounding skips an exact check
+MARGIN = 2.0            # [m] the margin planner's least gap between two vehicles' rectangles (ours)
+CHUNK = 4096            # track pairs checked at once (bounds the memory of a batch)
+BATCH = 64              # situations driven in one drive_alone batch by vector_policy
+STATE_KEYS = ("lane", "x", "y", "heading", "speed", "target_speed", "crashed", "impact", "impact_x", "impact_y")
 
 
 def plan_action(n, t):
@@ -55,76 +58,83 @@ def plan_action(n, t):
     return E.DECELERATE if t < n else E.ACCELERATE
 
 
-# --- one vehicle alone --------------------------------------------------------------------------
-def clone(body):
-    """A copy of a highway-env body that can be stepped without touching the original: the same
-    road network, its own position, action and route (next_lane pops the route)."""
-    twin = copy.copy(body)
-    twin.position = body.position.copy()
-    twin.action = dict(body.action)
-    twin.route = list(body.route)
-    return twin
-
-
+# --- where the vehicles are: one configuration's situation at a decision --------------------------
 @dataclass
-class Track:
-    """A vehicle's trajectory from the current decision: its state after each simulation sub-step
-    while it is on the road, and the decision at which it crossed (None: not within the limit)."""
-    position: np.ndarray    # (S, 2) [m]
-    heading: np.ndarray     # (S,) [rad]
-    speed: np.ndarray       # (S,) [m/s]
-    arrival: int = None     # [decisions from now]
-
-    def __add__(self, later):
-        return Track(np.concatenate([self.position, later.position]),
-                     np.concatenate([self.heading, later.heading]),
-                     np.concatenate([self.speed, later.speed]),
-                     None if later.arrival is None else len(self.speed) // SUBSTEPS + later.arrival)
+class Situation:
+    """The vehicles on the road at a decision, as vector_env.drive_alone starts them."""
+    start: dict              # STATE_KEYS -> (n,) arrays, in env.cars (Road.step) order
+    learner: np.ndarray      # (n,) bool
+    learners: list           # the learners on the road, as indices into env.learners
+    n_learners: int          # k
+    decisions: int           # decisions left before the step limit
 
 
-def drive(car, body, action, decisions):
-    """Step `body` (a clone of car.body) alone for up to `decisions` decisions, taking `action`
-    at each (None: keep the target speed, as background vehicles do); stops once it has crossed."""
-    position, heading, speed = [], [], []
-    for t in range(decisions):
-        if action is not None:   # the action's effect on the target speed, as in env.step
-            delta = E.DELTA_SPEED if action == E.ACCELERATE else -E.DELTA_SPEED
-            body.target_speed = float(np.clip(body.target_speed + delta, *E.SPEED_RANGE))
-        for _ in range(SUBSTEPS):
-            body.act()
-            body.step(DT)
-            position.append(body.position.copy())
-            heading.append(body.heading)
-            speed.append(body.speed)
-        if E.Car(car.approach, car.turn, car.learner, body).has_arrived():
-            return Track(np.array(position), np.array(heading), np.array(speed), t + 1)
-    return Track(np.array(position).reshape(-1, 2), np.array(heading), np.array(speed), None)
+def route_lane(car):
+    """The lane id (vector_env: route * 3 + stage) of the lane a highway-env car follows."""
+    route = E.route_for(car.approach, car.turn)
+    stage = [index[:2] for index in route].index(car.body.target_lane_index[:2])
+    return 3 * VE.ROUTE_ID[(car.approach, car.turn)] + stage
 
 
-def learner_tracks(car, decisions):
-    """The PLANS tracks of a learner, plan n = decelerate n times then accelerate: the shared
-    deceleration prefix is simulated once and each plan branches off it."""
-    body, prefix, tracks = clone(car.body), Track(np.zeros((0, 2)), np.zeros(0), np.zeros(0)), []
-    for n in range(PLANS):
-        if prefix.arrival is not None or n >= decisions:    # crossed (or out of time) while braking
-            tracks.append(prefix)
-            continue
-        tracks.append(prefix + drive(car, clone(body), E.ACCELERATE, decisions - n))
-        if n < N_DECELERATE:
-            prefix = prefix + drive(car, body, E.DECELERATE, 1)
-    return tracks
+def situation(env):
+    """An env.IntersectionEnv's current decision (its highway-env bodies read, none changed)."""
+    cars = [c for c in env.cars if c.on_road]
+    impact = [c.body.impact for c in cars]
+    start = {"lane": np.array([route_lane(c) for c in cars], int),
+             "x": np.array([c.body.position[0] for c in cars]), "y": np.array([c.body.position[1] for c in cars]),
+             "heading": np.array([c.body.heading for c in cars], float),
+             "speed": np.array([c.body.speed for c in cars], float),
+             "target_speed": np.array([c.body.target_speed for c in cars], float),
+             "crashed": np.array([c.body.crashed for c in cars], bool),
+             "impact": np.array([i is not None for i in impact], bool),
+             "impact_x": np.array([0.0 if i is None else i[0] for i in impact]),
+             "impact_y": np.array([0.0 if i is None else i[1] for i in impact])}
+    return Situation(start, np.array([c.learner for c in cars], bool),
+                     [i for i, c in enumerate(env.learners) if c.on_road], env.n_learners, E.MAX_STEPS - env.steps)
 
 
-# --- pairs of vehicles --------------------------------------------------------------------------
-def stack(tracks, length):
-    """Position (P, length, 2), heading and speed (P, length) of P tracks, NaN once one has ended."""
-    out = [np.full((len(tracks), length, 2), np.nan), np.full((len(tracks), length), np.nan),
-           np.full((len(tracks), length), np.nan)]
-    for p, t in enumerate(tracks):
-        out[0][p, :len(t.speed)], out[1][p, :len(t.speed)], out[2][p, :len(t.speed)] = t.position, t.heading, t.speed
+def situations(venv, rows):
+    """The current decision of rows `rows` of a vector_env.VectorIntersectionEnv."""
+    out = []
+    for b in rows:
+        slots = np.flatnonzero(venv.on_road[b])
+        start = {key: getattr(venv, key)[b, slots].copy() for key in STATE_KEYS}
+        learners = [i for i, slot in enumerate(venv.learner_slots[b]) if venv.on_road[b, slot]]
+        out.append(Situation(start, venv.learner[b, slots].copy(), learners, venv.n_learners,
+                             E.MAX_STEPS - int(venv.steps[b])))
     return out
 
 
+# --- every vehicle alone under each of its plans --------------------------------------------------
+def tracks(cases):
+    """Every vehicle of every situation driven alone (vector_env.drive_alone, one batch, bit for
+    bit env.IntersectionEnv's trajectories): a learner under each plan n = 0..N_DECELERATE, a
+    background vehicle holding its speed. Returns (state (N, S, 4) [x, y, heading, speed], NaN off
+    the road or past the situation's step limit; arrival (N,) [decisions from now], inf: not within
+    it; rows: per situation, per vehicle, the rows of its tracks)."""
+    horizon = max(c.decisions for c in cases)
+    plans = np.where(np.arange(horizon)[None] < np.arange(PLANS)[:, None], E.DECELERATE, E.ACCELERATE)
+    start, actions, limit, rows, n = {k: [] for k in STATE_KEYS}, [], [], [], 0
+    for case in cases:
+        rows.append([])
+        for v, learner in enumerate(case.learner):
+            count = PLANS if learner else 1
+            for key in STATE_KEYS:
+                start[key].append(np.repeat(case.start[key][v:v + 1], count))
+            actions.append(plans if learner else np.full((1, horizon), -1))
+            limit.append(np.full(count, case.decisions))
+            rows[-1].append(np.arange(n, n + count))
+            n += count
+    driven = VE.drive_alone({k: np.concatenate(v) for k, v in start.items()}, np.concatenate(actions))
+    limit = np.concatenate(limit)
+    state = np.stack([driven.x, driven.y, driven.heading, driven.speed], -1)
+    state[np.arange(state.shape[1])[None] >= (limit * SUBSTEPS)[:, None]] = np.nan
+    arrival = np.where((driven.arrival == 0) | (driven.arrival > limit), np.inf, driven.arrival).astype(float)
+    used = np.flatnonzero(~np.isnan(state[..., 3]).all(0))
+    return state[:, :used[-1] + 1 if len(used) else 0], arrival, rows
+
+
+# --- pairs of vehicles --------------------------------------------------------------------------
 def touch(a, b):
     """What highway-env's RoadObject.handle_collisions(b, DT) (a checking b, as Road.step calls it)
     finds for n state pairs: (impact, crash), each (n,) bool. impact: the bodies will intersect
@@ -133,11 +143,6 @@ def touch(a, b):
     bit for bit highway-env's test."""
     crash, impact, _, _ = VE.collision_test(tuple(a.T), tuple(b.T))
     return impact, crash
-
-
-def states(tracks):
-    """(P, S, 4) states [x, y, heading, speed] of stacked tracks (stack's three arrays)."""
-    return np.concatenate([tracks[0], tracks[1][..., None], tracks[2][..., None]], -1)
 
 
 def groups(rows):
@@ -204,12 +209,59 @@ def contacts_lined(sa, sb):
     return first, crash
 
 
-def contact_table(tracks_a, tracks_b):
-    """(len(tracks_a), len(tracks_b)): the first sub-step at which each pair of tracks touches
-    (np.inf: never while both are on the road), by highway-env's own test with the vehicle earlier
-    on the road (a) checking the later one (b), as Road.step does (contacts)."""
-    length = max(len(t.speed) for t in (*tracks_a, *tracks_b))
-    return contacts(states(stack(tracks_a, length)), states(stack(tracks_b, length)))[0]
+def enlarged_corners(x, y, heading, margin):
+    """(n, 4) corner x and y of the vehicles' rectangles, each side pushed out by margin / 2 [m]
+    (vector_env.corners of a rectangle margin longer and margin wider)."""
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    dx, dy = VE.CORNER_X + np.sign(VE.CORNER_X) * margin / 2, VE.CORNER_Y + np.sign(VE.CORNER_Y) * margin / 2
+    return c * dx - s * dy + x[:, None], s * dx + c * dy + y[:, None]
+
+
+def breaches_lined(sa, sb, margin):
+    """(n,): the first sub-step at which the rectangles of tracks sa[i] and sb[i], each enlarged by
+    margin / 2 on every side, overlap while both are on the road (np.inf: never). Until then the
+    two bodies stay at least `margin` apart: two points of the bodies closer than that have a
+    midpoint within margin / 2 of both, inside both enlarged rectangles."""
+    with np.errstate(invalid="ignore"):
+        gap = np.sqrt((sb[..., 0] - sa[..., 0]) ** 2 + (sb[..., 1] - sa[..., 1]) ** 2)
+        near = gap <= np.hypot(VE.CORNER_X[2] * 2 + margin, VE.CORNER_Y[1] * 2 + margin) + REACH_SLACK
+    i, s = np.nonzero(near)
+    a, b = sa[i, s], sb[i, s]
+    still = np.zeros(len(i))
+    overlap = VE.are_polygons_intersecting(enlarged_corners(*a[:, :3].T, margin), enlarged_corners(*b[:, :3].T, margin),
+                                           (still, still), (still, still))[0]
+    rows, at = np.unique(i[overlap], return_index=True)
+    first = np.full(len(sa), np.inf)
+    first[rows] = s[overlap][at]
+    return first
+
+
+def pair_tables(state, cases, rows, margin):
+    """Per situation, per pair of its vehicles (u before w on the road): (u, w, first contact
+    (Pu, Pw) [sub-steps from now] (contacts_lined), first margin breach (Pu, Pw), or None without
+    a margin; between two background vehicles, whose tracks no plan changes, none is sought)."""
+    pairs, ia, ib = [], [], []
+    for c, case in enumerate(cases):
+        for u in range(len(case.learner)):
+            for w in range(u + 1, len(case.learner)):
+                ru, rw = rows[c][u], rows[c][w]
+                pairs.append((c, u, w, (len(ru), len(rw))))
+                ia.append(np.repeat(ru, len(rw)))
+                ib.append(np.tile(rw, len(ru)))
+    ia, ib = (np.concatenate(v) if v else np.zeros(0, int) for v in (ia, ib))
+    first, breach = np.full(len(ia), np.inf), np.full(len(ia), np.inf)
+    for lo in range(0, len(ia), CHUNK):
+        sa, sb = state[ia[lo:lo + CHUNK]], state[ib[lo:lo + CHUNK]]
+        first[lo:lo + CHUNK] = contacts_lined(sa, sb)[0]
+        if margin:
+            breach[lo:lo + CHUNK] = breaches_lined(sa, sb, margin)
+    out = [[] for _ in cases]
+    starts = np.cumsum([0] + [np.prod(shape) for *_, shape in pairs])
+    for (c, u, w, shape), lo, hi in zip(pairs, starts[:-1], starts[1:]):
+        learners = cases[c].learner[u] or cases[c].learner[w]
+        out[c].append((u, w, first[lo:hi].reshape(shape),
+                       breach[lo:hi].reshape(shape) if margin and learners else None))
+    return out
 
 
 # --- the joint plan -----------------------------------------------------------------------------
@@ -219,54 +271,98 @@ class JointPlan:
     decelerations: np.ndarray   # (k,) n of each learner's plan (0 for learners that have crossed)
     travel_time: float          # predicted sum over learners on the road of decisions until crossing
     first_collision: float      # [sub-steps from now] np.inf if none is predicted
+    first_breach: float = np.inf   # [sub-steps from now] when two vehicles come within the margin
 
 
-def predict(env):
-    """Predicted outcome of every joint plan from env's current state.
+def predict_many(cases, margin=0.0):
+    """Predicted outcome of every joint plan of each situation: [(first, travel, breach)], arrays
+    of shape (PLANS,) * (learners on the road), one axis per learner (Situation.learners): the
+    first collision [sub-steps from now] (np.inf: none), the sum of the learners' travel times
+    [decisions from now] (np.inf: one does not cross within the step limit) and, with a margin
+    [m], the first sub-step at which a learner and another vehicle come within it (np.inf: never;
+    always without one). One drive_alone batch for all the situations' vehicles, and lined-up
+    contact checks of all their pairs of tracks."""
+    state, arrival, rows = tracks(cases)
+    tables = pair_tables(state, cases, rows, margin)
+    out = []
+    for case, case_rows, case_tables in zip(cases, rows, tables):
+        axis = np.cumsum(case.learner) - 1          # each vehicle's learner axis
 
-    Returns (first, travel, learners): arrays of shape (PLANS,) * len(learners), one axis per
-    learner still on the road (`learners`, their indices in env.learners): the first collision
-    [sub-steps from now] (np.inf: none) and the sum of the learners' travel times [decisions from
-    now] (np.inf: one does not cross within the step limit)."""
-    decisions = E.MAX_STEPS - env.steps
-    cars = [c for c in env.cars if c.on_road]
-    learners = [i for i, c in enumerate(env.learners) if c.on_road]
-    axis = {id(env.learners[i]): a for a, i in enumerate(learners)}
-    tracks = [learner_tracks(c, decisions) if c.learner else [drive(c, clone(c.body), None, decisions)]
-              for c in cars]
+        def view(*vehicles):   # the broadcast shape of a table over these vehicles' plans
+            shape = [1] * len(case.learners)
+            for v in vehicles:
+                if case.learner[v]:
+                    shape[axis[v]] = PLANS
+            return shape
 
-    def view(*pair):   # the broadcast shape of a table over the plans of these cars
-        shape = [1] * len(learners)
-        for car in pair:
-            if car.learner:
-                shape[axis[id(car)]] = PLANS
-        return shape
-
-    first = np.full((PLANS,) * len(learners), np.inf)
-    for u in range(len(cars)):
-        for w in range(u + 1, len(cars)):
-            table = contact_table(tracks[u], tracks[w])
-            first = np.minimum(first, table.reshape(view(cars[u], cars[w])))
-    travel = np.zeros_like(first)
-    for car, ts in zip(cars, tracks):
-        if car.learner:
-            times = np.array([np.inf if t.arrival is None else t.arrival for t in ts], float)
-            travel = travel + times.reshape(view(car))
-    return first, travel, learners
+        first = np.full((PLANS,) * len(case.learners), np.inf)
+        breach = first.copy()
+        for u, w, table, margin_table in case_tables:
+            first = np.minimum(first, table.reshape(view(u, w)))
+            if margin_table is not None:
+                breach = np.minimum(breach, margin_table.reshape(view(u, w)))
+        travel = np.zeros_like(first)
+        for v in np.flatnonzero(case.learner):
+            travel = travel + arrival[case_rows[v]].reshape(view(v))
+        out.append((first, travel, breach))
+    return out
 
 
-def search(env):
-    """The best joint plan from env's current state (module docstring: plans, objective)."""
-    first, travel, learners = predict(env)
+def predict(env, margin=0.0):
+    """predict_many for an env.IntersectionEnv's current decision: (first, travel, learners),
+    `learners` the learners on the road (indices into env.learners), one axis each."""
+    case = situation(env)
+    first, travel, _ = predict_many([case], margin)[0]
+    return first, travel, case.learners
+
+
+def choose(case, first, travel, breach):
+    """The best joint plan of one situation (module docstring: objective, margin)."""
     success = np.isinf(first) & np.isfinite(travel)
-    best = np.argmin(np.where(success, travel, np.inf)) if success.any() else np.argmax(first)
+    safe = success & np.isinf(breach)
+    if safe.any():
+        best = np.argmin(np.where(safe, travel, np.inf))
+    else:
+        best = np.argmin(np.where(success, travel, np.inf)) if success.any() else np.argmax(first)
     index = np.unravel_index(best, first.shape)
-    decelerations = np.zeros(env.n_learners, int)
-    decelerations[learners] = index
-    return JointPlan(bool(success[index]), decelerations, float(travel[index]), float(first[index]))
+    decelerations = np.zeros(case.n_learners, int)
+    decelerations[case.learners] = index
+    return JointPlan(bool(success[index]), decelerations, float(travel[index]), float(first[index]),
+                     float(breach[index]))
+
+
+def search(env, margin=0.0):
+    """The best joint plan from env's current state (module docstring: plans, objective); with a
+    margin [m], one that keeps it if any does."""
+    case = situation(env)
+    return choose(case, *predict_many([case], margin)[0])
+
+
+def first_actions(plan):
+    return np.array([plan_action(n, 0) for n in plan.decelerations])
 
 
 def planner_policy(obs, env):
     """Receding horizon: search the joint plans from the current state, take their first actions."""
-    plan = search(env)
-    return np.array([plan_action(n, 0) for n in plan.decelerations])
+    return first_actions(search(env))
+
+
+def margin_planner_policy(obs, env, margin=MARGIN):
+    """planner_policy keeping a gap of `margin` metres between every learner and every other
+    vehicle where it can (module docstring: margin): the teacher "planner-margin"."""
+    return first_actions(search(env, margin))
+
+
+def vector_policy(margin=0.0):
+    """The planner (with a margin [m]: the margin planner) as policy(obs, venv) of a
+    vector_env.VectorIntersectionEnv: every running row searched in one batch, each row choosing
+    what planner_policy chooses on the same state (vector_env.play(scenarios, k, vector_policy()))."""
+    def policy(obs, venv):
+        actions = np.full((venv.num_envs, venv.n_learners), E.ACCELERATE)
+        rows = np.flatnonzero(venv.running)
+        for lo in range(0, len(rows), BATCH):
+            cases = situations(venv, rows[lo:lo + BATCH])
+            for b, case, outcome in zip(rows[lo:lo + BATCH], cases, predict_many(cases, margin)):
+                actions[b] = first_actions(choose(case, *outcome))
+        return actions
+    return policy

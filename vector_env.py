@@ -632,14 +632,19 @@ def drive_alone(start, actions):
     """Drive N vehicles, each alone on the road, from `start` (initial_state's keys, each (N,))
     with actions (N, T): DECELERATE, ACCELERATE, or -1 to keep the target speed (background
     traffic), one per decision, as env.IntersectionEnv.step applies them; a vehicle leaves the
-    road at the end of the decision at which it has crossed. Returns Tracks over T decisions."""
+    road at the end of the decision at which it has crossed. Returns Tracks over T decisions.
+    start may also hold "crashed", "impact", "impact_x", "impact_y" (each (N,); default: none), a
+    vehicle caught mid-episode with a pending impact: it is applied at the first sub-step, as
+    Vehicle.step applies it, and the vehicle brakes from then on."""
     actions = np.asarray(actions)
     n, decisions = actions.shape
     lane, x, y, heading, speed, target = (np.array(start[k], dtype=float if k != "lane" else int)
                                           for k in ("lane", "x", "y", "heading", "speed", "target_speed"))
+    crashed, impact = (np.array(start.get(k, np.zeros(n, bool)), bool) for k in ("crashed", "impact"))
+    impact_x, impact_y = (np.array(start.get(k, np.zeros(n)), float) for k in ("impact_x", "impact_y"))
     out = {k: np.full((n, decisions * SUBSTEPS), np.nan) for k in ("x", "y", "heading", "speed")}
     arrival = np.zeros(n, int)
-    none, never = np.zeros(0, int), np.zeros(n, bool)
+    none = np.zeros(0, int)
     for t in range(decisions):
         on = np.flatnonzero(arrival == 0)
         if not len(on):
@@ -648,9 +653,9 @@ def drive_alone(start, actions):
         delta = np.where(actions[act_now, t] == E.ACCELERATE, E.DELTA_SPEED, -E.DELTA_SPEED)
         target[act_now] = np.clip(target[act_now] + delta, *E.SPEED_RANGE)
         record = []
-        lane[on], x[on], y[on], heading[on], speed[on], *_ = simulate(
-            lane[on], x[on], y[on], heading[on], speed[on], target[on], never[on], never[on],
-            np.zeros(len(on)), np.zeros(len(on)), none, none, record)
+        (lane[on], x[on], y[on], heading[on], speed[on], crashed[on], impact[on], impact_x[on],
+         impact_y[on]) = simulate(lane[on], x[on], y[on], heading[on], speed[on], target[on], crashed[on], impact[on],
+                                  impact_x[on], impact_y[on], none, none, record)
         for sub, state in enumerate(record):
             for key, value in zip(("x", "y", "heading", "speed"), state):
                 out[key][on, t * SUBSTEPS + sub] = value
