@@ -9,6 +9,8 @@ broader plan family than the planner's.
     import planner
     actions = planner.planner_policy(obs, env)   # same signature as scenarios.rule_policy
     plan = planner.search(env)                   # the best joint plan from env's current state
+    actions = planner.margin_planner_policy(obs, env)          # the margin planner (a teacher)
+    info = vector_env.play(scenarios, 3, planner.vector_policy())   # many episodes in one batch
 
 Plans. Each learner's candidate plans are "decelerate for n decisions, then accelerate until it
 has crossed", n = 0..N_DECELERATE; a joint plan picks one per learner (9^k of
@@ -20,20 +22,36 @@ Exact prediction without joint rollouts. In env.py no vehicle reacts to another:
 their own target speed, background vehicles hold 20 m/s, each along a fixed route (no IDM).
 Until the first collision a vehicle's trajectory therefore depends on its own actions only, and
 a joint plan succeeds iff every learner arrives within the step limit and no two vehicles touch
-while both are on the road. So each vehicle is simulated alone (a copy of its body, stepped as
-IntersectionEnv._simulate steps it) under each of its plans, and each pair of trajectories is
-checked with highway-env's collision test (RoadObject.handle_collisions as Road.step calls it,
-vectorized bit for bit by vector_env.collision_test): 9 single-vehicle rollouts per learner
-(sharing their deceleration prefix) and 81 plan pairs per pair of learners stand for 9^k joint
-rollouts, with the same floating-point trajectories. One conservative difference: a pair about to
-touch within the next 1/15 s ("will intersect") counts as a collision even when the simulator
-would have removed an arriving vehicle first (coordination.pair_status makes that exception).
-tests/test_planner.py checks the prediction against env.step.
+while both are on the road. So each vehicle is simulated alone from its current state (read from
+its highway-env body, or from a vector_env row) under each of its plans, all of them in one
+vector_env.drive_alone batch (bit for bit env.IntersectionEnv's trajectories), and each pair of
+trajectories is checked with highway-env's collision test (RoadObject.handle_collisions as
+Road.step calls it, vectorized bit for bit by vector_env.collision_test), all the pairs lined up
+in one array: 9 single-vehicle rollouts per learner and 81 plan pairs per pair of learners stand
+for 9^k joint rollouts, with the same floating-point trajectories. One conservative difference: a
+pair about to touch within the next 1/15 s ("will intersect") counts as a collision even when the
+simulator would have removed an arriving vehicle first (coordination.pair_status makes that
+exception). tests/test_planner.py checks the prediction against env.step. vector_policy searches
+every running row of a vector env at once (the situations of many episodes in one batch) and
+chooses for each row what planner_policy chooses on the same state.
 
 Objective. Among joint plans that succeed, the smallest sum of learner travel times [steps] (ties:
 the first in plan order, fewest decelerations for the first learner, then the second, ...); when
 none succeeds, the one whose first collision comes latest, so that the next re-plan starts from
-the most room. Needs env.py and vector_env.py beside it.
+the most room.
+
+Margin (ours; the teacher "planner-margin"). The planner keeps no room: its plans graze other
+vehicles (on some of the 72 a learner passes 0.4 m from another), so a copy that is right on nearly every
+decision still collides. With a margin m [m] the search also finds, for each joint plan, the first
+sub-step at which a learner's rectangle and another vehicle's, each enlarged by m / 2 on every
+side, overlap (breaches_lined: until then the two bodies stay at least m apart); among the plans
+that succeed it takes those that never do (then the shortest), and where none keeps the margin
+the one that breaks it latest. This test, not "the plan still succeeds when one of its actions is
+flipped", because it is one more lined-up check of the same track pairs, while flipped actions
+need tracks outside the plan family. Plan n - 1 a decision later is again plan n, so once a plan
+keeps the margin one is kept. MARGIN = 1.5 m: two vehicles passing in adjacent lanes (4 m lanes,
+2 m wide cars) are 2 m apart, so a margin of 2 m or more can never be kept.
+Needs env.py and vector_env.py beside it.
 """
 from dataclasses import dataclass
 
@@ -47,7 +65,7 @@ PLANS = N_DECELERATE + 1
 DT = 1.0 / E.SIMULATION_FREQUENCY     # [s] one simulation sub-step
 SUBSTEPS = E.SIMULATION_FREQUENCY // E.POLICY_FREQUENCY
 REACH_SLACK = 1e-6      # [m] widens the vectorized pre-check so no rounding skips an exact check
-MARGIN = 2.0            # [m] the margin planner's least gap between two vehicles' rectangles (ours)
+MARGIN = 1.5            # [m] the margin planner's gap between a learner and another vehicle (ours)
 CHUNK = 4096            # track pairs checked at once (bounds the memory of a batch)
 BATCH = 64              # situations driven in one drive_alone batch by vector_policy
 STATE_KEYS = ("lane", "x", "y", "heading", "speed", "target_speed", "crashed", "impact", "impact_x", "impact_y")
@@ -319,11 +337,10 @@ def predict(env, margin=0.0):
 def choose(case, first, travel, breach):
     """The best joint plan of one situation (module docstring: objective, margin)."""
     success = np.isinf(first) & np.isfinite(travel)
-    safe = success & np.isinf(breach)
-    if safe.any():
-        best = np.argmin(np.where(safe, travel, np.inf))
+    if success.any():   # the latest breach of the margin (np.inf: kept), then the shortest travel
+        best = np.lexsort((np.where(success, travel, np.inf).ravel(), -np.where(success, breach, -1).ravel()))[0]
     else:
-        best = np.argmin(np.where(success, travel, np.inf)) if success.any() else np.argmax(first)
+        best = np.argmax(first)
     index = np.unravel_index(best, first.shape)
     decelerations = np.zeros(case.n_learners, int)
     decelerations[case.learners] = index

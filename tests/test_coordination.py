@@ -1,6 +1,7 @@
 """Tests for coordination.py: the simple behaviours, vehicles driven alone under every plan, the
 pairwise compatibility of plans and the joint search that decide whether a configuration needs
 coordination (MAPS §4.2.2)."""
+import copy
 import itertools
 
 import numpy as np
@@ -77,22 +78,39 @@ def test_the_reactive_behaviours_give_the_same_outcomes_in_a_batch_and_in_the_en
         assert C.play([scenario] * len(names), k, names).tolist() == played
 
 
-def test_solo_tracks_are_the_planners_tracks_bit_for_bit():
-    """Each learner under plan q alone: the same states as planner.drive stepping a copy of its
-    highway-env body through the same actions; background vehicles keep their speed."""
+def highway_track(car, actions):
+    """(S, 4) states [x, y, heading, speed] of a copy of a highway-env body stepped alone as
+    IntersectionEnv._simulate steps it, taking actions (None: keep the target speed) until it has
+    crossed; and the decision at whose end it crossed (inf: never)."""
+    body = copy.copy(car.body)
+    body.position, body.action, body.route = car.body.position.copy(), dict(car.body.action), list(car.body.route)
+    states = []
+    for t, action in enumerate(actions):
+        if action is not None:
+            delta = E.DELTA_SPEED if action == E.ACCELERATE else -E.DELTA_SPEED
+            body.target_speed = float(np.clip(body.target_speed + delta, *E.SPEED_RANGE))
+        for _ in range(P.SUBSTEPS):
+            body.act()
+            body.step(P.DT)
+            states.append([*body.position, body.heading, body.speed])
+        if E.Car(car.approach, car.turn, car.learner, body).has_arrived():
+            return np.array(states), t + 1
+    return np.array(states), np.inf
+
+
+def test_solo_tracks_are_highway_envs_tracks_bit_for_bit():
+    """Each learner under plan q alone: the same states as a copy of its highway-env body stepped
+    through the same actions; background vehicles keep their speed."""
     scenario = S.BASE_SCENARIOS[1]
     solos = C.solo_tracks(scenario, 3)
     env = E.IntersectionEnv([scenario], 3)
     env.reset(options={"scenario": scenario})
     for car, solo in zip(env.cars, solos):
         for q in ([5, 700, 1023] if car.learner else [0]):
-            body, track = P.clone(car.body), P.Track(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
-            for action in (C.sequences()[q].tolist() + [E.ACCELERATE] * 40 if car.learner else [None] * 50):
-                if track.arrival is None:
-                    track = track + P.drive(car, body, action, 1)
-            n = len(track.speed)
-            assert np.array_equal(solo.state[q, :n], P.states((track.position, track.heading, track.speed)))
-            assert np.isnan(solo.state[q, n:]).all() and solo.arrival[q] == track.arrival
+            states, arrival = highway_track(car, C.sequences()[q].tolist() + [E.ACCELERATE] * 40 if car.learner
+                                            else [None] * 50)
+            assert np.array_equal(solo.state[q, :len(states)], states)
+            assert np.isnan(solo.state[q, len(states):]).all() and solo.arrival[q] == arrival
 
 
 def joint_success(per, pairs, plan):

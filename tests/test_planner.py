@@ -8,6 +8,7 @@ import coordination as C
 import env as E
 import planner as P
 import scenarios as S
+import vector_env as VE
 
 # One learner coming from the east straight through, one background car from the north turning
 # right: both leave by the west exit at the same moment. The rule policy yields once, then speeds
@@ -21,6 +22,9 @@ CROSSING = S.Scenario("crossing", (S.V("S", 25, "straight", True), S.V("E", 65, 
 LEFT_TURNS = S.Scenario("left-turns", (S.V("W", 25, "left", True), S.V("S", 65, "left", True),
                                        S.V("N", 40, "left", True), S.V("E", 60, "right", False),
                                        S.V("E", 20, "right", False)))
+# A base scenario of the 72 turned by 90 degrees, where the planner's plan passes 0.4 m from
+# another vehicle and a plan of its family keeps 1.5 m throughout.
+GRAZE = S.rotate(S.BASE_SCENARIOS[11], 1)
 
 
 def play(env, scenario, decelerations):
@@ -95,3 +99,71 @@ def test_planner_policy_returns_one_action_per_learner_like_the_rule_policy():
     actions = P.planner_policy(obs, env)
     assert actions.shape == (3,) and set(actions.tolist()) <= {E.DECELERATE, E.ACCELERATE}
     assert env.action_space.contains(actions)
+
+
+def test_the_vector_policy_plays_the_planners_episodes():
+    """Module docstring: vector_policy, every row searched in one batch, chooses what planner_policy
+    chooses: the same outcomes, steps and travel times as env.IntersectionEnv episodes, and
+    situations() reads a vector row's state as situation() reads the highway-env bodies."""
+    scenarios = [CROSSING, LEFT_TURNS]
+    info = VE.play(scenarios, 3, P.vector_policy())
+    for b, scenario in enumerate(scenarios):
+        played = S.run_episode(E.IntersectionEnv([scenario], 3), P.planner_policy, scenario)
+        assert (info["success"][b], info["steps"][b]) == (played["success"], played["steps"])
+        assert info["travel_time"][b].tolist() == played["travel_time"].tolist()
+    env, venv = E.IntersectionEnv([CROSSING], 3), VE.VectorIntersectionEnv([CROSSING], 3)
+    obs, _ = env.reset(options={"scenario": CROSSING})
+    venv.reset(options={"scenarios": [CROSSING]})
+    for _ in range(2):                   # into the intersection: some vehicles on their turn lanes
+        actions = P.planner_policy(obs, env)
+        obs, *_ = env.step(actions)
+        venv.step(actions[None])
+    ours, theirs = P.situation(env), P.situations(venv, [0])[0]
+    assert all(np.array_equal(ours.start[k], theirs.start[k]) for k in P.STATE_KEYS)
+    assert (ours.learners, ours.decisions) == (theirs.learners, theirs.decisions)
+    assert (ours.start["lane"] % 3 > 0).any()
+
+
+def rectangle_gap(a, b):
+    """Distance [m] between two disjoint rectangles (4, 2): the least corner-to-edge distance."""
+    def to_edge(p, q, r):
+        t = np.clip(np.dot(p - q, r - q) / np.dot(r - q, r - q), 0, 1)
+        return np.linalg.norm(p - (q + t * (r - q)))
+    return min(to_edge(p, poly[i], poly[(i + 1) % 4]) for corners, poly in ((a, b), (b, a)) for p in corners
+               for i in range(4))
+
+
+def closest_approach(scenario, policy):
+    """An episode of `policy` on `scenario` (3 learners), and the least distance [m] between a
+    learner's body and another vehicle's over its sub-steps (the actions replayed with the
+    vehicles driven alone, bit for bit the episode until a collision)."""
+    env = E.IntersectionEnv([scenario], 3)
+    obs, info = env.reset(options={"scenario": scenario})
+    actions, done = [], False
+    while not done:
+        actions.append(policy(obs, env))
+        obs, _, terminated, truncated, info = env.step(actions[-1])
+        done = terminated or truncated
+    start = VE.initial_state(scenario, 3)
+    plan = np.full((len(start["x"]), E.MAX_STEPS), E.ACCELERATE)
+    plan[start["learner"], :len(actions)] = np.array(actions).T
+    plan[~start["learner"]] = -1
+    tracks = VE.drive_alone(start, plan)
+    gap = np.inf
+    for s in range(tracks.x.shape[1]):
+        on = np.flatnonzero(~np.isnan(tracks.x[:, s]))
+        cx, cy = VE.corners(tracks.x[on, s], tracks.y[on, s], tracks.heading[on, s])
+        for i in range(len(on)):
+            for j in range(i + 1, len(on)):
+                if start["learner"][on[i]] or start["learner"][on[j]]:
+                    gap = min(gap, rectangle_gap(np.stack([cx[i], cy[i]], 1), np.stack([cx[j], cy[j]], 1)))
+    return info, gap
+
+
+def test_the_margin_planner_keeps_its_gap_where_the_planner_grazes():
+    """Module docstring (margin): on GRAZE both succeed; the planner's learners pass within
+    MARGIN of another vehicle, the margin planner's bodies stay at least MARGIN apart throughout."""
+    plain, plain_gap = closest_approach(GRAZE, P.planner_policy)
+    margin, margin_gap = closest_approach(GRAZE, P.margin_planner_policy)
+    assert plain["success"] and margin["success"]
+    assert plain_gap < P.MARGIN <= margin_gap
