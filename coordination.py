@@ -171,21 +171,31 @@ class Solo:
 def solo_tracks(scenario, n_learners, length=SEQUENCE_LENGTH, known=None):
     """Every vehicle of `scenario` (k = n_learners) driven alone from reset, in road order (env.cars):
     a learner under each of the 2^length plans, a background vehicle holding its speed, for the
-    whole episode (vector_env.drive_alone, bit for bit env.IntersectionEnv's trajectories).
-    known: solo_tracks of the same scenario for a smaller k (the same vehicles in the same order),
-    whose learners are not driven again."""
+    whole episode (vector_env.drive_alone, bit for bit env.IntersectionEnv's trajectories), all
+    in one batch. known: solo_tracks of the same scenario for a smaller k (the same vehicles in
+    the same order), whose learners are not driven again. The tracks end at the last sub-step at
+    which one of the vehicles is still on the road (every state after it would be NaN)."""
     start = VE.initial_state(scenario, n_learners)
     plans = np.concatenate([sequences(length), np.full((2 ** length, E.MAX_STEPS - length), E.ACCELERATE)], 1)
-    out = []
-    for i, learner in enumerate(start["learner"]):
-        if known and learner and known[i].learner:
-            out.append(known[i])
-            continue
-        actions = plans if learner else np.full((1, E.MAX_STEPS), -1)
-        tracks = VE.drive_alone({key: np.repeat(value[i:i + 1], len(actions)) for key, value in start.items()}, actions)
-        out.append(Solo(np.stack([tracks.x, tracks.y, tracks.heading, tracks.speed], -1),
-                        np.where(tracks.arrival == 0, np.inf, tracks.arrival).astype(float), bool(learner)))
-    return out
+    reuse = [bool(known and learner and known[i].learner) for i, learner in enumerate(start["learner"])]
+    drive = [i for i in range(len(reuse)) if not reuse[i]]
+    actions = [plans if start["learner"][i] else np.full((1, E.MAX_STEPS), -1) for i in drive]
+    rows = np.cumsum([0] + [len(a) for a in actions])
+    vehicle = np.repeat(drive, [len(a) for a in actions])
+    tracks = VE.drive_alone({key: value[vehicle] for key, value in start.items()}, np.concatenate(actions))
+    used = np.flatnonzero(~np.isnan(tracks.speed).all(0))
+    steps = max([used[-1] + 1 if len(used) else 0] + [solo.state.shape[1] for solo in known or []])
+    state = np.stack([fit(getattr(tracks, key), steps) for key in ("x", "y", "heading", "speed")], -1)
+    arrival = np.where(tracks.arrival == 0, np.inf, tracks.arrival).astype(float)
+    driven = {i: Solo(state[lo:hi], arrival[lo:hi], bool(start["learner"][i])) for i, lo, hi in zip(drive, rows, rows[1:])}
+    return [Solo(fit(known[i].state, steps), known[i].arrival, True) if reuse[i] else driven[i] for i in range(len(reuse))]
+
+
+def fit(values, steps):
+    """values (Q, S, ...) cut, or padded with NaN (off the road), to `steps` sub-steps on axis 1."""
+    if values.shape[1] >= steps:
+        return values[:, :steps]
+    return np.concatenate([values, np.full((len(values), steps - values.shape[1], *values.shape[2:]), np.nan)], 1)
 
 
 # --- pairs of vehicles and joint plans ------------------------------------------------------------

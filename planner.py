@@ -195,8 +195,8 @@ def contacts(sa, sb):
             continue
         (fa, oa, ca), (fb, ob, cb) = groups(sa[ia, s]), groups(sb[ib, s])
         xa, xb = sa[ia[fa], s], sb[ib[fb], s]                        # one state per group
-        gap = np.linalg.norm(xb[None, :, :2] - xa[:, None, :2], axis=-1)
-        u, v = np.nonzero(gap <= reach + xa[:, 3:4] * DT)
+        dx, dy, within = xb[None, :, 0] - xa[:, None, 0], xb[None, :, 1] - xa[:, None, 1], reach + xa[:, 3:4] * DT
+        u, v = np.nonzero(dx * dx + dy * dy <= within * within)     # squared: the slack covers the rounding
         if not len(u):
             continue
         open_ = np.isinf(first[ia[fa[u]], ib[fb[v]]])   # no contact yet (a group shares its past)
