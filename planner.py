@@ -67,7 +67,7 @@ SUBSTEPS = E.SIMULATION_FREQUENCY // E.POLICY_FREQUENCY
 REACH_SLACK = 1e-6      # [m] widens the vectorized pre-check so no rounding skips an exact check
 MARGIN = 1.5            # [m] the margin planner's gap between a learner and another vehicle (ours)
 CHUNK = 4096            # track pairs checked at once (bounds the memory of a batch)
-BATCH = 64              # situations driven in one drive_alone batch by vector_policy
+BATCH = 256             # situations driven in one drive_alone batch by vector_policy
 STATE_KEYS = ("lane", "x", "y", "heading", "speed", "target_speed", "crashed", "impact", "impact_x", "impact_y")
 
 
@@ -145,11 +145,12 @@ def tracks(cases):
             n += count
     driven = VE.drive_alone({k: np.concatenate(v) for k, v in start.items()}, np.concatenate(actions))
     limit = np.concatenate(limit)
-    state = np.stack([driven.x, driven.y, driven.heading, driven.speed], -1)
-    state[np.arange(state.shape[1])[None] >= (limit * SUBSTEPS)[:, None]] = np.nan
+    used = np.flatnonzero(~np.isnan(driven.speed).all(0))
+    steps = used[-1] + 1 if len(used) else 0       # every state after it is NaN
+    state = np.stack([getattr(driven, key)[:, :steps] for key in ("x", "y", "heading", "speed")], -1)
+    state[np.arange(steps)[None] >= (limit * SUBSTEPS)[:, None]] = np.nan
     arrival = np.where((driven.arrival == 0) | (driven.arrival > limit), np.inf, driven.arrival).astype(float)
-    used = np.flatnonzero(~np.isnan(state[..., 3]).all(0))
-    return state[:, :used[-1] + 1 if len(used) else 0], arrival, rows
+    return state, arrival, rows
 
 
 # --- pairs of vehicles --------------------------------------------------------------------------
