@@ -181,6 +181,25 @@ def test_a_lone_vehicles_track_is_highway_envs_trajectory():
     assert tracks.arrival[0] == t and np.isnan(tracks.x[0, t * V.SUBSTEPS:]).all()
 
 
+def test_a_pending_impact_is_applied_at_the_first_sub_step_as_highway_env_applies_it():
+    """drive_alone from a state with a pending impact (a vehicle caught mid-episode): the impact
+    is added at the first sub-step and the vehicle is crashed from then on, braking with straight
+    wheels; after one decision it is where env.IntersectionEnv puts it, bit for bit."""
+    scenario = hand(Veh("W", 30, "left", L))
+    env = E.IntersectionEnv([scenario], 1)
+    env.reset(seed=0)
+    body = env.learners[0].body
+    start = dict(V.initial_state(scenario, 1), impact=np.array([True]), impact_x=np.array([0.3]),
+                 impact_y=np.array([-0.2]))
+    body.impact = np.array([0.3, -0.2])
+    tracks = V.drive_alone(start, np.array([[E.ACCELERATE]]))
+    env.step([E.ACCELERATE])
+    end = V.SUBSTEPS - 1
+    assert body.crashed and (tracks.x[0, end], tracks.y[0, end], tracks.heading[0, end], tracks.speed[0, end]) == \
+           (body.position[0], body.position[1], body.heading, body.speed)
+    assert (np.diff(tracks.speed[0, :V.SUBSTEPS]) < 0).all()
+
+
 # A configuration whose first learner, always accelerating alone (k = 1), first touches a background
 # car by an impact flagged at a decision's last sub-step (a base scenario of an earlier table, turned
 # by 180 degrees).
