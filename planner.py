@@ -11,6 +11,7 @@ broader plan family than the planner's.
     plan = planner.search(env)                   # the best joint plan from env's current state
     actions = planner.margin_planner_policy(obs, env)          # the margin planner (a teacher)
     info = vector_env.play(scenarios, 3, planner.vector_policy())   # many episodes in one batch
+    actions = planner.planner_actions(venv, rows)              # (len(rows), k) of a vector env
 
 Plans. Each learner's candidate plans are "decelerate for n decisions, then accelerate until it
 has crossed", n = 0..N_DECELERATE; a joint plan picks one per learner (9^k of
@@ -371,16 +372,25 @@ def margin_planner_policy(obs, env, margin=MARGIN):
     return first_actions(search(env, margin))
 
 
+def planner_actions(venv, rows, margin=0.0):
+    """(len(rows), k): the planner's actions (with a margin [m]: the margin planner's) for rows
+    `rows` of a vector_env.VectorIntersectionEnv, their searches batched, each row's what
+    planner_policy chooses on the same state."""
+    rows = np.asarray(rows, int)
+    actions = np.full((len(rows), venv.n_learners), E.ACCELERATE)
+    for lo in range(0, len(rows), BATCH):
+        cases = situations(venv, rows[lo:lo + BATCH])
+        for n, (case, outcome) in enumerate(zip(cases, predict_many(cases, margin))):
+            actions[lo + n] = first_actions(choose(case, *outcome))
+    return actions
+
+
 def vector_policy(margin=0.0):
-    """The planner (with a margin [m]: the margin planner) as policy(obs, venv) of a
-    vector_env.VectorIntersectionEnv: every running row searched in one batch, each row choosing
-    what planner_policy chooses on the same state (vector_env.play(scenarios, k, vector_policy()))."""
+    """planner_actions as policy(obs, venv) -> (B, k) for every running row, e.g.
+    vector_env.play(scenarios, k, vector_policy())."""
     def policy(obs, venv):
         actions = np.full((venv.num_envs, venv.n_learners), E.ACCELERATE)
         rows = np.flatnonzero(venv.running)
-        for lo in range(0, len(rows), BATCH):
-            cases = situations(venv, rows[lo:lo + BATCH])
-            for b, case, outcome in zip(rows[lo:lo + BATCH], cases, predict_many(cases, margin)):
-                actions[b] = first_actions(choose(case, *outcome))
+        actions[rows] = planner_actions(venv, rows, margin)
         return actions
     return policy
