@@ -42,16 +42,17 @@ none succeeds, the one whose first collision comes latest, so that the next re-p
 the most room.
 
 Margin (ours; the teacher "planner-margin"). The planner keeps no room: its plans graze other
-vehicles (on some of the 72 a learner passes 0.4 m from another), so a copy that is right on nearly every
-decision still collides. With a margin m [m] the search also finds, for each joint plan, the first
-sub-step at which a learner's rectangle and another vehicle's, each enlarged by m / 2 on every
-side, overlap (breaches_lined: until then the two bodies stay at least m apart); among the plans
-that succeed it takes those that never do (then the shortest), and where none keeps the margin
-the one that breaks it latest. This test, not "the plan still succeeds when one of its actions is
-flipped", because it is one more lined-up check of the same track pairs, while flipped actions
-need tracks outside the plan family. Plan n - 1 a decision later is again plan n, so once a plan
-keeps the margin one is kept. MARGIN = 1.5 m: two vehicles passing in adjacent lanes (4 m lanes,
-2 m wide cars) are 2 m apart, so a margin of 2 m or more can never be kept.
+vehicles (on some of the 72 a learner passes 0.4 m from another), so a copy that is right on
+nearly every decision still collides. With a margin m [m] the search also finds, for each joint
+plan, the first sub-step at which a learner's rectangle and another vehicle's, each enlarged by
+m / 2 on every side, overlap (breaches_lined: until then the two bodies stay at least m apart);
+among the plans that succeed it takes those that never do (then the shortest), and where none
+keeps the margin the one that breaks it latest. This test, not "the plan still succeeds when one
+of its actions is flipped", because it is one more lined-up check of the same track pairs, while
+flipped actions need tracks outside the plan family. Plan n > 0 one decision later is plan n - 1,
+so once a plan keeps the margin one is kept. MARGIN = 1.5 m: two vehicles passing each other in
+adjacent lanes (4 m lanes, 2 m wide cars) are 2 m apart, so a margin of 2 m or more would forbid
+every such pass.
 Needs env.py and vector_env.py beside it.
 """
 from dataclasses import dataclass
