@@ -4,7 +4,8 @@ The learner behind both the Master and the Workers of MAPS (MAPS §3.7). It know
 cars or proto-plans and imports nothing from this project, so it can be copied out alone.
 In the order they run:
 
-    RolloutBuffer.store / finish_path  trajectories in, GAE per trajectory (compute_gae:
+    RolloutBuffer.store / finish_path  trajectories in (store: a step; extend: many steps),
+                                       GAE per trajectory (compute_gae:
                                        GAE, Schulman et al. 2016, Eq. 16; PPO Eqs. 11-12)
     RolloutBuffer.get                  one batch of tensors (concat_batches merges several)
     ppo_update                         minibatch SGD on ppo_loss, the clipped surrogate
@@ -93,6 +94,14 @@ class RolloutBuffer:
         self.rewards.append(float(reward))
         self.values.append(float(value))
         self.log_probs.append(float(log_prob))
+
+    def extend(self, obs, actions, rewards, values, log_probs):
+        """Append T steps at once, the arrays' first axis (T calls of store, in one)."""
+        self.obs.extend(np.asarray(obs, np.float32))
+        self.actions.extend(np.asarray(actions, np.float32))
+        self.rewards.extend(np.asarray(rewards, np.float64).tolist())
+        self.values.extend(np.asarray(values, np.float64).tolist())
+        self.log_probs.extend(np.asarray(log_probs, np.float64).tolist())
 
     def finish_path(self, last_value=0.0, terminated=True):
         """Close the current trajectory and compute its advantages and returns.

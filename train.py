@@ -117,26 +117,18 @@ class RewardScale:
     """Rewards divided by the running std of their discounted return, clipped to +-10: SB3
     VecNormalize's reward normalization (ours; the paper forgoes reward normalization, §3.5.1).
     Disabled, it passes rewards through. Its statistics are frozen while a batch is collected and
-    take in the batch's returns (`seen`, kept per episode) after its PPO update, like the
-    observation statistics."""
+    take in the batch's discounted returns (run_episode keeps them per episode) after its PPO
+    update, like the observation statistics."""
 
     def __init__(self, gamma=0.99, enabled=False):
         self.gamma, self.enabled = gamma, enabled
         self.stats = RunningNorm(())        # of the discounted return
-        self.returns, self.seen = {}, []
 
-    def for_episode(self):
-        """A scale for one episode: these statistics, its own returns and `seen`."""
-        episode = copy.copy(self)
-        episode.returns, episode.seen = {}, []
-        return episode
-
-    def __call__(self, key, reward):
+    def __call__(self, reward):
+        """The rewards (any shape) as the learner sees them."""
         if not self.enabled:
             return reward
-        self.returns[key] = self.returns.get(key, 0.0) * self.gamma + reward
-        self.seen.append(self.returns[key])
-        return float(np.clip(reward / np.sqrt(self.stats.var.item() + self.stats.eps), -10.0, 10.0))
+        return np.clip(reward / np.sqrt(self.stats.var.item() + self.stats.eps), -10.0, 10.0)
 
     def update(self, seen):
         if seen:
@@ -177,55 +169,92 @@ def run_episode(venv, master, worker, buffers, streams, reward_scale=None, use_m
     scenarios: per episode, its configuration, or None to draw it from venv.scenarios with its
         env seed (as env.IntersectionEnv.reset(seed=...) draws it).
     Returns each episode's statistics (a row of episodes.csv) and the discounted returns each
-    RewardScale saw in it.
+    RewardScale saw in it (step by step, the learners of a step in order; none if it is disabled).
     """
-    rows = range(venv.num_envs)
+    rows, k = range(venv.num_envs), venv.n_learners
     scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
-    scales = [{key: s.for_episode() for key, s in scale.items()} for _ in rows]     # its own returns
     generators = [generator for _, generator in streams]
     drawn = [venv.scenarios[int(seeding.np_random(env_seed)[0].integers(len(venv.scenarios)))]
              for env_seed, _ in streams]
     scenarios = [s if s is not None else d for s, d in zip(scenarios or [None] * len(drawn), drawn)]
     master_rows = worker.reads_master_obs               # s^M in every Worker row too (maps.worker_obs)
     obs, info = venv.reset(options={"scenarios": scenarios})                             # line 20
-    open_paths = np.zeros((venv.num_envs, venv.n_learners), bool)   # learners with an unfinished path
+    steps = []          # per step, the rows still running and what they did (the trajectories)
     ended = np.zeros(venv.num_envs, bool)            # terminated (not cut at the time limit)
     while venv.running.any():
         playing = np.flatnonzero(venv.running)                                   # the R rows still running
+        row_generators = [generators[b] for b in playing]
         m_obs = torch.as_tensor(obs["master"][playing])                          # (R, 4 * N_max)
-        m_action, m_log_prob, m_value = master.act(m_obs, generator=[generators[b] for b in playing])  # Eq. 5
+        m_action, m_log_prob, m_value = master.act(m_obs, generator=row_generators)  # Eq. 5
         z = proto_plan(master, m_obs, use_master, action=m_action)               # (R, d)
         w_obs = worker_obs(obs["workers"][playing], z[:, None], m_obs[:, None] if master_rows else None)  # Eq. 4
-        actions, w_log_probs, w_values = worker.act(w_obs, generator=[generators[b] for b in playing])  # (R, k), Eq. 6
-        step_actions = np.zeros((venv.num_envs, venv.n_learners), int)
+        actions, w_log_probs, w_values = worker.act(w_obs, generator=row_generators)  # (R, k), Eq. 6
+        step_actions = np.zeros((venv.num_envs, k), int)
         step_actions[playing] = actions.numpy()
         obs, reward, terminated, truncated, info = venv.step(step_actions)
-        for n, b in enumerate(playing):
-            episode_buffers, episode_scale = buffers[b], scales[b]
-            if episode_buffers["master"] is not None:
-                episode_buffers["master"].store(m_obs[n], m_action[n], episode_scale["master"]("master", reward["master"][b]),
-                                                m_value[n], m_log_prob[n])
-            if episode_buffers["workers"] is not None:
-                for i in np.flatnonzero(info["active"][b]):
-                    r = episode_scale["workers"](i, reward["workers"][b, i])
-                    episode_buffers["workers"][i].store(w_obs[n, i], actions[n, i], r, w_values[n, i], w_log_probs[n, i])
-                    open_paths[b, i] = True
-                    if info["arrived"][b, i] or info["crashed"][b, i]:     # this learner's terminal step
-                        episode_buffers["workers"][i].finish_path(0.0, terminated=True)
-                        open_paths[b, i] = False
+        steps.append(dict(playing=playing, m_obs=m_obs.numpy(), m_action=m_action.numpy(),
+                          m_reward=reward["master"][playing], m_value=m_value.numpy(), m_log_prob=m_log_prob.numpy(),
+                          w_obs=w_obs.numpy(), actions=actions.numpy(), w_reward=reward["workers"][playing],
+                          w_value=w_values.numpy(), w_log_prob=w_log_probs.numpy(), active=info["active"][playing],
+                          last=(info["arrived"] | info["crashed"])[playing]))       # a learner's terminal step
         ended[playing] = terminated[playing]
     m_obs = torch.as_tensor(obs["master"])                                       # every episode's s_T
     with torch.no_grad():
         last_master = master.value(m_obs)
         z_mean = proto_plan(master, m_obs, use_master)
         last_workers = worker.value(worker_obs(obs["workers"], z_mean[:, None], m_obs[:, None] if master_rows else None))
-    for b in rows:
+    paths = episode_paths(steps, venv.num_envs)
+    seen = []
+    for b, path in enumerate(paths):
+        m_returns, w_returns = discounted_returns(path["m_reward"], scale["master"].gamma), \
+            discounted_returns(path["w_reward"], scale["workers"].gamma, path["active"])
+        seen.append({"master": m_returns.tolist() if scale["master"].enabled else [],
+                     "workers": w_returns[path["active"]].tolist() if scale["workers"].enabled else []})
         if buffers[b]["master"] is not None:
+            buffers[b]["master"].extend(path["m_obs"], path["m_action"], scale["master"](path["m_reward"]),
+                                        path["m_value"], path["m_log_prob"])
             buffers[b]["master"].finish_path(0.0 if ended[b] else last_master[b].item(), terminated=bool(ended[b]))
-        for i in np.flatnonzero(open_paths[b]):
-            buffers[b]["workers"][i].finish_path(0.0 if ended[b] else last_workers[b, i].item(), terminated=bool(ended[b]))
+        if buffers[b]["workers"] is None:
+            continue
+        w_rewards = scale["workers"](path["w_reward"])
+        for i in range(k):
+            on = path["active"][:, i]                    # the steps learner i drove
+            if not on.any():
+                continue
+            buffers[b]["workers"][i].extend(path["w_obs"][on, i], path["actions"][on, i], w_rewards[on, i],
+                                            path["w_value"][on, i], path["w_log_prob"][on, i])
+            if path["last"][on, i][-1]:                  # its terminal step: arrived or crashed
+                buffers[b]["workers"][i].finish_path(0.0, terminated=True)
+            else:                                        # still on the road at the episode's end
+                buffers[b]["workers"][i].finish_path(0.0 if ended[b] else last_workers[b, i].item(),
+                                                     terminated=bool(ended[b]))
     stats = [E.episode_stats({key: value[b] for key, value in info.items()}) for b in rows]
-    return stats, [{key: s.seen for key, s in episode_scale.items()} for episode_scale in scales]
+    return stats, seen
+
+
+def episode_paths(steps, width):
+    """run_episode's steps as each episode's own: per episode, each quantity over the T_b steps it
+    played, (T_b, ...). An episode plays from the first step until it ends, so its steps are the
+    first T_b."""
+    played = np.zeros(width, int)
+    full = {key: np.zeros((len(steps), width, *np.shape(value)[1:]), np.asarray(value).dtype)
+            for key, value in steps[0].items() if key != "playing"}     # (T, width, ...), zero where not playing
+    for t, step in enumerate(steps):
+        played[step["playing"]] += 1
+        for key, array in full.items():
+            array[t, step["playing"]] = step[key]
+    return [{key: array[:played[b], b] for key, array in full.items()} for b in range(width)]
+
+
+def discounted_returns(rewards, gamma, active=None):
+    """The discounted return after each step of one path, G_t = gamma * G_{t-1} + r_t from G = 0,
+    what RewardScale's statistics take in. rewards: (T,) or (T, k); active: (T, k), the steps each
+    learner drove (its return stands still on the others)."""
+    returns, g = np.zeros_like(rewards, dtype=np.float64), np.zeros(np.shape(rewards)[1:])
+    for t in range(len(rewards)):
+        g = g * gamma + rewards[t] if active is None else np.where(active[t], g * gamma + rewards[t], g)
+        returns[t] = g
+    return returns
 
 
 class Player:

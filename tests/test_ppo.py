@@ -75,6 +75,22 @@ def test_buffer_gives_per_path_gae_for_two_paths_of_different_lengths_and_ending
     assert len(buffer) == 0  # get() clears
 
 
+def test_extend_stores_a_path_exactly_as_storing_its_steps_one_by_one():
+    """extend(T steps) is T calls of store: the same batch, bit for bit (float32 observations and
+    actions, rewards and values kept as float64 until get)."""
+    rng = np.random.default_rng(2)
+    obs, actions = rng.normal(size=(4, 3)).astype(np.float32), rng.normal(size=(4, 2)).astype(np.float32)
+    rewards, values, log_probs = rng.normal(size=4), rng.normal(size=4).astype(np.float32), rng.normal(size=4)
+    one_by_one, at_once = RolloutBuffer(0.9, 0.8), RolloutBuffer(0.9, 0.8)
+    for t in range(4):
+        one_by_one.store(obs[t], actions[t], rewards[t], torch.tensor(values[t]), log_probs[t])
+    at_once.extend(obs, actions, rewards, values, log_probs)
+    for buffer in (one_by_one, at_once):
+        buffer.finish_path(1.5, terminated=False)
+    a, b = one_by_one.get(), at_once.get()
+    assert all(torch.equal(a[key], b[key]) for key in a)
+
+
 def test_buffer_get_on_unfinished_path_raises():
     """GAE needs to know how a path ends (bootstrap or not), so get() refuses an open path."""
     buffer = RolloutBuffer(gamma=0.99, lam=0.95)

@@ -166,6 +166,15 @@ class ScriptedEnv:
         return self.last, reward, np.array([terminated]), np.array([truncated]), {k: np.array([v]) for k, v in info.items()}
 
 
+def test_discounted_returns_by_hand_stand_still_where_a_learner_does_not_drive():
+    """What RewardScale's statistics take in: G_t = gamma * G_{t-1} + r_t along a path, learner by
+    learner, unchanged on the steps a learner is off the road (gamma 0.5)."""
+    rewards = np.array([[1.0, -5.0], [2.0, 50.0], [4.0, 9.0]])
+    active = np.array([[True, True], [True, True], [True, False]])
+    np.testing.assert_array_equal(train.discounted_returns(rewards[:, 0], 0.5), [1.0, 2.5, 5.25])
+    np.testing.assert_array_equal(train.discounted_returns(rewards, 0.5, active), [[1.0, -5.0], [2.5, 47.5], [5.25, 47.5]])
+
+
 class RecordingBuffer(RolloutBuffer):
     """A RolloutBuffer that records each finish_path as (steps stored so far, last_value, terminated)."""
 
@@ -656,18 +665,17 @@ def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(tmp_path, capsys)
 # --- the investigation's switches (all off by default) -----------------------------------
 def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_clips():
     """RewardScale (SB3 VecNormalize's reward normalization): returns accumulate as
-    G_t = gamma G_{t-1} + r_t per trajectory; rewards are divided by the std of the G seen before
-    the last update, and clipped to +-10. Disabled, it passes rewards through."""
-    assert train.RewardScale(0.5, enabled=False)("a", -300.0) == -300.0
-    scale = train.RewardScale(0.5, enabled=True).for_episode()      # its statistics, its own returns
-    assert scale("a", 4.0) == pytest.approx(4.0 / (1.0 + 1e-8) ** 0.5)   # statistics still var 1
-    assert scale("a", 2.0) == pytest.approx(2.0)                          # G: 4, then 0.5 * 4 + 2 = 4
-    assert scale.seen == [4.0, 4.0]
-    scale("b", 0.0)                                                       # G = 0 for another trajectory
-    scale.update(scale.seen)                                              # G seen: 4, 4, 0 -> var 32/9
+    G_t = gamma G_{t-1} + r_t per trajectory (discounted_returns); rewards are divided by the std
+    of the G seen before the last update, and clipped to +-10. Disabled, it passes rewards through."""
+    assert train.RewardScale(0.5, enabled=False)(-300.0) == -300.0
+    scale = train.RewardScale(0.5, enabled=True)
+    np.testing.assert_allclose(scale(np.array([4.0, 2.0])), np.array([4.0, 2.0]) / (1.0 + 1e-8) ** 0.5)  # var 1
+    seen = [*train.discounted_returns(np.array([4.0, 2.0]), 0.5), *train.discounted_returns(np.array([0.0]), 0.5)]
+    assert seen == [4.0, 4.0, 0.0]                      # G: 4, then 0.5 * 4 + 2 = 4; another trajectory: 0
+    scale.update(seen)                                  # G seen: 4, 4, 0 -> var 32/9
     assert scale.stats.var.item() == pytest.approx(32 / 9, rel=1e-3)
-    assert scale("a", 3.0) == pytest.approx(3.0 / (32 / 9) ** 0.5, rel=1e-3)
-    assert scale("a", -300.0) == -10.0
+    assert scale(3.0) == pytest.approx(3.0 / (32 / 9) ** 0.5, rel=1e-3)
+    assert scale(-300.0) == -10.0
 
 
 def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, monkeypatch):
