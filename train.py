@@ -6,12 +6,13 @@
     python train.py --preset smoke    # a few episodes, for a quick look
     python train.py --resume DIR      # continue an interrupted run (the same numbers as if it was not)
 
-Where the recipe (the default) departs from the paper, and why (docs/investigation.md): the
-paper's configuration taken literally does not learn (docs/results.md), so the recipe standardizes
-observations and rewards by running statistics (--obs-norm, --reward-norm; SB3's VecNormalize),
-updates on SB3-sized batches (32 episodes, minibatch 256, 5 epochs, learning rate 3e-4, entropy
-0.01), skips Phase 1, updates both modules in one joint cycle instead of alternating them, trains
-10,000 episodes instead of 900 and starts the proto-plan's std at 0.2. `--preset paper` is
+Where the recipe (the default) departs from the paper, and why (docs/investigation.md,
+docs/scaling.md): the paper's configuration taken literally does not learn (docs/results.md), so
+the recipe standardizes observations and rewards by running statistics (--obs-norm, --reward-norm;
+SB3's VecNormalize), updates on large batches (256 episodes played at once on the vector env,
+minibatch 2048, 10 epochs, learning rate 1e-3, entropy 0.01), skips Phase 1, updates both modules
+in one joint cycle instead of alternating them, trains 10,000 episodes instead of 900 and starts
+the proto-plan's std at 0.2. `--preset paper` is
 Config's defaults, the paper's values (App. A), and runs Algorithm 1's alternation.
 
 Beside the paper (MAPS §3.7, Algorithm 1 / alg:joint-training): `run_episode` is ExecuteEpisode,
@@ -82,8 +83,8 @@ class Config:
     force: bool = option(False, "overwrite --out if it already holds a run (its summary.json goes first)")
     progress: bool = option(True, "show a tqdm progress bar")
     lockstep: int = option(32, "episodes played at once on the vector env (vector_env.py), their forward passes "
-                           "batched: the recipe's whole batch; 1 plays them one at a time, the numbers of the "
-                           "highway-env loop, more round the forward passes differently (ours)", "[1, inf)")
+                           "batched (the recipe: 256, its whole batch); 1 plays them one at a time, the numbers of "
+                           "the highway-env loop, more round the forward passes differently (ours)", "[1, inf)")
     checkpoint_seconds: float = option(60.0, "write checkpoint.pt between two batches once this many seconds "
                                        "have passed since the last save (it is also written after every stage; "
                                        "ours)", "[0, inf)")
@@ -104,9 +105,12 @@ class Config:
 # Phase 1, joint updates, 11x the paper's budget
 PROTOTYPE = dict(obs_norm=True, reward_norm=True, learning_rate=3e-4, ent_coef=0.01, episodes_per_update=32,
                  n_epochs=5, batch_size=256, phase1=False, schedule="joint", cycles=1, episodes_per_cycle=10000)
+# batches 8x the prototype's, played at once on the vector env, with the PPO step scaled to them
+# (the batch-size sweep of docs/scaling.md)
+SCALED = dict(episodes_per_update=256, lockstep=256, batch_size=2048, n_epochs=10, learning_rate=1e-3)
 PRESETS = {
     "paper": {},                                               # Config's defaults: the paper's recipe
-    "recipe": dict(PROTOTYPE, log_std_init=-1.6),              # the CLI's default: + proto-plan std 0.2
+    "recipe": dict(PROTOTYPE, log_std_init=-1.6, **SCALED),    # the CLI's default: + proto-plan std 0.2, scaled batches
     "prototype": PROTOTYPE,
     "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False),
 }

@@ -87,12 +87,14 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
     "imitate-then-rl-low-std": ("demonstrations followed by RL as above, with the Master's std 0.2 "
                                 "(`--log-std-init -1.6`)", [*P, "--no-obs-norm", "--episodes-per-cycle", "3000",
                                                             "--log-std-init", "-1.6"]),
-    "recipe": ("the recipe, `python train.py` (`--preset recipe` = `--preset prototype --log-std-init -1.6`: "
-               "the prototype's recipe with proto-plan std 0.2)", ["--preset", "recipe"]),
+    "recipe": ("the recipe, `python train.py` (`--preset recipe`: the prototype's recipe with proto-plan std 0.2 "
+               "and 256-episode batches, minibatch 2048, 10 epochs, lr 1e-3)", ["--preset", "recipe"]),
+    "recipe-32": ("the recipe with the prototype's 32-episode batches (`--preset prototype --log-std-init -1.6`)",
+                  [*P, "--log-std-init", "-1.6"]),
     "prototype": ("the prototype's recipe (`--preset prototype`: normalization, entropy 0.01, 32-episode "
                   "batches, no Phase 1, joint updates, 10k episodes; proto-plan std 1)", P),
-    "no-master": ("the same Workers trained with no Master (`--no-master`: z = 0; the Master's std is then "
-                  "unused, so this is the recipe's control too)", [*P, "--no-master"]),
+    "no-master": ("the recipe's Workers trained with no Master (`--no-master`: z = 0)", ["--preset", "recipe",
+                                                                                         "--no-master"]),
     "no-norm": ("the prototype's recipe without normalization (`--preset prototype --no-obs-norm "
                 "--no-reward-norm`)", [*P, "--no-obs-norm", "--no-reward-norm"]),
     "recipe-no-norm": ("the recipe without normalization (`--no-obs-norm --no-reward-norm`)",
