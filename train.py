@@ -106,7 +106,7 @@ class Config:
 PROTOTYPE = dict(obs_norm=True, reward_norm=True, learning_rate=3e-4, ent_coef=0.01, episodes_per_update=32,
                  n_epochs=5, batch_size=256, phase1=False, schedule="joint", cycles=1, episodes_per_cycle=10000)
 # batches 8x the prototype's, played at once on the vector env, with the PPO step scaled to them
-# (the batch-size sweep of docs/scaling.md)
+# (a batch-size sweep at 10,000 episodes: the scaling study's, research/)
 SCALED = dict(episodes_per_update=256, lockstep=256, batch_size=2048, n_epochs=10, learning_rate=1e-3)
 PRESETS = {
     "paper": {},                                               # Config's defaults: the paper's recipe
