@@ -857,7 +857,7 @@ def help_of(flag, argv, capsys):
 
 
 @pytest.mark.parametrize("argv, learning_rate, obs_norm", [
-    ([], "0.0003", "True"),                        # the default preset: recipe
+    ([], "0.001", "True"),                         # the default preset: recipe
     (["--preset", "paper"], "0.005", "False"),     # App. A
     (["--preset=prototype"], "0.0003", "True"),
 ])
