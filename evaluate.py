@@ -46,13 +46,14 @@ def maps_policy(master, worker, proto="trained", rng=None, use_master=True):
     """policy(obs, env) -> actions: deterministic MAPS, with z as in Eq. 9 (trained: the
     Master's mean), Eq. 10 (random: U(-1, 1)^d, drawn each step from `rng`) or Eq. 11 (zero).
     use_master=False is a run trained without a Master (--no-master): z = 0 throughout training,
-    so its trained z is zero too."""
+    so its trained z is zero too. It also takes R episodes' observations at once, (R, ...) ->
+    (R, k), their forward passes batched (research/imitate.py)."""
     def policy(obs, env):
-        z = proto_plan(master, torch.as_tensor(obs["master"]), use_master and proto != "zero").detach()   # (d,)
+        z = proto_plan(master, torch.as_tensor(obs["master"]), use_master and proto != "zero").detach()   # (d,), (R, d)
         if proto == "random":
             z = torch.as_tensor(rng.uniform(-1.0, 1.0, z.shape), dtype=torch.float32)
-        s_m = obs["master"] if worker.reads_master_obs else None  # --central-value, --worker-sees-all
-        actions, _, _ = worker.act(worker_obs(obs["workers"], z, s_m), deterministic=True)
+        s_m = obs["master"][..., None, :] if worker.reads_master_obs else None  # --central-value, --worker-sees-all
+        actions, _, _ = worker.act(worker_obs(obs["workers"], z[..., None, :], s_m), deterministic=True)
         return actions.numpy()
     return policy
 

@@ -43,6 +43,7 @@ import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from highway_env.road.lane import AbstractLane, CircularLane
+from highway_env.road.road import Road
 from highway_env.vehicle.controller import ControlledVehicle as CV
 
 import env as E
@@ -723,6 +724,41 @@ def vector_state(venv, b):
     return {"position": np.stack([venv.x[b, :n], venv.y[b, :n]], -1), "heading": venv.heading[b, :n], "speed": venv.speed[b, :n],
             "target_speed": venv.target_speed[b, :n], "crashed": venv.crashed[b, :n],
             "arrived": venv.arrived[b, :n], "impact": impact, "lane": lanes}
+
+
+@dataclass
+class HighwayView:
+    """Row b of a VectorIntersectionEnv as the privileged policies read an env.IntersectionEnv
+    (scenarios.rule_policy, planner.planner_policy): its cars (env.Car, in slot order, each with a
+    highway-env body), its learners, k and its decisions so far. It reads; it is never stepped."""
+    cars: list
+    learners: list
+    n_learners: int
+    steps: int
+
+
+def highway_view(venv, b):
+    """Row b as a HighwayView, its bodies rebuilt from the row's arrays: the state env.IntersectionEnv
+    holds at the same decision bit for bit (position, heading, speed, target speed, lane and the
+    rest of the route, crash and pending impact), so a policy reading it decides as it would there
+    (tests/test_vector_env.py). The bodies are built without highway-env's closest-lane search."""
+    network = E.intersection_network()
+    road = Road(network=network, np_random=np.random.RandomState(0))
+    cars = []
+    for s in range(int(venv.present[b].sum())):
+        approach, turn = ROUTES[venv.lane[b, s] // 3]
+        route = E.route_for(approach, turn)[venv.lane[b, s] % 3:]     # the lane it is on, then the rest
+        body = E.RouteVehicle(None, [venv.x[b, s], venv.y[b, s]], venv.heading[b, s], venv.speed[b, s],
+                              target_lane_index=route[0], route=route)
+        body.road, body.lane_index, body.lane = road, route[0], network.get_lane(route[0])
+        body.target_speed, body.crashed = venv.target_speed[b, s], bool(venv.crashed[b, s])
+        body.impact = np.array([venv.impact_x[b, s], venv.impact_y[b, s]]) if venv.impact[b, s] else None
+        car = E.Car(approach, turn, bool(venv.learner[b, s]), body, bool(venv.arrived[b, s]),
+                    int(venv.travel_time[b, s]))
+        if car.on_road:
+            road.vehicles.append(body)
+        cars.append(car)
+    return HighwayView(cars, [c for c in cars if c.learner], venv.n_learners, int(venv.steps[b]))
 
 
 def same(a, b):

@@ -16,14 +16,27 @@ import numpy as np
 import torch
 
 import env as E
+import scenarios as S
+import vector_env as V
 from cli import Parser, add_config_flags, entry_point
 from runfolder import (CSV_FIELDS, RunLog, atomic_write, check_out, checkpoint_fits, load_checkpoint, resumed_config,
                        save_checkpoint, start_run)
 
 
 # --- one episode as padded arrays ----------------------------------------------------------------
+def make_env(cfg):
+    """The env a baseline trains on: the 72 configurations with cfg.learners learners, played one
+    episode at a time on the vector env with one row (vector_env.py: bit-identical to
+    env.IntersectionEnv, the same numbers, without highway-env's per-step cost), its scenario
+    draws (uniform over the 72) seeded cfg.seed."""
+    env = V.VectorIntersectionEnv(S.configurations(), cfg.learners, 1, autoreset_mode=V.AutoresetMode.DISABLED)
+    env.reset(seed=cfg.seed)
+    return env
+
+
 def play_episode(env, act):
-    """Play one episode with `act(obs) -> (k,) int actions`; return it as arrays of one length.
+    """Play one episode on `env` (make_env's: one row) with `act(obs) -> (k,) int actions`, obs
+    the row's {"master": (4 N_max,), "workers": (k, 4)}; return it as arrays of one length.
 
     T is the number of decisions taken, k the learners. Returns a dict:
         state (T+1, 4 N_max): s^M at t = 0..T;  obs (T+1, k, 4): each learner's kinematics
@@ -34,11 +47,16 @@ def play_episode(env, act):
             terminated); a truncation is not an end (it is bootstrapped)
         terminated: bool;  stats: env.episode_stats of the last info (one row of episodes.csv)
     """
+    row = lambda arrays: {key: value[0] if value.ndim > 1 else value.tolist()[0]     # its scalars as Python's,
+                          for key, value in arrays.items()}                          # as highway-env gives them
     obs, info = env.reset()
+    obs = row(obs)
     ep = {"state": [obs["master"]], "obs": [obs["workers"]], "alive": [], "actions": [], "rewards": [], "done": []}
     while True:
         actions = np.asarray(act(obs), dtype=np.int64)
-        obs, reward, terminated, truncated, info = env.step(actions)
+        obs, reward, terminated, truncated, info = env.step(actions[None])
+        obs, reward, info = row(obs), row(reward), row(info)
+        terminated, truncated = terminated.tolist()[0], truncated.tolist()[0]
         ep["alive"].append(info["active"])
         ep["actions"].append(actions)
         ep["rewards"].append(reward["workers"])

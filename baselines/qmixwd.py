@@ -29,8 +29,9 @@ from tqdm import tqdm
 
 import env as E
 import scenarios as S
+import vector_env as V
 from baselines import common
-from baselines.common import RunFolder, greedy_policy, load_replay, play_episode, replay_state
+from baselines.common import RunFolder, greedy_policy, load_replay, make_env, play_episode, replay_state
 from cli import SEEDS, option, validate
 from maps import mlp
 from runfolder import checkpoint_fits, load_checkpoint, seed_everything, stops_cleanly
@@ -269,8 +270,7 @@ def train(cfg, resume=False):
     torch.set_num_threads(1)
     seed_everything(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    env = E.IntersectionEnv(S.configurations(), cfg.learners)
-    env.reset(seed=cfg.seed)           # seeds the scenario sampler (uniform over the 72)
+    env = make_env(cfg)
     learner = QMIXwD(cfg)
     replay = EpisodeReplay(cfg.buffer_episodes, cfg.learners, cfg.reward_scale)
     run = RunFolder(cfg, ALGO, learner, replay, rng, env, resume)
@@ -289,7 +289,8 @@ def train(cfg, resume=False):
         for n in range(run.episodes, cfg.demo_episodes + cfg.episodes):
             if n < cfg.demo_episodes:   # demonstration stage: expert episodes first, then self-generated (MAPS §4.3)
                 expert = n < n_expert
-                act = (lambda obs: S.rule_policy(obs, env)) if expert else (lambda obs: learner.act(obs, cfg.epsilon_start, rng))
+                act = ((lambda obs: S.rule_policy(obs, V.highway_view(env, 0))) if expert   # the env's one row
+                       else (lambda obs: learner.act(obs, cfg.epsilon_start, rng)))
                 ep = play_episode(env, act)
                 replay.add(ep, expert)
                 learn(cfg.pretrain_updates_per_episode, n + 1, "pretrain")

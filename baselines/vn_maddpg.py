@@ -28,9 +28,8 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 import env as E
-import scenarios as S
 from baselines import common
-from baselines.common import RunFolder, greedy_policy, load_replay, play_episode, replay_state
+from baselines.common import RunFolder, greedy_policy, load_replay, make_env, play_episode, replay_state
 from cli import SEEDS, option, validate
 from maps import mlp
 from runfolder import checkpoint_fits, load_checkpoint, seed_everything, stops_cleanly
@@ -255,8 +254,7 @@ def train(cfg, resume=False):
     torch.set_num_threads(1)
     seed_everything(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    env = E.IntersectionEnv(S.configurations(), cfg.learners)
-    env.reset(seed=cfg.seed)           # seeds the scenario sampler (uniform over the 72)
+    env = make_env(cfg)
     learner = VNMADDPG(cfg)
     replay = PrioritizedReplay(cfg.buffer_size, replay_shapes(cfg.learners), cfg.per_alpha, cfg.per_eps)
     run = RunFolder(cfg, ALGO, learner, replay, rng, env, resume)

@@ -14,13 +14,26 @@ What it reaches is what these networks can represent when the learning signal is
 (docs/investigation.md). The run folder is train.py's: episodes are logged as phase
 "imitate", each fit as one line of updates.jsonl, and evaluate.py reads the result like any MAPS
 run. Constants are ours.
+
+Play. A round's episodes are played cfg.lockstep at a time in lockstep on the vector env
+(vector_env.py, bit-identical to env.IntersectionEnv), the learned policy's forward passes
+batched over the rows still running; the teachers read highway-env's vehicles, so each running
+row is labelled on its own, as a highway-env view of the row (vector_env.highway_view). Every
+policy here is deterministic, so an episode's only draw is its configuration: episode n plays
+the n-th of one sequence seeded cfg.seed + 1, drawn before play (drawn_configurations), the
+draws env.IntersectionEnv made when the episodes were played on it one by one. So with
+--lockstep 1 every episode, label and fit is that highway-env loop's, number for number; with
+more, the teacher's round is the same, and the learned rounds may differ only where a batched
+forward pass rounds a near-tie of the Worker's logits the other way (tests/test_research_train.py).
 """
 import numpy as np
 import torch
+from gymnasium.utils import seeding
 
 import env as E
 import planner
 import scenarios as S
+import vector_env as V
 from evaluate import maps_policy
 from maps import proto_plan
 
@@ -41,36 +54,72 @@ def imitate(run):
     with --no-master: the ceiling of a Worker that sees only its own state; with
     --worker-sees-all also s^M).
     run: a runfolder.Run (its networks, its player's 3-learner env on the 72 or cfg.scenarios,
-    whose scenario draws are seeded cfg.seed + 1, its progress counters and log, and its PPO
-    generator, which shuffles the labels). Plays cfg.imitate_episodes episodes.
+    its progress counters and log, and its PPO generator, which shuffles the labels). Plays
+    cfg.imitate_episodes episodes, a round's episodes cfg.lockstep at a time (play_round).
     """
     cfg, env, progress, log = run.cfg, run.player.envs["phase2"], run.progress, run.log
     master, worker = run.master, run.worker
-    env.reset(seed=cfg.seed + 1)                # the scenario draws of the episodes below
     params = list(master.policy_net.parameters()) + list(worker.policy_net.parameters())
     optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
-    teacher, data = TEACHERS[cfg.teacher], {"master": [], "kinematics": [], "label": []}
-    for n in range(cfg.imitate_episodes):
-        learned = None if n < IMITATE_ROUND else maps_policy(master, worker, use_master=cfg.master)
-        obs, info = env.reset()
-        done = False
-        while not done:
-            label = teacher(obs, env)
-            for i in np.flatnonzero([c.on_road for c in env.learners]):
-                data["master"].append(obs["master"])
-                data["kinematics"].append(obs["workers"][i])
-                data["label"].append(label[i])
-            with torch.no_grad():   # the teacher's own round acts on its label (the planner is costly)
-                obs, _, terminated, truncated, info = env.step(label if learned is None else learned(obs, env))
-            done = terminated or truncated
-        progress["episode"] += 1
-        log.episode({"episode": progress["episode"], "phase": "imitate", "cycle": n // IMITATE_ROUND,
-                     **E.episode_stats(info)})
-        if (n + 1) % IMITATE_ROUND == 0 or n == cfg.imitate_episodes - 1:
-            stats = fit(master, worker, data, optimizer, run.generator, cfg.master)
-            log.update({"update": progress["updates"] + 1, "episode": progress["episode"], "phase": "imitate",
-                        **stats})
-            progress["updates"] += 1
+    data = {"master": [], "kinematics": [], "label": []}
+    scenarios = drawn_configurations(env.scenarios, cfg.seed + 1, cfg.imitate_episodes)
+    for start in range(0, cfg.imitate_episodes, IMITATE_ROUND):
+        learned = None if start == 0 else maps_policy(master, worker, use_master=cfg.master)
+        for first in range(start, min(start + IMITATE_ROUND, cfg.imitate_episodes), cfg.lockstep):
+            group = scenarios[first:min(first + cfg.lockstep, start + IMITATE_ROUND, cfg.imitate_episodes)]
+            venv = run.player.make_vector_env(env, len(group))
+            for labelled, info in play_round(venv, group, TEACHERS[cfg.teacher], learned):
+                for key in data:
+                    data[key].extend(labelled[key])
+                progress["episode"] += 1
+                log.episode({"episode": progress["episode"], "phase": "imitate", "cycle": start // IMITATE_ROUND,
+                             **E.episode_stats(info)})
+        stats = fit(master, worker, data, optimizer, run.generator, cfg.master)
+        log.update({"update": progress["updates"] + 1, "episode": progress["episode"], "phase": "imitate", **stats})
+        progress["updates"] += 1
+
+
+def drawn_configurations(scenarios, seed, episodes):
+    """The configurations of the imitation's episodes, in episode order: uniform draws from
+    `scenarios`, those env.IntersectionEnv makes on one reset() per episode after a seeding
+    reset(seed=seed), which draws one of its own. Drawn before play, so they do not depend on
+    --lockstep."""
+    rng, _ = seeding.np_random(seed)
+    draws = [scenarios[int(rng.integers(len(scenarios)))] for _ in range(episodes + 1)]
+    return draws[1:]
+
+
+def play_round(venv, scenarios, teacher, learned=None):
+    """Play one episode of each of `scenarios` at once, in lockstep on venv (one row each), and
+    label every state a learner is on the road in with the teacher's action.
+
+    Each decision the teacher labels every running row, reading it as highway-env's vehicles
+    (vector_env.highway_view: privileged, row by row), and the rows act on their labels, or with
+    `learned` (evaluate.maps_policy, deterministic) on the learned policy's actions, its forward
+    passes batched over the rows still running. teacher: policy(obs, env) -> (k,) actions.
+    Returns, per episode in order, ({"master": [s^M], "kinematics": [s^{W_i}], "label": [a]},
+    its last info): its labels in step order, learner by learner; with one episode at a time these
+    are what the same episode played on env.IntersectionEnv gives (tests/test_research_train.py).
+    """
+    obs, info = venv.reset(options={"scenarios": scenarios})
+    labelled = [{"master": [], "kinematics": [], "label": []} for _ in scenarios]
+    while venv.running.any():
+        playing = np.flatnonzero(venv.running)
+        labels = np.zeros((venv.num_envs, venv.n_learners), int)
+        for b in playing:
+            view = V.highway_view(venv, b)
+            labels[b] = teacher({key: value[b] for key, value in obs.items()}, view)
+            for i in np.flatnonzero([c.on_road for c in view.learners]):
+                labelled[b]["master"].append(obs["master"][b])
+                labelled[b]["kinematics"].append(obs["workers"][b, i])
+                labelled[b]["label"].append(labels[b, i])
+        actions = labels
+        if learned is not None:     # the learned policy drives
+            actions = np.zeros_like(labels)
+            with torch.no_grad():
+                actions[playing] = learned({key: value[playing] for key, value in obs.items()}, None)
+        obs, _, _, _, info = venv.step(actions)
+    return [(labelled[b], {key: value[b] for key, value in info.items()}) for b in range(venv.num_envs)]
 
 
 def fit(master, worker, data, optimizer, generator, use_master):

@@ -17,6 +17,7 @@ import torch
 import env as E
 import evaluate
 import scenarios as S
+import vector_env as V
 from baselines import qmixwd, vn_maddpg
 from baselines.common import greedy_policy, play_episode
 from conftest import assert_same
@@ -132,9 +133,8 @@ def test_play_episode_masks_finished_learners():
     """The rule policy crosses every learner of s01-r0 (a configuration it solves): each path ends
     (done) once, and a learner earns rewards only while alive; at the end nobody is alive (a
     terminated episode)."""
-    env = E.IntersectionEnv([S.configurations()[0]], 3)
-    env.reset(seed=0)
-    ep = play_episode(env, lambda obs: S.rule_policy(obs, env))
+    env = V.VectorIntersectionEnv([S.configurations()[0]], 3, 1, autoreset_mode=V.AutoresetMode.DISABLED)
+    ep = play_episode(env, lambda obs: S.rule_policy(obs, V.highway_view(env, 0)))
     T = len(ep["actions"])
     assert ep["state"].shape == (T + 1, 20) and ep["obs"].shape == (T + 1, 3, 4) and ep["alive"].shape == (T + 1, 3)
     assert ep["terminated"] and ep["stats"]["success"] == 1
