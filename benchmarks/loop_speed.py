@@ -6,11 +6,13 @@ whether the two give the same logs byte for byte.
 
 Each run is a command line of `python -m research.train --imitate` (DAgger, research/imitate.py)
 or of a baseline (baselines/), played in a child process from each checkout's root with the
-same flags and seed, one thread. This checkout plays the imitation at every width of --lockstep
-(WIDTHS: 1, one episode at a time, and a whole DAgger round); the baselines play one episode at
-a time. Reported per run: episodes, wall and CPU seconds of the child, episodes per CPU second
-net of the start-up (the CPU seconds of importing the modules, measured once per checkout), the
-speed-up over the other checkout, and whether episodes.csv, updates.jsonl, pretrain.csv and
+same flags and seed, one thread. This checkout plays the imitation at two widths of --lockstep:
+1, one episode at a time, and 20, a whole DAgger round; the baselines play one episode at a
+time. Each is played twice, for n episodes and for 1, so that the start-up, the set-up and the
+end of a run (imports, the run folder, curves.png) drop out: episodes per CPU second is
+(n - 1) / (CPU seconds of n - CPU seconds of 1), its DAgger fits and gradient steps included.
+Reported per run: the n - 1 episodes, wall and CPU seconds of the n-episode child, that rate,
+the speed-up over the other checkout, and whether episodes.csv, updates.jsonl, pretrain.csv and
 summary.json (less its timings) are byte-identical to the other checkout's. On a machine shared
 with other jobs the wall time is an upper bound; compare the CPU columns.
 """
@@ -27,12 +29,13 @@ import time
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # this checkout's root
 SEED = 42
 IMITATE = ["-m", "research.train", "--preset", "smoke", "--imitate", "--seed", str(SEED), "--no-progress"]
-RUNS = {   # name: (flags, episodes, widths of --lockstep for this checkout; None: the flags as they are)
-    "imitate-rule": (IMITATE + ["--teacher", "rule", "--imitate-episodes", "60"], 60, (1, 20)),
-    "imitate-planner": (IMITATE + ["--teacher", "planner", "--imitate-episodes", "22"], 22, (1, 20)),
-    "qmixwd": (["-m", "baselines.qmixwd", "--episodes", "40", "--demo-episodes", "10", "--seed", str(SEED),
-                "--no-progress"], 50, (None,)),
-    "vn-maddpg": (["-m", "baselines.vn_maddpg", "--episodes", "30", "--seed", str(SEED), "--no-progress"], 30, (None,)),
+QMIXWD = ["-m", "baselines.qmixwd", "--demo-episodes", "10", "--seed", str(SEED), "--no-progress"]
+VN_MADDPG = ["-m", "baselines.vn_maddpg", "--seed", str(SEED), "--no-progress"]
+RUNS = {   # name: (flags for n episodes, n, widths of --lockstep for this checkout; None: the flags as they are)
+    "imitate-rule": (lambda n: IMITATE + ["--teacher", "rule", "--imitate-episodes", str(n)], 61, (1, 20)),
+    "imitate-planner": (lambda n: IMITATE + ["--teacher", "planner", "--imitate-episodes", str(n)], 23, (1, 20)),
+    "qmixwd": (lambda n: QMIXWD + ["--episodes", str(n)], 41, (None,)),        # n RL episodes after 10 of demonstration
+    "vn-maddpg": (lambda n: VN_MADDPG + ["--episodes", str(n)], 31, (None,)),
 }
 LOGS = ("episodes.csv", "updates.jsonl", "pretrain.csv", "summary.json")
 TIMINGS = ("wall_seconds", "sim_seconds", "learn_seconds")     # summary.json's keys that are clocks
@@ -64,35 +67,32 @@ def logs(out):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--against", required=True, metavar="DIR", help="the other checkout's root")
     parser.add_argument("--only", nargs="+", choices=list(RUNS), default=list(RUNS), help="runs to time")
     args = parser.parse_args(argv)
-    imports = ["-c", "import research.train, baselines.qmixwd, baselines.vn_maddpg"]
-    startup = {root: child(root, imports)[1] for root in (args.against, HERE)}
     print(f"Machine: {platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}; "
-          f"load average before {os.getloadavg()[0]:.2f}; start-up {startup[args.against]:.2f} / "
-          f"{startup[HERE]:.2f} CPU s (other / this)")
+          f"load average before {os.getloadavg()[0]:.2f}")
     print(f"{'run':<17} {'checkout':<24} {'episodes':>8} {'wall s':>8} {'CPU s':>8} {'ep/CPU s':>9} {'speed-up':>9}  "
           "logs")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.only:
             flags, episodes, widths = RUNS[name]
-            plays = [("other", args.against, flags)] + [
-                (f"this, --lockstep {w}" if w else "this", HERE, flags + (["--lockstep", str(w)] if w else []))
-                for w in widths]
+            plays = [("other", args.against, [])] + [
+                (f"this, --lockstep {w}" if w else "this", HERE, ["--lockstep", str(w)] if w else []) for w in widths]
             reference, base = None, None
-            for label, root, run_flags in plays:
+            for label, root, extra in plays:
                 out = os.path.join(tmp, f"{name}-{len(os.listdir(tmp))}")
-                wall, cpu = child(root, run_flags + ["--out", out])
-                rate = episodes / max(cpu - startup[root], 1e-9)
+                _, short = child(root, flags(1) + extra + ["--out", out + "-1"])   # start-up, set-up and the end
+                wall, cpu = child(root, flags(episodes) + extra + ["--out", out])
+                rate = (episodes - 1) / max(cpu - short, 1e-9)
                 found = logs(out)
                 if reference is None:
                     reference, base, same = found, rate, "(reference)"
                 else:
                     differing = [n for n in LOGS if found[n] != reference[n]]
                     same = "byte-identical" if not differing else "differ: " + ", ".join(differing)
-                print(f"{name:<17} {label:<24} {episodes:>8} {wall:>8.1f} {cpu:>8.1f} {rate:>9.2f} "
+                print(f"{name:<17} {label:<24} {episodes - 1:>8} {wall:>8.1f} {cpu:>8.1f} {rate:>9.2f} "
                       f"{rate / base:>8.2f}x  {same}", flush=True)
 
 

@@ -129,6 +129,27 @@ def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path
     assert updates(tmp_path / "planner")[0]["imitate/samples"] == 2 * (5 + 6 + 3)    # a label per learner-step
 
 
+def test_the_imitation_plays_the_same_episodes_and_labels_one_at_a_time_or_in_lockstep(tmp_path):
+    """--imitate's teacher round at --lockstep 1 and 4 (a batch of 4, rows ending apart, then one
+    of 2): the same episodes.csv and the same fit, byte for byte. They are highway-env's episodes:
+    the configurations env.IntersectionEnv draws after reset(seed=seed + 1), each played by the
+    rule policy to the same end, and a label per learner-step (the learners' travel times)."""
+    for lockstep in (1, 4):
+        R.train(smoke(tmp_path / str(lockstep), imitate=True, imitate_episodes=6, lockstep=lockstep))
+    assert (tmp_path / "1" / "episodes.csv").read_bytes() == (tmp_path / "4" / "episodes.csv").read_bytes()
+    assert (tmp_path / "1" / "updates.jsonl").read_bytes() == (tmp_path / "4" / "updates.jsonl").read_bytes()
+    env = E.IntersectionEnv(S.configurations(), 3)
+    env.reset(seed=R.Config(**SMOKE).seed + 1)
+    labels = 0
+    for row in rows(tmp_path / "1"):
+        env.reset()
+        info = S.run_episode(env, S.rule_policy, env.scenario)
+        assert (row["scenario"], row["success"], row["collision"], row["steps"]) == \
+               (info["scenario"], str(int(info["success"])), str(int(info["collision"])), str(info["steps"]))
+        labels += info["travel_time"].sum()
+    assert updates(tmp_path / "1")[0]["imitate/samples"] == labels
+
+
 @pytest.mark.parametrize("what", ["the file", "a renamed copy of one of its configurations",
                                   "a mirrored, rotated, reordered copy of one of its configurations"])
 def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):

@@ -8,6 +8,8 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import env as E
+import planner
+import scenarios as S
 import vector_env as V
 from scenarios import Scenario, V as Veh, configurations
 
@@ -220,3 +222,48 @@ def test_an_impact_flagged_as_both_cars_cross_never_becomes_a_crash():
     steps = [env.step(actions[t]) for t in range(3)]
     assert steps[2][4]["success"] and all(c.body.impact is not None for c in env.cars[:2])   # flagged, not applied
     assert V.predict_outcome(scenario, 1, actions) == (True, False, 3)
+
+
+# --- the privileged policies read a row as highway-env's vehicles -----------------------------------
+def assert_views_match(scenarios, k, actions, planner_decisions=0):
+    """Play row b's scenario with actions[b] on the vector env and on env.IntersectionEnv side by
+    side; before every decision, highway_view(venv, b) holds highway-env's state (every body's
+    position, heading, speed, target speed, crash, pending impact, lane, target lane and the rest
+    of its route, each car's bookkeeping, the step count) and the rule policy decides the same on
+    both; so does the planner on the first `planner_decisions` decisions of row 0."""
+    venv = V.VectorIntersectionEnv(scenarios, k, len(scenarios), autoreset_mode=AutoresetMode.DISABLED)
+    venv.reset(options={"scenarios": scenarios})
+    henvs = [E.IntersectionEnv(scenarios, k) for _ in scenarios]
+    for henv, scenario in zip(henvs, scenarios):
+        henv.reset(options={"scenario": scenario})
+    for t in range(E.MAX_STEPS):
+        for b in np.flatnonzero(venv.running):
+            view, henv = V.highway_view(venv, b), henvs[b]
+            ours, theirs = V.highway_state(view), V.highway_state(henv)
+            assert all(V.same(theirs[key], ours[key]) for key in theirs), (scenarios[b].name, t)
+            bookkeeping = lambda env: ([(c.approach, c.turn, c.learner, c.arrived, c.travel_time, c.body.lane_index,
+                                         c.body.target_lane_index, c.body.route) for c in env.cars],
+                                       [id(c) for c in env.learners] == [id(c) for c in env.cars if c.learner],
+                                       env.n_learners, env.steps)
+            assert bookkeeping(view) == bookkeeping(henv), (scenarios[b].name, t)
+            assert np.array_equal(S.rule_policy(None, view), S.rule_policy(None, henv))
+            if b == 0 and t < planner_decisions:
+                assert np.array_equal(planner.planner_policy(None, view), planner.planner_policy(None, henv))
+            henv.step(actions[b, t])
+        venv.step(actions[:, t])
+        if not venv.running.any():
+            break
+
+
+def test_a_highway_view_of_a_row_is_highway_envs_state_and_the_teachers_decide_alike():
+    """highway_view, what the imitation's teachers and QMIXwD's expert read: on a spread of the 72
+    mostly decelerating (nearly stopped cars, the sensitive case), and on LAST_SUB_STEP with k = 1
+    always accelerating, whose second decision starts with an impact pending (flagged at the
+    first decision's last sub-step), where the planner too must see it to decide alike."""
+    scenarios = configurations()[::18]
+    assert_views_match(scenarios, 3, random_actions(len(scenarios), 3, MIXES["mostly-decelerate"], seed=5))
+    assert_views_match([LAST_SUB_STEP], 1, np.ones((1, E.MAX_STEPS, 1), int), planner_decisions=2)
+    venv = V.VectorIntersectionEnv([LAST_SUB_STEP], 1, 1)
+    venv.reset(options={"scenarios": [LAST_SUB_STEP]})
+    venv.step([[E.ACCELERATE]])
+    assert [c.body.impact is not None for c in V.highway_view(venv, 0).cars] == [True, True, False]
