@@ -21,10 +21,12 @@ batched over the rows still running; the teachers read highway-env's vehicles, s
 row is labelled on its own, as a highway-env view of the row (vector_env.highway_view). Every
 policy here is deterministic, so an episode's only draw is its configuration: episode n plays
 the n-th of one sequence seeded cfg.seed + 1, drawn before play (drawn_configurations), the
-draws env.IntersectionEnv made when the episodes were played on it one by one. So with
---lockstep 1 every episode, label and fit is that highway-env loop's, number for number; with
-more, the teacher's round is the same, and the learned rounds may differ only where a batched
-forward pass rounds a near-tie of the Worker's logits the other way (tests/test_research_train.py).
+draws env.IntersectionEnv makes when it plays the episodes one by one. So with --lockstep 1
+every episode, label and fit is that of the same DAgger played on env.IntersectionEnv, number
+for number; with more, the teacher's round is the same (tests/test_research_train.py), and a
+learned round could differ only where a batched forward pass rounds a near-tie of the Worker's
+logits the other way. benchmarks/loop_speed.py compares the logs of two checkouts: on 61
+episodes of each teacher they are byte-identical at --lockstep 1 and 20.
 """
 import numpy as np
 import torch
@@ -55,7 +57,7 @@ def imitate(run):
     --worker-sees-all also s^M).
     run: a runfolder.Run (its networks, its player's 3-learner env on the 72 or cfg.scenarios,
     its progress counters and log, and its PPO generator, which shuffles the labels). Plays
-    cfg.imitate_episodes episodes, a round's episodes cfg.lockstep at a time (play_round).
+    cfg.imitate_episodes episodes, a round's episodes cfg.lockstep at a time (play_and_label).
     """
     cfg, env, progress, log = run.cfg, run.player.envs["phase2"], run.progress, run.log
     master, worker = run.master, run.worker
@@ -68,7 +70,7 @@ def imitate(run):
         for first in range(start, min(start + IMITATE_ROUND, cfg.imitate_episodes), cfg.lockstep):
             group = scenarios[first:min(first + cfg.lockstep, start + IMITATE_ROUND, cfg.imitate_episodes)]
             venv = run.player.make_vector_env(env, len(group))
-            for labelled, info in play_round(venv, group, TEACHERS[cfg.teacher], learned):
+            for labelled, info in play_and_label(venv, group, TEACHERS[cfg.teacher], learned):
                 for key in data:
                     data[key].extend(labelled[key])
                 progress["episode"] += 1
@@ -89,7 +91,7 @@ def drawn_configurations(scenarios, seed, episodes):
     return draws[1:]
 
 
-def play_round(venv, scenarios, teacher, learned=None):
+def play_and_label(venv, scenarios, teacher, learned=None):
     """Play one episode of each of `scenarios` at once, in lockstep on venv (one row each), and
     label every state a learner is on the road in with the teacher's action.
 
