@@ -14,7 +14,8 @@ control), Vehicle.step (the kinematic bicycle model), Road.step's pair loop with
 RoadObject.handle_collisions and utils.are_polygons_intersecting, the lanes' local coordinates.
 Every position, heading, speed, flag, reward and observation equals env.IntersectionEnv's bit for
 bit (tests/test_vector_env.py, benchmarks/vector_exactness.py). env.IntersectionEnv stays the
-reference, the renderer and what planner.py reads.
+reference and the renderer; the privileged policies (scenarios.rule_policy, planner.py) read
+highway-env's vehicles, which highway_view rebuilds from a row.
 
 Why bit for bit, not merely close. A nearly stopped car saturates highway-env's steering
 controller (its lateral command is divided by the speed), so a one-ulp difference in a sine grows

@@ -204,6 +204,7 @@ def load_replay(data, state):
 @entry_point
 def main(cls, algo, train, description, argv=None):
     """`python -m baselines.<algo>`: parse the flags into `cls`, train (or resume), print the summary."""
+    V.check_against_highway(S.configurations())    # one line where this machine rounds otherwise; training goes on
     cfg, resume = parse_config(cls, algo, argv, description)
     print(dataclasses.asdict(cfg))
     print(train(cfg, resume))

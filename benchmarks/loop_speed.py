@@ -5,13 +5,14 @@ whether the two give the same logs byte for byte.
     nice -n 10 python benchmarks/loop_speed.py --against DIR --only imitate-rule qmixwd
 
 Each run is a command line of `python -m research.train --imitate` (DAgger, research/imitate.py)
-or of a baseline (baselines/), played in a child process from each checkout's root with the
-same flags and seed, one thread. This checkout plays the imitation at two widths of --lockstep:
-1, one episode at a time, and 20, a whole DAgger round; the baselines play one episode at a
-time. Each is played twice, for n episodes and for 1, so that the start-up, the set-up and the
-end of a run (imports, the run folder, curves.png) drop out: episodes per CPU second is
-(n - 1) / (CPU seconds of n - CPU seconds of 1), its DAgger fits and gradient steps included.
-Reported per run: the n - 1 episodes, wall and CPU seconds of the n-episode child, that rate,
+or of a baseline (baselines/), its main() called in a child process from each checkout's root
+with the same flags and seed, one thread, and timed in CPU seconds there (imports left out).
+This checkout plays the imitation at two widths of --lockstep: 1, one episode at a time, and
+20, a whole DAgger round; the baselines play one episode at a time. Each is played twice, for n
+episodes and for 1, so that the set-up and the end of a run (the run folder, the networks,
+curves.png) drop out too: episodes per CPU second is (n - 1) / (CPU seconds of n - CPU seconds
+of 1), the DAgger fits and the baselines' gradient steps included. Reported per run: the n - 1
+episodes, the wall seconds of the n-episode child and the CPU seconds of its main(), that rate,
 the speed-up over the other checkout, and whether episodes.csv, updates.jsonl, pretrain.csv and
 summary.json (less its timings) are byte-identical to the other checkout's. On a machine shared
 with other jobs the wall time is an upper bound; compare the CPU columns.
@@ -20,7 +21,6 @@ import argparse
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
@@ -28,26 +28,31 @@ import time
 
 HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # this checkout's root
 SEED = 42
-IMITATE = ["-m", "research.train", "--preset", "smoke", "--imitate", "--seed", str(SEED), "--no-progress"]
-QMIXWD = ["-m", "baselines.qmixwd", "--demo-episodes", "10", "--seed", str(SEED), "--no-progress"]
-VN_MADDPG = ["-m", "baselines.vn_maddpg", "--seed", str(SEED), "--no-progress"]
+IMITATE = ["research.train", "--preset", "smoke", "--imitate", "--seed", str(SEED), "--no-progress"]
+QMIXWD = ["baselines.qmixwd", "--demo-episodes", "10", "--seed", str(SEED), "--no-progress"]
+VN_MADDPG = ["baselines.vn_maddpg", "--seed", str(SEED), "--no-progress"]
 RUNS = {   # name: (flags for n episodes, n, widths of --lockstep for this checkout; None: the flags as they are)
     "imitate-rule": (lambda n: IMITATE + ["--teacher", "rule", "--imitate-episodes", str(n)], 61, (1, 20)),
     "imitate-planner": (lambda n: IMITATE + ["--teacher", "planner", "--imitate-episodes", str(n)], 23, (1, 20)),
-    "qmixwd": (lambda n: QMIXWD + ["--episodes", str(n)], 41, (None,)),        # n RL episodes after 10 of demonstration
-    "vn-maddpg": (lambda n: VN_MADDPG + ["--episodes", str(n)], 31, (None,)),
+    "qmixwd": (lambda n: QMIXWD + ["--episodes", str(n)], 201, (None,)),        # n RL episodes after 10 of demonstration
+    "vn-maddpg": (lambda n: VN_MADDPG + ["--episodes", str(n)], 101, (None,)),
 }
 LOGS = ("episodes.csv", "updates.jsonl", "pretrain.csv", "summary.json")
 TIMINGS = ("wall_seconds", "sim_seconds", "learn_seconds")     # summary.json's keys that are clocks
 
 
+DRIVER = ("import importlib, sys, time; main = importlib.import_module(sys.argv[1]).main; "
+          "start = time.process_time(); main(sys.argv[2:]); print(time.process_time() - start)")
+
+
 def child(root, argv):
-    """Run `python argv` in `root`, one thread, no bytecode written there: (wall, CPU seconds)."""
+    """Run `python -m argv` in `root`, one thread, no bytecode written there: (wall seconds of the
+    child, CPU seconds of its main(), imports left out)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
-    before, wall = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
-    subprocess.run([sys.executable, *argv], cwd=root, env=env, check=True, stdout=subprocess.DEVNULL)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return time.perf_counter() - wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    wall = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", DRIVER, *argv], cwd=root, env=env, check=True, capture_output=True,
+                          text=True)
+    return time.perf_counter() - wall, float(done.stdout.split()[-1])
 
 
 def logs(out):

@@ -24,6 +24,7 @@ import torch
 import env as E
 import scenarios as S
 import train as T
+import vector_env as V
 from cli import ConfigError, entry_point, option
 from research.imitate import imitate
 from research.networks import ThroughProtoPlan, make_networks
@@ -204,6 +205,7 @@ def parse_args(argv):
 
 @entry_point
 def main(argv=None):
+    V.check_against_highway(S.configurations())    # as train.py: the vector env plays PPO's and --imitate's episodes
     return run_command(argv, parse_args, train, T.schedule_name)
 
 
