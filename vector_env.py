@@ -727,6 +727,11 @@ def vector_state(venv, b):
             "arrived": venv.arrived[b, :n], "impact": impact, "lane": lanes}
 
 
+# highway-env draws from a road's generator only to pick a lane for a vehicle without a route;
+# every vehicle here has one, so the views share one generator (seeded as env.py's) and never draw
+ROAD_RANDOM = np.random.RandomState(0)
+
+
 @dataclass
 class HighwayView:
     """Row b of a VectorIntersectionEnv as the privileged policies read an env.IntersectionEnv
@@ -744,7 +749,7 @@ def highway_view(venv, b):
     rest of the route, crash and pending impact), so a policy reading it decides as it would there
     (tests/test_vector_env.py). The bodies are built without highway-env's closest-lane search."""
     network = E.intersection_network()
-    road = Road(network=network, np_random=np.random.RandomState(0))
+    road = Road(network=network, np_random=ROAD_RANDOM)
     cars = []
     for s in range(int(venv.present[b].sum())):
         approach, turn = ROUTES[venv.lane[b, s] // 3]
