@@ -6,12 +6,13 @@
     python train.py --preset smoke    # a few episodes, for a quick look
     python train.py --resume DIR      # continue an interrupted run (the same numbers as if it was not)
 
-Where the recipe (the default) departs from the paper, and why (docs/investigation.md): the
-paper's configuration taken literally does not learn (docs/results.md), so the recipe standardizes
-observations and rewards by running statistics (--obs-norm, --reward-norm; SB3's VecNormalize),
-updates on SB3-sized batches (32 episodes, minibatch 256, 5 epochs, learning rate 3e-4, entropy
-0.01), skips Phase 1, updates both modules in one joint cycle instead of alternating them, trains
-10,000 episodes instead of 900 and starts the proto-plan's std at 0.2. `--preset paper` is
+Where the recipe (the default) departs from the paper, and why (docs/investigation.md,
+docs/scaling.md): the paper's configuration taken literally does not learn (docs/results.md), so
+the recipe standardizes observations and rewards by running statistics (--obs-norm, --reward-norm;
+SB3's VecNormalize), updates on large batches (256 episodes played at once on the vector env,
+minibatch 2048, 10 epochs, learning rate 1e-3, entropy 0.01), skips Phase 1, updates both modules
+in one joint cycle instead of alternating them, trains 10,000 episodes instead of 900 and starts
+the proto-plan's std at 0.2. `--preset paper` is
 Config's defaults, the paper's values (App. A), and runs Algorithm 1's alternation.
 
 Beside the paper (MAPS §3.7, Algorithm 1 / alg:joint-training): `run_episode` is ExecuteEpisode,
@@ -82,8 +83,8 @@ class Config:
     force: bool = option(False, "overwrite --out if it already holds a run (its summary.json goes first)")
     progress: bool = option(True, "show a tqdm progress bar")
     lockstep: int = option(32, "episodes played at once on the vector env (vector_env.py), their forward passes "
-                           "batched: the recipe's whole batch; 1 plays them one at a time, the numbers of the "
-                           "highway-env loop, more round the forward passes differently (ours)", "[1, inf)")
+                           "batched (the recipe: 256, its whole batch); 1 plays them one at a time, the numbers of "
+                           "the highway-env loop, more round the forward passes differently (ours)", "[1, inf)")
     checkpoint_seconds: float = option(60.0, "write checkpoint.pt between two batches once this many seconds "
                                        "have passed since the last save (it is also written after every stage; "
                                        "ours)", "[0, inf)")
@@ -104,9 +105,12 @@ class Config:
 # Phase 1, joint updates, 11x the paper's budget
 PROTOTYPE = dict(obs_norm=True, reward_norm=True, learning_rate=3e-4, ent_coef=0.01, episodes_per_update=32,
                  n_epochs=5, batch_size=256, phase1=False, schedule="joint", cycles=1, episodes_per_cycle=10000)
+# batches 8x the prototype's, played at once on the vector env, with the PPO step scaled to them
+# (a batch-size sweep at 10,000 episodes: the scaling study's, research/)
+SCALED = dict(episodes_per_update=256, lockstep=256, batch_size=2048, n_epochs=10, learning_rate=1e-3)
 PRESETS = {
     "paper": {},                                               # Config's defaults: the paper's recipe
-    "recipe": dict(PROTOTYPE, log_std_init=-1.6),              # the CLI's default: + proto-plan std 0.2
+    "recipe": dict(PROTOTYPE, log_std_init=-1.6, **SCALED),    # the CLI's default: + proto-plan std 0.2, scaled batches
     "prototype": PROTOTYPE,
     "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False),
 }
@@ -117,26 +121,18 @@ class RewardScale:
     """Rewards divided by the running std of their discounted return, clipped to +-10: SB3
     VecNormalize's reward normalization (ours; the paper forgoes reward normalization, §3.5.1).
     Disabled, it passes rewards through. Its statistics are frozen while a batch is collected and
-    take in the batch's returns (`seen`, kept per episode) after its PPO update, like the
-    observation statistics."""
+    take in the batch's discounted returns (run_episode keeps them per episode) after its PPO
+    update, like the observation statistics."""
 
     def __init__(self, gamma=0.99, enabled=False):
         self.gamma, self.enabled = gamma, enabled
         self.stats = RunningNorm(())        # of the discounted return
-        self.returns, self.seen = {}, []
 
-    def for_episode(self):
-        """A scale for one episode: these statistics, its own returns and `seen`."""
-        episode = copy.copy(self)
-        episode.returns, episode.seen = {}, []
-        return episode
-
-    def __call__(self, key, reward):
+    def __call__(self, reward):
+        """The rewards (any shape) as the learner sees them."""
         if not self.enabled:
             return reward
-        self.returns[key] = self.returns.get(key, 0.0) * self.gamma + reward
-        self.seen.append(self.returns[key])
-        return float(np.clip(reward / np.sqrt(self.stats.var.item() + self.stats.eps), -10.0, 10.0))
+        return np.clip(reward / np.sqrt(self.stats.var.item() + self.stats.eps), -10.0, 10.0)
 
     def update(self, seen):
         if seen:
@@ -177,55 +173,92 @@ def run_episode(venv, master, worker, buffers, streams, reward_scale=None, use_m
     scenarios: per episode, its configuration, or None to draw it from venv.scenarios with its
         env seed (as env.IntersectionEnv.reset(seed=...) draws it).
     Returns each episode's statistics (a row of episodes.csv) and the discounted returns each
-    RewardScale saw in it.
+    RewardScale saw in it (step by step, the learners of a step in order; none if it is disabled).
     """
-    rows = range(venv.num_envs)
+    rows, k = range(venv.num_envs), venv.n_learners
     scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
-    scales = [{key: s.for_episode() for key, s in scale.items()} for _ in rows]     # its own returns
     generators = [generator for _, generator in streams]
     drawn = [venv.scenarios[int(seeding.np_random(env_seed)[0].integers(len(venv.scenarios)))]
              for env_seed, _ in streams]
     scenarios = [s if s is not None else d for s, d in zip(scenarios or [None] * len(drawn), drawn)]
     master_rows = worker.reads_master_obs               # s^M in every Worker row too (maps.worker_obs)
     obs, info = venv.reset(options={"scenarios": scenarios})                             # line 20
-    open_paths = np.zeros((venv.num_envs, venv.n_learners), bool)   # learners with an unfinished path
+    steps = []          # per step, the rows still running and what they did (the trajectories)
     ended = np.zeros(venv.num_envs, bool)            # terminated (not cut at the time limit)
     while venv.running.any():
         playing = np.flatnonzero(venv.running)                                   # the R rows still running
+        row_generators = [generators[b] for b in playing]
         m_obs = torch.as_tensor(obs["master"][playing])                          # (R, 4 * N_max)
-        m_action, m_log_prob, m_value = master.act(m_obs, generator=[generators[b] for b in playing])  # Eq. 5
+        m_action, m_log_prob, m_value = master.act(m_obs, generator=row_generators)  # Eq. 5
         z = proto_plan(master, m_obs, use_master, action=m_action)               # (R, d)
         w_obs = worker_obs(obs["workers"][playing], z[:, None], m_obs[:, None] if master_rows else None)  # Eq. 4
-        actions, w_log_probs, w_values = worker.act(w_obs, generator=[generators[b] for b in playing])  # (R, k), Eq. 6
-        step_actions = np.zeros((venv.num_envs, venv.n_learners), int)
+        actions, w_log_probs, w_values = worker.act(w_obs, generator=row_generators)  # (R, k), Eq. 6
+        step_actions = np.zeros((venv.num_envs, k), int)
         step_actions[playing] = actions.numpy()
         obs, reward, terminated, truncated, info = venv.step(step_actions)
-        for n, b in enumerate(playing):
-            episode_buffers, episode_scale = buffers[b], scales[b]
-            if episode_buffers["master"] is not None:
-                episode_buffers["master"].store(m_obs[n], m_action[n], episode_scale["master"]("master", reward["master"][b]),
-                                                m_value[n], m_log_prob[n])
-            if episode_buffers["workers"] is not None:
-                for i in np.flatnonzero(info["active"][b]):
-                    r = episode_scale["workers"](i, reward["workers"][b, i])
-                    episode_buffers["workers"][i].store(w_obs[n, i], actions[n, i], r, w_values[n, i], w_log_probs[n, i])
-                    open_paths[b, i] = True
-                    if info["arrived"][b, i] or info["crashed"][b, i]:     # this learner's terminal step
-                        episode_buffers["workers"][i].finish_path(0.0, terminated=True)
-                        open_paths[b, i] = False
+        steps.append(dict(playing=playing, m_obs=m_obs.numpy(), m_action=m_action.numpy(),
+                          m_reward=reward["master"][playing], m_value=m_value.numpy(), m_log_prob=m_log_prob.numpy(),
+                          w_obs=w_obs.numpy(), actions=actions.numpy(), w_reward=reward["workers"][playing],
+                          w_value=w_values.numpy(), w_log_prob=w_log_probs.numpy(), active=info["active"][playing],
+                          last=(info["arrived"] | info["crashed"])[playing]))       # a learner's terminal step
         ended[playing] = terminated[playing]
     m_obs = torch.as_tensor(obs["master"])                                       # every episode's s_T
     with torch.no_grad():
         last_master = master.value(m_obs)
         z_mean = proto_plan(master, m_obs, use_master)
         last_workers = worker.value(worker_obs(obs["workers"], z_mean[:, None], m_obs[:, None] if master_rows else None))
-    for b in rows:
+    paths = episode_paths(steps, venv.num_envs)
+    seen = []
+    for b, path in enumerate(paths):
+        m_returns, w_returns = discounted_returns(path["m_reward"], scale["master"].gamma), \
+            discounted_returns(path["w_reward"], scale["workers"].gamma, path["active"])
+        seen.append({"master": m_returns.tolist() if scale["master"].enabled else [],
+                     "workers": w_returns[path["active"]].tolist() if scale["workers"].enabled else []})
         if buffers[b]["master"] is not None:
+            buffers[b]["master"].extend(path["m_obs"], path["m_action"], scale["master"](path["m_reward"]),
+                                        path["m_value"], path["m_log_prob"])
             buffers[b]["master"].finish_path(0.0 if ended[b] else last_master[b].item(), terminated=bool(ended[b]))
-        for i in np.flatnonzero(open_paths[b]):
-            buffers[b]["workers"][i].finish_path(0.0 if ended[b] else last_workers[b, i].item(), terminated=bool(ended[b]))
+        if buffers[b]["workers"] is None:
+            continue
+        w_rewards = scale["workers"](path["w_reward"])
+        for i in range(k):
+            on = path["active"][:, i]                    # the steps learner i drove
+            if not on.any():
+                continue
+            buffers[b]["workers"][i].extend(path["w_obs"][on, i], path["actions"][on, i], w_rewards[on, i],
+                                            path["w_value"][on, i], path["w_log_prob"][on, i])
+            if path["last"][on, i][-1]:                  # its terminal step: arrived or crashed
+                buffers[b]["workers"][i].finish_path(0.0, terminated=True)
+            else:                                        # still on the road at the episode's end
+                buffers[b]["workers"][i].finish_path(0.0 if ended[b] else last_workers[b, i].item(),
+                                                     terminated=bool(ended[b]))
     stats = [E.episode_stats({key: value[b] for key, value in info.items()}) for b in rows]
-    return stats, [{key: s.seen for key, s in episode_scale.items()} for episode_scale in scales]
+    return stats, seen
+
+
+def episode_paths(steps, width):
+    """run_episode's steps as each episode's own: per episode, each quantity over the T_b steps it
+    played, (T_b, ...). An episode plays from the first step until it ends, so its steps are the
+    first T_b."""
+    played = np.zeros(width, int)
+    full = {key: np.zeros((len(steps), width, *np.shape(value)[1:]), np.asarray(value).dtype)
+            for key, value in steps[0].items() if key != "playing"}     # (T, width, ...), zero where not playing
+    for t, step in enumerate(steps):
+        played[step["playing"]] += 1
+        for key, array in full.items():
+            array[t, step["playing"]] = step[key]
+    return [{key: array[:played[b], b] for key, array in full.items()} for b in range(width)]
+
+
+def discounted_returns(rewards, gamma, active=None):
+    """The discounted return after each step of one path, G_t = gamma * G_{t-1} + r_t from G = 0,
+    what RewardScale's statistics take in. rewards: (T,) or (T, k); active: (T, k), the steps each
+    learner drove (its return stands still on the others)."""
+    returns, g = np.zeros_like(rewards, dtype=np.float64), np.zeros(np.shape(rewards)[1:])
+    for t in range(len(rewards)):
+        g = g * gamma + rewards[t] if active is None else np.where(active[t], g * gamma + rewards[t], g)
+        returns[t] = g
+    return returns
 
 
 class Player:
