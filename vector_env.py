@@ -600,6 +600,18 @@ def row_by_row(policy):
     return batched
 
 
+def highway_row_by_row(policy):
+    """row_by_row for a one-episode policy(obs, env) -> (k,) that reads highway-env's vehicles
+    (the privileged ones: scenarios.rule_policy, planner.planner_policy): each running row decides
+    on its highway_view, so as it would on env.IntersectionEnv."""
+    def batched(obs, venv):
+        actions = np.zeros((venv.num_envs, venv.n_learners), int)
+        for b in np.flatnonzero(venv.running):
+            actions[b] = policy({key: value[b] for key, value in obs.items()}, highway_view(venv, b))
+        return actions
+    return batched
+
+
 # --- vehicles alone: tracks and their pairwise collisions ---------------------------------------------
 # In env.py no vehicle reacts to another, so until the first impact each vehicle's trajectory
 # depends on its own actions only: an episode's outcome follows from each vehicle driven alone
