@@ -17,17 +17,19 @@ run. Constants are ours.
 
 Play. A round's episodes are played cfg.lockstep at a time in lockstep on the vector env
 (vector_env.py, bit-identical to env.IntersectionEnv), the learned policy's forward passes
-batched over the rows still running; the teachers read highway-env's vehicles, so each running
-row is labelled on its own, on a highway-env view of the row (vector_env.highway_row_by_row; a
-teacher that reads the vector env's rows at once can take its place in TEACHERS). Every policy here is deterministic, so an episode's only draw is its configuration: episode n plays
-the n-th of one sequence seeded cfg.seed + 1, drawn before play (drawn_configurations), the
-draws env.IntersectionEnv makes when it plays the episodes one by one. So with --lockstep 1
-every episode, label and fit is that of the same DAgger played on env.IntersectionEnv, number
-for number; with more, the teacher's round is the same (tests/test_research_train.py), and a
-learned round could differ only where a batched forward pass rounds a near-tie of the Worker's
-logits the other way. benchmarks/loop_speed.py compares the logs of two checkouts: those of 61
-episodes with the rule teacher and of 23 with the planner (smoke preset, seed 42) are
-byte-identical to the highway-env loop's at --lockstep 1 and 20.
+batched over the rows still running. The teachers label every running row: the rule policy
+reads highway-env's vehicles, so each row on its own, on a highway-env view of the row
+(vector_env.highway_row_by_row); the planner searches all of them in one batch
+(planner.vector_policy), each row as planner.planner_policy would. Every policy here is
+deterministic, so an episode's only draw is its configuration: episode n plays the n-th of one
+sequence seeded cfg.seed + 1, drawn before play (drawn_configurations), the draws
+env.IntersectionEnv makes when it plays the episodes one by one. So with --lockstep 1 every
+episode, label and fit is that of the same DAgger played on env.IntersectionEnv, number for
+number; with more, the teacher's round is the same (tests/test_research_train.py), and a learned
+round could differ only where a batched forward pass rounds a near-tie of the Worker's logits
+the other way. benchmarks/loop_speed.py compares the logs of two checkouts: those of 61 episodes
+with the rule teacher and of 23 with the planner (smoke preset, seed 42) are byte-identical to
+the highway-env loop's at --lockstep 1 and 20.
 """
 import numpy as np
 import torch
@@ -45,7 +47,7 @@ IMITATE_EPOCHS = 5     # passes over all labels so far, per fit
 IMITATE_BATCH = 256    # minibatch size of the fit
 IMITATE_LR = 1e-3      # Adam step size of the fit
 TEACHERS = {"rule": V.highway_row_by_row(S.rule_policy),      # Config.teacher: policy(obs, venv) -> (B, k),
-            "planner": V.highway_row_by_row(planner.planner_policy)}   # the running rows' privileged actions
+            "planner": planner.vector_policy()}                  # the running rows' privileged actions
 
 
 def imitate(run):
@@ -97,10 +99,9 @@ def play_and_label(venv, scenarios, teacher, learned=None):
     """Play one episode of each of `scenarios` at once, in lockstep on venv (one row each), and
     label every state a learner is on the road in with the teacher's action.
 
-    Each decision the teacher labels every running row (TEACHERS: privileged, each row read as
-    highway-env's vehicles), and the rows act on their labels, or with `learned`
-    (evaluate.maps_policy, deterministic) on the learned policy's actions, its forward passes
-    batched over the rows still running. teacher: policy(obs, venv) -> (B, k) actions.
+    Each decision the teacher labels every running row (TEACHERS: privileged), and the rows act
+    on their labels, or with `learned` (evaluate.maps_policy, deterministic) on the learned
+    policy's actions, its forward passes batched over the rows still running. teacher: policy(obs, venv) -> (B, k) actions.
     Returns, per episode in order, ({"master": [s^M], "kinematics": [s^{W_i}], "label": [a]},
     its last info): its labels in step order, learner by learner; with one episode at a time these
     are what the same episode played on env.IntersectionEnv gives (tests/test_research_train.py).
