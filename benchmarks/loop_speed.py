@@ -34,7 +34,7 @@ VN_MADDPG = ["baselines.vn_maddpg", "--seed", str(SEED), "--no-progress"]
 RUNS = {   # name: (flags for n episodes, n, widths of --lockstep for this checkout; None: the flags as they are)
     "imitate-rule": (lambda n: IMITATE + ["--teacher", "rule", "--imitate-episodes", str(n)], 61, (1, 20)),
     "imitate-planner": (lambda n: IMITATE + ["--teacher", "planner", "--imitate-episodes", str(n)], 23, (1, 20)),
-    "qmixwd": (lambda n: QMIXWD + ["--episodes", str(n)], 201, (None,)),        # n RL episodes after 10 of demonstration
+    "qmixwd": (lambda n: QMIXWD + ["--episodes", str(n)], 201, (None,)),     # n RL episodes after 10 demonstrations
     "vn-maddpg": (lambda n: VN_MADDPG + ["--episodes", str(n)], 101, (None,)),
 }
 LOGS = ("episodes.csv", "updates.jsonl", "pretrain.csv", "summary.json")

@@ -101,7 +101,8 @@ def play_and_label(venv, scenarios, teacher, learned=None):
 
     Each decision the teacher labels every running row (TEACHERS: privileged), and the rows act
     on their labels, or with `learned` (evaluate.maps_policy, deterministic) on the learned
-    policy's actions, its forward passes batched over the rows still running. teacher: policy(obs, venv) -> (B, k) actions.
+    policy's actions, its forward passes batched over the rows still running.
+    teacher: policy(obs, venv) -> (B, k) actions.
     Returns, per episode in order, ({"master": [s^M], "kinematics": [s^{W_i}], "label": [a]},
     its last info): its labels in step order, learner by learner; with one episode at a time these
     are what the same episode played on env.IntersectionEnv gives (tests/test_research_train.py).
