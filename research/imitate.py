@@ -47,7 +47,8 @@ IMITATE_EPOCHS = 5     # passes over all labels so far, per fit
 IMITATE_BATCH = 256    # minibatch size of the fit
 IMITATE_LR = 1e-3      # Adam step size of the fit
 TEACHERS = {"rule": V.highway_row_by_row(S.rule_policy),      # Config.teacher: policy(obs, venv) -> (B, k),
-            "planner": planner.vector_policy()}                  # the running rows' privileged actions
+            "planner": planner.vector_policy(),                  # the running rows' privileged actions
+            "planner-margin": planner.vector_policy(planner.MARGIN)}   # ... keeping planner.MARGIN of gap
 
 
 def imitate(run):

@@ -64,9 +64,10 @@ class Config(T.Config):
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating a "
                            "privileged teacher (--teacher; DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)", "[1, inf)")
-    teacher: str = option("rule", "the policy --imitate copies: rule (scenarios.rule_policy) or planner "
-                          "(planner.planner_policy, privileged receding-horizon search) (ours)",
-                          choices=("rule", "planner"))
+    teacher: str = option("rule", "the policy --imitate copies: rule (scenarios.rule_policy), planner "
+                          "(planner.planner_policy, privileged receding-horizon search) or planner-margin (the "
+                          "planner keeping a gap of planner.MARGIN between vehicles) (ours)",
+                          choices=("rule", "planner", "planner-margin"))
 
     GROUPS = {**T.Config.GROUPS, "research: the investigation (docs/investigation.md)": "worker_reward",
               "research: the levers (docs/levers.md)": "differentiable_proto",

@@ -120,12 +120,13 @@ def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path
     teacher's own, so 2 imitation episodes show which teacher drove them."""
     path = train_configurations(tmp_path / "one.json", ["g0-000010"])
     outcomes = {}
-    for teacher in ("rule", "planner"):
+    for teacher in ("rule", "planner", "planner-margin"):
         out = tmp_path / teacher
         R.train(smoke(out, imitate=True, imitate_episodes=2, teacher=teacher, scenarios=path))
         outcomes[teacher] = [(r["scenario"], r["success"], r["collision"], r["travel_time"]) for r in rows(out)]
     assert [o[:3] for o in outcomes["rule"]] == [("g0-000010", "0", "1")] * 2
     assert outcomes["planner"] == [("g0-000010", "1", "0", "4.66667")] * 2          # (5 + 6 + 3) / 3
+    assert [o[:3] for o in outcomes["planner-margin"]] == [("g0-000010", "1", "0")] * 2   # crosses too, with its gap
     assert updates(tmp_path / "planner")[0]["imitate/samples"] == 2 * (5 + 6 + 3)    # a label per learner-step
 
 
