@@ -5,12 +5,13 @@ method and each is off by default, so with none given this trains exactly as tra
     python -m research.train --preset paper --imitate                 # DAgger on the rule policy
     python -m research.train --scenarios splits/train.json --central-value --prioritized-scenarios
     python -m research.train --worker-reward team                     # every Worker paid Eq. 8
+    python -m research.train --scenarios fresh                        # a new configuration every episode
     python -m research.train --help                                   # every flag, train.py's too
 
 ResearchConfig is train.Config with the research fields; ResearchPlayer is train.Player with the
 switches in the places they act: the networks (research/networks.py), the envs (the scenario
 file, the route observation, the team reward), what each episode draws (prioritized
-configurations, a varying number of learners) and what each update trains (a differentiable
+configurations, a varying number of learners, a fresh configuration) and what each update trains (a differentiable
 proto-plan, a centralized value, the Master's own entropy bonus). --imitate runs
 research/imitate.py's DAgger in place of Algorithm 1.
 """
@@ -51,7 +52,10 @@ class Config(T.Config):
     vary_learners: bool = option(False, f"each Phase 2 episode draws its number of learners from 1..{E.N_MAX} "
                                  "(ours, for the zero-shot test of §5.3); --learners stays the evaluation's")
     scenarios: str = option("", "train on this scenario JSON file (e.g. splits/train.json) instead of the 72 "
-                            "configurations; the test split is refused (ours)")
+                            "configurations, the test split refused; or 'fresh': every episode a new configuration "
+                            "drawn in the paper's ranges (scenarios.draw), kept if it passes the gap and background "
+                            "filters and is no test-split configuration, NOT checked for needing coordination "
+                            "(ours)")
     init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
                             "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
     # diagnostics, not the paper's method
@@ -74,12 +78,19 @@ class Config(T.Config):
     def checks(self):
         return [(self.teacher == "rule" or self.imitate, "--teacher is the policy --imitate copies: add --imitate"),
                 (self.master or not self.differentiable_proto,
-                 "--differentiable-proto trains the Master: drop --no-master")]
+                 "--differentiable-proto trains the Master: drop --no-master"),
+                (self.scenarios != FRESH or not self.prioritized_scenarios,
+                 "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios fresh"),
+                (self.scenarios != FRESH or not self.imitate,
+                 "--imitate draws from a fixed set of configurations: not with --scenarios fresh")]
 
     def __post_init__(self):
         super().__post_init__()
-        if self.scenarios:
+        if self.scenarios and self.scenarios != FRESH:
             training_scenarios(self.scenarios)
+
+
+FRESH = "fresh"     # --scenarios fresh: a new configuration every episode (fresh_configurations)
 
 
 def training_scenarios(path):
@@ -98,6 +109,48 @@ def training_scenarios(path):
         raise ConfigError(None, f"--scenarios {path}: {what} the test split (splits/test.json), which is never "
                           "trained on")
     return scenarios
+
+
+def test_split_forms():
+    """The canonical forms (scenarios.canonical) of the test split's configurations: what a fresh
+    draw must not be (none if the file is not there)."""
+    return {S.canonical(s) for s in S.load_scenarios(TEST_SPLIT)} if os.path.isfile(TEST_SPLIT) else set()
+
+
+def fresh_stream(seed, episode):
+    """The scenarios.draw stream of episode number `episode`'s fresh configuration (ours): the
+    fourth word of SeedSequence([seed, episode]) (train.episode_streams uses the first two,
+    Player.job the third) with its top bit set, so it is never one of the 32-bit seeds the splits
+    were drawn from (splits/72.json: 72, test.json: 1000, train.json: 0)."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(4, np.uint64)[3]) | 1 << 63
+
+
+def fresh_configurations(seed, episodes, refused):
+    """Each episode's fresh configuration (--scenarios fresh, ours): of draws 0, 1, 2, ... of its
+    stream (fresh_stream; five vehicles in the paper's ranges, the first three learners), the
+    first that passes the cheap filters (scenarios.cheap_rejections: no two vehicles of an approach
+    closer than 10 m, no background collision alone) and whose canonical form is not in `refused`
+    (the test split's: test_split_forms). Whether it needs coordination is not checked (that
+    search costs about 0.2 s a configuration), so many are solved by a simple behaviour. Each
+    round takes every pending episode to its next draw with no gap (scenarios.validate, cheap)
+    and drives their background traffic in one batch; an episode's answer depends on its own
+    stream alone: the same in any batch, for any --lockstep. Named f<episode>-<draw>."""
+    draws, chosen = dict.fromkeys(episodes, -1), {}
+    while len(chosen) < len(draws):
+        pending, candidates = [e for e in draws if e not in chosen], []
+        for e in pending:
+            while True:
+                draws[e] += 1
+                candidate = S.draw(fresh_stream(seed, e), draws[e])
+                try:
+                    candidates.append(S.validate(candidate))
+                    break
+                except S.ScenarioError:      # the gap filter
+                    pass
+        for e, candidate, failed in zip(pending, candidates, S.cheap_rejections(candidates)):
+            if not failed and S.canonical(candidate) not in refused:
+                chosen[e] = dataclasses.replace(candidate, name=f"f{e}-{draws[e]}")
+    return [chosen[e] for e in episodes]
 
 
 class TeamReward:
@@ -123,7 +176,9 @@ class Player(T.Player):
     """train.Player with the research switches of cfg (a research Config)."""
 
     def __init__(self, cfg):
-        self.configs = training_scenarios(cfg.scenarios) if cfg.scenarios else S.configurations()
+        self.fresh = cfg.scenarios == FRESH     # every episode's configuration given by play_batch
+        self.configs = training_scenarios(cfg.scenarios) if cfg.scenarios and not self.fresh else S.configurations()
+        self.refused = test_split_forms() if self.fresh else set()
         super().__init__(cfg)
         if cfg.vary_learners:           # one env per k, for the episodes that draw it (job)
             self.envs.update({k: self.make_env(k) for k in range(1, E.N_MAX + 1)})
@@ -160,6 +215,14 @@ class Player(T.Player):
             self.drawn[episode] = index = self.sampler.draw(rng, episode)
             options = {"scenario": self.envs[env].scenarios[index]}
         return env, episode, learn_master, learn_workers, options
+
+    def play_batch(self, jobs):
+        """train.Player.play_batch; with --scenarios fresh each job plays its episode's fresh
+        configuration (fresh_configurations), drawn here in the main process for the whole batch."""
+        if self.fresh:
+            drawn = fresh_configurations(self.cfg.seed, [job[1] for job in jobs], self.refused)
+            jobs = [(*job[:4], {"scenario": scenario}) for job, scenario in zip(jobs, drawn)]
+        return super().play_batch(jobs)
 
     def record(self, episode, number):
         """--prioritized-scenarios: the logged episode's outcome updates its configuration's score."""

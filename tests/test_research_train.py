@@ -294,3 +294,58 @@ def test_route_obs_with_central_value_differentiable_proto_and_obs_norm_trains(t
     state = load(tmp_path)
     assert state["worker"]["value_net.0.weight"].shape == (64, 46)
     assert state["worker"]["obs_norm.mean"].shape == (7,) and state["worker"]["obs_norm.count"] > 1
+
+
+# --- --scenarios fresh: a new configuration every episode ----------------------------------
+def test_fresh_configurations_are_the_seeds_own_and_pass_the_cheap_filters():
+    """Episode n's fresh configuration comes from its own stream of (seed, n): the same seed gives
+    the same configurations, in any batch and order; another seed others. Each passes the gap and
+    background filters, and is named f<episode>-<draw> after the first draw of its stream that did."""
+    episodes = list(range(1, 25))
+    first = R.fresh_configurations(42, episodes, set())
+    assert R.fresh_configurations(42, episodes[::-1], set())[::-1] == first
+    assert R.fresh_configurations(42, episodes[5:9], set()) == first[5:9]
+    assert [s.vehicles for s in R.fresh_configurations(43, episodes, set())] != [s.vehicles for s in first]
+    assert S.cheap_rejections(first) == [""] * len(first)
+    for n, s in zip(episodes, first):
+        episode, draw = map(int, s.name[1:].split("-"))
+        assert episode == n and s.vehicles == S.draw(R.fresh_stream(42, n), draw).vehicles
+        assert all(S.cheap_rejections([S.draw(R.fresh_stream(42, n), d)]) != [""] for d in range(draw))
+    assert sum(s.name.endswith("-0") for s in first) < len(first)     # some first draws were refused
+
+
+def test_a_fresh_run_never_plays_a_test_split_configuration_and_ignores_lockstep(tmp_path, monkeypatch):
+    """--scenarios fresh refuses any draw that is a configuration of the test split (here a fake
+    split holding episode 3's first choice, rotated, mirrored and renamed: it is drawn past), and
+    the configurations a run plays, Phase 1's too, are fresh_configurations' whatever --lockstep."""
+    alone = R.fresh_configurations(42, [3], set())[0]
+    copy = S.rotate(S.Scenario("t", tuple(S.V(S.MIRROR[v.approach], v.distance, S.MIRROR_TURN[v.turn], v.learner)
+                                          for v in alone.vehicles)), 1)
+    split = tmp_path / "test.json"
+    split.write_text(json.dumps([S.to_json(copy)]))
+    monkeypatch.setattr(R, "TEST_SPLIT", str(split))
+    refused = R.fresh_configurations(42, [3], R.test_split_forms())[0]
+    assert S.canonical(refused) != S.canonical(alone) and int(refused.name.split("-")[1]) > int(alone.name.split("-")[1])
+    played = {}
+    for lockstep in (1, 4):
+        out = tmp_path / f"lockstep{lockstep}"
+        R.train(smoke(out, scenarios="fresh", lockstep=lockstep, phase1_max_episodes=2, phase1_window=2, cycles=1,
+                      episodes_per_cycle=6, episodes_per_update=3))
+        played[lockstep] = [(r["episode"], r["phase"], r["scenario"]) for r in rows(out)]
+    assert played[1] == played[4]
+    assert {phase for _, phase, _ in played[1]} == {"phase1", "phase2"}
+    names = [s.name for s in R.fresh_configurations(42, [int(e) for e, _, _ in played[1]], R.test_split_forms())]
+    assert [name for _, _, name in played[1]] == names and refused.name in names
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--prioritized-scenarios"], "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios "
+                                  "fresh"),
+    (["--imitate"], "--imitate draws from a fixed set of configurations: not with --scenarios fresh"),
+])
+def test_fresh_with_a_switch_that_needs_a_fixed_set_is_one_error_line(argv, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        R.main(["--preset", "smoke", "--scenarios", "fresh", *argv, "--out", str(tmp_path / "run")])
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and errors == [f"error: {message}"]
+    assert not (tmp_path / "run").exists()
