@@ -409,8 +409,9 @@ class Run:
         # how many episodes of the next are; successes: theirs, in Phase 1 (its criterion reads them)
         self.progress = {"stage": 0, "stage_episodes": 0, "successes": [], "episode": 0, "phase1_episodes": 0,
                          "phase1_converged": False, "updates": 0, "sim_seconds": 0.0, "learn_seconds": 0.0,
-                         "wall_seconds": 0.0}
+                         "wall_seconds": 0.0, "cpu_seconds": 0.0}
         self.started = self.saved = self.learning = time.perf_counter()
+        self.cpu_started = time.process_time()     # this process's CPU (user + system), for cpu_seconds
         self.saved_episode, self.bar, self.summary = 0, None, None
         if resume:
             state = load_checkpoint(cfg.out)
@@ -444,11 +445,13 @@ class Run:
         self.generator.set_state(state["rng"]["ppo"])
         self.player.load_extra_state(state)
         self.started = time.perf_counter() - self.progress["wall_seconds"]
+        self.cpu_started = time.process_time() - self.progress.get("cpu_seconds", 0.0)   # none before it was counted
         self.saved_episode = self.progress["episode"]
 
     def save(self):
         """Write checkpoint.pt (a run resumes after its last PPO update saved)."""
         self.progress["wall_seconds"] = time.perf_counter() - self.started
+        self.progress["cpu_seconds"] = time.process_time() - self.cpu_started
         save_checkpoint(self.cfg.out, self.state_dict())
         self.saved, self.saved_episode = time.perf_counter(), self.progress["episode"]
 
@@ -539,7 +542,8 @@ def success_rate(rows, last):
 
 def summarize(out, progress):
     """summary.json's content: episode and collision counts (Algorithm 1's c, line 10), the
-    success rate of the last 100 training episodes, and where the time went."""
+    success rate of the last 100 training episodes, and where the time went (wall seconds, the
+    training process's CPU seconds, playing and learning)."""
     rows = read_episodes(f"{out}/episodes.csv")
     p1 = [r for r in rows if r["phase"] == "phase1"]
     p2 = [r for r in rows if r["phase"] != "phase1"]      # Phase 2, or the imitation episodes
@@ -548,7 +552,7 @@ def summarize(out, progress):
             "phase1_episodes": len(p1), "phase1_collisions": sum(int(r["collision"]) for r in p1),
             "phase1_converged": progress["phase1_converged"],
             "last100_success_rate": success_rate(rows, 100),
-            "wall_seconds": round(progress["wall_seconds"], 2),
+            "wall_seconds": round(progress["wall_seconds"], 2), "cpu_seconds": round(progress["cpu_seconds"], 2),
             "sim_seconds": round(progress["sim_seconds"], 2),
             "learn_seconds": round(progress["learn_seconds"], 2)}
 

@@ -169,24 +169,25 @@ CURVES = {"investigate": INVESTIGATION,          # the variants drawn in results
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
-def entry(variant):
+def entry(variant, flags=None):
     """The command that trains a variant: a baseline's module, `python -m research.train` for flags
-    that only it has, else train.py."""
+    that only it has, else train.py. flags: the run's train flags (default VARIANTS')."""
     if variant in ENTRY:
         return ENTRY[variant]
-    research = RESEARCH_FLAGS & set(VARIANTS[variant][1]) or variant in INIT_FROM
+    research = RESEARCH_FLAGS & set(VARIANTS[variant][1] if flags is None else flags) or variant in INIT_FROM
     return ["-m", "research.train"] if research else [os.path.join(ROOT, "train.py")]
 
 
 def train_run(args):
-    """Train one (variant, seed, out) unless out has finished."""
-    variant, seed, out = args
-    flags = list(VARIANTS[variant][1])
+    """Train one (variant, seed, out) unless out has finished; (variant, seed, out, flags): with
+    these train flags instead of VARIANTS[variant]'s (research.scaling's runs)."""
+    variant, seed, out, *given = args
+    flags = list(given[0] if given else VARIANTS[variant][1])
     if variant in INIT_FROM:                     # starts from another variant's run of the same seed
         start = INIT_FROM[variant]
         flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"))]
     if not os.path.isfile(f"{out}/summary.json"):    # --force: an unfinished run starts over
-        cmd = [sys.executable, *entry(variant), "--seed", str(seed), "--out", out, "--no-progress", "--force",
+        cmd = [sys.executable, *entry(variant, flags), "--seed", str(seed), "--out", out, "--no-progress", "--force",
                *flags]
         path = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p)
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -366,11 +367,12 @@ def add_ray_argument(parser):
                              "must be on shared storage, at the same path on every node")
 
 
-def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, episodes=100, split=None):
+def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, episodes=100, split=None, flags=None):
     """Train every (variant, seed) not trained yet, on job_pool(jobs, ray_address), and evaluate each
     run (evaluate_run, `episodes` episodes, and each configuration of `split` if one is given).
-    train=False only evaluates the runs that exist."""
-    runs = [(v, s, f"{root}/{v}-seed{s}") for v in variants for s in seeds]
+    train=False only evaluates the runs that exist. flags: {variant: its train flags} in place of
+    VARIANTS' (research.scaling's)."""
+    runs = [(v, s, f"{root}/{v}-seed{s}", *([flags[v]] if flags else [])) for v in variants for s in seeds]
     if not train:
         runs = [r for r in runs if os.path.isfile(f"{r[2]}/summary.json")]
     with job_pool(jobs, ray_address) as map_jobs:

@@ -1,0 +1,246 @@
+"""The scaling study: how MAPS's default recipe and its no-Master control grow with the training budget.
+
+    python -m research.scaling                                  # 10^4, 10^5, 10^6 episodes x seeds 42 43 44
+                                                                # x {the 72, fresh} x {MAPS, no Master}
+    python -m research.scaling --episodes 10000 --seeds 42      # one budget, one seed
+    python -m research.scaling --flags "--episodes-per-update 64" --root runs/scaling-b64   # another recipe
+    python -m research.scaling --episodes 10000 100000 --no-train   # tabulate the runs that have finished
+
+Each run is `python -m research.train --seed S --out <root>/<variant>-<train>-<episodes>-seedS
+[--flags] [--no-master] [--scenarios fresh] --cycles 1 --episodes-per-cycle N` (train.py when no
+research flag is given: the same run), trained on either training set:
+
+    72     the 72 configurations (scenarios.configurations), drawn uniformly each episode;
+    fresh  a new configuration every episode (`--scenarios fresh`: scenarios.draw from the
+           episode's own stream, kept past the gap and background filters and the test split;
+           NOT checked for needing coordination, so many are easier than the 72).
+
+A finished run is not trained again (research.experiments.run_variants and train_run: the run
+folder names the budget and the training set, not --flags, so another recipe needs another
+--root). Each run is then evaluated deterministically as research.experiments.evaluate_run does
+(cached in its evaluation.json): 100 uniform draws of the 72 (seed 0) with 3 learners and with 5
+(zero-shot, §5.3), z random and zero (§5.2.1), and each configuration of the test split once
+(splits/test.json: 200, never trained on) with 3 and 5. Beside them, per run: its training fit
+(the success rate of its last 10% of training episodes, on its own training set, the policy
+sampling), the Master's final log-std (updates.jsonl; none without a Master), wall and CPU seconds
+(summary.json). Writes results/scaling.md (every configuration's mean and 95% CI over the seeds,
+then every run), results/scaling.json and results/scaling.png (SR against training episodes, log
+x: training fit, SR on the 72 and on the test split; MAPS solid, no Master dashed);
+`python -m research.tables` renders the table of docs/scaling.md from the JSON.
+"""
+import json
+import os
+import platform
+import shlex
+import sys
+
+import numpy as np
+
+import scenarios as S
+from cli import SEEDS, Parser, entry_point, fail, number
+from research import experiments as X
+from research import train as research_train
+from runfolder import read_episodes
+
+VARIANTS = {"maps": ("MAPS, the default recipe", []),      # name: (what it is, train flags)
+            "no-master": ("no Master (`--no-master`: z = 0, the recipe's control)", ["--no-master"])}
+TRAIN_SETS = {"72": ("the 72 configurations", []),
+              "fresh": ("a fresh configuration every episode (`--scenarios fresh`)", ["--scenarios", research_train.FRESH])}
+BUDGETS = [10_000, 100_000, 1_000_000]
+FIT_SHARE = 0.1             # the training fit: the success rate over the last 10% of the training episodes
+
+
+def run_name(variant, train, episodes):
+    """<variant>-<train>-<episodes>: a run folder's name, less -seed<S>."""
+    return f"{variant}-{train}-{episodes}"
+
+
+def run_flags(variant, train, episodes, flags=()):
+    """The train flags of one run: --flags, the variant's, the training set's and the budget (one
+    joint cycle of `episodes` Phase 2 episodes, as the recipe's)."""
+    return [*flags, *VARIANTS[variant][1], *TRAIN_SETS[train][1], "--cycles", "1", "--episodes-per-cycle",
+            str(episodes)]
+
+
+def training_fit(out):
+    """The success rate of the last FIT_SHARE of a run's Phase 2 episodes (episodes.csv): how well
+    it fits its own training distribution, sampling as it trains."""
+    phase2 = [int(r["success"]) for r in read_episodes(f"{out}/episodes.csv") if r["phase"] != "phase1"]
+    return float(np.mean(phase2[-max(1, round(FIT_SHARE * len(phase2))):]))
+
+
+def master_log_std(out):
+    """The mean log-std of the Master's Gaussian after its last update (updates.jsonl), or None
+    when the Master never learned (--no-master)."""
+    last = None
+    with open(f"{out}/updates.jsonl") as f:
+        for line in f:
+            last = json.loads(line).get("master/log_std", last)
+    return last
+
+
+def run_record(out, variant, train, episodes, seed, evaluation):
+    """What results/scaling.json keeps of one run: its settings, its evaluations (without the
+    per-episode rewards) and its training figures."""
+    summary = evaluation["train"]
+    return {"variant": variant, "train": train, "episodes": episodes, "seed": seed,
+            **{k: X.brief(evaluation[k]) for k in ("k3", "k5", "random", "zero")},
+            "split": {k: X.brief(m) for k, m in evaluation["split"].items()},
+            "training": {"fit": training_fit(out), "master_log_std": master_log_std(out),
+                         "wall_seconds": summary["wall_seconds"], "cpu_seconds": summary.get("cpu_seconds"),
+                         "episodes_per_second": summary["train_episodes"] / summary["wall_seconds"],
+                         "last100_success_rate": summary["last100_success_rate"],
+                         "train_episodes": summary["train_episodes"], "train_collisions": summary["train_collisions"]}}
+
+
+COLUMNS = [   # (header, metric of one run's record, shown in %): the tables of results/scaling.md and docs/scaling.md
+    ("training fit (last 10%)", lambda r: r["training"]["fit"], True),
+    ("SR, the 72", lambda r: r["k3"]["success_rate"], True),
+    ("SR, test split", lambda r: r["split"]["k3"]["success_rate"], True),
+    ("zero-shot SR (5), the 72", lambda r: r["k5"]["success_rate"], True),
+    ("zero-shot SR (5), test split", lambda r: r["split"]["k5"]["success_rate"], True),
+    ("collisions / 100, the 72", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], False),
+    ("SR, z zero, the 72", lambda r: r["zero"]["success_rate"], True),
+    ("Master log-std", lambda r: np.nan if r["training"]["master_log_std"] is None else r["training"]["master_log_std"],
+     False),
+    ("wall [s]", lambda r: r["training"]["wall_seconds"], False),
+    ("CPU [s]", lambda r: np.nan if r["training"]["cpu_seconds"] is None else r["training"]["cpu_seconds"], False),
+    ("episodes / s", lambda r: r["training"]["episodes_per_second"], False)]
+
+
+def groups(data):
+    """[((variant, train, episodes), [records by seed])] of a results/scaling.json, in the study's order."""
+    found = {}
+    for r in data["runs"].values():
+        found.setdefault((r["variant"], r["train"], r["episodes"]), []).append(r)
+    order = lambda key: (list(VARIANTS).index(key[0]), list(TRAIN_SETS).index(key[1]), key[2])
+    return [(key, sorted(found[key], key=lambda r: r["seed"])) for key in sorted(found, key=order)]
+
+
+def scaling_table(data):
+    """One row per (variant, training set, budget): mean ± 95% CI over its seeds (research.experiments.cell)."""
+    rows = [(f"{VARIANTS[v][0].split(' (')[0]}, {t}, {episodes:,}", ", ".join(str(r["seed"]) for r in records), records)
+            for (v, t, episodes), records in groups(data)]
+    return X.seeds_table("variant, training set, episodes", rows, COLUMNS)
+
+
+def runs_table(data):
+    """One row per run."""
+    lines = ["| run | " + " | ".join(h for h, _, _ in COLUMNS) + " |", "|---|" + "---:|" * len(COLUMNS)]
+    for out, r in data["runs"].items():
+        lines.append(f"| {os.path.basename(out)} | " + " | ".join(X.cell([f(r)], percent) for _, f, percent in COLUMNS)
+                     + " |")
+    return lines
+
+
+def plot(data, path):
+    """SR against training episodes (log x), a panel per training set: the training fit, SR on the
+    72 and on the test split (colours), MAPS solid and no Master dashed; the mean over seeds, each
+    seed a dot."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    measures = [("training fit (its own configurations, sampling)", lambda r: r["training"]["fit"]),
+                ("SR on the 72", lambda r: r["k3"]["success_rate"]),
+                ("SR on the test split", lambda r: r["split"]["k3"]["success_rate"])]
+    fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 4.5), sharey=True)
+    found = groups(data)
+    for ax, (train, (title, _)) in zip(axes, TRAIN_SETS.items()):
+        for v, style in zip(VARIANTS, ("-", "--")):
+            points = [(episodes, records) for (variant, t, episodes), records in found if (variant, t) == (v, train)]
+            for n, (label, f) in enumerate(measures):
+                if not points:
+                    continue
+                x = [e for e, _ in points]
+                ax.plot(x, [np.mean([f(r) for r in records]) for _, records in points], style, color=f"C{n}",
+                        marker="o", label=f"{label}, {v}")
+                for e, records in points:
+                    ax.scatter([e] * len(records), [f(r) for r in records], color=f"C{n}", s=8, alpha=0.4)
+        ax.set(xscale="log", xlabel="training episodes", title=f"trained on {title}", ylim=(-0.02, 1.02))
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("success rate")
+    axes[-1].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def report_lines(data):
+    """results/scaling.md."""
+    split = data["split"]
+    return ["# The scaling study: the recipe and its no-Master control over training budgets", "",
+            f"`{data['command']}`, on {data['machine']}. Training flags on top of the default recipe: "
+            f"`{' '.join(data['flags']) or '(none)'}`. Evaluation: {data['eval_episodes']} deterministic episodes drawn "
+            f"uniformly from the 72 with seed 0, and each of the {split['configurations']} configurations of "
+            f"{split['path']} once; 3 learners, zero-shot 5. Training fit: the success rate of the last 10% of the "
+            "training episodes, on the run's own training set (fresh: configurations not checked for needing "
+            "coordination), the policy sampling. Mean ± 95% CI over seeds (Student t). Plot: "
+            "[scaling.png](scaling.png).", "", *scaling_table(data), "", "## Every run", "", *runs_table(data)]
+
+
+def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_episodes=100,
+            split=research_train.TEST_SPLIT, flags=(), command="python -m research.scaling"):
+    """Train (unless train=False) and evaluate every (variant, training set, budget, seed) with
+    research.experiments.run_variants; write results/scaling.md, .json and .png."""
+    names = {run_name(v, t, e): (v, t, e) for v in variants for t in train_sets for e in budgets}
+    if not train:       # only the configurations with a finished run
+        names = {n: key for n, key in names.items() if any(os.path.isfile(f"{root}/{n}-seed{s}/summary.json")
+                                                            for s in seeds)}
+        if not names:
+            fail(f"no finished runs under {root} (run without --no-train)")
+    results = X.run_variants(list(names), seeds, jobs, root, train, None, eval_episodes, split,
+                             flags={n: run_flags(*key, flags) for n, key in names.items()})
+    runs = {}
+    for out, evaluation in results.items():
+        name, seed = os.path.basename(out).rsplit("-seed", 1)
+        runs[out] = run_record(out, *names[name], int(seed), evaluation)
+    data = {"command": command, "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
+            f"{platform.python_version()}", "flags": list(flags), "eval_episodes": eval_episodes,
+            "split": {"path": os.path.relpath(split, X.ROOT) if split.startswith(X.ROOT) else split,
+                      "sha256": X.file_digest(split), "configurations": len(S.load_scenarios(split))},
+            "runs": runs}
+    X.write_report("scaling", report_lines(data), data)
+    plot(data, "results/scaling.png")
+    return data
+
+
+@entry_point
+def main(argv=None):
+    parser = Parser(description=__doc__.split("\n")[0], prog="python -m research.scaling")
+    parser.add_argument("--episodes", type=number(int, "[1, inf)"), nargs="+", default=BUDGETS,
+                        help="training budgets, Phase 2 episodes (default: 10^4 10^5 10^6)")
+    parser.add_argument("--seeds", type=number(int, SEEDS), nargs="+", default=[42, 43, 44])
+    parser.add_argument("--train", nargs="+", choices=list(TRAIN_SETS), default=list(TRAIN_SETS),
+                        help="training sets: 72 (the 72 configurations) and fresh (--scenarios fresh: a new "
+                        "configuration every episode, past the gap and background filters and the test split, not "
+                        "checked for needing coordination)")
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
+                        help="maps (the default recipe) and no-master (its --no-master control)")
+    parser.add_argument("--flags", default="", help="train flags on top of the default recipe for every run, "
+                        "quoted (e.g. \"--episodes-per-update 64\"); the run folders do not name them: give another "
+                        "--root")
+    parser.add_argument("--jobs", type=number(int, "[1, inf)"), default=2,
+                        help="parallel processes (the training runs, then the evaluations)")
+    parser.add_argument("--root", default="runs/scaling", help="where the run folders go")
+    parser.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
+    parser.add_argument("--eval-episodes", type=number(int, "[1, inf)"), default=100,
+                        help="evaluation episodes on the 72 (seed 0)")
+    parser.add_argument("--split", default=research_train.TEST_SPLIT,
+                        help="the unseen configurations evaluated on, each once (default splits/test.json)")
+    args = parser.parse_args(argv)
+    try:
+        S.load_scenarios(args.split)
+    except S.ScenarioError as e:
+        fail(f"--split: {e}")
+    flags = shlex.split(args.flags)
+    for v in args.variants:          # a bad --flags is one line now, not a failed run later
+        for t in args.train:
+            research_train.parse_args([*run_flags(v, t, args.episodes[0], flags), "--out", os.devnull])
+    command = " ".join(["python -m research.scaling", *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
+    scaling(args.variants, args.train, args.episodes, args.seeds, args.jobs, args.root, not args.no_train,
+            args.eval_episodes, os.path.abspath(args.split), flags, command)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

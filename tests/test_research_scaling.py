@@ -1,0 +1,70 @@
+"""Tests for research/scaling.py, the scaling study: the command trains the recipe and its no-Master
+control on fresh configurations, evaluates every run and writes results/scaling.json, .md and .png,
+end to end on a tiny budget in a scratch folder."""
+import json
+
+import pytest
+
+import scenarios as S
+from research import scaling as Z
+from test_train import REPO, rows
+
+
+def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch):
+    """8 Phase 2 episodes of the recipe on fresh configurations, seed 1, 2 evaluation episodes on
+    the 72 and a 2-configuration split: the run folder is named by variant, training set and budget
+    and its episodes are fresh ones; the JSON holds the run's evaluations and training figures, the
+    report a row per configuration and per run, and the plot is written."""
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps([S.to_json(s) for s in S.load_scenarios(str(REPO / "splits" / "test.json"))[:2]]))
+    monkeypatch.chdir(tmp_path)
+    assert Z.main(["--episodes", "8", "--seeds", "1", "--variants", "maps", "--train", "fresh", "--eval-episodes", "2",
+                   "--split", str(split), "--root", "runs", "--jobs", "1"]) == 0
+    data = json.loads((tmp_path / "results" / "scaling.json").read_text())
+    assert set(data) == {"command", "machine", "flags", "eval_episodes", "split", "runs"}
+    assert data["split"]["configurations"] == 2 and data["eval_episodes"] == 2
+    assert list(data["runs"]) == ["runs/maps-fresh-8-seed1"]
+    r = data["runs"]["runs/maps-fresh-8-seed1"]
+    assert set(r) == {"variant", "train", "episodes", "seed", "k3", "k5", "random", "zero", "split", "training"}
+    assert (r["variant"], r["train"], r["episodes"], r["seed"]) == ("maps", "fresh", 8, 1)
+    assert r["k3"]["episodes"] == 2 and r["k5"]["learners"] == 5 and r["split"]["k3"]["episodes"] == 2
+    training = r["training"]
+    assert set(training) == {"fit", "master_log_std", "wall_seconds", "cpu_seconds", "episodes_per_second",
+                             "last100_success_rate", "train_episodes", "train_collisions"}
+    assert training["train_episodes"] == 8 and training["cpu_seconds"] > 0
+    assert training["master_log_std"] == pytest.approx(-1.6, abs=0.05)       # the recipe's start, one update on
+    assert all(e["scenario"].startswith("f") for e in rows(tmp_path / "runs" / "maps-fresh-8-seed1"))
+    report = (tmp_path / "results" / "scaling.md").read_text()
+    assert "| MAPS, the default recipe, fresh, 8 | 1 |" in report and "| maps-fresh-8-seed1 |" in report
+    assert (tmp_path / "results" / "scaling.png").stat().st_size > 0
+
+
+def test_training_fit_and_the_masters_last_log_std_come_from_the_run_logs(tmp_path):
+    """The training fit is the success rate of the last 10% of Phase 2 episodes (Phase 1's left
+    out); the Master's log-std is its last update's, None when no update trained it (--no-master)."""
+    (tmp_path / "episodes.csv").write_text("episode,phase,success\n" + "".join(
+        f"{n},{'phase1' if n <= 5 else 'phase2'},{int(n > 26)}\n" for n in range(1, 36)))     # Phase 2: 6..35
+    assert Z.training_fit(str(tmp_path)) == pytest.approx(1.0)          # the last 3 of 30
+    (tmp_path / "episodes.csv").write_text("episode,phase,success\n" + "".join(f"{n},phase2,{n % 2}\n" for n in range(1, 21)))
+    assert Z.training_fit(str(tmp_path)) == pytest.approx(0.5)          # episodes 19, 20
+    (tmp_path / "updates.jsonl").write_text("".join(json.dumps({"update": n, "master/log_std": -1.6 - n / 10}) + "\n"
+                                                    for n in range(1, 4)))
+    assert Z.master_log_std(str(tmp_path)) == pytest.approx(-1.9)
+    (tmp_path / "updates.jsonl").write_text(json.dumps({"update": 1, "worker/policy_loss": 0.1}) + "\n")
+    assert Z.master_log_std(str(tmp_path)) is None
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--episodes", "0"], "argument --episodes: must be >= 1, got 0"),
+    (["--train", "train.json"], "argument --train: invalid choice: 'train.json'"),
+    (["--flags=--no-such-flag"], "unrecognized arguments: --no-such-flag"),
+    (["--split", "MISSING"], "--split: "),
+    (["--no-train", "--root", "EMPTY"], "no finished runs under"),
+])
+def test_bad_arguments_are_one_error_line(argv, message, tmp_path, capsys):
+    argv = [str(tmp_path / a.lower()) if a in ("MISSING", "EMPTY") else a for a in argv]
+    with pytest.raises(SystemExit) as exit_:
+        Z.main(argv)
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and len(errors) == 1 and message in errors[0], errors
+    assert not (tmp_path / "results").exists()
