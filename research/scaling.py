@@ -165,17 +165,44 @@ def plot(data, path):
     plt.close(fig)
 
 
+def coverage(data):
+    """Which budgets and seeds the results hold, and, for each of the study's BUDGETS that has no
+    run, how long one run would take at the measured rate: the mean episodes per wall and per CPU
+    second of the runs there are."""
+    found = groups(data)
+    lines = ["Runs in these results: " + "; ".join(
+        f"{VARIANTS[v][0].split(' (')[0]} on {t}, {episodes:,} episodes, seed{'s' * (len(records) > 1)} "
+        + ", ".join(str(r["seed"]) for r in records) for (v, t, episodes), records in found) + "."]
+    missing = [b for b in BUDGETS if b not in {episodes for (_, _, episodes), _ in found}]
+    training = [r["training"] for _, records in found for r in records]
+    if missing and training:
+        per_wall = np.mean([t["episodes_per_second"] for t in training])
+        per_cpu = np.mean([t["train_episodes"] / t["cpu_seconds"] for t in training if t["cpu_seconds"]])
+        lines += ["", "Not run: " + ", ".join(f"{b:,}" for b in missing) + " episodes. At the mean rate of the runs "
+                  f"above ({per_wall:.1f} episodes per wall second, {per_cpu:.1f} per CPU second, one process "
+                  "each) one run of " + ", ".join(f"{b:,} episodes would take about {b / per_wall / 3600:.1f} h of "
+                                                  f"wall time ({b / per_cpu / 3600:.1f} h of CPU)" for b in missing)
+                  + ", plus its evaluation."]
+    return lines
+
+
+def scaling_lines(data):
+    """The table of docs/scaling.md and results/scaling.md: the command, every configuration over
+    its seeds, what the results hold and what the missing budgets would take."""
+    return [f"`{data['command']}` ({data['machine']}; training flags on top of the default recipe: "
+            f"`{' '.join(data['flags']) or '(none)'}`).", "", *scaling_table(data), "", *coverage(data)]
+
+
 def report_lines(data):
     """results/scaling.md."""
     split = data["split"]
     return ["# The scaling study: the recipe and its no-Master control over training budgets", "",
-            f"`{data['command']}`, on {data['machine']}. Training flags on top of the default recipe: "
-            f"`{' '.join(data['flags']) or '(none)'}`. Evaluation: {data['eval_episodes']} deterministic episodes drawn "
-            f"uniformly from the 72 with seed 0, and each of the {split['configurations']} configurations of "
-            f"{split['path']} once; 3 learners, zero-shot 5. Training fit: the success rate of the last 10% of the "
-            "training episodes, on the run's own training set (fresh: configurations not checked for needing "
-            "coordination), the policy sampling. Mean ± 95% CI over seeds (Student t). Plot: "
-            "[scaling.png](scaling.png).", "", *scaling_table(data), "", "## Every run", "", *runs_table(data)]
+            f"Evaluation: {data['eval_episodes']} deterministic episodes drawn uniformly from the 72 with seed 0, "
+            f"and each of the {split['configurations']} configurations of {split['path']} once; 3 learners, zero-shot "
+            "5. Training fit: the success rate of the last 10% of the training episodes, on the run's own training "
+            "set (fresh: configurations not checked for needing coordination), the policy sampling. Mean ± 95% CI "
+            "over seeds (Student t). Plot: [scaling.png](scaling.png).", "", *scaling_lines(data), "",
+            "## Every run", "", *runs_table(data)]
 
 
 def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_episodes=100,
