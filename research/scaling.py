@@ -244,8 +244,8 @@ def main(argv=None):
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
                         help="maps (the default recipe) and no-master (its --no-master control)")
     parser.add_argument("--flags", default="", help="train flags on top of the default recipe for every run, "
-                        "quoted (e.g. \"--episodes-per-update 64\"); the run folders do not name them: give another "
-                        "--root")
+                        "quoted (e.g. \"--episodes-per-update 64\"; one flag alone: --flags=--no-obs-norm); the "
+                        "run folders do not name them: give another --root")
     parser.add_argument("--jobs", type=number(int, "[1, inf)"), default=2,
                         help="parallel processes (the training runs, then the evaluations)")
     parser.add_argument("--root", default="runs/scaling", help="where the run folders go")
