@@ -45,7 +45,8 @@ from runfolder import read_episodes
 VARIANTS = {"maps": ("MAPS, the default recipe", []),      # name: (what it is, train flags)
             "no-master": ("no Master (`--no-master`: z = 0, the recipe's control)", ["--no-master"])}
 TRAIN_SETS = {"72": ("the 72 configurations", []),
-              "fresh": ("a fresh configuration every episode (`--scenarios fresh`)", ["--scenarios", research_train.FRESH])}
+              "fresh": ("fresh configurations (`--scenarios fresh`: a new one every episode)",
+                        ["--scenarios", research_train.FRESH])}
 BUDGETS = [10_000, 100_000, 1_000_000]
 FIT_SHARE = 0.1             # the training fit: the success rate over the last 10% of the training episodes
 
@@ -143,24 +144,25 @@ def plot(data, path):
     measures = [("training fit (its own configurations, sampling)", lambda r: r["training"]["fit"]),
                 ("SR on the 72", lambda r: r["k3"]["success_rate"]),
                 ("SR on the test split", lambda r: r["split"]["k3"]["success_rate"])]
-    fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 4.5), sharey=True)
+    fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 5), sharey=True)
     found = groups(data)
     for ax, (train, (title, _)) in zip(axes, TRAIN_SETS.items()):
         for v, style in zip(VARIANTS, ("-", "--")):
             points = [(episodes, records) for (variant, t, episodes), records in found if (variant, t) == (v, train)]
-            for n, (label, f) in enumerate(measures):
-                if not points:
-                    continue
-                x = [e for e, _ in points]
-                ax.plot(x, [np.mean([f(r) for r in records]) for _, records in points], style, color=f"C{n}",
-                        marker="o", label=f"{label}, {v}")
+            for n, (_, f) in enumerate(measures):
+                if points:
+                    ax.plot([e for e, _ in points], [np.mean([f(r) for r in records]) for _, records in points], style,
+                            color=f"C{n}", marker="o")
                 for e, records in points:
                     ax.scatter([e] * len(records), [f(r) for r in records], color=f"C{n}", s=8, alpha=0.4)
-        ax.set(xscale="log", xlabel="training episodes", title=f"trained on {title}", ylim=(-0.02, 1.02))
+        ax.set(xscale="log", xlabel="training episodes", title=f"trained on {title.split(' (')[0]}", ylim=(-0.02, 1.02))
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("success rate")
-    axes[-1].legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
+    axes[0].set_ylabel("success rate (mean over seeds; dots: each seed)")
+    handles = [plt.Line2D([], [], color=f"C{n}", marker="o", label=label) for n, (label, _) in enumerate(measures)]
+    handles += [plt.Line2D([], [], color="k", ls=style, label=VARIANTS[v][0].split(" (")[0])
+                for v, style in zip(VARIANTS, ("-", "--"))]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -171,7 +173,8 @@ def coverage(data):
     second of the runs there are."""
     found = groups(data)
     lines = ["Runs in these results: " + "; ".join(
-        f"{VARIANTS[v][0].split(' (')[0]} on {t}, {episodes:,} episodes, seed{'s' * (len(records) > 1)} "
+        f"{VARIANTS[v][0].split(' (')[0]} on {TRAIN_SETS[t][0].split(' (')[0]}, {episodes:,} episodes, "
+        f"seed{'s' * (len(records) > 1)} "
         + ", ".join(str(r["seed"]) for r in records) for (v, t, episodes), records in found) + "."]
     missing = [b for b in BUDGETS if b not in {episodes for (_, _, episodes), _ in found}]
     training = [r["training"] for _, records in found for r in records]
