@@ -11,9 +11,9 @@ method and each is off by default, so with none given this trains exactly as tra
 ResearchConfig is train.Config with the research fields; ResearchPlayer is train.Player with the
 switches in the places they act: the networks (research/networks.py), the envs (the scenario
 file, the route observation, the team reward), what each episode draws (prioritized
-configurations, a varying number of learners, a fresh configuration) and what each update trains (a differentiable
-proto-plan, a centralized value, the Master's own entropy bonus). --imitate runs
-research/imitate.py's DAgger in place of Algorithm 1.
+configurations, a varying number of learners, a fresh configuration) and what each update
+trains (a differentiable proto-plan, a centralized value, the Master's own entropy bonus).
+--imitate runs research/imitate.py's DAgger in place of Algorithm 1.
 """
 import dataclasses
 import os
@@ -111,7 +111,7 @@ def training_scenarios(path):
     return scenarios
 
 
-def test_split_forms():
+def held_out_forms():
     """The canonical forms (scenarios.canonical) of the test split's configurations: what a fresh
     draw must not be (none if the file is not there)."""
     return {S.canonical(s) for s in S.load_scenarios(TEST_SPLIT)} if os.path.isfile(TEST_SPLIT) else set()
@@ -130,7 +130,7 @@ def fresh_configurations(seed, episodes, refused):
     stream (fresh_stream; five vehicles in the paper's ranges, the first three learners), the
     first that passes the cheap filters (scenarios.cheap_rejections: no two vehicles of an approach
     closer than 10 m, no background collision alone) and whose canonical form is not in `refused`
-    (the test split's: test_split_forms). Whether it needs coordination is not checked (that
+    (the test split's: held_out_forms). Whether it needs coordination is not checked (that
     search costs about 0.2 s a configuration), so many are solved by a simple behaviour. Each
     round takes every pending episode to its next draw with no gap (scenarios.validate, cheap)
     and drives their background traffic in one batch; an episode's answer depends on its own
@@ -178,7 +178,7 @@ class Player(T.Player):
     def __init__(self, cfg):
         self.fresh = cfg.scenarios == FRESH     # every episode's configuration given by play_batch
         self.configs = training_scenarios(cfg.scenarios) if cfg.scenarios and not self.fresh else S.configurations()
-        self.refused = test_split_forms() if self.fresh else set()
+        self.refused = held_out_forms() if self.fresh else set()
         super().__init__(cfg)
         if cfg.vary_learners:           # one env per k, for the episodes that draw it (job)
             self.envs.update({k: self.make_env(k) for k in range(1, E.N_MAX + 1)})

@@ -45,7 +45,8 @@ def test_training_fit_and_the_masters_last_log_std_come_from_the_run_logs(tmp_pa
     (tmp_path / "episodes.csv").write_text("episode,phase,success\n" + "".join(
         f"{n},{'phase1' if n <= 5 else 'phase2'},{int(n > 26)}\n" for n in range(1, 36)))     # Phase 2: 6..35
     assert Z.training_fit(str(tmp_path)) == pytest.approx(1.0)          # the last 3 of 30
-    (tmp_path / "episodes.csv").write_text("episode,phase,success\n" + "".join(f"{n},phase2,{n % 2}\n" for n in range(1, 21)))
+    (tmp_path / "episodes.csv").write_text("episode,phase,success\n" + "".join(f"{n},phase2,{n % 2}\n"
+                                                                                for n in range(1, 21)))
     assert Z.training_fit(str(tmp_path)) == pytest.approx(0.5)          # episodes 19, 20
     (tmp_path / "updates.jsonl").write_text("".join(json.dumps({"update": n, "master/log_std": -1.6 - n / 10}) + "\n"
                                                     for n in range(1, 4)))

@@ -324,7 +324,7 @@ def test_a_fresh_run_never_plays_a_test_split_configuration_and_ignores_lockstep
     split = tmp_path / "test.json"
     split.write_text(json.dumps([S.to_json(copy)]))
     monkeypatch.setattr(R, "TEST_SPLIT", str(split))
-    refused = R.fresh_configurations(42, [3], R.test_split_forms())[0]
+    refused = R.fresh_configurations(42, [3], R.held_out_forms())[0]
     assert S.canonical(refused) != S.canonical(alone) and int(refused.name.split("-")[1]) > int(alone.name.split("-")[1])
     played = {}
     for lockstep in (1, 4):
@@ -334,7 +334,7 @@ def test_a_fresh_run_never_plays_a_test_split_configuration_and_ignores_lockstep
         played[lockstep] = [(r["episode"], r["phase"], r["scenario"]) for r in rows(out)]
     assert played[1] == played[4]
     assert {phase for _, phase, _ in played[1]} == {"phase1", "phase2"}
-    names = [s.name for s in R.fresh_configurations(42, [int(e) for e, _, _ in played[1]], R.test_split_forms())]
+    names = [s.name for s in R.fresh_configurations(42, [int(e) for e, _, _ in played[1]], R.held_out_forms())]
     assert [name for _, _, name in played[1]] == names and refused.name in names
 
 
