@@ -5,6 +5,7 @@
     python -m research.scaling --episodes 10000 --seeds 42      # one budget, one seed
     python -m research.scaling --flags "--episodes-per-update 64" --root runs/scaling-b64   # another recipe
     python -m research.scaling --episodes 10000 100000 --no-train   # tabulate the runs that have finished
+    python -m research.scaling --episodes 10000 --seeds 42 --sweep  # and the batch-size sweep (SWEEP)
 
 Each run is `python -m research.train --seed S --out <root>/<variant>-<train>-<episodes>-seedS
 [--flags] [--no-master] [--scenarios fresh] --cycles 1 --episodes-per-cycle N` (train.py when no
@@ -26,7 +27,11 @@ sampling), the Master's final log-std (updates.jsonl; none without a Master), wa
 (summary.json). Writes results/scaling.md (every configuration's mean and 95% CI over the seeds,
 then every run), results/scaling.json and results/scaling.png (SR against training episodes, log
 x: training fit, SR on the 72 and on the test split; MAPS solid, no Master dashed);
-`python -m research.tables` renders the table of docs/scaling.md from the JSON.
+`python -m research.tables` renders the tables of docs/scaling.md from the JSON.
+
+--sweep adds the batch-size sweep that chose the default recipe (SWEEP): the previous recipe
+(32-episode batches), the default (256) and three other batches, 10^4 episodes on the 72 each
+(--sweep-seeds, default 42), evaluated the same way; results/scaling.json keeps them under "sweep".
 """
 import json
 import os
@@ -48,6 +53,19 @@ TRAIN_SETS = {"72": ("the 72 configurations", []),
               "fresh": ("fresh configurations (`--scenarios fresh`: a new one every episode)",
                         ["--scenarios", research_train.FRESH])}
 BUDGETS = [10_000, 100_000, 1_000_000]
+# The batch-size sweep (--sweep) that chose the default recipe: 10^4 episodes on the 72, each on top of the
+# previous recipe (32-episode batches: --preset prototype --log-std-init -1.6)
+PREVIOUS = ["--preset", "prototype", "--log-std-init", "-1.6"]
+BATCH = lambda episodes, minibatch, epochs, lr: [*PREVIOUS, "--episodes-per-update", str(episodes), "--lockstep",
+                                                 str(episodes), "--batch-size", str(minibatch), "--n-epochs",
+                                                 str(epochs), "--learning-rate", lr]
+SWEEP = {   # name: (batch, train flags)
+    "recipe-32": ("32 episodes, minibatch 256, 5 epochs, lr 3e-4 (the previous recipe)", PREVIOUS),
+    "maps": ("256 episodes, minibatch 2,048, 10 epochs, lr 1e-3 (the default recipe)", []),
+    "recipe-256-mb1024": ("256 episodes, minibatch 1,024, 5 epochs, lr 1e-3", BATCH(256, 1024, 5, "1e-3")),
+    "recipe-128": ("128 episodes, minibatch 1,024, 5 epochs, lr 5e-4", BATCH(128, 1024, 5, "5e-4")),
+    "recipe-512": ("512 episodes, minibatch 4,096, 10 epochs, lr 1e-3", BATCH(512, 4096, 10, "1e-3"))}
+SWEEP_RUN = ("72", 10_000)    # the sweep's training set and budget
 FIT_SHARE = 0.1             # the training fit: the success rate over the last 10% of the training episodes
 
 
@@ -59,8 +77,8 @@ def run_name(variant, train, episodes):
 def run_flags(variant, train, episodes, flags=()):
     """The train flags of one run: --flags, the variant's, the training set's and the budget (one
     joint cycle of `episodes` Phase 2 episodes, as the recipe's)."""
-    return [*flags, *VARIANTS[variant][1], *TRAIN_SETS[train][1], "--cycles", "1", "--episodes-per-cycle",
-            str(episodes)]
+    return [*flags, *{**SWEEP, **VARIANTS}[variant][1], *TRAIN_SETS[train][1], "--cycles", "1",
+            "--episodes-per-cycle", str(episodes)]
 
 
 def training_fit(out):
@@ -109,26 +127,37 @@ COLUMNS = [   # (header, metric of one run's record, shown in %): the tables of 
     ("episodes / s", lambda r: r["training"]["episodes_per_second"], False)]
 
 
-def groups(data):
-    """[((variant, train, episodes), [records by seed])] of a results/scaling.json, in the study's order."""
+def groups(runs):
+    """[((variant, train, episodes), [records by seed])] of results/scaling.json's runs (or the
+    sweep's), in the study's order."""
     found = {}
-    for r in data["runs"].values():
+    for r in runs.values():
         found.setdefault((r["variant"], r["train"], r["episodes"]), []).append(r)
-    order = lambda key: (list(VARIANTS).index(key[0]), list(TRAIN_SETS).index(key[1]), key[2])
+    order = lambda key: (list({**VARIANTS, **SWEEP}).index(key[0]), list(TRAIN_SETS).index(key[1]), key[2])
     return [(key, sorted(found[key], key=lambda r: r["seed"])) for key in sorted(found, key=order)]
 
 
 def scaling_table(data):
     """One row per (variant, training set, budget): mean ± 95% CI over its seeds (research.experiments.cell)."""
     rows = [(f"{VARIANTS[v][0].split(' (')[0]}, {t}, {episodes:,}", ", ".join(str(r["seed"]) for r in records), records)
-            for (v, t, episodes), records in groups(data)]
+            for (v, t, episodes), records in groups(data["runs"])]
     return X.seeds_table("variant, training set, episodes", rows, COLUMNS)
 
 
-def runs_table(data):
+def sweep_lines(data):
+    """The batch-size sweep's table (docs/scaling.md), one row per batch over its seeds."""
+    if "sweep" not in data:
+        return ["(No sweep in these results: `python -m research.scaling --sweep`.)"]
+    rows = [(f"{name}: {SWEEP[name][0]}", ", ".join(str(r["seed"]) for r in records), records)
+            for (name, _, _), records in groups(data["sweep"]["runs"])]
+    return [f"The recipe with each batch: {SWEEP_RUN[1]:,} episodes on the 72, the evaluation as above.", "",
+            *X.seeds_table("PPO batch (episodes per update, minibatch, epochs, learning rate)", rows, COLUMNS)]
+
+
+def runs_table(runs):
     """One row per run."""
     lines = ["| run | " + " | ".join(h for h, _, _ in COLUMNS) + " |", "|---|" + "---:|" * len(COLUMNS)]
-    for out, r in data["runs"].items():
+    for out, r in runs.items():
         lines.append(f"| {os.path.basename(out)} | " + " | ".join(X.cell([f(r)], percent) for _, f, percent in COLUMNS)
                      + " |")
     return lines
@@ -145,7 +174,7 @@ def plot(data, path):
                 ("SR on the 72", lambda r: r["k3"]["success_rate"]),
                 ("SR on the test split", lambda r: r["split"]["k3"]["success_rate"])]
     fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 5), sharey=True)
-    found = groups(data)
+    found = groups(data["runs"])
     for ax, (train, (title, _)) in zip(axes, TRAIN_SETS.items()):
         for v, style in zip(VARIANTS, ("-", "--")):
             points = [(episodes, records) for (variant, t, episodes), records in found if (variant, t) == (v, train)]
@@ -171,7 +200,7 @@ def coverage(data):
     """Which budgets and seeds the results hold, and, for each of the study's BUDGETS that has no
     run, how long one run would take at the measured rate: the mean episodes per wall and per CPU
     second of the runs there are."""
-    found = groups(data)
+    found = groups(data["runs"])
     lines = ["Runs in these results: " + "; ".join(
         f"{VARIANTS[v][0].split(' (')[0]} on {TRAIN_SETS[t][0].split(' (')[0]}, {episodes:,} episodes, "
         f"seed{'s' * (len(records) > 1)} "
@@ -180,12 +209,13 @@ def coverage(data):
     training = [r["training"] for _, records in found for r in records]
     if missing and training:
         per_wall = np.mean([t["episodes_per_second"] for t in training])
-        per_cpu = np.mean([t["train_episodes"] / t["cpu_seconds"] for t in training if t["cpu_seconds"]])
+        per_cpu = [t["train_episodes"] / t["cpu_seconds"] for t in training if t["cpu_seconds"]]
+        cpu = lambda b: f" ({b / np.mean(per_cpu) / 3600:.1f} h of CPU)" if per_cpu else ""
         lines += ["", "Not run: " + ", ".join(f"{b:,}" for b in missing) + " episodes. At the mean rate of the runs "
-                  f"above ({per_wall:.1f} episodes per wall second, {per_cpu:.1f} per CPU second, one process "
-                  "each) one run of " + ", ".join(f"{b:,} episodes would take about {b / per_wall / 3600:.1f} h of "
-                                                  f"wall time ({b / per_cpu / 3600:.1f} h of CPU)" for b in missing)
-                  + ", plus its evaluation."]
+                  f"above ({per_wall:.1f} episodes per wall second"
+                  + (f", {np.mean(per_cpu):.1f} per CPU second" if per_cpu else "") + ", one process each) one run "
+                  "of " + ", ".join(f"{b:,} episodes would take about {b / per_wall / 3600:.1f} h of wall time{cpu(b)}"
+                                    for b in missing) + ", plus its evaluation."]
     return lines
 
 
@@ -205,30 +235,40 @@ def report_lines(data):
             "5. Training fit: the success rate of the last 10% of the training episodes, on the run's own training "
             "set (fresh: configurations not checked for needing coordination), the policy sampling. Mean ± 95% CI "
             "over seeds (Student t). Plot: [scaling.png](scaling.png).", "", *scaling_lines(data), "",
-            "## Every run", "", *runs_table(data)]
+            "## The batch-size sweep", "", *sweep_lines(data), "", "## Every run", "", *runs_table(data["runs"]),
+            *(["", "### The sweep's", "", *runs_table(data["sweep"]["runs"])] if "sweep" in data else [])]
+
+
+def finished(names, seeds, root):
+    """The run names of `names` ({name: key}) with a finished run under root for one of `seeds`."""
+    return {n: key for n, key in names.items() if any(os.path.isfile(f"{root}/{n}-seed{s}/summary.json")
+                                                        for s in seeds)}
 
 
 def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_episodes=100,
-            split=research_train.TEST_SPLIT, flags=(), command="python -m research.scaling"):
+            split=research_train.TEST_SPLIT, flags=(), command="python -m research.scaling", sweep_seeds=()):
     """Train (unless train=False) and evaluate every (variant, training set, budget, seed) with
-    research.experiments.run_variants; write results/scaling.md, .json and .png."""
-    names = {run_name(v, t, e): (v, t, e) for v in variants for t in train_sets for e in budgets}
+    research.experiments.run_variants, and with sweep_seeds the batch-size sweep (SWEEP at
+    SWEEP_RUN, those seeds); write results/scaling.md, .json and .png."""
+    study = {run_name(v, t, e): (v, t, e) for v in variants for t in train_sets for e in budgets}
+    sweep = {run_name(v, *SWEEP_RUN): (v, *SWEEP_RUN) for v in SWEEP} if sweep_seeds else {}
     if not train:       # only the configurations with a finished run
-        names = {n: key for n, key in names.items() if any(os.path.isfile(f"{root}/{n}-seed{s}/summary.json")
-                                                            for s in seeds)}
-        if not names:
+        study, sweep = finished(study, seeds, root), finished(sweep, sweep_seeds, root)
+        if not study and not sweep:
             fail(f"no finished runs under {root} (run without --no-train)")
-    results = X.run_variants(list(names), seeds, jobs, root, train, None, eval_episodes, split,
-                             flags={n: run_flags(*key, flags) for n, key in names.items()})
-    runs = {}
-    for out, evaluation in results.items():
-        name, seed = os.path.basename(out).rsplit("-seed", 1)
-        runs[out] = run_record(out, *names[name], int(seed), evaluation)
+    sections = {}
+    for section, names, section_seeds in (("runs", study, seeds), ("sweep", sweep, sweep_seeds)):
+        if names:
+            results = X.run_variants(list(names), section_seeds, jobs, root, train, None, eval_episodes, split,
+                                     flags={n: run_flags(*key, flags) for n, key in names.items()})
+            sections[section] = {out: run_record(out, *names[os.path.basename(out).rsplit("-seed", 1)[0]],
+                                                 int(out.rsplit("-seed", 1)[1]), evaluation)
+                                 for out, evaluation in results.items()}
     data = {"command": command, "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
             f"{platform.python_version()}", "flags": list(flags), "eval_episodes": eval_episodes,
             "split": {"path": os.path.relpath(split, X.ROOT) if split.startswith(X.ROOT) else split,
                       "sha256": X.file_digest(split), "configurations": len(S.load_scenarios(split))},
-            "runs": runs}
+            "runs": sections.get("runs", {}), **({"sweep": {"runs": sections["sweep"]}} if "sweep" in sections else {})}
     X.write_report("scaling", report_lines(data), data)
     plot(data, "results/scaling.png")
     return data
@@ -255,6 +295,9 @@ def main(argv=None):
     parser.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
     parser.add_argument("--eval-episodes", type=number(int, "[1, inf)"), default=100,
                         help="evaluation episodes on the 72 (seed 0)")
+    parser.add_argument("--sweep", action="store_true", help="also the batch-size sweep that chose the default "
+                        f"recipe: {', '.join(SWEEP)} ({SWEEP_RUN[1]:,} episodes on the 72, --sweep-seeds)")
+    parser.add_argument("--sweep-seeds", type=number(int, SEEDS), nargs="+", default=[42])
     parser.add_argument("--split", default=research_train.TEST_SPLIT,
                         help="the unseen configurations evaluated on, each once (default splits/test.json)")
     args = parser.parse_args(argv)
@@ -268,7 +311,7 @@ def main(argv=None):
             research_train.parse_args([*run_flags(v, t, args.episodes[0], flags), "--out", os.devnull])
     command = " ".join(["python -m research.scaling", *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
     scaling(args.variants, args.train, args.episodes, args.seeds, args.jobs, args.root, not args.no_train,
-            args.eval_episodes, os.path.abspath(args.split), flags, command)
+            args.eval_episodes, os.path.abspath(args.split), flags, command, args.sweep_seeds if args.sweep else ())
     return 0
 
 
