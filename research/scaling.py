@@ -165,8 +165,8 @@ def runs_table(runs):
 
 def plot(data, path):
     """SR against training episodes (log x), a panel per training set: the training fit, SR on the
-    72 and on the test split (colours), MAPS solid and no Master dashed; the mean over seeds, each
-    seed a dot."""
+    72 and on the test split (colours), MAPS solid with circles and no Master dashed with squares;
+    the mean over seeds, each seed a small mark."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -176,20 +176,21 @@ def plot(data, path):
     fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 5), sharey=True)
     found = groups(data["runs"])
     for ax, (train, (title, _)) in zip(axes, TRAIN_SETS.items()):
-        for v, style in zip(VARIANTS, ("-", "--")):
+        for v, (style, marker) in zip(VARIANTS, (("-", "o"), ("--", "s"))):
             points = [(episodes, records) for (variant, t, episodes), records in found if (variant, t) == (v, train)]
             for n, (_, f) in enumerate(measures):
                 if points:
                     ax.plot([e for e, _ in points], [np.mean([f(r) for r in records]) for _, records in points], style,
-                            color=f"C{n}", marker="o")
+                            color=f"C{n}", marker=marker)
                 for e, records in points:
-                    ax.scatter([e] * len(records), [f(r) for r in records], color=f"C{n}", s=8, alpha=0.4)
+                    ax.scatter([e] * len(records), [f(r) for r in records], color=f"C{n}", marker=marker, s=8,
+                               alpha=0.4)
         ax.set(xscale="log", xlabel="training episodes", title=f"trained on {title.split(' (')[0]}", ylim=(-0.02, 1.02))
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("success rate (mean over seeds; dots: each seed)")
-    handles = [plt.Line2D([], [], color=f"C{n}", marker="o", label=label) for n, (label, _) in enumerate(measures)]
-    handles += [plt.Line2D([], [], color="k", ls=style, label=VARIANTS[v][0].split(" (")[0])
-                for v, style in zip(VARIANTS, ("-", "--"))]
+    axes[0].set_ylabel("success rate (mean over seeds; small marks: each seed)")
+    handles = [plt.Line2D([], [], color=f"C{n}", label=label) for n, (label, _) in enumerate(measures)]
+    handles += [plt.Line2D([], [], color="k", ls=style, marker=marker, label=VARIANTS[v][0].split(" (")[0])
+                for v, (style, marker) in zip(VARIANTS, (("-", "o"), ("--", "s")))]
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=90)

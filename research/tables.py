@@ -16,6 +16,7 @@ import numpy as np
 from cli import Parser, entry_point
 from research.experiments import (PAPER_TABLE2, VARIANTS, by_variant, cell, fmt, generalization_table,
                                   split_summary)
+from research.scaling import scaling_lines, sweep_lines
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.md, docs/ and results/
 
@@ -23,10 +24,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.
 # that said under every table drawn from it, and in a `made-by` block of its results/NAME.md.
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
-              "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md"}
+              "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
+              "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md"}
 SOURCES = {"table2": ["table2"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
-           "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"]}   # their JSONs
+           "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
+           "scaling": ["scaling"], "scaling-sweep": ["scaling"]}   # their JSONs
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
 HEADLINE = [   # (variant, name, note on its training episodes); the rows of the README's table
@@ -241,10 +244,10 @@ def planner_line(generalization):
 
 
 def load_results(results):
-    """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json
-    and levers.json."""
+    """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json,
+    levers.json and scaling.json."""
     data = {}
-    for name in ("table2", "investigation", "analyses", "generalization", "levers"):
+    for name in ("table2", "investigation", "analyses", "generalization", "levers", "scaling"):
         with open(f"{results}/{name}.json") as f:
             data[name] = json.load(f)
     return data
@@ -266,7 +269,8 @@ def doc_tables(results="results"):
               "variants": variants_table(investigation, table2), "analyses": analyses_table(analyses, table2),
               "training-speed": speed_table(table2), "rule": rule_line(table2),
               "generalization": generalization_table(generalization), "planner": planner_line(generalization),
-              "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"])}
+              "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"]),
+              "scaling": scaling_lines(data["scaling"]), "scaling-sweep": sweep_lines(data["scaling"])}
     for name, lines in tables.items():
         label = made_by(*(data[source] for source in SOURCES[name]))
         tables[name] = lines + [""] + label if label else lines
