@@ -127,13 +127,14 @@ COLUMNS = [   # (header, metric of one run's record, shown in %): the tables of 
     ("episodes / s", lambda r: r["training"]["episodes_per_second"], False)]
 
 
-def groups(runs):
+def groups(runs, variants=None):
     """[((variant, train, episodes), [records by seed])] of results/scaling.json's runs (or the
-    sweep's), in the study's order."""
+    sweep's), in the order of `variants` (default VARIANTS, then SWEEP's others)."""
     found = {}
     for r in runs.values():
         found.setdefault((r["variant"], r["train"], r["episodes"]), []).append(r)
-    order = lambda key: (list({**VARIANTS, **SWEEP}).index(key[0]), list(TRAIN_SETS).index(key[1]), key[2])
+    names = list(variants or {**VARIANTS, **SWEEP})
+    order = lambda key: (names.index(key[0]), list(TRAIN_SETS).index(key[1]), key[2])
     return [(key, sorted(found[key], key=lambda r: r["seed"])) for key in sorted(found, key=order)]
 
 
@@ -149,7 +150,7 @@ def sweep_lines(data):
     if "sweep" not in data:
         return ["(No sweep in these results: `python -m research.scaling --sweep`.)"]
     rows = [(f"{name}: {SWEEP[name][0]}", ", ".join(str(r["seed"]) for r in records), records)
-            for (name, _, _), records in groups(data["sweep"]["runs"])]
+            for (name, _, _), records in groups(data["sweep"]["runs"], SWEEP)]
     return [f"The recipe with each batch: {SWEEP_RUN[1]:,} episodes on the 72, the evaluation as above.", "",
             *X.seeds_table("PPO batch (episodes per update, minibatch, epochs, learning rate)", rows, COLUMNS)]
 

@@ -85,10 +85,10 @@ def test_the_tables_group_runs_by_configuration_in_the_studys_order_and_estimate
     """scaling_lines: a row per (variant, training set, budget) over its seeds, MAPS before no
     Master, the 72 before fresh; the budgets of BUDGETS with no run are estimated from the runs'
     rates (10,000 episodes in 100 s and 50 CPU s: 10^5 takes 0.3 h of wall time, 0.1 h of CPU).
-    sweep_lines: a row per batch in SWEEP's order."""
+    sweep_lines: a row per batch in SWEEP's order (the previous recipe first)."""
     runs = {f"r/{v}-{t}-10000-seed{s}": record(v, t, 10000, s, sr)
             for v, t in (("no-master", "72"), ("maps", "fresh"), ("maps", "72")) for s, sr in ((43, 0.5), (42, 0.3))}
-    sweep = {f"r/{v}-72-10000-seed42": record(v, "72", 10000, 42, 0.4) for v in ("recipe-512", "recipe-32")}
+    sweep = {f"r/{v}-72-10000-seed42": record(v, "72", 10000, 42, 0.4) for v in ("recipe-512", "maps", "recipe-32")}
     data = {"command": "c", "machine": "m", "flags": [], "runs": runs, "sweep": {"runs": sweep}}
     lines = Z.scaling_lines(data)
     rows = [line.split(" | ")[:3] for line in lines if line.startswith("| ") and "seeds" not in line]
@@ -98,6 +98,6 @@ def test_the_tables_group_runs_by_configuration_in_the_studys_order_and_estimate
     assert ("Not run: 100,000, 1,000,000 episodes. At the mean rate of the runs above (100.0 episodes per wall "
             "second, 200.0 per CPU second, one process each) one run of 100,000 episodes would take about 0.3 h of "
             "wall time (0.1 h of CPU)") in lines[-1]
-    sweep_rows = [line.split(" | ")[0] for line in Z.sweep_lines(data) if line.startswith("| recipe")]
-    assert sweep_rows == [f"| recipe-32: {Z.SWEEP['recipe-32'][0]}", f"| recipe-512: {Z.SWEEP['recipe-512'][0]}"]
+    sweep_rows = [line.split(" | ")[0] for line in Z.sweep_lines(data)[2:] if line.startswith("| ")][1:]
+    assert sweep_rows == [f"| {name}: {Z.SWEEP[name][0]}" for name in ("recipe-32", "maps", "recipe-512")]
     assert Z.sweep_lines({"runs": runs}) == ["(No sweep in these results: `python -m research.scaling --sweep`.)"]
