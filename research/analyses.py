@@ -32,7 +32,7 @@ import torch
 import scenarios as S
 from cli import SEEDS, Parser, check_folder, entry_point, number
 from evaluate import evaluate, load_policy, maps_policy
-from research.experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, pyplot, train_run
+from research.experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, provenance, pyplot, train_run
 from runfolder import load_run, make_env, moving_average, read_episodes
 
 ANALYSES = ["master", "pca", "dim", "reward", "dynamics"]
@@ -330,7 +330,7 @@ def main(argv=None):
     with open(f"{args.results}/analyses.md", "w") as f:
         f.write("\n".join(lines) + "\n")
     with open(f"{args.results}/analyses.json", "w") as f:
-        json.dump(data, f, indent=1, default=str)
+        json.dump({**data, "made_by": provenance()}, f, indent=1, default=str)
     print("\n".join(lines))
     return 0
 

@@ -25,10 +25,14 @@ and the same with `--no-master` into runs/ceiling/imitate-planner-no-master-seed
 """
 import contextlib
 import dataclasses
+import datetime
 import functools
 import hashlib
+import importlib.metadata
 import json
 import os
+import platform
+import shlex
 import signal
 import subprocess
 import sys
@@ -395,7 +399,24 @@ def variant_tables(variants, seeds, root, results, extra_row=""):
     return lines
 
 
+def provenance():
+    """The "made_by" record of a results file this code writes: the commit the code was at and
+    the tracked *.py files with uncommitted changes (none: the commit alone made it; commit None
+    outside a git checkout), the exact command line, the machine and the UTC date."""
+    def git(*args):
+        proc = subprocess.run(["git", "-C", ROOT, *args], capture_output=True, text=True)
+        return proc.stdout.strip() if proc.returncode == 0 else None
+    return {"commit": git("rev-parse", "HEAD"), "uncommitted_py": (git("diff", "--name-only", "HEAD", "--", "*.py")
+                                                                  or "").split(),
+            "command": shlex.join([os.path.basename(sys.orig_argv[0]), *sys.orig_argv[1:]]),
+            "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version(),
+                        "torch": torch.__version__, "highway_env": importlib.metadata.version("highway-env")},
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+
+
 def write_report(name, lines, data):
+    """results/NAME.md (the lines) and results/NAME.json (data, with its "made_by" record)."""
+    data = {**data, "made_by": provenance()}
     os.makedirs("results", exist_ok=True)
     with open(f"results/{name}.md", "w") as f:
         f.write("\n".join(lines) + "\n")

@@ -19,12 +19,13 @@ from research.experiments import (PAPER_TABLE2, VARIANTS, by_variant, cell, fmt,
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.md, docs/ and results/
 
-# A results JSON that says who made it ("made_by": results an earlier version of the code measured) has
-# that said under every table drawn from it, and in a `made-by` block of its results/NAME.md.
+# A results JSON says what made it ("made_by": this code's record of the command, commit, machine and
+# date, or a sentence for results an earlier version of the code measured); that is said under every
+# table drawn from it, and in a `made-by` block of its results/NAME.md.
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md"}
-SOURCES = {"table2": ["table2"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
+SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"]}   # their JSONs
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
@@ -250,10 +251,24 @@ def load_results(results):
     return data
 
 
-def made_by(*data):
-    """The line that says what made these results JSONs ("made_by"), or [] when none says."""
-    said = list(dict.fromkeys(d["made_by"] for d in data if "made_by" in d))
-    return [f"_{'; '.join(said)}._"] if said else []
+def measured_by(record):
+    """A results file's "made_by" in words: a record of this code's (experiments.provenance()) as its
+    command, date and machine; a sentence (what an earlier version of the code measured) as it is."""
+    if isinstance(record, str):
+        return record
+    m, changed = record["machine"], record["uncommitted_py"]
+    return (f"Measured by `{record['command']}` on {record['date'][:10]} ({m['cpus']} CPUs, Python {m['python']}, "
+            f"torch {m['torch']}, highway-env {m['highway_env']})"
+            + (f", with uncommitted changes to {', '.join(changed)}" if changed else ""))
+
+
+def made_by(named):
+    """The line that says what made the results JSONs {name: content} ("made_by"), each named when
+    they differ; [] when none says."""
+    said = {name: measured_by(d["made_by"]) for name, d in named.items() if "made_by" in d}
+    if len(set(said.values())) > 1:
+        return ["_" + "; ".join(f"results/{name}.json: {line}" for name, line in said.items()) + "._"]
+    return [f"_{next(iter(said.values()))}._"] if said else []
 
 
 def doc_tables(results="results"):
@@ -268,7 +283,7 @@ def doc_tables(results="results"):
               "generalization": generalization_table(generalization), "planner": planner_line(generalization),
               "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"])}
     for name, lines in tables.items():
-        label = made_by(*(data[source] for source in SOURCES[name]))
+        label = made_by({source: data[source] for source in SOURCES[name]})
         tables[name] = lines + [""] + label if label else lines
     return {name: "\n".join(lines) for name, lines in tables.items()}
 
@@ -290,7 +305,7 @@ def write_docs(root=".", check=False):
     tables, stale = doc_tables(f"{root}/results"), []
     files = {path: (tables, [n for n, p in DOC_TABLES.items() if p == path]) for path in set(DOC_TABLES.values())}
     for name, data in load_results(f"{root}/results").items():       # the made-by line of results/NAME.md
-        block = {"made-by": "\n".join(made_by(data))} if made_by(data) else {}
+        block = {"made-by": "\n".join(made_by({name: data}))} if made_by({name: data}) else {}
         files[f"results/{name}.md"] = (block, list(block))
     for path, (blocks, names) in sorted(files.items()):
         with open(f"{root}/{path}") as f:

@@ -111,6 +111,7 @@ def test_report_end_to_end_on_smoke_runs(tmp_path, capsys):
         assert (results / "figures" / f"analysis_{name}.png").stat().st_size > 10_000
     data = json.loads((results / "analyses.json").read_text())
     assert set(data["master"]["recipe"][0]) == {"trained", "random", "zero"}
+    assert set(data["made_by"]) == {"commit", "uncommitted_py", "command", "machine", "date"}   # provenance()
 
 
 def test_missing_runs_with_no_train_is_one_error_line(tmp_path):

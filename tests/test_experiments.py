@@ -317,6 +317,34 @@ def test_generalization_with_a_missing_root_is_one_error_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and err.splitlines() == [
         f"error: --root {tmp_path / 'none'}: no such folder (Table 2's runs: python -m research.experiments table2)"]
+def test_every_results_json_says_what_made_it(tmp_path, monkeypatch):
+    """write_report's JSON carries provenance(): the commit the code was at, the tracked *.py files
+    that differ from it (an untracked or a non-Python file is not the code), the exact command line
+    (here pytest's), the machine and the date; outside a git checkout the commit is None."""
+    code = tmp_path / "code"
+    code.mkdir()
+    git = lambda *args: subprocess.run(["git", "-C", str(code), "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                                       check=True, capture_output=True, text=True).stdout.strip()
+    git("init", "-q")
+    (code / "a.py").write_text("x = 1\n")
+    (code / "b.md").write_text("b\n")
+    git("add", "a.py", "b.md")
+    git("commit", "-q", "-m", "a")
+    monkeypatch.setattr(X, "ROOT", str(code))
+    assert X.provenance()["commit"] == git("rev-parse", "HEAD") and X.provenance()["uncommitted_py"] == []
+    (code / "a.py").write_text("x = 2\n")
+    (code / "b.md").write_text("c\n")
+    (code / "new.py").write_text("")
+    monkeypatch.chdir(tmp_path)
+    X.write_report("t", ["# t"], {"runs": {}})
+    made_by = json.loads((tmp_path / "results" / "t.json").read_text())["made_by"]
+    assert made_by["commit"] == git("rev-parse", "HEAD") and made_by["uncommitted_py"] == ["a.py"]
+    assert made_by["command"].split()[0] == os.path.basename(sys.orig_argv[0]) and "pytest" in made_by["command"]
+    assert made_by["machine"]["cpus"] == os.cpu_count() and made_by["date"][:2] == "20"
+    monkeypatch.setattr(X, "ROOT", str(tmp_path / "results"))        # not a git checkout
+    assert (X.provenance()["commit"], X.provenance()["uncommitted_py"]) == (None, [])
+
+
 # --- the levers (`python -m research.experiments levers`, docs/levers.md) ----------------------------
 def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_starts_from_the_planner(
         tmp_path, monkeypatch):
