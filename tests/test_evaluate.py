@@ -7,6 +7,7 @@ steps and +50 on the last, i.e. 55 - 5T. With 3 learners that all cross, an epis
 mean R = 165 - 15 ATT exactly.
 """
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -257,17 +258,19 @@ def test_scenarios_file_that_is_not_json_gives_one_error_line(tmp_path, capsys):
     assert f"{path}: cannot read scenarios" in error_line(["--rule", "--scenarios", str(path)], capsys)
 
 
-def test_the_committed_pretrained_run_drives_far_better_than_an_untrained_network(capsys):
-    """`python evaluate.py` with no argument evaluates pretrained/ (README): it loads with
-    weights_only, and its weights really drive. Measured on these 50 episodes (seed 0) of the 72,
-    every one of which needs coordination: the committed weights solve 23 (SR 0.46; 0.39 over
-    100); untrained networks of the same config solve none (init seeds 0-5), and neither does
-    always-accelerate. SR >= 0.3 sits well between the two."""
-    assert evaluate.main(["--episodes", "50", "--json"]) == 0
-    m = json.loads(capsys.readouterr().out)
-    assert (m["episodes"], m["learners"]) == (50, 3)
-    assert m["success_rate"] >= 0.3, m
-    assert round(m["success_rate"] * 50) + m["collisions"] + m["timeouts"] == 50
+def test_the_committed_pretrained_run_prints_the_readmes_table_and_drives_far_better_than_untrained_networks(capsys):
+    """`python evaluate.py` with no argument evaluates pretrained/: it loads with weights_only and
+    prints exactly the table of the README's "Try it" block (played here with --sim vector, which
+    gives highway-env's numbers: test_vector_sim_gives_highways_metrics_on_the_pretrained_networks).
+    Its weights really drive: on these 100 episodes (seed 0) of the 72, every one of which needs
+    coordination, untrained networks of the same config solve 0 to 5 (init seeds 0-5) and
+    always-accelerate none; SR >= 0.3 sits well above that."""
+    assert evaluate.main(["--sim", "vector"]) == 0
+    out = capsys.readouterr().out
+    assert out == re.search(r"```\n\$ python evaluate.py\n(.*?)```", (REPO / "README.md").read_text(), re.S).group(1)
+    row = out.splitlines()[1].split()                 # ... episodes SR CR collisions timeouts R ATT
+    episodes, sr, collisions, timeouts = int(row[-7]), float(row[-6][:-1]) / 100, int(row[-4]), int(row[-3])
+    assert episodes == 100 and sr >= 0.3 and round(sr * 100) + collisions + timeouts == 100
 
 
 def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_path, capsys, recount):
