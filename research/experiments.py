@@ -32,10 +32,13 @@ import importlib.metadata
 import json
 import os
 import platform
+import resource
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -48,7 +51,7 @@ import train
 from research import train as research_train
 from cli import SEEDS, Parser, entry_point, fail, number
 from evaluate import evaluate, load_policy, run_algo
-from runfolder import atomic_write, make_env, moving_average, read_episodes
+from runfolder import atomic_write, make_env, moving_average, read_episodes, success_rate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
 # wherever the sweep runs from
@@ -696,6 +699,66 @@ def generalization(root, ceiling_root, seeds, jobs=1, split=TEST_SPLIT):
     write_report("generalization", generalization_lines(data, command), data)
 
 
+# --- the committed networks (`python -m research.experiments pretrained`) ---------------------------
+def timed(script, *args):
+    """{"command", "output" (its stdout), "wall_seconds", "cpu_seconds" (user + system)} of
+    `python SCRIPT ARGS` (SCRIPT: train.py or evaluate.py, beside research/) run to its end in the
+    working directory; its one error line if it fails."""
+    command = ["python", script, *args]
+    before, start = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, script), *args], capture_output=True, text=True)
+    wall, after = time.perf_counter() - start, resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode:
+        fail(f"{shlex.join(command)} failed: " + (proc.stderr.strip().splitlines() or ["no message"])[-1])
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return {"command": shlex.join(command), "output": proc.stdout, "wall_seconds": round(wall, 1),
+            "cpu_seconds": round(cpu, 1)}
+
+
+def copy_networks(run, dest):
+    """dest/: run's config.json and summary.json, and its checkpoint.pt reduced to what evaluate.py
+    reads (config, Master, Worker: no optimizer state, so it cannot be resumed)."""
+    os.makedirs(dest, exist_ok=True)
+    for name in ("config.json", "summary.json"):
+        shutil.copyfile(f"{run}/{name}", f"{dest}/{name}")
+    state = torch.load(f"{run}/checkpoint.pt", weights_only=True)
+    torch.save({key: state[key] for key in ("config", "master", "worker")}, f"{dest}/checkpoint.pt")
+
+
+def first_solved_seed(dest):
+    """The first seed whose first evaluation episode (evaluate.py --seed S) the networks of dest
+    solve: the README's GIF shows one of the episodes they solve."""
+    cfg, policy = load_policy(dest)
+    for seed in range(100):
+        with torch.no_grad():
+            if evaluate(make_env(cfg, S.configurations()), policy, 1, seed)["success_rate"] == 1:
+                return seed
+    fail(f"{dest}: none of the first episodes of seeds 0-99 is solved")
+
+
+def pretrained(dest="pretrained", gif="docs/episode.gif"):
+    """The committed networks: `python train.py` (the default, seed 42, into runs/seed42) copied
+    into dest (copy_networks), evaluated as the README shows it (`python evaluate.py`, on
+    highway-env and on the vector env, timed), and the README's GIF of one episode they solve.
+    dest/made_by.json records every command with its output and times (the README renders it)."""
+    record = {**provenance(), "seed": 42}
+    record["train"] = timed("train.py", "--no-progress")     # prints what `python train.py` prints
+    record["train"]["training_success_last_500"] = success_rate(read_episodes("runs/seed42/episodes.csv"), 500)
+    copy_networks("runs/seed42", dest)
+    record["evaluate"] = timed("evaluate.py", dest)
+    record["evaluate_vector"] = timed("evaluate.py", dest, "--sim", "vector")
+    record["metrics"] = brief(evaluate_conditions(dest, K_CONDITIONS[:1], S.configurations(), 100, 0)["k3"])
+    seed = first_solved_seed(dest)
+    cfg, policy = load_policy(dest)
+    with torch.no_grad():
+        info = E.record_episode(make_env(cfg, S.configurations()), policy, gif, seed=seed)
+    scenario = next(c for c in S.configurations() if c.name == info["scenario"])
+    record["gif"] = {"command": f"python evaluate.py --gif {gif} --seed {seed}", "seed": seed,
+                     "scenario": scenario.name, "background": len(scenario.vehicles) - cfg["learners"]}
+    atomic_write(f"{dest}/made_by.json", lambda f: json.dump(record, f, indent=1))
+    print(record["train"]["output"] + record["evaluate"]["output"] + f"GIF: {record['gif']['command']}")
+
+
 @entry_point
 def main(argv=None):
     parser = Parser(description=__doc__.split("\n")[0], prog="python -m research.experiments")
@@ -723,9 +786,15 @@ def main(argv=None):
                      help="where the ceiling's run folders are (imitate-planner[-no-master]-seed<S>; rows "
                      "without a finished run are left out)")
     gen.add_argument("--jobs", **{**jobs, "default": 1}, help="parallel evaluation processes")
+    pre = sub.add_parser("pretrained", help="the committed networks: python train.py (seed 42, into runs/seed42) "
+                         "copied into pretrained/ with its made_by.json, and the README's GIF")
+    pre.add_argument("--dest", default="pretrained", help="where the networks go")
+    pre.add_argument("--gif", default="docs/episode.gif", help="the README's GIF: one episode they solve")
     args = parser.parse_args(argv)
     if args.command == "table2":
         table2(args.seeds, args.jobs, args.root, args.ray)
+    elif args.command == "pretrained":
+        pretrained(args.dest, args.gif)
     elif args.command == "generalization":
         if not os.path.isdir(args.root):
             fail(f"--root {args.root}: no such folder (Table 2's runs: python -m research.experiments table2)")

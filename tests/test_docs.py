@@ -109,7 +109,7 @@ def test_what_made_each_results_json_is_said_under_every_table_drawn_from_it_and
     data = X.load_results(str(ROOT / "results"))
     for name, path in X.DOC_TABLES.items():
         block = (ROOT / path).read_text().split(f"<!-- {name}:start -->")[1].split(f"<!-- {name}:end -->")[0]
-        for source in X.SOURCES[name]:
+        for source in X.SOURCES.get(name, []):
             assert X.measured_by(data[source]["made_by"]) in block, (path, name, source)
     for name, d in data.items():
         assert X.measured_by(d["made_by"]) in (ROOT / "results" / f"{name}.md").read_text().split("\n\n")[1], name

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from conftest import like_a_terminal
 import train
@@ -343,6 +344,29 @@ def test_every_results_json_says_what_made_it(tmp_path, monkeypatch):
     assert made_by["machine"]["cpus"] == os.cpu_count() and made_by["date"][:2] == "20"
     monkeypatch.setattr(X, "ROOT", str(tmp_path / "results"))        # not a git checkout
     assert (X.provenance()["commit"], X.provenance()["uncommitted_py"]) == (None, [])
+
+
+def test_the_committed_networks_are_a_runs_networks_without_its_optimizer_state(tmp_path, capsys):
+    """copy_networks (`python -m research.experiments pretrained`): the copy holds the config, the
+    Master and the Worker only, like pretrained/, and evaluates exactly as the run folder does."""
+    import dataclasses
+    import evaluate
+    from runfolder import make_networks, save_checkpoint
+    run = tmp_path / "run"                  # an untrained run folder: its networks, and the state of its optimizers
+    run.mkdir()
+    cfg = dataclasses.asdict(train.Config(**train.PRESETS["recipe"], out=str(run)))
+    master, worker = make_networks(cfg)
+    save_checkpoint(str(run), {"config": cfg, "master": master.state_dict(), "worker": worker.state_dict(),
+                               "master_optimizer": {"lr": 1.0}, "episode": 7})
+    (run / "config.json").write_text(json.dumps(cfg))
+    (run / "summary.json").write_text("{}")
+    X.copy_networks(str(run), str(tmp_path / "copy"))
+    assert set(torch.load(tmp_path / "copy" / "checkpoint.pt", weights_only=True)) == {"config", "master", "worker"}
+    assert sorted(p.name for p in (tmp_path / "copy").iterdir()) == ["checkpoint.pt", "config.json", "summary.json"]
+    capsys.readouterr()
+    outputs = [evaluate.main([str(folder), "--episodes", "3", "--json"]) or capsys.readouterr().out
+               for folder in (run, tmp_path / "copy")]
+    assert outputs[0] == outputs[1]
 
 
 # --- the levers (`python -m research.experiments levers`, docs/levers.md) ----------------------------
