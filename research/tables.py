@@ -1,4 +1,5 @@
-"""The doc tables: every table of README.md and docs/ whose numbers come from results/*.json.
+"""The doc tables: every table of README.md and docs/ whose numbers come from results/*.json, and
+the README's text about the committed networks (pretrained/made_by.json).
 
     python -m research.tables            # render them into README.md and docs/ (after new results)
     python -m research.tables --check    # write nothing; exit 1 if a committed table is stale
@@ -6,6 +7,7 @@
 Each table is written between `<!-- NAME:start -->` and `<!-- NAME:end -->` in the file of
 DOC_TABLES; tests/test_docs.py fails when a committed table differs from its rendering.
 """
+import collections
 import json
 import os
 import re
@@ -14,20 +16,24 @@ import sys
 import numpy as np
 
 from cli import Parser, entry_point
-from research.experiments import (PAPER_TABLE2, VARIANTS, by_variant, cell, fmt, generalization_table,
-                                  split_summary)
+from research.experiments import (PAPER_TABLE2, TABLE2, VARIANTS, by_variant, by_variant_and_seed, cell, fmt,
+                                  generalization_table, split_summary)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.md, docs/ and results/
 
 # A results JSON says what made it ("made_by": this code's record of the command, commit, machine and
 # date, or a sentence for results an earlier version of the code measured); that is said under every
 # table drawn from it, and in a `made-by` block of its results/NAME.md.
+NOTES = ["table2-intro", "table2-training", "table2-att", "table2-zero-shot", "table2-imitation"]   # docs/results.md, from table2.json
+PRETRAINED_BLOCKS = ["evaluate", "evaluate-note", "train", "train-note", "gif"]   # from pretrained/made_by.json
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
-              "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md"}
+              "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
+              **{name: "docs/results.md" for name in NOTES}}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
-           "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"]}   # their JSONs
+           "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
+           "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
 HEADLINE = [   # (variant, name, note on its training episodes); the rows of the README's table
@@ -220,6 +226,68 @@ def speed_table(table2):
     return lines
 
 
+def same_outcome_seeds(runs):
+    """The largest group of seeds (from a variant's [(seed, results)]), at least two, whose
+    evaluations agree in every metric: runs that end on the same deterministic policy, as far as
+    100 episodes tell; [] if every seed's differs."""
+    groups = {}
+    for seed, r in runs:
+        key = tuple(r["k3"][m] for m in ("success_rate", "collisions", "timeouts", "mean_reward"))
+        groups.setdefault(key, []).append(seed)
+    largest = max(groups.values(), key=len)
+    return largest if len(largest) > 1 else []
+
+
+def results_notes(table2, configurations):
+    """docs/results.md: the figures of Table 2 that its notes cite, each block in its place;
+    configurations: splits/72.json's content (what a simple behaviour solves with 5 learners)."""
+    groups, seeded = by_variant(table2["runs"]), by_variant_and_seed(table2["runs"])
+    t = {v: [r["train"] for r in runs] for v, runs in groups.items()}
+    sr = lambda v, c="k3": cell([r[c]["success_rate"] for r in groups[v]], True)
+    mean = lambda v, f: cell([f(r) for r in groups[v]], ci=False)        # over the seeds, NaNs left out
+    recipe_episodes, paper = t["recipe"][0]["train_episodes"], t["paper"]
+    converged = sum(x["phase1_converged"] for x in paper)
+    same = same_outcome_seeds(seeded["paper"])
+    learned = [v for v in TABLE2 if v != "paper"]
+    atts = [float(np.nanmean([r["k3"]["avg_travel_time"] for r in groups[v]])) for v in learned]
+    cc = lambda v: mean(v, lambda r: r["train"]["first900_collisions"])
+    simple = collections.Counter(c["simple_5"] for c in configurations if c["simple_5"])
+    return {
+        "table2-intro": [
+            f"Ours are the mean ± 95% confidence interval over the {len(groups['recipe'])} seeds (Student t); the paper's "
+            f"MAPS numbers are one seed (42). CC counts collisions in the first 900 training episodes after Phase 1 (the "
+            f"paper's budget). The recipe trains on for {recipe_episodes - 900:,} more episodes "
+            f"({cell([x['train_collisions'] for x in t['recipe']])} collisions in all), and the imitation rows count "
+            f"their {fmt(t['imitate'][0]['train_episodes'])} imitation episodes. The paper's configuration trains for "
+            f"{fmt(paper[0]['phase1_episodes'] + paper[0]['train_episodes'])} episodes: Phase 1's "
+            f"{fmt(paper[0]['phase1_episodes'])}, in which {converged or 'none'} of the {len(paper)} seeds reach"
+            f"{'es' * (converged < 2)} its convergence criterion, then {fmt(paper[0]['train_episodes'])}."
+            + (f" Seeds {', '.join(same[:-1])} and {same[-1]} of the paper's configuration end on the same evaluation, "
+               "metric for metric (the same deterministic outcomes)." if same else "")],
+        "table2-training": [
+            f"- **Training collisions, and evaluation after training.** The first 900 training episodes hold "
+            f"{cc('recipe')} collisions for the recipe (mean over seeds), {cc('no-master')} for the Workers with no Master, "
+            f"{cc('qmixwd')} for QMIXwD and {cc('vn-maddpg')} for VN-MADDPG. Evaluated after training, the recipe (after "
+            f"{recipe_episodes:,} episodes) succeeds in {sr('recipe')}, QMIXwD and VN-MADDPG (after 900; we did not train "
+            f"them longer) in {sr('qmixwd')} and {sr('vn-maddpg')}."],
+        "table2-att": [
+            f"- **Travel times.** The methods of the table that learned cross in {fmt(min(atts))}–{fmt(max(atts))} steps "
+            f"on average (the mean over seeds; the privileged rule policy: {table2['rule']['3']['avg_travel_time']:.2f}, "
+            f"the paper's configuration: {mean('paper', lambda r: r['k3']['avg_travel_time'])}); the paper reports "
+            f"{PAPER_TABLE2['recipe'][2]} for MAPS and {PAPER_TABLE2['vn-maddpg'][2]}–{PAPER_TABLE2['qmixwd'][2]} for its "
+            "baselines."],
+        "table2-zero-shot": [
+            f"- **The zero-shot number.** With every vehicle learning, a simple behaviour solves {sum(simple.values())} of the "
+            f"{len(configurations)} five-learner variants ({', '.join(f'{b}: {n}' for b, n in simple.most_common())}; "
+            "`simple_5` in splits/72.json), so a policy that never coordinates can still score there; the paper's "
+            f"configuration gets {sr('paper', 'k5')} zero-shot, the recipe {sr('recipe', 'k5')}."],
+        "table2-imitation": [
+            f"- **Imitation with the same networks.** Imitation of the rule policy (`--preset paper --imitate`: DAgger, "
+            f"gradient through z; a diagnostic, not the paper's method) reaches {sr('imitate')}, and zero or random z "
+            f"give {sr('imitate', 'zero')} and {sr('imitate', 'random')}. With no Master (z = 0) imitation reaches "
+            f"{sr('imitate-no-master')}."]}
+
+
 def rule_line(table2):
     """docs/scenarios.md: the rule-based reference policy on the evaluation episodes."""
     k3, k5 = table2["rule"]["3"], table2["rule"]["5"]
@@ -239,6 +307,41 @@ def planner_line(generalization):
             f"--each`), it succeeds in {split['success_rate']:.1%} with ATT {split['avg_travel_time']:.2f} steps "
             f"({planner['split']['k5']['success_rate']:.1%} with 5 learners); the rule policy in "
             f"{rule['success_rate']:.1%}, with {rule['collisions']} collisions."]
+
+
+def pretrained_blocks(pretrained):
+    """The README's text about the committed networks, from pretrained/made_by.json (written by
+    `python -m research.experiments pretrained`) and summary.json: the output of `python evaluate.py`
+    and of `python train.py` as they printed it, their times, and the GIF's caption."""
+    with open(f"{pretrained}/made_by.json") as f:
+        made = json.load(f)
+    with open(f"{pretrained}/summary.json") as f:
+        summary = json.load(f)
+    ev, vector, trained, gif, m = made["evaluate"], made["evaluate_vector"], made["train"], made["gif"], made["metrics"]
+    cpus = f"{made['machine']['cpus']}-CPU machine"
+    same = "the same table" if vector["output"] == ev["output"] else f"`{vector['output'].splitlines()[1]}`"
+    solved = round(m["success_rate"] * m["episodes"])
+    learners = {3: "three", 5: "five"}.get(m["learners"], str(m["learners"]))
+    return {
+        "evaluate": ["```", "$ python evaluate.py", *ev["output"].splitlines(), "```"],
+        "evaluate-note": [
+            f"{m['episodes']} deterministic episodes drawn from the 72 configurations, every one of which needs "
+            f"coordination: {ev['wall_seconds']} s of wall time ({ev['cpu_seconds']} s of CPU) on the {cpus} that made "
+            f"`pretrained/`; `--sim vector` plays the same episodes on the vector env and prints {same} in "
+            f"{vector['wall_seconds']} s ({vector['cpu_seconds']} s of CPU). `pretrained/` is `python train.py` (seed "
+            f"{made['seed']}) trained on these 72 by this code; `pretrained/made_by.json` holds every command, its "
+            f"output and its times: {trained['training_success_last_500']:.1%} training success over its last 500 "
+            "episodes."],
+        "train": ["```", "$ python train.py", *trained["output"].splitlines(), "```"],
+        "train-note": [
+            f"The {summary['wall_seconds']:.0f} s of training were measured on the {cpus} (the whole command, "
+            f"`{trained['command']}`: {trained['wall_seconds']:.0f} s of wall time, {trained['cpu_seconds']:.0f} s of "
+            "CPU)."],
+        "gif": [f"![One episode of the pretrained MAPS networks on configuration {gif['scenario']}: the {learners} green "
+                f"learners cross without a collision beside {gif['background']} blue background vehicles](docs/episode.gif)",
+                "", f"*The committed `pretrained/` networks on configuration {gif['scenario']}, which every learner doing "
+                f"the same thing cannot solve (`{gif['command']}`): one of the {solved} in {m['episodes']} episodes they "
+                "solve. Learners are green, background vehicles blue.*"]}
 
 
 def load_results(results):
@@ -271,10 +374,10 @@ def made_by(named):
     return [f"_{next(iter(said.values()))}._"] if said else []
 
 
-def doc_tables(results="results"):
+def doc_tables(root="."):
     """{name: markdown} of every generated doc table, from results/*.json, each followed by the
-    line saying who made its results (if they say)."""
-    data = load_results(results)
+    line saying who made its results (if they say), and of the README's blocks about pretrained/."""
+    data = load_results(f"{root}/results")
     table2, investigation, analyses = data["table2"], data["investigation"], data["analyses"]
     generalization = data["generalization"]
     tables = {"table2": headline_table(table2, generalization), "ablations": ablation_table(investigation, analyses),
@@ -284,6 +387,11 @@ def doc_tables(results="results"):
               "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"])}
     for name, lines in tables.items():
         label = made_by({source: data[source] for source in SOURCES[name]})
+        tables[name] = lines + [""] + label if label else lines
+    with open(f"{root}/splits/72.json") as f:
+        configurations = json.load(f)
+    for name, lines in results_notes(table2, configurations).items():     # the intro says what made them all
+        label = made_by({"table2": table2}) if name == "table2-intro" else []
         tables[name] = lines + [""] + label if label else lines
     return {name: "\n".join(lines) for name, lines in tables.items()}
 
@@ -302,7 +410,7 @@ def write_docs(root=".", check=False):
     """Render every generated table into its file, and the made-by line into results/NAME.md for
     each results JSON that says who made it (check=True: write nothing). Returns the files whose
     committed text differs from the rendering."""
-    tables, stale = doc_tables(f"{root}/results"), []
+    tables, stale = doc_tables(root), []
     files = {path: (tables, [n for n, p in DOC_TABLES.items() if p == path]) for path in set(DOC_TABLES.values())}
     for name, data in load_results(f"{root}/results").items():       # the made-by line of results/NAME.md
         block = {"made-by": "\n".join(made_by({name: data}))} if made_by({name: data}) else {}

@@ -29,7 +29,8 @@ def test_a_number_edited_by_hand_is_caught(tmp_path):
     (tmp_path / "docs").mkdir()
     for path in set(X.DOC_TABLES.values()):
         (tmp_path / path).write_text((ROOT / path).read_text())
-    (tmp_path / "results").symlink_to(ROOT / "results")
+    for folder in ("results", "splits", "pretrained"):          # what the docs are rendered from
+        (tmp_path / folder).symlink_to(ROOT / folder)
     readme = tmp_path / "README.md"
     recipe = next(line for line in readme.read_text().splitlines() if line.startswith("| **MAPS, the recipe**"))
     sr = recipe.split(" | ")[2]                         # the recipe's SR on the 72, as rendered
@@ -133,6 +134,8 @@ def test_regenerated_results_render_with_their_record_and_no_label_of_the_earlie
     committed = X.load_results(str(ROOT / "results"))
     (tmp_path / "docs").mkdir()
     (tmp_path / "results").mkdir()
+    for folder in ("splits", "pretrained"):
+        (tmp_path / folder).symlink_to(ROOT / folder)
     for path in set(X.DOC_TABLES.values()):
         (tmp_path / path).write_text((ROOT / path).read_text())
     for name, data in committed.items():
@@ -145,3 +148,11 @@ def test_regenerated_results_render_with_their_record_and_no_label_of_the_earlie
     assert not any(label in (tmp_path / p).read_text() for p in files)
     readme = (tmp_path / "README.md").read_text()
     assert readme.split("<!-- table2:end -->")[0].endswith(f"\n\n_{X.measured_by(RECORD)}._\n")
+
+
+def test_the_seeds_that_end_on_the_same_evaluation_are_the_largest_group_that_agrees():
+    run = lambda sr, reward: {"k3": {"success_rate": sr, "collisions": 0, "timeouts": 0, "mean_reward": reward}}
+    runs = [("42", run(0.0, -414.35)), ("1", run(0.0, -414.35)), ("2", run(0.1, -300.0)), ("3", run(0.0, -414.35)),
+            ("4", run(0.1, -300.0))]
+    assert X.same_outcome_seeds(runs) == ["42", "1", "3"]
+    assert X.same_outcome_seeds(runs[1:3]) == []
