@@ -29,7 +29,7 @@ PRETRAINED_BLOCKS = ["evaluate", "evaluate-note", "train", "train-note", "gif"] 
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
-              **{name: "docs/results.md" for name in NOTES}}
+              **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES}}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
@@ -74,15 +74,24 @@ OTHER_VARIANTS = [  # (label, flags, variant, results file)
 ALWAYS_DECELERATE = (0.0, 40, 60)   # its (SR, collisions, time-outs) on the 100 evaluation episodes (seed 0)
 
 
+def regenerated(data):
+    """Whether a results JSON was written by this code (its "made_by" a record, not a sentence)."""
+    return not isinstance(data.get("made_by"), str)
+
+
 def with_paper(text, paper):
     return text if paper is None else f"{text} ({paper})"
 
 
 def headline_table(table2, generalization):
     """The README's table: every method of Table 2 on the 72 configurations, the paper's number
-    in parentheses, and on the unseen configurations of the test split; the references last."""
+    in parentheses, and on the unseen configurations of the test split (where generalization.json
+    evaluated these runs: both files written by this code, or both by an earlier version); the
+    references last."""
     groups, rule = by_variant(table2["runs"]), table2["rule"]
     unseen, references = by_variant(generalization["runs"]), generalization["references"]
+    if regenerated(table2) != regenerated(generalization):    # not the same runs: no unseen column yet
+        unseen, references = {}, {n: {**r, "split": {"k3": {"success_rate": float("nan")}}} for n, r in references.items()}
     lines = ["| method | seeds | SR on the 72 (paper) | SR on unseen configurations | evaluation collisions / 100 "
              "(paper) | ATT [steps] (paper) | CC, first 900 training episodes (paper) | zero-shot SR, 5 learners "
              "(paper) | training episodes |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -326,19 +335,17 @@ def pretrained_blocks(pretrained):
         "evaluate": ["```", "$ python evaluate.py", *ev["output"].splitlines(), "```"],
         "evaluate-note": [
             f"{m['episodes']} deterministic episodes drawn from the 72 configurations, every one of which needs "
-            f"coordination: {ev['wall_seconds']} s of wall time ({ev['cpu_seconds']} s of CPU) on the {cpus} that made "
-            f"`pretrained/`; `--sim vector` plays the same episodes on the vector env and prints {same} in "
-            f"{vector['wall_seconds']} s ({vector['cpu_seconds']} s of CPU). `pretrained/` is `python train.py` (seed "
-            f"{made['seed']}) trained on these 72 by this code; `pretrained/made_by.json` holds every command, its "
-            f"output and its times: {trained['training_success_last_500']:.1%} training success over its last 500 "
-            "episodes."],
+            f"coordination: {ev['wall_seconds']} s of wall time ({ev['cpu_seconds']} s of CPU) on a {cpus}; "
+            f"`--sim vector` plays them on the vector env and prints {same} in {vector['wall_seconds']} s "
+            f"({vector['cpu_seconds']} s of CPU). `pretrained/` is `python train.py` (seed {made['seed']}) trained on "
+            f"these 72 by this code: {trained['training_success_last_500']:.1%} training success over its last 500 "
+            "episodes (`pretrained/made_by.json` holds each command, its output and its times)."],
         "train": ["```", "$ python train.py", *trained["output"].splitlines(), "```"],
         "train-note": [
-            f"The {summary['wall_seconds']:.0f} s of training were measured on the {cpus} (the whole command, "
-            f"`{trained['command']}`: {trained['wall_seconds']:.0f} s of wall time, {trained['cpu_seconds']:.0f} s of "
-            "CPU)."],
+            f"The whole command took {trained['wall_seconds']:.0f} s of wall time ({summary['wall_seconds']:.0f} s of "
+            f"it training) and {trained['cpu_seconds']:.0f} s of CPU."],
         "gif": [f"![One episode of the pretrained MAPS networks on configuration {gif['scenario']}: the {learners} green "
-                f"learners cross without a collision beside {gif['background']} blue background vehicles](docs/episode.gif)",
+                "learners cross without a collision](docs/episode.gif)",
                 "", f"*The committed `pretrained/` networks on configuration {gif['scenario']}, which every learner doing "
                 f"the same thing cannot solve (`{gif['command']}`): one of the {solved} in {m['episodes']} episodes they "
                 "solve. Learners are green, background vehicles blue.*"]}
@@ -393,6 +400,7 @@ def doc_tables(root="."):
     for name, lines in results_notes(table2, configurations).items():     # the intro says what made them all
         label = made_by({"table2": table2}) if name == "table2-intro" else []
         tables[name] = lines + [""] + label if label else lines
+    tables.update(pretrained_blocks(f"{root}/pretrained"))
     return {name: "\n".join(lines) for name, lines in tables.items()}
 
 
