@@ -217,7 +217,7 @@ def analyses_table(analyses, table2):
 def speed_table(table2):
     """docs/speed.md: the wall time of Table 2's training runs (their summary.json)."""
     groups = by_variant(table2["runs"])
-    lines = ["| run (5 seeds, two at a time) | episodes | wall [s] | episodes / s | playing episodes / PPO updates |",
+    lines = [f"| run ({len(groups['recipe'])} seeds) | episodes | wall [s] | episodes / s | playing episodes / PPO updates |",
              "|---|---:|---:|---:|---:|"]
     span = lambda values, f="{:.0f}": f.format(min(values)) + ("" if f.format(min(values)) == f.format(max(values))
                                                               else "–" + f.format(max(values)))
@@ -263,8 +263,10 @@ def results_notes(table2, configurations):
     simple = collections.Counter(c["simple_5"] for c in configurations if c["simple_5"])
     return {
         "table2-intro": [
-            f"Ours are the mean ± 95% confidence interval over the {len(groups['recipe'])} seeds (Student t); the paper's "
-            f"MAPS numbers are one seed (42). CC counts collisions in the first 900 training episodes after Phase 1 (the "
+            (f"Ours are the mean ± 95% confidence interval over the {len(groups['recipe'])} seeds (Student t); the "
+             "paper's MAPS numbers are one seed (42)." if len(groups["recipe"]) > 1 else
+             f"Ours are one seed ({seeded['recipe'][0][0]}), like the paper's MAPS numbers (42).") +
+            f" CC counts collisions in the first 900 training episodes after Phase 1 (the "
             f"paper's budget). The recipe trains on for {recipe_episodes - 900:,} more episodes "
             f"({cell([x['train_collisions'] for x in t['recipe']])} collisions in all), and the imitation rows count "
             f"their {fmt(t['imitate'][0]['train_episodes'])} imitation episodes. The paper's configuration trains for "
