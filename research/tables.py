@@ -24,12 +24,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.
 # A results JSON says what made it ("made_by": this code's record of the command, commit, machine and
 # date, or a sentence for results an earlier version of the code measured); that is said under every
 # table drawn from it, and in a `made-by` block of its results/NAME.md.
-NOTES = ["table2-intro", "table2-training", "table2-att", "table2-zero-shot", "table2-imitation"]   # docs/results.md, from table2.json
+NOTES = ["status", "table2-intro", "table2-training", "table2-att", "table2-zero-shot", "table2-imitation"]   # from table2.json: README's status, docs/results.md
 PRETRAINED_BLOCKS = ["evaluate", "evaluate-note", "train", "train-note", "gif"]   # from pretrained/made_by.json
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
-              **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES}}
+              **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
@@ -260,8 +260,15 @@ def results_notes(table2, configurations):
     learned = [v for v in TABLE2 if v != "paper"]
     atts = [float(np.nanmean([r["k3"]["avg_travel_time"] for r in groups[v]])) for v in learned]
     cc = lambda v: mean(v, lambda r: r["train"]["first900_collisions"])
+    over = " (mean over seeds)" if len(groups["recipe"]) > 1 else ""
     simple = collections.Counter(c["simple_5"] for c in configurations if c["simple_5"])
     return {
+        "status": [
+            f"On {'seeds ' + ', '.join(s for s, _ in seeded['recipe']) if len(groups['recipe']) > 1 else 'seed ' + seeded['recipe'][0][0]} "
+            f"of these 72 it succeeds in {sr('recipe')} of the evaluation episodes ({mean('recipe', lambda r: r['k3']['collisions'])} "
+            f"collisions in 100) and the same Workers trained with no Master in {sr('no-master')} "
+            f"({mean('no-master', lambda r: r['k3']['collisions'])}), with {recipe_episodes // 900}× the paper's budget "
+            f"({recipe_episodes:,} episodes against 900); the paper's configuration succeeds in {sr('paper')}."],
         "table2-intro": [
             (f"Ours are the mean ± 95% confidence interval over the {len(groups['recipe'])} seeds (Student t); the "
              "paper's MAPS numbers are one seed (42)." if len(groups["recipe"]) > 1 else
@@ -271,19 +278,21 @@ def results_notes(table2, configurations):
             f"({cell([x['train_collisions'] for x in t['recipe']])} collisions in all), and the imitation rows count "
             f"their {fmt(t['imitate'][0]['train_episodes'])} imitation episodes. The paper's configuration trains for "
             f"{fmt(paper[0]['phase1_episodes'] + paper[0]['train_episodes'])} episodes: Phase 1's "
-            f"{fmt(paper[0]['phase1_episodes'])}, in which {converged or 'none'} of the {len(paper)} seeds reach"
-            f"{'es' * (converged < 2)} its convergence criterion, then {fmt(paper[0]['train_episodes'])}."
+            f"{fmt(paper[0]['phase1_episodes'])}, "
+            + (f"in which {converged or 'none'} of the {len(paper)} seeds reach{'es' * (converged < 2)} its convergence "
+               "criterion" if len(paper) > 1 else f"which {'reaches' if converged else 'does not reach'} its convergence "
+               "criterion") + f", then {fmt(paper[0]['train_episodes'])}."
             + (f" Seeds {', '.join(same[:-1])} and {same[-1]} of the paper's configuration end on the same evaluation, "
                "metric for metric (the same deterministic outcomes)." if same else "")],
         "table2-training": [
             f"- **Training collisions, and evaluation after training.** The first 900 training episodes hold "
-            f"{cc('recipe')} collisions for the recipe (mean over seeds), {cc('no-master')} for the Workers with no Master, "
+            f"{cc('recipe')} collisions for the recipe{over}, {cc('no-master')} for the Workers with no Master, "
             f"{cc('qmixwd')} for QMIXwD and {cc('vn-maddpg')} for VN-MADDPG. Evaluated after training, the recipe (after "
             f"{recipe_episodes:,} episodes) succeeds in {sr('recipe')}, QMIXwD and VN-MADDPG (after 900; we did not train "
             f"them longer) in {sr('qmixwd')} and {sr('vn-maddpg')}."],
         "table2-att": [
             f"- **Travel times.** The methods of the table that learned cross in {fmt(min(atts))}–{fmt(max(atts))} steps "
-            f"on average (the mean over seeds; the privileged rule policy: {table2['rule']['3']['avg_travel_time']:.2f}, "
+            f"on average ({'the mean over seeds; ' if over else ''}the privileged rule policy: {table2['rule']['3']['avg_travel_time']:.2f}, "
             f"the paper's configuration: {mean('paper', lambda r: r['k3']['avg_travel_time'])}); the paper reports "
             f"{PAPER_TABLE2['recipe'][2]} for MAPS and {PAPER_TABLE2['vn-maddpg'][2]}–{PAPER_TABLE2['qmixwd'][2]} for its "
             "baselines."],

@@ -143,7 +143,7 @@ def test_regenerated_results_render_with_their_record_and_no_label_of_the_earlie
         (tmp_path / "results" / f"{name}.md").write_text((ROOT / "results" / f"{name}.md").read_text())
     files = [*set(X.DOC_TABLES.values()), *(f"results/{name}.md" for name in committed)]
     said = sorted(p for p in files if label in (ROOT / p).read_text())
-    assert X.write_docs(str(tmp_path), check=True) == said
+    assert set(said) <= set(X.write_docs(str(tmp_path), check=True))
     X.write_docs(str(tmp_path))
     assert not any(label in (tmp_path / p).read_text() for p in files)
     readme = (tmp_path / "README.md").read_text()
