@@ -1,4 +1,5 @@
-"""The doc tables: every table of README.md and docs/ whose numbers come from results/*.json.
+"""The doc tables: every table of README.md and docs/ whose numbers come from results/*.json, and
+the README's text about the committed networks (pretrained/made_by.json).
 
     python -m research.tables            # render them into README.md and docs/ (after new results)
     python -m research.tables --check    # write nothing; exit 1 if a committed table is stale
@@ -6,6 +7,7 @@
 Each table is written between `<!-- NAME:start -->` and `<!-- NAME:end -->` in the file of
 DOC_TABLES; tests/test_docs.py fails when a committed table differs from its rendering.
 """
+import collections
 import json
 import os
 import re
@@ -14,22 +16,27 @@ import sys
 import numpy as np
 
 from cli import Parser, entry_point
-from research.experiments import (PAPER_TABLE2, VARIANTS, by_variant, cell, fmt, generalization_table,
-                                  split_summary)
+from research.experiments import (PAPER_TABLE2, TABLE2, VARIANTS, by_variant, by_variant_and_seed, cell, fmt,
+                                  generalization_table, split_summary)
 from research.scaling import scaling_lines, sweep_lines
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.md, docs/ and results/
 
-# A results JSON that says who made it ("made_by": results an earlier version of the code measured) has
-# that said under every table drawn from it, and in a `made-by` block of its results/NAME.md.
+# A results JSON says what made it ("made_by": this code's record of the command, commit, machine and
+# date, or a sentence for results an earlier version of the code measured); that is said under every
+# table drawn from it, and in a `made-by` block of its results/NAME.md.
+NOTES = ["status", "table2-intro", "table2-training", "table2-att", "table2-zero-shot", "table2-imitation"]   # from table2.json: README's status, docs/results.md
+PRETRAINED_BLOCKS = ["evaluate", "evaluate-note", "train", "train-note", "gif"]   # from pretrained/made_by.json
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
-              "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md"}
-SOURCES = {"table2": ["table2"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
+              "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md",
+              **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
+SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
-           "scaling": ["scaling"], "scaling-sweep": ["scaling"]}   # their JSONs
+           "scaling": ["scaling"], "scaling-sweep": ["scaling"],
+           "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
 HEADLINE = [   # (variant, name, note on its training episodes); the rows of the README's table
@@ -70,15 +77,24 @@ OTHER_VARIANTS = [  # (label, flags, variant, results file)
 ALWAYS_DECELERATE = (0.0, 40, 60)   # its (SR, collisions, time-outs) on the 100 evaluation episodes (seed 0)
 
 
+def regenerated(data):
+    """Whether a results JSON was written by this code (its "made_by" a record, not a sentence)."""
+    return not isinstance(data.get("made_by"), str)
+
+
 def with_paper(text, paper):
     return text if paper is None else f"{text} ({paper})"
 
 
 def headline_table(table2, generalization):
     """The README's table: every method of Table 2 on the 72 configurations, the paper's number
-    in parentheses, and on the unseen configurations of the test split; the references last."""
+    in parentheses, and on the unseen configurations of the test split (where generalization.json
+    evaluated these runs: both files written by this code, or both by an earlier version); the
+    references last."""
     groups, rule = by_variant(table2["runs"]), table2["rule"]
     unseen, references = by_variant(generalization["runs"]), generalization["references"]
+    if regenerated(table2) != regenerated(generalization):    # not the same runs: no unseen column yet
+        unseen, references = {}, {n: {**r, "split": {"k3": {"success_rate": float("nan")}}} for n, r in references.items()}
     lines = ["| method | seeds | SR on the 72 (paper) | SR on unseen configurations | evaluation collisions / 100 "
              "(paper) | ATT [steps] (paper) | CC, first 900 training episodes (paper) | zero-shot SR, 5 learners "
              "(paper) | training episodes |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -204,7 +220,7 @@ def analyses_table(analyses, table2):
 def speed_table(table2):
     """docs/speed.md: the wall time of Table 2's training runs (their summary.json)."""
     groups = by_variant(table2["runs"])
-    lines = ["| run (5 seeds, two at a time) | episodes | wall [s] | episodes / s | playing episodes / PPO updates |",
+    lines = [f"| run ({len(groups['recipe'])} seeds) | episodes | wall [s] | episodes / s | playing episodes / PPO updates |",
              "|---|---:|---:|---:|---:|"]
     span = lambda values, f="{:.0f}": f.format(min(values)) + ("" if f.format(min(values)) == f.format(max(values))
                                                               else "–" + f.format(max(values)))
@@ -220,6 +236,79 @@ def speed_table(table2):
         share = f"{np.mean(play):.0%} / {1 - np.mean(play):.0%}" if play else "–"
         lines.append(f"| {name} | {fmt(episodes[0])} | {span(walls)} | {span(rates)} | {share} |")
     return lines
+
+
+def same_outcome_seeds(runs):
+    """The largest group of seeds (from a variant's [(seed, results)]), at least two, whose
+    evaluations agree in every metric: runs that end on the same deterministic policy, as far as
+    100 episodes tell; [] if every seed's differs."""
+    groups = {}
+    for seed, r in runs:
+        key = tuple(r["k3"][m] for m in ("success_rate", "collisions", "timeouts", "mean_reward"))
+        groups.setdefault(key, []).append(seed)
+    largest = max(groups.values(), key=len)
+    return largest if len(largest) > 1 else []
+
+
+def results_notes(table2, configurations):
+    """docs/results.md: the figures of Table 2 that its notes cite, each block in its place;
+    configurations: splits/72.json's content (what a simple behaviour solves with 5 learners)."""
+    groups, seeded = by_variant(table2["runs"]), by_variant_and_seed(table2["runs"])
+    t = {v: [r["train"] for r in runs] for v, runs in groups.items()}
+    sr = lambda v, c="k3": cell([r[c]["success_rate"] for r in groups[v]], True)
+    mean = lambda v, f: cell([f(r) for r in groups[v]], ci=False)        # over the seeds, NaNs left out
+    recipe_episodes, paper = t["recipe"][0]["train_episodes"], t["paper"]
+    converged = sum(x["phase1_converged"] for x in paper)
+    same = same_outcome_seeds(seeded["paper"])
+    learned = [v for v in TABLE2 if v != "paper"]
+    atts = [float(np.nanmean([r["k3"]["avg_travel_time"] for r in groups[v]])) for v in learned]
+    cc = lambda v: mean(v, lambda r: r["train"]["first900_collisions"])
+    over = " (mean over seeds)" if len(groups["recipe"]) > 1 else ""
+    simple = collections.Counter(c["simple_5"] for c in configurations if c["simple_5"])
+    return {
+        "status": [
+            f"On {'seeds ' + ', '.join(s for s, _ in seeded['recipe']) if len(groups['recipe']) > 1 else 'seed ' + seeded['recipe'][0][0]} "
+            f"of these 72 it succeeds in {sr('recipe')} of the evaluation episodes ({mean('recipe', lambda r: r['k3']['collisions'])} "
+            f"collisions in 100) and the same Workers trained with no Master in {sr('no-master')} "
+            f"({mean('no-master', lambda r: r['k3']['collisions'])}), with {recipe_episodes // 900}× the paper's budget "
+            f"({recipe_episodes:,} episodes against 900); the paper's configuration succeeds in {sr('paper')}."],
+        "table2-intro": [
+            (f"Ours are the mean ± 95% confidence interval over the {len(groups['recipe'])} seeds (Student t); the "
+             "paper's MAPS numbers are one seed (42)." if len(groups["recipe"]) > 1 else
+             f"Ours are one seed ({seeded['recipe'][0][0]}), like the paper's MAPS numbers (42).") +
+            f" CC counts collisions in the first 900 training episodes after Phase 1 (the "
+            f"paper's budget). The recipe trains on for {recipe_episodes - 900:,} more episodes "
+            f"({cell([x['train_collisions'] for x in t['recipe']])} collisions in all), and the imitation rows count "
+            f"their {fmt(t['imitate'][0]['train_episodes'])} imitation episodes. The paper's configuration trains for "
+            f"{fmt(paper[0]['phase1_episodes'] + paper[0]['train_episodes'])} episodes: Phase 1's "
+            f"{fmt(paper[0]['phase1_episodes'])}, "
+            + (f"in which {converged or 'none'} of the {len(paper)} seeds reach{'es' * (converged < 2)} its convergence "
+               "criterion" if len(paper) > 1 else f"which {'reaches' if converged else 'does not reach'} its convergence "
+               "criterion") + f", then {fmt(paper[0]['train_episodes'])}."
+            + (f" Seeds {', '.join(same[:-1])} and {same[-1]} of the paper's configuration end on the same evaluation, "
+               "metric for metric (the same deterministic outcomes)." if same else "")],
+        "table2-training": [
+            f"- **Training collisions, and evaluation after training.** The first 900 training episodes hold "
+            f"{cc('recipe')} collisions for the recipe{over}, {cc('no-master')} for the Workers with no Master, "
+            f"{cc('qmixwd')} for QMIXwD and {cc('vn-maddpg')} for VN-MADDPG. Evaluated after training, the recipe (after "
+            f"{recipe_episodes:,} episodes) succeeds in {sr('recipe')}, QMIXwD and VN-MADDPG (after 900; we did not train "
+            f"them longer) in {sr('qmixwd')} and {sr('vn-maddpg')}."],
+        "table2-att": [
+            f"- **Travel times.** The methods of the table that learned cross in {fmt(min(atts))}–{fmt(max(atts))} steps "
+            f"on average ({'the mean over seeds; ' if over else ''}the privileged rule policy: {table2['rule']['3']['avg_travel_time']:.2f}, "
+            f"the paper's configuration: {mean('paper', lambda r: r['k3']['avg_travel_time'])}); the paper reports "
+            f"{PAPER_TABLE2['recipe'][2]} for MAPS and {PAPER_TABLE2['vn-maddpg'][2]}–{PAPER_TABLE2['qmixwd'][2]} for its "
+            "baselines."],
+        "table2-zero-shot": [
+            f"- **The zero-shot number.** With every vehicle learning, a simple behaviour solves {sum(simple.values())} of the "
+            f"{len(configurations)} five-learner variants ({', '.join(f'{b}: {n}' for b, n in simple.most_common())}; "
+            "`simple_5` in splits/72.json), so a policy that never coordinates can still score there; the paper's "
+            f"configuration gets {sr('paper', 'k5')} zero-shot, the recipe {sr('recipe', 'k5')}."],
+        "table2-imitation": [
+            f"- **Imitation with the same networks.** Imitation of the rule policy (`--preset paper --imitate`: DAgger, "
+            f"gradient through z; a diagnostic, not the paper's method) reaches {sr('imitate')}, and zero or random z "
+            f"give {sr('imitate', 'zero')} and {sr('imitate', 'random')}. With no Master (z = 0) imitation reaches "
+            f"{sr('imitate-no-master')}."]}
 
 
 def rule_line(table2):
@@ -243,6 +332,39 @@ def planner_line(generalization):
             f"{rule['success_rate']:.1%}, with {rule['collisions']} collisions."]
 
 
+def pretrained_blocks(pretrained):
+    """The README's text about the committed networks, from pretrained/made_by.json (written by
+    `python -m research.experiments pretrained`) and summary.json: the output of `python evaluate.py`
+    and of `python train.py` as they printed it, their times, and the GIF's caption."""
+    with open(f"{pretrained}/made_by.json") as f:
+        made = json.load(f)
+    with open(f"{pretrained}/summary.json") as f:
+        summary = json.load(f)
+    ev, vector, trained, gif, m = made["evaluate"], made["evaluate_vector"], made["train"], made["gif"], made["metrics"]
+    cpus = f"{made['machine']['cpus']}-CPU machine"
+    same = "the same table" if vector["output"] == ev["output"] else f"`{vector['output'].splitlines()[1]}`"
+    solved = round(m["success_rate"] * m["episodes"])
+    learners = {3: "three", 5: "five"}.get(m["learners"], str(m["learners"]))
+    return {
+        "evaluate": ["```", "$ python evaluate.py", *ev["output"].splitlines(), "```"],
+        "evaluate-note": [
+            f"{m['episodes']} deterministic episodes drawn from the 72 configurations, every one of which needs "
+            f"coordination: {ev['wall_seconds']} s of wall time ({ev['cpu_seconds']} s of CPU) on a {cpus}; "
+            f"`--sim vector` plays them on the vector env and prints {same} in {vector['wall_seconds']} s "
+            f"({vector['cpu_seconds']} s of CPU). `pretrained/` is `python train.py` (seed {made['seed']}) trained on "
+            f"these 72 by this code: {trained['training_success_last_500']:.1%} training success over its last 500 "
+            "episodes (`pretrained/made_by.json` holds each command, its output and its times)."],
+        "train": ["```", "$ python train.py", *trained["output"].splitlines(), "```"],
+        "train-note": [
+            f"The whole command took {trained['wall_seconds']:.0f} s of wall time ({summary['wall_seconds']:.0f} s of "
+            f"it training) and {trained['cpu_seconds']:.0f} s of CPU."],
+        "gif": [f"![One episode of the pretrained MAPS networks on configuration {gif['scenario']}: the {learners} green "
+                "learners cross without a collision](docs/episode.gif)",
+                "", f"*The committed `pretrained/` networks on configuration {gif['scenario']}, which every learner doing "
+                f"the same thing cannot solve (`{gif['command']}`): one of the {solved} in {m['episodes']} episodes they "
+                "solve. Learners are green, background vehicles blue.*"]}
+
+
 def load_results(results):
     """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json,
     levers.json and scaling.json."""
@@ -253,16 +375,30 @@ def load_results(results):
     return data
 
 
-def made_by(*data):
-    """The line that says what made these results JSONs ("made_by"), or [] when none says."""
-    said = list(dict.fromkeys(d["made_by"] for d in data if "made_by" in d))
-    return [f"_{'; '.join(said)}._"] if said else []
+def measured_by(record):
+    """A results file's "made_by" in words: a record of this code's (experiments.provenance()) as its
+    command, date and machine; a sentence (what an earlier version of the code measured) as it is."""
+    if isinstance(record, str):
+        return record
+    m, changed = record["machine"], record["uncommitted_py"]
+    return (f"Measured by `{record['command']}` on {record['date'][:10]} ({m['cpus']} CPUs, Python {m['python']}, "
+            f"torch {m['torch']}, highway-env {m['highway_env']})"
+            + (f", with uncommitted changes to {', '.join(changed)}" if changed else ""))
 
 
-def doc_tables(results="results"):
+def made_by(named):
+    """The line that says what made the results JSONs {name: content} ("made_by"), each named when
+    they differ; [] when none says."""
+    said = {name: measured_by(d["made_by"]) for name, d in named.items() if "made_by" in d}
+    if len(set(said.values())) > 1:
+        return ["_" + "; ".join(f"results/{name}.json: {line}" for name, line in said.items()) + "._"]
+    return [f"_{next(iter(said.values()))}._"] if said else []
+
+
+def doc_tables(root="."):
     """{name: markdown} of every generated doc table, from results/*.json, each followed by the
-    line saying who made its results (if they say)."""
-    data = load_results(results)
+    line saying who made its results (if they say), and of the README's blocks about pretrained/."""
+    data = load_results(f"{root}/results")
     table2, investigation, analyses = data["table2"], data["investigation"], data["analyses"]
     generalization = data["generalization"]
     tables = {"table2": headline_table(table2, generalization), "ablations": ablation_table(investigation, analyses),
@@ -272,8 +408,14 @@ def doc_tables(results="results"):
               "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"]),
               "scaling": scaling_lines(data["scaling"]), "scaling-sweep": sweep_lines(data["scaling"])}
     for name, lines in tables.items():
-        label = made_by(*(data[source] for source in SOURCES[name]))
+        label = made_by({source: data[source] for source in SOURCES[name]})
         tables[name] = lines + [""] + label if label else lines
+    with open(f"{root}/splits/72.json") as f:
+        configurations = json.load(f)
+    for name, lines in results_notes(table2, configurations).items():     # the intro says what made them all
+        label = made_by({"table2": table2}) if name == "table2-intro" else []
+        tables[name] = lines + [""] + label if label else lines
+    tables.update(pretrained_blocks(f"{root}/pretrained"))
     return {name: "\n".join(lines) for name, lines in tables.items()}
 
 
@@ -291,10 +433,10 @@ def write_docs(root=".", check=False):
     """Render every generated table into its file, and the made-by line into results/NAME.md for
     each results JSON that says who made it (check=True: write nothing). Returns the files whose
     committed text differs from the rendering."""
-    tables, stale = doc_tables(f"{root}/results"), []
+    tables, stale = doc_tables(root), []
     files = {path: (tables, [n for n, p in DOC_TABLES.items() if p == path]) for path in set(DOC_TABLES.values())}
     for name, data in load_results(f"{root}/results").items():       # the made-by line of results/NAME.md
-        block = {"made-by": "\n".join(made_by(data))} if made_by(data) else {}
+        block = {"made-by": "\n".join(made_by({name: data}))} if made_by({name: data}) else {}
         files[f"results/{name}.md"] = (block, list(block))
     for path, (blocks, names) in sorted(files.items()):
         with open(f"{root}/{path}") as f:
