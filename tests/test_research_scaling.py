@@ -21,7 +21,7 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch)
     assert Z.main(["--episodes", "8", "--seeds", "1", "--variants", "maps", "--train", "fresh", "--eval-episodes", "2",
                    "--split", str(split), "--root", "runs", "--jobs", "1"]) == 0
     data = json.loads((tmp_path / "results" / "scaling.json").read_text())
-    assert set(data) == {"command", "machine", "flags", "eval_episodes", "split", "runs"}
+    assert set(data) == {"command", "machine", "flags", "eval_episodes", "split", "runs", "made_by"}
     assert data["split"]["configurations"] == 2 and data["eval_episodes"] == 2
     assert list(data["runs"]) == ["runs/maps-fresh-8-seed1"]
     r = data["runs"]["runs/maps-fresh-8-seed1"]
