@@ -329,11 +329,11 @@ def predict_many(cases, margin=0.0):
     return out
 
 
-def predict(env, margin=0.0):
+def predict(env):
     """predict_many for an env.IntersectionEnv's current decision: (first, travel, learners),
     `learners` the learners on the road (indices into env.learners), one axis each."""
     case = situation(env)
-    first, travel, _ = predict_many([case], margin)[0]
+    first, travel, _ = predict_many([case])[0]
     return first, travel, case.learners
 
 

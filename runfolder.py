@@ -445,7 +445,7 @@ class Run:
         self.generator.set_state(state["rng"]["ppo"])
         self.player.load_extra_state(state)
         self.started = time.perf_counter() - self.progress["wall_seconds"]
-        self.cpu_started = time.process_time() - self.progress.get("cpu_seconds", 0.0)   # none before it was counted
+        self.cpu_started = time.process_time() - self.progress.get("cpu_seconds", 0.0)   # 0 for a checkpoint without cpu_seconds
         self.saved_episode = self.progress["episode"]
 
     def save(self):

@@ -22,7 +22,6 @@ protocol (§3.7.1: one learner until it converges; Phase 2 is Algorithm 1 with t
 the whole run. The plumbing (the run folder, checkpoints, --resume, the progress bar) is
 runfolder.Run's; the research switches are research/train.py's.
 """
-import copy
 import dataclasses
 import sys
 

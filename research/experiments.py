@@ -757,7 +757,8 @@ def pretrained(dest="pretrained", gif="docs/episode.gif"):
     with torch.no_grad():
         info = E.record_episode(make_env(cfg, S.configurations()), policy, gif, seed=seed)
     scenario = next(c for c in S.configurations() if c.name == info["scenario"])
-    record["gif"] = {"command": f"python evaluate.py --gif {gif} --seed {seed}", "seed": seed,
+    where = "" if os.path.abspath(dest) == os.path.abspath(os.path.join(ROOT, "pretrained")) else f"{dest} "
+    record["gif"] = {"command": f"python evaluate.py {where}--gif {gif} --seed {seed}", "seed": seed,
                      "scenario": scenario.name, "background": len(scenario.vehicles) - cfg["learners"]}
     atomic_write(f"{dest}/made_by.json", lambda f: json.dump(record, f, indent=1))
     print(record["train"]["output"] + record["evaluate"]["output"] + f"GIF: {record['gif']['command']}")

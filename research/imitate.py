@@ -27,9 +27,7 @@ env.IntersectionEnv makes when it plays the episodes one by one. So with --locks
 episode, label and fit is that of the same DAgger played on env.IntersectionEnv, number for
 number; with more, the teacher's round is the same (tests/test_research_train.py), and a learned
 round could differ only where a batched forward pass rounds a near-tie of the Worker's logits
-the other way. benchmarks/loop_speed.py compares the logs of two checkouts: those of 61 episodes
-with the rule teacher and of 23 with the planner (smoke preset, seed 42) are byte-identical to
-the highway-env loop's at --lockstep 1 and 20.
+the other way.
 """
 import numpy as np
 import torch

@@ -29,8 +29,8 @@ then every run), results/scaling.json and results/scaling.png (SR against traini
 x: training fit, SR on the 72 and on the test split; MAPS solid, no Master dashed);
 `python -m research.tables` renders the tables of docs/scaling.md from the JSON.
 
---sweep adds the batch-size sweep that chose the default recipe (SWEEP): the previous recipe
-(32-episode batches), the default (256) and three other batches, 10^4 episodes on the 72 each
+--sweep adds the batch-size sweep that chose the default recipe (SWEEP): the prototype's
+32-episode batches (recipe-32), the default (256) and three other batches, 10^4 episodes on the 72 each
 (--sweep-seeds, default 42), evaluated the same way; results/scaling.json keeps them under "sweep".
 """
 import json
@@ -54,13 +54,13 @@ TRAIN_SETS = {"72": ("the 72 configurations", []),
                         ["--scenarios", research_train.FRESH])}
 BUDGETS = [10_000, 100_000, 1_000_000]
 # The batch-size sweep (--sweep) that chose the default recipe: 10^4 episodes on the 72, each on top of the
-# previous recipe (32-episode batches: --preset prototype --log-std-init -1.6)
+# recipe with the prototype's 32-episode batches (--preset prototype --log-std-init -1.6)
 PREVIOUS = ["--preset", "prototype", "--log-std-init", "-1.6"]
 BATCH = lambda episodes, minibatch, epochs, lr: [*PREVIOUS, "--episodes-per-update", str(episodes), "--lockstep",
                                                  str(episodes), "--batch-size", str(minibatch), "--n-epochs",
                                                  str(epochs), "--learning-rate", lr]
 SWEEP = {   # name: (batch, train flags)
-    "recipe-32": ("32 episodes, minibatch 256, 5 epochs, lr 3e-4 (the previous recipe)", PREVIOUS),
+    "recipe-32": ("32 episodes, minibatch 256, 5 epochs, lr 3e-4 (the prototype's batches)", PREVIOUS),
     "maps": ("256 episodes, minibatch 2,048, 10 epochs, lr 1e-3 (the default recipe)", []),
     "recipe-256-mb1024": ("256 episodes, minibatch 1,024, 5 epochs, lr 1e-3", BATCH(256, 1024, 5, "1e-3")),
     "recipe-128": ("128 episodes, minibatch 1,024, 5 epochs, lr 5e-4", BATCH(128, 1024, 5, "5e-4")),
@@ -308,7 +308,7 @@ def main(argv=None):
     except S.ScenarioError as e:
         fail(f"--split: {e}")
     flags = shlex.split(args.flags)
-    for v in args.variants:          # a bad --flags is one line now, not a failed run later
+    for v in args.variants:          # a bad --flags: one line before any run starts
         for t in args.train:
             research_train.parse_args([*run_flags(v, t, args.episodes[0], flags), "--out", os.devnull])
     command = " ".join(["python -m research.scaling", *map(shlex.quote, sys.argv[1:] if argv is None else argv)])

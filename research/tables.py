@@ -220,7 +220,8 @@ def analyses_table(analyses, table2):
 def speed_table(table2):
     """docs/speed.md: the wall time of Table 2's training runs (their summary.json)."""
     groups = by_variant(table2["runs"])
-    lines = [f"| run ({len(groups['recipe'])} seeds) | episodes | wall [s] | episodes / s | playing episodes / PPO updates |",
+    n = len(groups['recipe'])
+    lines = [f"| run ({n} seed{'s' * (n > 1)}) | episodes | wall [s] | episodes / s | playing episodes / PPO updates |",
              "|---|---:|---:|---:|---:|"]
     span = lambda values, f="{:.0f}": f.format(min(values)) + ("" if f.format(min(values)) == f.format(max(values))
                                                               else "–" + f.format(max(values)))
