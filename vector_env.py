@@ -586,28 +586,18 @@ def play_actions(scenarios, n_learners, actions, **env_kwargs):
                 **env_kwargs)
 
 
-def row_by_row(policy):
-    """policy(obs, venv) -> (B, k) from a one-episode policy(obs, env) -> (k,) that reads only
-    its observation (MAPS, the baselines): each running row's networks run on that row alone, in
-    the shapes env.IntersectionEnv gives them. A batched forward pass of the same networks rounds
+def row_by_row(policy, view=None):
+    """policy(obs, venv) -> (B, k) from a one-episode policy(obs, env) -> (k,): each running row
+    decides alone, in the shapes env.IntersectionEnv gives. A policy that reads only its
+    observation (MAPS, the baselines) gets env None; one that reads highway-env's vehicles (the
+    privileged ones: scenarios.rule_policy, planner.planner_policy) gets view=highway_view, the
+    row as it would be on env.IntersectionEnv. A batched forward pass of the same networks rounds
     differently (torch picks other kernels for other batch sizes: one-ulp differences), which
     could flip a near-tie argmax; row by row the actions are highway-env's exactly."""
     def batched(obs, venv):
         actions = np.zeros((venv.num_envs, venv.n_learners), int)
         for b in np.flatnonzero(venv.running):
-            actions[b] = policy({key: value[b] for key, value in obs.items()}, None)
-        return actions
-    return batched
-
-
-def highway_row_by_row(policy):
-    """row_by_row for a one-episode policy(obs, env) -> (k,) that reads highway-env's vehicles
-    (the privileged ones: scenarios.rule_policy, planner.planner_policy): each running row decides
-    on its highway_view, so as it would on env.IntersectionEnv."""
-    def batched(obs, venv):
-        actions = np.zeros((venv.num_envs, venv.n_learners), int)
-        for b in np.flatnonzero(venv.running):
-            actions[b] = policy({key: value[b] for key, value in obs.items()}, highway_view(venv, b))
+            actions[b] = policy({key: value[b] for key, value in obs.items()}, view and view(venv, b))
         return actions
     return batched
 

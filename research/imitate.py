@@ -19,7 +19,7 @@ Play. A round's episodes are played cfg.lockstep at a time in lockstep on the ve
 (vector_env.py, bit-identical to env.IntersectionEnv), the learned policy's forward passes
 batched over the rows still running. The teachers label every running row: the rule policy
 reads highway-env's vehicles, so each row on its own, on a highway-env view of the row
-(vector_env.highway_row_by_row); the planner searches all of them in one batch
+(vector_env.row_by_row with highway_view); the planner searches all of them in one batch
 (planner.vector_policy), each row as planner.planner_policy would. Every policy here is
 deterministic, so an episode's only draw is its configuration: episode n plays the n-th of one
 sequence seeded cfg.seed + 1, drawn before play (drawn_configurations), the draws
@@ -44,7 +44,7 @@ IMITATE_ROUND = 20     # episodes per DAgger round: the first round is the teach
 IMITATE_EPOCHS = 5     # passes over all labels so far, per fit
 IMITATE_BATCH = 256    # minibatch size of the fit
 IMITATE_LR = 1e-3      # Adam step size of the fit
-TEACHERS = {"rule": V.highway_row_by_row(S.rule_policy),      # Config.teacher: policy(obs, venv) -> (B, k),
+TEACHERS = {"rule": V.row_by_row(S.rule_policy, V.highway_view),      # Config.teacher: policy(obs, venv) -> (B, k),
             "planner": planner.vector_policy(),                  # the running rows' privileged actions
             "planner-margin": planner.vector_policy(planner.MARGIN)}   # ... keeping planner.MARGIN of gap
 
