@@ -29,6 +29,8 @@ number; with more, the teacher's round is the same (tests/test_research_train.py
 round could differ only where a batched forward pass rounds a near-tie of the Worker's logits
 the other way.
 """
+import functools
+
 import numpy as np
 import torch
 from gymnasium.utils import seeding
@@ -40,48 +42,80 @@ import vector_env as V
 from evaluate import maps_policy
 from maps import proto_plan
 
-IMITATE_ROUND = 20     # episodes per DAgger round: the first round is the teacher's, then a fit
-IMITATE_EPOCHS = 5     # passes over all labels so far, per fit
+IMITATE_ROUND = 20     # episodes per DAgger round (Config.imitate_round's default): the first round is the
+                       # teacher's, then a fit after each
+IMITATE_EPOCHS = 5     # passes over all labels so far, per fit (with Config.imitate_replay: draws per new label)
 IMITATE_BATCH = 256    # minibatch size of the fit
 IMITATE_LR = 1e-3      # Adam step size of the fit
-TEACHERS = {"rule": V.row_by_row(S.rule_policy, V.highway_view),      # Config.teacher: policy(obs, venv) -> (B, k),
-            "planner": planner.vector_policy(),                  # the running rows' privileged actions
-            "planner-margin": planner.vector_policy(planner.MARGIN)}   # ... keeping planner.MARGIN of gap
+LABEL_STREAM = 2       # SeedSequence([seed, episode, LABEL_STREAM]): which of an episode's states are labelled
+
+
+def rule_teacher(venv, rows):
+    """(len(rows), k): scenarios.rule_policy's actions for rows `rows`, each on a highway-env view of its row."""
+    return np.array([S.rule_policy(None, V.highway_view(venv, b)) for b in rows], int).reshape(len(rows), -1)
+
+
+TEACHERS = {"rule": rule_teacher,            # Config.teacher: teacher(venv, rows) -> (len(rows), k), the rows'
+            "planner": planner.planner_actions,                                  # privileged actions
+            "planner-margin": functools.partial(planner.planner_actions, margin=planner.MARGIN)}   # with a gap
 
 
 def imitate(run):
     """DAgger on the teacher (cfg.teacher), gradient through z (Master -> Worker).
 
-    The first IMITATE_ROUND episodes are driven by the teacher; after that by the learned
-    deterministic MAPS policy, while every visited state is labelled with the teacher's action.
-    After each round the Master's policy net and the Worker's policy net are fitted together on
-    all labels so far by cross-entropy, the Worker reading [kinematics, Master mean z] (z = 0
-    with --no-master: the ceiling of a Worker that sees only its own state; with
-    --worker-sees-all also s^M).
-    run: a runfolder.Run (its networks, its player's 3-learner env on the 72 or cfg.scenarios,
-    its progress counters and log, and its PPO generator, which shuffles the labels). Plays
-    cfg.imitate_episodes episodes, a round's episodes cfg.lockstep at a time (play_and_label).
+    The first cfg.imitate_round episodes are driven by the teacher; after that by the learned
+    deterministic MAPS policy, while the visited states are labelled with the teacher's action
+    (every one, or with cfg.imitate_label_share < 1 that share of them, drawn per episode and
+    decision). After each round the Master's policy net and the Worker's policy net are fitted
+    together by cross-entropy (fit), the Worker reading [kinematics, Master mean z] (z = 0 with
+    --no-master: the ceiling of a Worker that sees only its own state; with --worker-sees-all also
+    s^M): on all labels so far, or with cfg.imitate_replay on the newest labels (replay_fit).
+    run: a runfolder.Run (its networks, its player's 3-learner env on the 72, cfg.scenarios or
+    fresh configurations, its progress counters and log, and its PPO generator, which shuffles the
+    labels). Plays cfg.imitate_episodes episodes, a round's episodes cfg.lockstep at a time
+    (play_and_label).
     """
-    cfg, env, progress, log = run.cfg, run.player.envs["phase2"], run.progress, run.log
+    cfg, player, env, progress, log = run.cfg, run.player, run.player.envs["phase2"], run.progress, run.log
     master, worker = run.master, run.worker
     params = list(master.policy_net.parameters()) + list(worker.policy_net.parameters())
     optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
     data = {"master": [], "kinematics": [], "label": []}
-    scenarios = drawn_configurations(env.scenarios, cfg.seed + 1, cfg.imitate_episodes)
-    for start in range(0, cfg.imitate_episodes, IMITATE_ROUND):
+    if not player.fresh:
+        drawn = drawn_configurations(env.scenarios, cfg.seed + 1, cfg.imitate_episodes)
+    for start in range(0, cfg.imitate_episodes, cfg.imitate_round):
+        stop = min(start + cfg.imitate_round, cfg.imitate_episodes)
         learned = None if start == 0 else maps_policy(master, worker, use_master=cfg.master)
-        for first in range(start, min(start + IMITATE_ROUND, cfg.imitate_episodes), cfg.lockstep):
-            group = scenarios[first:min(first + cfg.lockstep, start + IMITATE_ROUND, cfg.imitate_episodes)]
-            venv = run.player.make_vector_env(env, len(group))
-            for labelled, info in play_and_label(venv, group, TEACHERS[cfg.teacher], learned):
+        scenarios = (player.draw_fresh(range(start, stop)) if player.fresh else drawn[start:stop])
+        new = 0
+        for first in range(start, stop, cfg.lockstep):
+            episodes = range(first, min(first + cfg.lockstep, stop))
+            venv = player.make_vector_env(env, len(episodes))
+            masks = None if learned is None else label_masks(cfg.seed, episodes, cfg.imitate_label_share)
+            group = scenarios[first - start:first - start + len(episodes)]
+            for labelled, info in play_and_label(venv, group, TEACHERS[cfg.teacher], learned, masks):
                 for key in data:
                     data[key].extend(labelled[key])
+                new += len(labelled["label"])
                 progress["episode"] += 1
-                log.episode({"episode": progress["episode"], "phase": "imitate", "cycle": start // IMITATE_ROUND,
+                log.episode({"episode": progress["episode"], "phase": "imitate", "cycle": start // cfg.imitate_round,
                              **E.episode_stats(info)})
-        stats = fit(master, worker, data, optimizer, run.generator, cfg.master)
+        if cfg.imitate_replay:
+            for key in data:        # the newest imitate_replay labels
+                del data[key][:-cfg.imitate_replay]
+            stats = replay_fit(master, worker, data, new, optimizer, run.generator, cfg.master)
+        else:
+            stats = fit(master, worker, data, optimizer, run.generator, cfg.master)
         log.update({"update": progress["updates"] + 1, "episode": progress["episode"], "phase": "imitate", **stats})
         progress["updates"] += 1
+
+
+def label_masks(seed, episodes, share):
+    """(len(episodes), MAX_STEPS) bools: which decisions of each episode the teacher labels, each
+    with probability `share`, from the episode's own stream (the same for any --lockstep); None
+    (every one) when share is 1."""
+    if share >= 1:
+        return None
+    return np.stack([np.random.default_rng([seed, e, LABEL_STREAM]).random(E.MAX_STEPS) < share for e in episodes])
 
 
 def drawn_configurations(scenarios, seed, episodes):
@@ -94,14 +128,16 @@ def drawn_configurations(scenarios, seed, episodes):
     return draws[1:]
 
 
-def play_and_label(venv, scenarios, teacher, learned=None):
+def play_and_label(venv, scenarios, teacher, learned=None, masks=None):
     """Play one episode of each of `scenarios` at once, in lockstep on venv (one row each), and
-    label every state a learner is on the road in with the teacher's action.
+    label the states a learner is on the road in with the teacher's action.
 
-    Each decision the teacher labels every running row (TEACHERS: privileged), and the rows act
+    Each decision the teacher labels the running rows (TEACHERS: privileged), and the rows act
     on their labels, or with `learned` (evaluate.maps_policy, deterministic) on the learned
-    policy's actions, its forward passes batched over the rows still running.
-    teacher: policy(obs, venv) -> (B, k) actions.
+    policy's actions, its forward passes batched over the rows still running; then with `masks`
+    ((B, MAX_STEPS) bools, label_masks) the teacher labels only the rows whose mask is set at
+    their decision.
+    teacher: teacher(venv, rows) -> (len(rows), k) actions.
     Returns, per episode in order, ({"master": [s^M], "kinematics": [s^{W_i}], "label": [a]},
     its last info): its labels in step order, learner by learner; with one episode at a time these
     are what the same episode played on env.IntersectionEnv gives (tests/test_research_train.py).
@@ -110,17 +146,19 @@ def play_and_label(venv, scenarios, teacher, learned=None):
     labelled = [{"master": [], "kinematics": [], "label": []} for _ in scenarios]
     while venv.running.any():
         playing = np.flatnonzero(venv.running)
-        labels = teacher(obs, venv)                                       # (B, k)
+        asked = playing if masks is None else playing[masks[playing, venv.steps[playing]]]
+        labels = teacher(venv, asked) if len(asked) else np.zeros((0, venv.n_learners), int)   # (len(asked), k)
         on_road = venv.on_road[np.arange(venv.num_envs)[:, None], venv.learner_slots]    # (B, k)
-        for b in playing:
+        for b, label in zip(asked, labels):
             for i in np.flatnonzero(on_road[b]):
                 labelled[b]["master"].append(obs["master"][b])
                 labelled[b]["kinematics"].append(obs["workers"][b, i])
-                labelled[b]["label"].append(labels[b, i])
-        actions = labels
-        if learned is not None:     # the learned policy drives
-            actions = np.zeros_like(labels)
-            with torch.no_grad():
+                labelled[b]["label"].append(label[i])
+        actions = np.full((venv.num_envs, venv.n_learners), E.ACCELERATE)
+        with torch.no_grad():
+            if learned is None:     # the teacher drives
+                actions[playing] = labels
+            else:                   # the learned policy drives
                 actions[playing] = learned({key: value[playing] for key, value in obs.items()}, None)
         obs, _, _, _, info = venv.step(actions)
     return [(labelled[b], {key: value[b] for key, value in info.items()}) for b in range(venv.num_envs)]
@@ -136,13 +174,41 @@ def fit(master, worker, data, optimizer, generator, use_master):
         permutation = torch.randperm(len(labels), generator=generator)
         for start in range(0, len(labels), IMITATE_BATCH):
             mb = permutation[start:start + IMITATE_BATCH]
-            z = proto_plan(master, m_obs[mb], use_master)            # (b, d), with gradient
-            logits = worker(torch.cat([kinematics[mb], z, m_obs[mb]], -1))   # the policy reads its first columns
-            loss = torch.nn.functional.cross_entropy(logits, labels[mb])
+            loss = imitation_loss(master, worker, m_obs[mb], kinematics[mb], labels[mb], use_master)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
+    return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy(master, worker, m_obs, kinematics, labels,
+                                                                       use_master), "imitate/samples": len(labels)}
+
+
+def imitation_loss(master, worker, m_obs, kinematics, labels, use_master):
+    """The Worker's cross-entropy on the labels, its gradient flowing through z into the Master."""
+    z = proto_plan(master, m_obs, use_master)                           # (b, d), with gradient
+    logits = worker(torch.cat([kinematics, z, m_obs], -1))              # the policy reads its first columns
+    return torch.nn.functional.cross_entropy(logits, labels)
+
+
+def accuracy(master, worker, m_obs, kinematics, labels, use_master):
+    """The share of labels the deterministic policy (argmax over the Worker's logits) agrees with."""
     with torch.no_grad():
         logits = worker(torch.cat([kinematics, proto_plan(master, m_obs, use_master), m_obs], -1))
-        accuracy = (logits.argmax(-1) == labels).float().mean().item()
-    return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy, "imitate/samples": len(labels)}
+        return (logits.argmax(-1) == labels).float().mean().item()
+
+
+def replay_fit(master, worker, data, new, optimizer, generator, use_master):
+    """fit's cross-entropy at a cost linear in the run (Config.imitate_replay): IMITATE_EPOCHS x
+    `new` (the round's new labels) samples in minibatches drawn uniformly from `data` (the newest
+    labels), so each label is drawn about IMITATE_EPOCHS times while it stays; returns the
+    diagnostics (the last minibatch's loss, the accuracy over the kept labels, their number)."""
+    m_obs = torch.as_tensor(np.stack(data["master"]))
+    kinematics = torch.as_tensor(np.stack(data["kinematics"]))
+    labels = torch.as_tensor(np.array(data["label"]))
+    for _ in range(max(1, IMITATE_EPOCHS * new // IMITATE_BATCH)):
+        mb = torch.randint(len(labels), (IMITATE_BATCH,), generator=generator)
+        loss = imitation_loss(master, worker, m_obs[mb], kinematics[mb], labels[mb], use_master)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy(master, worker, m_obs, kinematics, labels,
+                                                                       use_master), "imitate/samples": len(labels)}

@@ -27,7 +27,7 @@ import scenarios as S
 import train as T
 import vector_env as V
 from cli import ConfigError, entry_point, option
-from research.imitate import imitate
+from research.imitate import IMITATE_EPOCHS, IMITATE_ROUND, imitate
 from research.networks import ThroughProtoPlan, make_networks
 from runfolder import Run, copy_networks, parse_run_args, run_command
 
@@ -68,6 +68,17 @@ class Config(T.Config):
     imitate: bool = option(False, "instead of PPO, train Master and Workers end to end by imitating a "
                            "privileged teacher (--teacher; DAgger): the architecture's ceiling (ours)")
     imitate_episodes: int = option(600, "episodes of --imitate (ours)", "[1, inf)")
+    imitate_round: int = option(IMITATE_ROUND, "episodes per DAgger round of --imitate: the first round is the "
+                                "teacher's, a fit follows each (ours)", "[1, inf)")
+    imitate_replay: int = option(0, "--imitate's fit: 0 refits every label so far after each round (DAgger's "
+                                 "aggregate, a cost quadratic in the run); N > 0 keeps the newest N labels and draws "
+                                 f"{IMITATE_EPOCHS} minibatch samples per new label from them, so each label is still "
+                                 f"seen about {IMITATE_EPOCHS} times at a cost linear in the run, for runs of 10^5 "
+                                 "episodes (ours)", "[0, inf)")
+    imitate_label_share: float = option(1.0, "share of the states the learned policy visits that --imitate's teacher "
+                                        "labels, drawn per episode and decision (the teacher's own round is labelled "
+                                        "whole): below 1 the teacher's cost, most of a run's with the planner, falls "
+                                        "in proportion (ours)", "(0, 1]")
     teacher: str = option("rule", "the policy --imitate copies: rule (scenarios.rule_policy), planner "
                           "(planner.planner_policy, privileged receding-horizon search) or planner-margin (the "
                           "planner keeping a gap of planner.MARGIN between vehicles) (ours)",
@@ -82,9 +93,7 @@ class Config(T.Config):
                 (self.master or not self.differentiable_proto,
                  "--differentiable-proto trains the Master: drop --no-master"),
                 (self.scenarios != FRESH or not self.prioritized_scenarios,
-                 "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios fresh"),
-                (self.scenarios != FRESH or not self.imitate,
-                 "--imitate draws from a fixed set of configurations: not with --scenarios fresh")]
+                 "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios fresh")]
 
     def __post_init__(self):
         super().__post_init__()
@@ -222,9 +231,13 @@ class Player(T.Player):
         """train.Player.play_batch; with --scenarios fresh each job plays its episode's fresh
         configuration (fresh_configurations), drawn here in the main process for the whole batch."""
         if self.fresh:
-            drawn = fresh_configurations(self.cfg.seed, [job[1] for job in jobs], self.refused)
+            drawn = self.draw_fresh([job[1] for job in jobs])
             jobs = [(*job[:4], {"scenario": scenario}) for job, scenario in zip(jobs, drawn)]
         return super().play_batch(jobs)
+
+    def draw_fresh(self, episodes):
+        """The fresh configurations of these episode numbers (--scenarios fresh; fresh_configurations)."""
+        return fresh_configurations(self.cfg.seed, list(episodes), self.refused)
 
     def record(self, episode, number):
         """--prioritized-scenarios: the logged episode's outcome updates its configuration's score."""

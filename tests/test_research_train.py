@@ -360,14 +360,60 @@ def test_a_fresh_run_never_plays_a_test_split_configuration_and_ignores_lockstep
     assert [name for _, _, name in played[1]] == names and refused.name in names
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--prioritized-scenarios"], "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios "
-                                  "fresh"),
-    (["--imitate"], "--imitate draws from a fixed set of configurations: not with --scenarios fresh"),
-])
-def test_fresh_with_a_switch_that_needs_a_fixed_set_is_one_error_line(argv, message, tmp_path, capsys):
+def test_fresh_with_a_switch_that_needs_a_fixed_set_is_one_error_line(tmp_path, capsys):
+    argv, message = ["--prioritized-scenarios"], "--prioritized-scenarios scores a fixed set of configurations: not " \
+                                                 "with --scenarios fresh"
     with pytest.raises(SystemExit) as exit_:
         R.main(["--preset", "smoke", "--scenarios", "fresh", *argv, "--out", str(tmp_path / "run")])
     errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
     assert exit_.value.code == 2 and errors == [f"error: {message}"]
     assert not (tmp_path / "run").exists()
+
+
+# --- the imitation at scale: fresh configurations, a share of the states labelled, the newest labels kept ---
+def test_label_masks_are_each_episodes_own_and_label_about_the_share():
+    """Which decisions the teacher labels comes from each episode's own stream: the same masks in
+    any batch, about `share` of them set; share 1 labels everything (no mask)."""
+    from research.imitate import label_masks
+    masks = label_masks(42, range(40), 0.25)
+    assert masks.shape == (40, E.MAX_STEPS) and masks.dtype == bool
+    assert (label_masks(42, [7, 3], 0.25) == masks[[7, 3]]).all()
+    assert 0.15 < masks.mean() < 0.35 and not (label_masks(43, range(40), 0.25) == masks).all()
+    assert label_masks(42, range(40), 1.0) is None
+
+
+def test_the_teacher_labels_only_the_masked_decisions_of_a_learned_round():
+    """play_and_label with a learned policy driving: masks all set label what no mask labels,
+    masks all clear label nothing, and the episodes are the same either way (the learned policy
+    drives, whoever labels)."""
+    from research.imitate import TEACHERS, play_and_label
+    import vector_env as V
+    scenarios = S.configurations()[:4]
+    player = T.Player(T.Config(**SMOKE))
+    learned = evaluate.maps_policy(player.master, player.worker)
+    played = {}
+    for name, masks in (("none", None), ("all", np.ones((4, E.MAX_STEPS), bool)),
+                        ("clear", np.zeros((4, E.MAX_STEPS), bool))):
+        venv = V.VectorIntersectionEnv(scenarios, 3, 4)
+        played[name] = play_and_label(venv, scenarios, TEACHERS["rule"], learned, masks)
+    for (labels, info), (all_labels, all_info), (clear, clear_info) in zip(played["none"], played["all"],
+                                                                            played["clear"]):
+        assert labels["label"] == all_labels["label"] and len(labels["label"]) == info["travel_time"].sum()
+        assert clear["label"] == [] and info["steps"] == all_info["steps"] == clear_info["steps"]
+
+
+def test_imitation_on_fresh_configurations_plays_them_and_keeps_the_newest_labels(tmp_path):
+    """--imitate --scenarios fresh plays episode n's fresh configuration (fresh_configurations,
+    episodes numbered from 0), the same at any --lockstep for the teacher's round; with
+    --imitate-replay N the fit keeps the newest N labels, and with --imitate-label-share the
+    learned rounds are labelled in part."""
+    outs = {}
+    for lockstep in (1, 4):
+        outs[lockstep] = tmp_path / f"lockstep{lockstep}"
+        R.train(smoke(outs[lockstep], imitate=True, scenarios="fresh", imitate_episodes=8, imitate_round=4,
+                      imitate_replay=30, imitate_label_share=0.5, lockstep=lockstep))
+    names = [s.name for s in R.fresh_configurations(R.Config(**SMOKE).seed, range(8), R.held_out_forms())]
+    assert [r["scenario"] for r in rows(outs[1])] == [r["scenario"] for r in rows(outs[4])] == names
+    assert rows(outs[1])[:4] == rows(outs[4])[:4]          # the teacher's round
+    fits = updates(outs[1])
+    assert len(fits) == 2 and fits[0]["imitate/samples"] <= 30 and fits[1]["imitate/samples"] == 30
