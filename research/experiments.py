@@ -612,7 +612,9 @@ CEILING = ["imitate-planner", "imitate-planner-no-master"]                      
 REFERENCES = {"rule": ("the rule-based reference policy (`scenarios.rule_policy`; privileged, not learned)",
                        S.rule_policy),
               "planner": ("the privileged planner (`planner.py`: receding-horizon search; not learned)",
-                          planner.planner_policy)}
+                          planner.planner_policy),
+              "planner-margin": ("the margin planner (`planner.py` keeping planner.MARGIN between vehicles; "
+                                 "privileged, not learned)", planner.margin_planner_policy)}
 GENERALIZATION_NAMES = {**TABLE2_NAMES, "imitate-planner": "the ceiling: MAPS by imitation of the planner on "
                         "splits/train.json (`--imitate --teacher planner --scenarios splits/train.json`)",
                         "imitate-planner-no-master": "the ceiling with no Master (the same, `--no-master`)"}
