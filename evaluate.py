@@ -101,15 +101,18 @@ def evaluate(env, policy, episodes, seed, each=False):
     return summarize(finals, env.n_learners)
 
 
-def evaluate_vector(env, policy, episodes, seed, each=False):
+def evaluate_vector(env, policy, episodes, seed, each=False, batched=None):
     """evaluate() with the episodes played at once in lockstep on the vector env (vector_env.py):
     the same scenarios in the same order (env's list; drawn as env.reset(seed) draws them, or
-    each once), the same per-row policy calls (vector_env.row_by_row), so the same metrics."""
+    each once), the same per-row policy calls (vector_env.row_by_row), so the same metrics.
+    batched: policy(obs, venv) -> (B, k) for all the running rows at once, in place of policy row
+    by row (the planner's batched search, planner.vector_policy: the same actions)."""
     kwargs = {"master_reward": env.master_reward, "route_obs": env.route_obs}
+    batched = batched or V.row_by_row(policy)
     if each:
-        info = V.play(env.scenarios, env.n_learners, V.row_by_row(policy), **kwargs)
+        info = V.play(env.scenarios, env.n_learners, batched, **kwargs)
     else:
-        info = V.play(env.scenarios, env.n_learners, V.row_by_row(policy), draws=episodes, seed=seed, **kwargs)
+        info = V.play(env.scenarios, env.n_learners, batched, draws=episodes, seed=seed, **kwargs)
     finals = [{key: value[b] for key, value in info.items()} for b in range(len(info["steps"]))]
     return summarize(finals, env.n_learners)
 
@@ -196,17 +199,18 @@ def main(argv=None):
         parser.error("--each plays every configuration once: drop --episodes")
     if args.gif:
         check_gif(args.gif)
-    if args.sim == "vector" and (args.rule or args.planner):
-        fail(f"--sim vector: the {'rule policy' if args.rule else 'planner'} reads highway-env's vehicles; use --sim highway")
     if args.sim == "vector" and args.proto == "random":
         fail("--sim vector: --proto random draws z in episode order, one episode after another; use --sim highway")
     scenarios = read_scenarios(args.scenarios) if args.scenarios else S.configurations()
     torch.set_num_threads(1)
 
-    if args.rule:
+    batched = None          # --sim vector: the rows' actions at once (default: policy row by row)
+    if args.rule:           # it reads highway-env's vehicles: on the vector env, each row's highway-env view
         name, learners, policy, cfg = "rule-based reference", args.learners or 3, S.rule_policy, {}
-    elif args.planner:
+        batched = V.row_by_row(S.rule_policy, V.highway_view)
+    elif args.planner:      # on the vector env, every row's search in one batch
         name, learners, policy, cfg = "privileged planner", args.learners or 3, planner.planner_policy, {}
+        batched = planner.vector_policy()
     else:
         cfg, policy = load_policy(args.run_dir, args.proto, args.seed)
         run = os.path.basename(os.path.normpath(args.run_dir))
@@ -223,7 +227,10 @@ def main(argv=None):
         vector = args.sim == "vector" and V.check_against_highway(scenarios, learners, route_obs=env.route_obs)
         if args.sim == "vector" and not vector:
             print("evaluating on highway-env instead", file=sys.stderr)
-        metrics = (evaluate_vector if vector else evaluate)(env, policy, args.episodes or 100, args.seed, args.each)
+        if vector:
+            metrics = evaluate_vector(env, policy, args.episodes or 100, args.seed, args.each, batched)
+        else:
+            metrics = evaluate(env, policy, args.episodes or 100, args.seed, args.each)
         if args.gif:
             first = {"scenario": scenarios[0]} if args.each else {"seed": args.seed}
             E.record_episode(make_env(cfg, scenarios, learners), policy, args.gif, **first)

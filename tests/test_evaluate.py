@@ -385,10 +385,15 @@ def test_vector_sim_falls_back_to_highway_where_this_machine_rounds_differently(
     assert json.loads(captured.out) == run_json(["--episodes", "3"], capsys)
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--rule"], "--sim vector: the rule policy reads highway-env's vehicles; use --sim highway"),
-    (["--planner"], "--sim vector: the planner reads highway-env's vehicles; use --sim highway"),
-    (["--proto", "random"], "--sim vector: --proto random draws z in episode order"),
-])
-def test_vector_sim_refuses_what_it_cannot_play_exactly(argv, message, capsys):
-    assert message in error_line([*argv, "--sim", "vector"], capsys)
+@pytest.mark.parametrize("reference", ["--rule", "--planner"])
+def test_vector_sim_gives_the_privileged_references_highways_metrics(reference, capsys):
+    """The rule policy reads each row's highway-env view (vector_env.highway_view), the planner
+    searches every row in one batch (planner.vector_policy): on 8 draws of the 72, the same
+    metrics and episode rewards as on highway-env."""
+    argv = [reference, "--episodes", "8"]
+    assert run_json([*argv, "--sim", "vector"], capsys) == run_json(argv, capsys)
+
+
+def test_vector_sim_refuses_what_it_cannot_play_exactly(capsys):
+    assert "--sim vector: --proto random draws z in episode order" in error_line(["--proto", "random", "--sim", "vector"],
+                                                                               capsys)
