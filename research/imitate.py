@@ -44,7 +44,7 @@ from maps import proto_plan
 
 IMITATE_ROUND = 20     # episodes per DAgger round (Config.imitate_round's default): the first round is the
                        # teacher's, then a fit after each
-IMITATE_EPOCHS = 5     # passes over all labels so far, per fit (with Config.imitate_replay: draws per new label)
+IMITATE_EPOCHS = 5     # passes over all labels so far, per fit (with Config.imitate_replay: imitate_fit_steps)
 IMITATE_BATCH = 256    # minibatch size of the fit
 IMITATE_LR = 1e-3      # Adam step size of the fit
 LABEL_STREAM = 2       # SeedSequence([seed, episode, LABEL_STREAM]): which of an episode's states are labelled
@@ -86,7 +86,6 @@ def imitate(run):
         stop = min(start + cfg.imitate_round, cfg.imitate_episodes)
         learned = None if start == 0 else maps_policy(master, worker, use_master=cfg.master)
         scenarios = (player.draw_fresh(range(start, stop)) if player.fresh else drawn[start:stop])
-        new = 0
         for first in range(start, stop, cfg.lockstep):
             episodes = range(first, min(first + cfg.lockstep, stop))
             venv = player.make_vector_env(env, len(episodes))
@@ -95,14 +94,13 @@ def imitate(run):
             for labelled, info in play_and_label(venv, group, TEACHERS[cfg.teacher], learned, masks):
                 for key in data:
                     data[key].extend(labelled[key])
-                new += len(labelled["label"])
                 progress["episode"] += 1
                 log.episode({"episode": progress["episode"], "phase": "imitate", "cycle": start // cfg.imitate_round,
                              **E.episode_stats(info)})
         if cfg.imitate_replay:
             for key in data:        # the newest imitate_replay labels
                 del data[key][:-cfg.imitate_replay]
-            stats = replay_fit(master, worker, data, new, optimizer, run.generator, cfg.master)
+            stats = replay_fit(master, worker, data, cfg.imitate_fit_steps, optimizer, run.generator, cfg.master)
         else:
             stats = fit(master, worker, data, optimizer, run.generator, cfg.master)
         log.update({"update": progress["updates"] + 1, "episode": progress["episode"], "phase": "imitate", **stats})
@@ -196,15 +194,14 @@ def accuracy(master, worker, m_obs, kinematics, labels, use_master):
         return (logits.argmax(-1) == labels).float().mean().item()
 
 
-def replay_fit(master, worker, data, new, optimizer, generator, use_master):
-    """fit's cross-entropy at a cost linear in the run (Config.imitate_replay): IMITATE_EPOCHS x
-    `new` (the round's new labels) samples in minibatches drawn uniformly from `data` (the newest
-    labels), so each label is drawn about IMITATE_EPOCHS times while it stays; returns the
+def replay_fit(master, worker, data, steps, optimizer, generator, use_master):
+    """fit's cross-entropy at a cost linear in the run (Config.imitate_replay): `steps` minibatches
+    drawn uniformly from `data` (the newest labels), whatever their number; returns the
     diagnostics (the last minibatch's loss, the accuracy over the kept labels, their number)."""
     m_obs = torch.as_tensor(np.stack(data["master"]))
     kinematics = torch.as_tensor(np.stack(data["kinematics"]))
     labels = torch.as_tensor(np.array(data["label"]))
-    for _ in range(max(1, IMITATE_EPOCHS * new // IMITATE_BATCH)):
+    for _ in range(steps):
         mb = torch.randint(len(labels), (IMITATE_BATCH,), generator=generator)
         loss = imitation_loss(master, worker, m_obs[mb], kinematics[mb], labels[mb], use_master)
         optimizer.zero_grad()

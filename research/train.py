@@ -27,7 +27,7 @@ import scenarios as S
 import train as T
 import vector_env as V
 from cli import ConfigError, entry_point, option
-from research.imitate import IMITATE_EPOCHS, IMITATE_ROUND, imitate
+from research.imitate import IMITATE_ROUND, imitate
 from research.networks import ThroughProtoPlan, make_networks
 from runfolder import Run, copy_networks, parse_run_args, run_command
 
@@ -71,10 +71,10 @@ class Config(T.Config):
     imitate_round: int = option(IMITATE_ROUND, "episodes per DAgger round of --imitate: the first round is the "
                                 "teacher's, a fit follows each (ours)", "[1, inf)")
     imitate_replay: int = option(0, "--imitate's fit: 0 refits every label so far after each round (DAgger's "
-                                 "aggregate, a cost quadratic in the run); N > 0 keeps the newest N labels and draws "
-                                 f"{IMITATE_EPOCHS} minibatch samples per new label from them, so each label is still "
-                                 f"seen about {IMITATE_EPOCHS} times at a cost linear in the run, for runs of 10^5 "
-                                 "episodes (ours)", "[0, inf)")
+                                 "aggregate, a cost quadratic in the run); N > 0 keeps the newest N labels and takes "
+                                 "--imitate-fit-steps minibatches drawn uniformly from them, a cost linear in the run, "
+                                 "for runs of 10^5 episodes (ours)", "[0, inf)")
+    imitate_fit_steps: int = option(300, "minibatches of each fit with --imitate-replay (ours)", "[1, inf)")
     imitate_label_share: float = option(1.0, "share of the states the learned policy visits that --imitate's teacher "
                                         "labels, drawn per episode and decision (the teacher's own round is labelled "
                                         "whole): below 1 the teacher's cost, most of a run's with the planner, falls "
