@@ -168,9 +168,7 @@ def plot(data, path):
     """SR against training episodes (log x), a panel per training set: the training fit, SR on the
     72 and on the test split (colours), MAPS solid with circles and no Master dashed with squares;
     the mean over seeds, each seed a small mark."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = X.pyplot()
     measures = [("training fit (its own configurations, sampling)", lambda r: r["training"]["fit"]),
                 ("SR on the 72", lambda r: r["k3"]["success_rate"]),
                 ("SR on the test split", lambda r: r["split"]["k3"]["success_rate"])]
