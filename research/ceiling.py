@@ -112,27 +112,6 @@ def report_lines(data):
             "(Student t).", "", *ceiling_lines(data)]
 
 
-def reference_metrics(split, jobs, cache):
-    """{reference: its metrics on the 72 (k3, k5) and on `split` (split: k3, k5)}
-    (research.experiments.evaluate_reference), kept in `cache` for the same split (by SHA-256):
-    the planners' episodes on highway-env are the slowest part of a report."""
-    key = {"split_sha256": X.file_digest(split), "references": REFERENCES}
-    if os.path.isfile(cache):
-        with open(cache) as f:
-            saved = json.load(f)
-        if saved["key"] == key:
-            return saved["references"]
-    items = [(name, where, k) for name in REFERENCES for where in ("72", split) for k in (3, 5)]
-    with X.job_pool(jobs) as map_jobs:
-        metrics = map_jobs(X.evaluate_reference, items)
-    references = {name: {"split": {}} for name in REFERENCES}
-    for (name, where, k), m in zip(items, metrics):
-        (references[name] if where == "72" else references[name]["split"])[f"k{k}"] = X.brief(m)
-    os.makedirs(os.path.dirname(cache) or ".", exist_ok=True)
-    X.atomic_write(cache, lambda f: json.dump({"key": key, "references": references}, f))
-    return references
-
-
 def ceiling(names, seeds, jobs, root, train=True, eval_episodes=100, split=research_train.TEST_SPLIT,
             command="python -m research.ceiling"):
     """Train (unless train=False) and evaluate every (run, seed) in RUNS' order, each seed's runs
@@ -150,7 +129,7 @@ def ceiling(names, seeds, jobs, root, train=True, eval_episodes=100, split=resea
                              "label_accuracy": label_accuracy(out)}
     if not runs:
         fail(f"no finished runs under {root} (run without --no-train)")
-    references = reference_metrics(split, jobs, f"{root}/references.json")
+    references = X.reference_metrics(REFERENCES, split, jobs, f"{root}/references.json")
     data = {"command": command, "eval_episodes": eval_episodes,
             "split": os.path.relpath(split, X.ROOT) if split.startswith(X.ROOT) else split,
             "split_sha256": X.file_digest(split), "runs": runs, "references": references}

@@ -639,6 +639,31 @@ def evaluate_reference(item):
         return evaluate(E.IntersectionEnv(scenarios, k), REFERENCES[name][1], 100, 0, each=where != "72")
 
 
+def reference_metrics(names, split, jobs, cache):
+    """{reference: its metrics on the 72 (k3, k5) and on `split` ("split": {k3, k5})}
+    (evaluate_reference) for the named REFERENCES, kept in the JSON file `cache` for the same
+    split (by SHA-256) and reused from it: the planners' episodes on highway-env are the slowest
+    part of a report. research.ceiling reads the same file format."""
+    saved = {"split_sha256": file_digest(split), "references": {}}
+    if os.path.isfile(cache):
+        with open(cache) as f:
+            found = json.load(f)
+        if found.get("split_sha256") == saved["split_sha256"]:
+            saved = found
+    missing = [name for name in names if name not in saved["references"]]
+    if missing:
+        items = [(name, where, k) for name in missing for where in ("72", split) for k in (3, 5)]
+        with job_pool(jobs) as map_jobs:
+            metrics = map_jobs(evaluate_reference, items)
+        for name in missing:
+            saved["references"][name] = {"split": {}}
+        for (name, where, k), m in zip(items, metrics):
+            (saved["references"][name] if where == "72" else saved["references"][name]["split"])[f"k{k}"] = brief(m)
+        os.makedirs(os.path.dirname(cache) or ".", exist_ok=True)
+        atomic_write(cache, lambda f: json.dump(saved, f))
+    return {name: saved["references"][name] for name in names}
+
+
 def brief(metrics):
     """An evaluation's metrics without the per-episode rewards (the summary's JSON stays small)."""
     return {k: v for k, v in metrics.items() if k != "episode_rewards"}
@@ -690,15 +715,11 @@ def generalization(root, ceiling_root, seeds, jobs=1, split=TEST_SPLIT):
     folders = [f"{r}/{v}-seed{s}" for variants, r in ((GENERALIZATION, root), (CEILING, ceiling_root))
                for v in variants for s in seeds]
     folders = [f for f in folders if os.path.isfile(f"{f}/summary.json")]
-    items = [(name, where, k) for name in REFERENCES for where in ("72", split) for k in (3, 5)]
-    with job_pool(jobs) as map_jobs:      # the references first: the planner's are the longest jobs
-        references = map_jobs(evaluate_reference, items)
+    refs = reference_metrics(list(REFERENCES), split, jobs, f"{root}/references.json")
+    with job_pool(jobs) as map_jobs:
         evaluations = map_jobs(functools.partial(evaluate_run, split=split), folders)
     runs = {f: {"k3": brief(r["k3"]), "k5": brief(r["k5"]), "split": {k: brief(m) for k, m in r["split"].items()}}
             for f, r in zip(folders, evaluations)}
-    refs = {name: {"split": {}} for name in REFERENCES}
-    for (name, where, k), metrics in zip(items, references):
-        (refs[name] if where == "72" else refs[name]["split"])[f"k{k}"] = brief(metrics)
     command = (f"python -m research.experiments generalization --root {root} --ceiling-root {ceiling_root} "
                f"--seeds {' '.join(map(str, seeds))}")
     data = {"split": split, "split_sha256": file_digest(split), "seeds": seeds, "runs": runs, "references": refs}

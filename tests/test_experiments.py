@@ -288,7 +288,8 @@ def test_the_generalization_table_is_the_mean_and_t_interval_over_the_finished_s
     references = {("planner", "72", 3): metrics(1.0, 0, 4.5, 100), ("planner", "72", 5): metrics(1.0, 0, 4.6, 100),
                   ("planner", split, 3): metrics(1.0, 0, 4.39, 200), ("planner", split, 5): metrics(0.99, 2, 4.4, 200),
                   ("rule", "72", 3): metrics(1.0, 0, 7.15, 100), ("rule", "72", 5): metrics(1.0, 0, 7.2, 100),
-                  ("rule", split, 3): metrics(0.685, 63, 7.0, 200), ("rule", split, 5): metrics(0.6, 80, 7.1, 200)}
+                  ("rule", split, 3): metrics(0.685, 63, 7.0, 200), ("rule", split, 5): metrics(0.6, 80, 7.1, 200),
+                  **{("planner-margin", where, k): metrics(0.9, 10, 5.0, 100) for where in ("72", split) for k in (3, 5)}}
 
     @contextlib.contextmanager
     def serial(jobs):
@@ -309,6 +310,10 @@ def test_the_generalization_table_is_the_mean_and_t_interval_over_the_finished_s
     assert rows["| " + X.GENERALIZATION_NAMES["imitate-planner"]][:4] == ["42", "60%", "40", "4"]
     assert rows["| " + X.REFERENCES["planner"][0]] == ["–", "100%", "0", "4.5", "100%", "0", "4.39", "0%", "100%", "99% |"]
     assert rows["| " + X.REFERENCES["rule"][0]][4] == "68.5%"
+    cached = json.loads((root / "references.json").read_text())      # kept for the next report of this split
+    assert cached["split_sha256"] == X.file_digest(split) and cached["references"] == data["references"]
+    monkeypatch.setattr(X, "evaluate_reference", lambda item: pytest.fail("a reference was evaluated again"))
+    X.generalization(str(root), str(ceiling), [42, 1, 2], split=split)
     assert rows["| 1"][:4] == ["80%", "20", "7", "10%"]                # the recipe's seed 1, under "Every seed"
 
 
