@@ -17,9 +17,11 @@ EPISODES episodes. Then:
     the full view (--worker-sees-all) does and the paper's does not    the proto-plan channel is;
     neither does                                                       the teacher or the network size is;
 
-and d = 8, 16 ask whether a wider channel carries more; the SR with z random and zero says what z
-carries; RL from the copy (`--init-from`, the default recipe on fresh configurations) whether reward
-improves on it. The DAgger runs label a quarter of the learned rounds' states and keep the newest
+and d = 8, 16 ask whether a wider channel carries more. The planner also knows every vehicle's
+route, which the paper's observation (Eqs. 2-4) does not hold: a copy that sees all of it
+(`--worker-sees-all --route-obs`) asks whether what the teacher decides on is observable. The SR
+with z random and zero says what z carries; RL from the copy (`--init-from`, the default recipe
+on fresh configurations) whether reward improves on it. The DAgger runs label a quarter of the learned rounds' states and keep the newest
 200,000 labels (DAGGER: the planner is most of a run's cost). Each run is `python -m
 research.train --seed S --out <root>/<run>-seedS <flags>`, evaluated as research.experiments.
 evaluate_run does (the 72: 100 uniform draws, seed 0, 3 and 5 learners, z random and zero; each
@@ -42,6 +44,7 @@ from research import train as research_train
 
 EPISODES = 100_000      # DAgger episodes of each imitation run: fresh configurations, never a pool
 RL_EPISODES = 10_000    # the default recipe's budget, for RL from the copy
+ROUTE_EPISODES = 20_000  # the route-observing copy's DAgger episodes (the copies' training fit is flat from ~5,000)
 DAGGER = ["--preset", "paper", "--imitate", "--teacher", "planner-margin", "--scenarios", research_train.FRESH,
           "--imitate-episodes", str(EPISODES), "--imitate-round", "512", "--lockstep", "256",
           "--imitate-replay", "200000", "--imitate-fit-steps", "300", "--imitate-label-share", "0.25"]
@@ -53,6 +56,10 @@ RUNS = {   # name: (what it is, its train flags for (root, seed))
                   f"the imitation has none), {RL_EPISODES:,} episodes on fresh configurations",
                   lambda root, seed: ["--no-obs-norm", "--init-from", f"{root}/dagger-seed{seed}", "--scenarios",
                                       research_train.FRESH, "--cycles", "1", "--episodes-per-cycle", str(RL_EPISODES)]),
+    "dagger-sees-all-route": (f"the full view and every vehicle's route (`--worker-sees-all --route-obs`: all the "
+                              f"planner knows), {ROUTE_EPISODES:,} episodes",
+                              lambda root, seed: [*DAGGER, "--worker-sees-all", "--route-obs", "--imitate-episodes",
+                                                  str(ROUTE_EPISODES)]),
     "dagger-d16": ("the paper's Workers, d = 16 (`--proto-dim 16`)", lambda root, seed: [*DAGGER, "--proto-dim", "16"]),
     "dagger-d8": ("the paper's Workers, d = 8 (`--proto-dim 8`)", lambda root, seed: [*DAGGER, "--proto-dim", "8"]),
 }
@@ -70,6 +77,7 @@ def label_accuracy(out):
 
 
 COLUMNS = [   # (header, metric of one run's record, shown in %): the tables of results/ceiling.md and docs/ceiling.md
+    ("training episodes", lambda r: r["training"]["train_episodes"], False),
     ("label accuracy (last fit)", lambda r: np.nan if r.get("label_accuracy") is None else r["label_accuracy"], True),
     ("training fit (last 10%)", lambda r: r["training"]["fit"], True),
     ("SR, the 72", lambda r: r["k3"]["success_rate"], True),
@@ -97,7 +105,7 @@ def ceiling_lines(data):
     rows = [(f"{name}: {RUNS[name][0]}", ", ".join(str(r["seed"]) for r in sorted(found[name], key=lambda r: r["seed"])),
              found[name]) for name in RUNS if name in found]
     refs = [(X.REFERENCES[name][0], "–", [data["references"][name]]) for name in REFERENCES if name in data["references"]]
-    return [f"`{data['command']}`: {EPISODES:,} DAgger episodes per imitation run (flags: `{' '.join(DAGGER)}`).", "",
+    return [f"`{data['command']}`. The DAgger runs' flags: `{' '.join(DAGGER)}`.", "",
             *X.seeds_table("run", rows, COLUMNS), "", "The references, on the same episodes:", "",
             *X.seeds_table("policy", refs, REFERENCE_COLUMNS)]
 
