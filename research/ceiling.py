@@ -105,9 +105,11 @@ def ceiling_lines(data):
     rows = [(f"{name}: {RUNS[name][0]}", ", ".join(str(r["seed"]) for r in sorted(found[name], key=lambda r: r["seed"])),
              found[name]) for name in RUNS if name in found]
     refs = [(X.REFERENCES[name][0], "–", [data["references"][name]]) for name in REFERENCES if name in data["references"]]
+    missing = [name for name in RUNS if name not in found]
     return [f"`{data['command']}`. The DAgger runs' flags: `{' '.join(DAGGER)}`.", "",
-            *X.seeds_table("run", rows, COLUMNS), "", "The references, on the same episodes:", "",
-            *X.seeds_table("policy", refs, REFERENCE_COLUMNS)]
+            *X.seeds_table("run", rows, COLUMNS),
+            *(["", f"Not in these results (not run): {', '.join(missing)}."] if missing else []), "",
+            "The references, on the same episodes:", "", *X.seeds_table("policy", refs, REFERENCE_COLUMNS)]
 
 
 def report_lines(data):
