@@ -36,7 +36,6 @@ import sys
 
 import numpy as np
 
-import scenarios as S
 from cli import SEEDS, Parser, entry_point, fail, number
 from research import experiments as X
 from research import scaling as Z
@@ -156,16 +155,9 @@ def main(argv=None):
     parser.add_argument("--jobs", type=number(int, "[1, inf)"), default=1,
                         help="parallel processes (the training runs, then the evaluations)")
     parser.add_argument("--root", default="runs/ceiling", help="where the run folders go")
-    parser.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
-    parser.add_argument("--eval-episodes", type=number(int, "[1, inf)"), default=100,
-                        help="evaluation episodes on the 72 (seed 0)")
-    parser.add_argument("--split", default=research_train.TEST_SPLIT,
-                        help="the unseen configurations evaluated on, each once (default splits/test.json)")
+    Z.add_evaluation_arguments(parser)
     args = parser.parse_args(argv)
-    try:
-        S.load_scenarios(args.split)
-    except S.ScenarioError as e:
-        fail(f"--split: {e}")
+    Z.check_split(args.split)
     if "dagger-rl" in args.runs and "dagger" not in args.runs and not args.no_train:
         missing = [s for s in args.seeds if not os.path.isfile(f"{args.root}/dagger-seed{s}/summary.json")]
         if missing:

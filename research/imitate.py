@@ -44,7 +44,7 @@ from maps import proto_plan
 
 IMITATE_ROUND = 20     # episodes per DAgger round (Config.imitate_round's default): the first round is the
                        # teacher's, then a fit after each
-IMITATE_EPOCHS = 5     # passes over all labels so far, per fit (with Config.imitate_replay: imitate_fit_steps)
+IMITATE_EPOCHS = 5     # passes over all labels so far, per fit (with Config.imitate_replay: imitate_fit_steps draws)
 IMITATE_BATCH = 256    # minibatch size of the fit
 IMITATE_LR = 1e-3      # Adam step size of the fit
 LABEL_STREAM = 2       # SeedSequence([seed, episode, LABEL_STREAM]): which of an episode's states are labelled
@@ -69,7 +69,7 @@ def imitate(run):
     decision). After each round the Master's policy net and the Worker's policy net are fitted
     together by cross-entropy (fit), the Worker reading [kinematics, Master mean z] (z = 0 with
     --no-master: the ceiling of a Worker that sees only its own state; with --worker-sees-all also
-    s^M): on all labels so far, or with cfg.imitate_replay on the newest labels (replay_fit).
+    s^M): on all labels so far, or with cfg.imitate_replay on the newest labels (fit).
     run: a runfolder.Run (its networks, its player's 3-learner env on the 72, cfg.scenarios or
     fresh configurations, its progress counters and log, and its PPO generator, which shuffles the
     labels). Plays cfg.imitate_episodes episodes, a round's episodes cfg.lockstep at a time
@@ -100,9 +100,8 @@ def imitate(run):
         if cfg.imitate_replay:
             for key in data:        # the newest imitate_replay labels
                 del data[key][:-cfg.imitate_replay]
-            stats = replay_fit(master, worker, data, cfg.imitate_fit_steps, optimizer, run.generator, cfg.master)
-        else:
-            stats = fit(master, worker, data, optimizer, run.generator, cfg.master)
+        stats = fit(master, worker, data, optimizer, run.generator, cfg.master,
+                    cfg.imitate_fit_steps if cfg.imitate_replay else 0)
         log.update({"update": progress["updates"] + 1, "episode": progress["episode"], "phase": "imitate", **stats})
         progress["updates"] += 1
 
@@ -162,22 +161,34 @@ def play_and_label(venv, scenarios, teacher, learned=None, masks=None):
     return [(labelled[b], {key: value[b] for key, value in info.items()}) for b in range(venv.num_envs)]
 
 
-def fit(master, worker, data, optimizer, generator, use_master):
-    """IMITATE_EPOCHS passes of cross-entropy over all labelled states; returns the diagnostics
-    (the last minibatch's loss, the accuracy over all labels, their number)."""
+def fit(master, worker, data, optimizer, generator, use_master, steps=0):
+    """Cross-entropy on the labelled states: IMITATE_EPOCHS passes over all of them (DAgger's
+    aggregate), or with steps > 0 (Config.imitate_replay: data holds the newest labels) that many
+    minibatches drawn uniformly from them, a cost that does not grow with their number. Returns
+    the diagnostics (the last minibatch's loss, the accuracy over all labels, their number)."""
     m_obs = torch.as_tensor(np.stack(data["master"]))               # (N, 4 * N_max); 7 * N_max: --route-obs
     kinematics = torch.as_tensor(np.stack(data["kinematics"]))      # (N, 4); (N, 7): --route-obs
     labels = torch.as_tensor(np.array(data["label"]))               # (N,)
-    for _ in range(IMITATE_EPOCHS):
-        permutation = torch.randperm(len(labels), generator=generator)
-        for start in range(0, len(labels), IMITATE_BATCH):
-            mb = permutation[start:start + IMITATE_BATCH]
-            loss = imitation_loss(master, worker, m_obs[mb], kinematics[mb], labels[mb], use_master)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
+    for mb in minibatches(len(labels), generator, steps):
+        loss = imitation_loss(master, worker, m_obs[mb], kinematics[mb], labels[mb], use_master)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
     return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy(master, worker, m_obs, kinematics, labels,
                                                                        use_master), "imitate/samples": len(labels)}
+
+
+def minibatches(n, generator, steps=0):
+    """The label indices of fit's minibatches: IMITATE_EPOCHS shuffled passes over n labels, or
+    `steps` uniform draws of IMITATE_BATCH of them."""
+    if steps:
+        for _ in range(steps):
+            yield torch.randint(n, (IMITATE_BATCH,), generator=generator)
+        return
+    for _ in range(IMITATE_EPOCHS):
+        permutation = torch.randperm(n, generator=generator)
+        for start in range(0, n, IMITATE_BATCH):
+            yield permutation[start:start + IMITATE_BATCH]
 
 
 def imitation_loss(master, worker, m_obs, kinematics, labels, use_master):
@@ -192,20 +203,3 @@ def accuracy(master, worker, m_obs, kinematics, labels, use_master):
     with torch.no_grad():
         logits = worker(torch.cat([kinematics, proto_plan(master, m_obs, use_master), m_obs], -1))
         return (logits.argmax(-1) == labels).float().mean().item()
-
-
-def replay_fit(master, worker, data, steps, optimizer, generator, use_master):
-    """fit's cross-entropy at a cost linear in the run (Config.imitate_replay): `steps` minibatches
-    drawn uniformly from `data` (the newest labels), whatever their number; returns the
-    diagnostics (the last minibatch's loss, the accuracy over the kept labels, their number)."""
-    m_obs = torch.as_tensor(np.stack(data["master"]))
-    kinematics = torch.as_tensor(np.stack(data["kinematics"]))
-    labels = torch.as_tensor(np.array(data["label"]))
-    for _ in range(steps):
-        mb = torch.randint(len(labels), (IMITATE_BATCH,), generator=generator)
-        loss = imitation_loss(master, worker, m_obs[mb], kinematics[mb], labels[mb], use_master)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    return {"imitate/loss": loss.item(), "imitate/accuracy": accuracy(master, worker, m_obs, kinematics, labels,
-                                                                       use_master), "imitate/samples": len(labels)}

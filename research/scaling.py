@@ -274,6 +274,23 @@ def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_e
     return data
 
 
+def add_evaluation_arguments(parser):
+    """--no-train, --eval-episodes and --split: how a study's runs are evaluated (research.ceiling's too)."""
+    parser.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
+    parser.add_argument("--eval-episodes", type=number(int, "[1, inf)"), default=100,
+                        help="evaluation episodes on the 72 (seed 0)")
+    parser.add_argument("--split", default=research_train.TEST_SPLIT,
+                        help="the unseen configurations evaluated on, each once (default splits/test.json)")
+
+
+def check_split(path):
+    """--split: a scenario file, or one error line before any run starts."""
+    try:
+        S.load_scenarios(path)
+    except S.ScenarioError as e:
+        fail(f"--split: {e}")
+
+
 @entry_point
 def main(argv=None):
     parser = Parser(description=__doc__.split("\n")[0], prog="python -m research.scaling")
@@ -292,19 +309,12 @@ def main(argv=None):
     parser.add_argument("--jobs", type=number(int, "[1, inf)"), default=2,
                         help="parallel processes (the training runs, then the evaluations)")
     parser.add_argument("--root", default="runs/scaling", help="where the run folders go")
-    parser.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
-    parser.add_argument("--eval-episodes", type=number(int, "[1, inf)"), default=100,
-                        help="evaluation episodes on the 72 (seed 0)")
+    add_evaluation_arguments(parser)
     parser.add_argument("--sweep", action="store_true", help="also the batch-size sweep that chose the default "
                         f"recipe: {', '.join(SWEEP)} ({SWEEP_RUN[1]:,} episodes on the 72, --sweep-seeds)")
     parser.add_argument("--sweep-seeds", type=number(int, SEEDS), nargs="+", default=[42])
-    parser.add_argument("--split", default=research_train.TEST_SPLIT,
-                        help="the unseen configurations evaluated on, each once (default splits/test.json)")
     args = parser.parse_args(argv)
-    try:
-        S.load_scenarios(args.split)
-    except S.ScenarioError as e:
-        fail(f"--split: {e}")
+    check_split(args.split)
     flags = shlex.split(args.flags)
     for v in args.variants:          # a bad --flags: one line before any run starts
         for t in args.train:
