@@ -5,11 +5,12 @@
     python -m research.train --preset paper --imitate --teacher planner --scenarios splits/train.json
                                                           # the planner's copy, on 1,000 generated
                                                           # configurations (the ceiling)
+    python -m research.ceiling                                     # at scale, on fresh configurations
 
 Instead of PPO, the Master and the Workers are trained end to end, by supervised learning, to
 copy a privileged teacher with DAgger (Ross et al. 2011): the rule-based reference policy
 (scenarios.rule_policy, --teacher rule) or the receding-horizon planner (planner.planner_policy,
---teacher planner). The gradient of the Worker's cross-entropy flows through z into the Master.
+--teacher planner; with a safety margin, --teacher planner-margin). The gradient of the Worker's cross-entropy flows through z into the Master.
 What it reaches is what these networks can represent when the learning signal is not the problem
 (docs/investigation.md). The run folder is train.py's: episodes are logged as phase
 "imitate", each fit as one line of updates.jsonl, and evaluate.py reads the result like any MAPS
@@ -17,13 +18,15 @@ run. Constants are ours.
 
 Play. A round's episodes are played cfg.lockstep at a time in lockstep on the vector env
 (vector_env.py, bit-identical to env.IntersectionEnv), the learned policy's forward passes
-batched over the rows still running. The teachers label every running row: the rule policy
+batched over the rows still running. The teachers label the running rows: the rule policy
 reads highway-env's vehicles, so each row on its own, on a highway-env view of the row
-(vector_env.row_by_row with highway_view); the planner searches all of them in one batch
-(planner.vector_policy), each row as planner.planner_policy would. Every policy here is
+(rule_teacher, vector_env.highway_view); the planner searches all of them in one batch
+(planner.planner_actions), each row as planner.planner_policy would. Every policy here is
 deterministic, so an episode's only draw is its configuration: episode n plays the n-th of one
 sequence seeded cfg.seed + 1, drawn before play (drawn_configurations), the draws
-env.IntersectionEnv makes when it plays the episodes one by one. So with --lockstep 1 every
+env.IntersectionEnv makes when it plays the episodes one by one (with --scenarios fresh, its own
+fresh configuration; with --imitate-label-share, which of its decisions are labelled is drawn
+from its own stream too, label_masks). So with --lockstep 1 every
 episode, label and fit is that of the same DAgger played on env.IntersectionEnv, number for
 number; with more, the teacher's round is the same (tests/test_research_train.py), and a learned
 round could differ only where a batched forward pass rounds a near-tie of the Worker's logits
