@@ -26,7 +26,7 @@ folder names the budget and the training set, not --flags, so another recipe nee
 sampling), the Master's final log-std (updates.jsonl; none without a Master), wall and CPU seconds
 (summary.json). Writes results/scaling.md (every configuration's mean and 95% CI over the seeds,
 then every run), results/scaling.json and results/scaling.png (SR against training episodes, log
-x: training fit, SR on the 72 and on the test split; MAPS solid, no Master dashed);
+x: training fit, SR on the 72 and on the test split; a line style per variant: MAPS solid, no Master dashed);
 `python -m research.tables` renders the tables of docs/scaling.md from the JSON.
 
 --sweep adds the batch-size sweep that chose the default recipe (SWEEP): the prototype's
@@ -48,7 +48,13 @@ from research import train as research_train
 from runfolder import read_episodes
 
 VARIANTS = {"maps": ("MAPS, the default recipe", []),      # name: (what it is, train flags)
-            "no-master": ("no Master (`--no-master`: z = 0, the recipe's control)", ["--no-master"])}
+            "no-master": ("no Master (`--no-master`: z = 0, the recipe's control)", ["--no-master"]),
+            "fixed-std": ("MAPS, the Master's std fixed (`--fixed-master-std`: z's noise stays at its initial 0.2)",
+                          ["--fixed-master-std"]),
+            "no-master-entropy": ("MAPS, no entropy bonus on the Master (`--master-ent-coef 0`)",
+                                  ["--master-ent-coef", "0"])}
+STUDY = ["maps", "no-master"]     # the variants run by default; the other two ask whether z's noise bounds it
+STYLES = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D")]     # the plot's line and marker, in VARIANTS' order
 TRAIN_SETS = {"72": ("the 72 configurations", []),
               "fresh": ("fresh configurations (`--scenarios fresh`: a new one every episode)",
                         ["--scenarios", research_train.FRESH])}
@@ -166,8 +172,8 @@ def runs_table(runs):
 
 def plot(data, path):
     """SR against training episodes (log x), a panel per training set: the training fit, SR on the
-    72 and on the test split (colours), MAPS solid with circles and no Master dashed with squares;
-    the mean over seeds, each seed a small mark."""
+    72 and on the test split (colours), a line and marker per variant (STYLES: MAPS solid with circles,
+    no Master dashed with squares); the mean over seeds, each seed a small mark."""
     plt = X.pyplot()
     measures = [("training fit (its own configurations, sampling)", lambda r: r["training"]["fit"]),
                 ("SR on the 72", lambda r: r["k3"]["success_rate"]),
@@ -175,7 +181,7 @@ def plot(data, path):
     fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 5), sharey=True)
     found = groups(data["runs"])
     for ax, (train, (title, _)) in zip(axes, TRAIN_SETS.items()):
-        for v, (style, marker) in zip(VARIANTS, (("-", "o"), ("--", "s"))):
+        for v, (style, marker) in zip(VARIANTS, STYLES):
             points = [(episodes, records) for (variant, t, episodes), records in found if (variant, t) == (v, train)]
             for n, (_, f) in enumerate(measures):
                 if points:
@@ -188,10 +194,11 @@ def plot(data, path):
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate (mean over seeds; small marks: each seed)")
     handles = [plt.Line2D([], [], color=f"C{n}", label=label) for n, (label, _) in enumerate(measures)]
+    present = {variant for (variant, _, _), _ in found}
     handles += [plt.Line2D([], [], color="k", ls=style, marker=marker, label=VARIANTS[v][0].split(" (")[0])
-                for v, (style, marker) in zip(VARIANTS, (("-", "o"), ("--", "s")))]
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
+                for v, (style, marker) in zip(VARIANTS, STYLES) if v in present]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), fontsize=8)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -301,8 +308,10 @@ def main(argv=None):
                         help="training sets: 72 (the 72 configurations) and fresh (--scenarios fresh: a new "
                         "configuration every episode, past the gap and background filters and the test split, not "
                         "checked for needing coordination)")
-    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
-                        help="maps (the default recipe) and no-master (its --no-master control)")
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=STUDY,
+                        help="maps (the default recipe) and no-master (its --no-master control), the default; "
+                        "fixed-std (--fixed-master-std) and no-master-entropy (--master-ent-coef 0): the recipe with "
+                        "the Master's exploration noise held down")
     parser.add_argument("--flags", default="", help="train flags on top of the default recipe for every run, "
                         "quoted (e.g. \"--episodes-per-update 64\"; one flag alone: --flags=--no-obs-norm); the "
                         "run folders do not name them: give another --root")

@@ -42,6 +42,8 @@ class Config(T.Config):
                                 choices=("own", "team"))
     master_ent_coef: float = option(-1.0, "the Master's own entropy bonus; < 0: the same as --ent-coef (ours)",
                                     "(-inf, inf)")
+    fixed_master_std: bool = option(False, "the Master's log-std stays at --log-std-init, never trained: its "
+                                    "exploration noise cannot grow under the entropy bonus (ours)")
     squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
     # the levers (docs/levers.md)
     differentiable_proto: bool = option(False, "the Workers' PPO loss also trains the Master's policy through z "
@@ -197,6 +199,8 @@ class Player(T.Player):
             copy_networks(cfg.init_from, self.master, self.worker)
             with torch.no_grad():       # exploration restarts from --log-std-init (imitation never trains it)
                 self.master.log_std.fill_(cfg.log_std_init)
+        if cfg.fixed_master_std:        # no gradient reaches it, so Adam leaves it where it starts
+            self.master.log_std.requires_grad_(False)
         self.sampler = S.PrioritizedSampler(len(self.envs["phase2"].scenarios)) if cfg.prioritized_scenarios else None
         self.drawn = {}                 # episode number: the configuration index the sampler drew for it
 

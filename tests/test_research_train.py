@@ -88,6 +88,18 @@ def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
     assert worker_0 == worker_10    # the first update: identical data, identical Worker loss
 
 
+def test_fixed_master_std_keeps_the_log_std_at_its_start_while_the_masters_mean_learns(tmp_path):
+    """--fixed-master-std (ours): under an entropy bonus that widens the Gaussian (the test above),
+    the log-std stays exactly at --log-std-init, and the Master's mean network still trains."""
+    cfg = smoke(tmp_path / "fixed", master_ent_coef=10.0, cycles=1, log_std_init=-1.6, fixed_master_std=True)
+    start = R.Player(cfg).master.state_dict()
+    R.train(cfg)
+    state = load(cfg.out)
+    assert torch.equal(state["master"]["log_std"], torch.full_like(start["log_std"], -1.6))
+    weights = [k for k in start if k.startswith("policy_net") and k.endswith("weight")]
+    assert weights and all(not torch.equal(state["master"][k], start[k]) for k in weights)
+
+
 
 
 def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
