@@ -54,10 +54,10 @@ class LeverWorker(Worker):
     """
 
     def __init__(self, proto_dim=4, obs_norm=False, features=4, n_max=5, central_value=False, sees_all=False,
-                 reads_master_obs=False):
+                 reads_master_obs=False, hidden=(64, 32, 16, 8)):
         self.master_obs_dim = features * n_max     # read by input_dims, within Worker.__init__
         self.central_value, self.sees_all = central_value, sees_all
-        super().__init__(proto_dim=proto_dim, obs_norm=obs_norm, features=features)
+        super().__init__(proto_dim=proto_dim, hidden=hidden, obs_norm=obs_norm, features=features)
         self.reads_master_obs = reads_master_obs or central_value or sees_all
         self.value_norm = RunningNorm((), clip=math.inf) if central_value else None
 
