@@ -45,7 +45,8 @@ from maps import Master
 from research import experiments as X
 from research import scaling as Z
 from research import train as research_train
-from research.imitate import IMITATE_LR, TEACHERS, accuracy, imitation_loss, minibatches, play_and_label
+from maps import proto_plan
+from research.imitate import IMITATE_LR, TEACHERS, imitation_loss, minibatches, play_and_label
 from research.networks import LeverWorker
 
 EPISODES = 8192      # fresh configurations the planner labels for the fit
@@ -105,6 +106,17 @@ def make_model(options, seed):
     return master, worker
 
 
+def agreement(master, worker, data, use_master):
+    """(accuracy, decelerate recall): the share of the labels the deterministic model (argmax of
+    the Worker's logits) agrees with, and of the teacher's decelerate labels (the minority, the
+    decisions that yield) it gets right."""
+    m_obs, own, labels = data
+    with torch.no_grad():
+        chosen = worker(torch.cat([own, proto_plan(master, m_obs, use_master), m_obs], -1)).argmax(-1)
+    yields = labels == E.DECELERATE
+    return (chosen == labels).float().mean().item(), (chosen[yields] == E.DECELERATE).float().mean().item()
+
+
 def fit_model(master, worker, train, steps, seed, use_master):
     """Fit the policy nets to the labels (imitation_loss), `steps` uniform minibatches; returns
     the accuracy curve [(step, accuracy on a fixed sample of the training labels)]."""
@@ -119,7 +131,7 @@ def fit_model(master, worker, train, steps, seed, use_master):
         loss.backward()
         optimizer.step()
         if n % every == 0 or n == steps:
-            curve.append((n, accuracy(master, worker, m_obs[sample], own[sample], labels[sample], use_master)))
+            curve.append((n, agreement(master, worker, (m_obs[sample], own[sample], labels[sample]), use_master)[0]))
     return curve
 
 
@@ -153,9 +165,11 @@ def capacity(models, seed, episodes, held_out, steps, eval_episodes, split, comm
         master, worker = make_model(options, seed)
         views = {key: view(data, route) for key, data in labelled.items()}
         curve = fit_model(master, worker, views["train"], steps, seed, use_master)
+        agreed = {key: agreement(master, worker, v, use_master) for key, v in views.items()}
         results[name] = {
             "parameters": sum(p.numel() for net in (master.policy_net, worker.policy_net) for p in net.parameters()),
-            "curve": curve, "accuracy": {key: accuracy(master, worker, *v, use_master) for key, v in views.items()},
+            "curve": curve, "accuracy": {key: a for key, (a, _) in agreed.items()},
+            "decelerate_recall": {key: r for key, (_, r) in agreed.items()},
             "k3": closed_loop(master, worker, use_master, route, S.configurations(), eval_episodes, 0),
             "split": closed_loop(master, worker, use_master, route, test), "cpu_seconds": time.process_time() - start}
         print(f"{name}: {results[name]['accuracy']}, SR 72 {results[name]['k3']['success_rate']}, "
@@ -172,6 +186,8 @@ COLUMNS = [   # (header, metric of one model's record, shown in %): results/capa
     ("label accuracy, training", lambda r: r["accuracy"]["train"], True),
     ("held-out fresh", lambda r: r["accuracy"]["held_out"], True),
     ("test split's states", lambda r: r["accuracy"]["test"], True),
+    ("decelerate labels right, held-out fresh", lambda r: r["decelerate_recall"]["held_out"], True),
+    ("decelerate labels right, test split's states", lambda r: r["decelerate_recall"]["test"], True),
     ("SR driving, the 72", lambda r: r["k3"]["success_rate"], True),
     ("SR driving, test split", lambda r: r["split"]["success_rate"], True),
     ("CPU [s]", lambda r: r["cpu_seconds"], False)]
@@ -194,7 +210,9 @@ def capacity_lines(data):
 def report_lines(data):
     """results/capacity.md."""
     return ["# The capacity check: MAPS's networks fitted offline to the margin planner's decisions", "",
-            "Label accuracy: the share of the labels the deterministic model (argmax) agrees with. SR driving: "
+            "Label accuracy: the share of the labels the deterministic model (argmax) agrees with; decelerate labels "
+            "right: the share of the teacher's decelerate labels (the minority: the decisions that yield) it gets right. "
+            "SR driving: "
             f"the fitted model alone, {data['eval_episodes']} episodes drawn uniformly from the 72 with seed 0, and each "
             f"configuration of {data['split']} once; 3 learners.", "", *capacity_lines(data), "",
             "Each fit's accuracy on a fixed sample of its training labels, by minibatch:", "",
