@@ -2,6 +2,8 @@
 
     python -m research.capacity                                   # every model of MODELS, seed 42
     python -m research.capacity --episodes 1024 --steps 2000 --models paper wide    # a quick look
+    python -m research.capacity --episodes 32768 --models paper no-master sees-all-route-wide \
+        --report capacity-more-data                               # four times the labels
 
 The DAgger copies of docs/ceiling.md stay far from their teacher on unseen configurations, and
 their fit is flat long before the end of a run. That is the teacher (its decisions may be too
@@ -29,6 +31,7 @@ Writes results/capacity.md and .json; `python -m research.tables` renders docs/c
 table from the JSON. Constants are ours.
 """
 import os
+import re
 import shlex
 import sys
 import time
@@ -39,7 +42,7 @@ import torch
 import env as E
 import scenarios as S
 import vector_env as V
-from cli import SEEDS, Parser, entry_point, number
+from cli import SEEDS, Parser, entry_point, fail, number
 from evaluate import maps_policy, summarize
 from maps import Master
 from research import experiments as X
@@ -143,9 +146,9 @@ def closed_loop(master, worker, use_master, route, scenarios, draws=None, seed=N
     return X.brief(summarize([{key: value[b] for key, value in info.items()} for b in range(len(info["steps"]))], 3))
 
 
-def capacity(models, seed, episodes, held_out, steps, eval_episodes, split, command):
+def capacity(models, seed, episodes, held_out, steps, eval_episodes, split, command, report="capacity"):
     """Label the fresh configurations, the held-out ones and the split's; fit and measure every
-    model; write results/capacity.md and .json."""
+    model; write results/REPORT.md and .json."""
     refused = research_train.held_out_forms()
     fresh = research_train.fresh_configurations(seed, list(range(episodes + held_out)), refused)
     test = S.load_scenarios(split)
@@ -177,7 +180,7 @@ def capacity(models, seed, episodes, held_out, steps, eval_episodes, split, comm
     data = {"command": command, "seed": seed, "teacher": TEACHER, "steps": steps, "eval_episodes": eval_episodes,
             "split": os.path.relpath(split, X.ROOT) if split.startswith(X.ROOT) else split,
             "split_sha256": X.file_digest(split), "labels": teacher, "models": results}
-    X.write_report("capacity", report_lines(data), data)
+    X.write_report(report, report_lines(data), data)
     return data
 
 
@@ -234,13 +237,16 @@ def main(argv=None):
                         help="closed-loop episodes on the 72 (seed 0)")
     parser.add_argument("--split", default=research_train.TEST_SPLIT,
                         help="the unseen configurations labelled and driven, each once (default splits/test.json)")
+    parser.add_argument("--report", default="capacity", help="the results' name: results/REPORT.md and .json")
     args = parser.parse_args(argv)
+    if not re.fullmatch(r"[\w-]+", args.report):
+        fail(f"--report {args.report!r}: a name of letters, digits, '_' and '-' (it names results/REPORT.md)")
     Z.check_split(args.split)
     torch.set_num_threads(1)
     V.check_against_highway(S.configurations())
     command = " ".join(["python -m research.capacity", *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
     capacity(args.models, args.seed, args.episodes, args.held_out, args.steps, args.eval_episodes,
-             os.path.abspath(args.split), command)
+             os.path.abspath(args.split), command, args.report)
     return 0
 
 
