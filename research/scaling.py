@@ -6,6 +6,8 @@
     python -m research.scaling --flags "--episodes-per-update 64" --root runs/scaling-b64   # another recipe
     python -m research.scaling --episodes 10000 100000 --no-train   # tabulate the runs that have finished
     python -m research.scaling --episodes 10000 --seeds 42 --sweep  # and the batch-size sweep (SWEEP)
+    python -m research.scaling --variants fixed-std no-master-entropy --train fresh --episodes 100000
+                                                                # the recipe with z's noise held down
 
 Each run is `python -m research.train --seed S --out <root>/<variant>-<train>-<episodes>-seedS
 [--flags] [--no-master] [--scenarios fresh] --cycles 1 --episodes-per-cycle N` (train.py when no
