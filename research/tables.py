@@ -34,12 +34,13 @@ DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "vari
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
               "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md", "ceiling": "docs/ceiling.md",
               "capacity": "docs/ceiling.md", "capacity-more-data": "docs/ceiling.md",
+              "capacity-16k": "docs/ceiling.md",
               **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
            "scaling": ["scaling"], "scaling-sweep": ["scaling"], "ceiling": ["ceiling"], "capacity": ["capacity"],
-           "capacity-more-data": ["capacity-more-data"],
+           "capacity-more-data": ["capacity-more-data"], "capacity-16k": ["capacity-16k"],
            "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
@@ -372,10 +373,10 @@ def pretrained_blocks(pretrained):
 
 def load_results(results):
     """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json,
-    levers.json, scaling.json, ceiling.json, capacity.json and capacity-more-data.json."""
+    levers.json, scaling.json, ceiling.json, capacity.json, capacity-more-data.json and capacity-16k.json."""
     data = {}
     for name in ("table2", "investigation", "analyses", "generalization", "levers", "scaling", "ceiling", "capacity",
-                 "capacity-more-data"):
+                 "capacity-more-data", "capacity-16k"):
         with open(f"{results}/{name}.json") as f:
             data[name] = json.load(f)
     return data
@@ -414,7 +415,8 @@ def doc_tables(root="."):
               "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"]),
               "scaling": scaling_lines(data["scaling"]), "scaling-sweep": sweep_lines(data["scaling"]),
               "ceiling": ceiling_lines(data["ceiling"]), "capacity": capacity_lines(data["capacity"]),
-              "capacity-more-data": capacity_lines(data["capacity-more-data"])}
+              "capacity-more-data": capacity_lines(data["capacity-more-data"]),
+              "capacity-16k": capacity_lines(data["capacity-16k"])}
     for name, lines in tables.items():
         label = made_by({source: data[source] for source in SOURCES[name]})
         tables[name] = lines + [""] + label if label else lines
