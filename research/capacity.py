@@ -2,8 +2,9 @@
 
     python -m research.capacity                                   # every model of MODELS, seed 42
     python -m research.capacity --episodes 1024 --steps 2000 --models paper wide    # a quick look
-    python -m research.capacity --episodes 32768 --models paper no-master sees-all-route-wide \
-        --report capacity-more-data                               # four times the labels
+    python -m research.capacity --episodes 32768 --models paper sees-all-route-wide \
+        --report capacity-more-data                               # four times the configurations
+    python -m research.capacity --episodes 16384 --steps 40000 --models paper --report capacity-16k
 
 The DAgger copies of docs/ceiling.md stay far from their teacher on unseen configurations, and
 their fit is flat long before the end of a run. That is the teacher (its decisions may be too
@@ -20,15 +21,17 @@ measured four ways:
 
     label accuracy on its training labels           can it represent the decisions (the fit)?
     ... on HELD_OUT other fresh configurations      does the fit carry over to unseen ones?
+        (the episodes numbered after the fit's)
     ... on the test split's states                  ... to unseen ones that need coordination
                                                     (labelled, the planner driving; never fitted)
     SR driving by itself on the 72 and the test     what a copy that accurate does in closed loop
     split (deterministic, 3 learners)               (behaviour cloning: its errors compound)
 
-If the widest model that sees everything the planner knows fits its labels and the paper's does
-not, the networks bound the copy; if none does, the teacher is not learnable from these labels.
-Writes results/capacity.md and .json; `python -m research.tables` renders docs/ceiling.md's
-table from the JSON. Constants are ours.
+If the widest model that sees everything the planner knows fits and predicts the held-out labels
+and the paper's does not, the networks bound the copy; if none predicts them, the teacher is not
+learnable from this many configurations (more of them, --episodes, tells which). Writes
+results/capacity.md and .json (--report names another pair); `python -m research.tables` renders
+docs/ceiling.md's tables from them. Constants are ours.
 """
 import os
 import re
@@ -72,11 +75,11 @@ MODELS = {   # name: (what it is, its options: proto_dim, master (z used?), sees
 }
 
 
-def label(scenarios, seed):
+def label(scenarios):
     """The teacher driving one episode of each scenario, LOCKSTEP at a time: {"master": (N, 7 *
     N_MAX) s^M, "kinematics": (N, 7) the learner's own state, "label": (N,) the teacher's action},
     every vehicle's observation with its route (--route-obs; view drops it), and the teacher's
-    success rate on them. seed only names what is labelled (deterministic play draws nothing)."""
+    success rate on them. The teacher and the env are deterministic: play draws nothing."""
     data, successes = {"master": [], "kinematics": [], "label": []}, []
     for start in range(0, len(scenarios), LOCKSTEP):
         group = scenarios[start:start + LOCKSTEP]
@@ -155,7 +158,7 @@ def capacity(models, seed, episodes, held_out, steps, eval_episodes, split, comm
     labelled, teacher = {}, {}
     for name, scenarios in (("train", fresh[:episodes]), ("held_out", fresh[episodes:]), ("test", test)):
         start = time.process_time()
-        labelled[name], success = label(scenarios, seed)
+        labelled[name], success = label(scenarios)
         teacher[name] = {"episodes": len(scenarios), "labels": len(labelled[name]["label"]), "success_rate": success,
                          "accelerate_share": float(np.mean(labelled[name]["label"] == E.ACCELERATE)),
                          "cpu_seconds": time.process_time() - start}

@@ -13,7 +13,7 @@ def test_the_labels_are_the_teachers_and_the_paper_view_is_the_plain_observation
     """label() drives with the margin planner and keeps every learner's state with its route; view()
     without the route gives back exactly what the paper's observation (Eqs. 2-4) holds."""
     scenarios = S.configurations()[:4]
-    data, success = C.label(scenarios, 0)
+    data, success = C.label(scenarios)
     assert success == 1.0                      # the margin planner solves the 72
     assert data["master"].shape[1:] == (E.N_ROUTE_FEATURES * E.N_MAX,) and data["kinematics"].shape[1:] == (7,)
     assert set(np.unique(data["label"])) <= {E.DECELERATE, E.ACCELERATE}
