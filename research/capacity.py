@@ -51,8 +51,7 @@ from maps import Master
 from research import experiments as X
 from research import scaling as Z
 from research import train as research_train
-from maps import proto_plan
-from research.imitate import IMITATE_LR, TEACHERS, imitation_loss, minibatches, play_and_label
+from research.imitate import IMITATE_LR, TEACHERS, decisions, imitation_loss, minibatches, play_and_label
 from research.networks import LeverWorker
 
 EPISODES = 8192      # fresh configurations the planner labels for the fit
@@ -117,8 +116,7 @@ def agreement(master, worker, data, use_master):
     the Worker's logits) agrees with, and of the teacher's decelerate labels (the minority, the
     decisions that yield) it gets right."""
     m_obs, own, labels = data
-    with torch.no_grad():
-        chosen = worker(torch.cat([own, proto_plan(master, m_obs, use_master), m_obs], -1)).argmax(-1)
+    chosen = decisions(master, worker, m_obs, own, use_master)
     yields = labels == E.DECELERATE
     return (chosen == labels).float().mean().item(), (chosen[yields] == E.DECELERATE).float().mean().item()
 

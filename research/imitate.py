@@ -203,6 +203,10 @@ def imitation_loss(master, worker, m_obs, kinematics, labels, use_master):
 
 def accuracy(master, worker, m_obs, kinematics, labels, use_master):
     """The share of labels the deterministic policy (argmax over the Worker's logits) agrees with."""
+    return (decisions(master, worker, m_obs, kinematics, use_master) == labels).float().mean().item()
+
+
+def decisions(master, worker, m_obs, kinematics, use_master):
+    """The deterministic policy's actions on labelled states: argmax over the Worker's logits at the Master's mean z."""
     with torch.no_grad():
-        logits = worker(torch.cat([kinematics, proto_plan(master, m_obs, use_master), m_obs], -1))
-        return (logits.argmax(-1) == labels).float().mean().item()
+        return worker(torch.cat([kinematics, proto_plan(master, m_obs, use_master), m_obs], -1)).argmax(-1)

@@ -28,19 +28,19 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.
 # date, or a sentence for results an earlier version of the code measured); that is said under every
 # table drawn from it, and in a `made-by` block of its results/NAME.md.
 NOTES = ["status", "table2-intro", "table2-training", "table2-att", "table2-zero-shot", "table2-imitation"]   # from table2.json: README's status, docs/results.md
+CAPACITY = ["capacity", "capacity-more-data", "capacity-16k"]   # the capacity checks' results (docs/ceiling.md)
 PRETRAINED_BLOCKS = ["evaluate", "evaluate-note", "train", "train-note", "gif"]   # from pretrained/made_by.json
 DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "variants": "docs/investigation.md",
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
               "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md", "ceiling": "docs/ceiling.md",
-              "capacity": "docs/ceiling.md", "capacity-more-data": "docs/ceiling.md",
-              "capacity-16k": "docs/ceiling.md",
+              **{name: "docs/ceiling.md" for name in CAPACITY},
               **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
-           "scaling": ["scaling"], "scaling-sweep": ["scaling"], "ceiling": ["ceiling"], "capacity": ["capacity"],
-           "capacity-more-data": ["capacity-more-data"], "capacity-16k": ["capacity-16k"],
+           "scaling": ["scaling"], "scaling-sweep": ["scaling"], "ceiling": ["ceiling"],
+           **{name: [name] for name in CAPACITY},
            "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
@@ -373,10 +373,9 @@ def pretrained_blocks(pretrained):
 
 def load_results(results):
     """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json,
-    levers.json, scaling.json, ceiling.json, capacity.json, capacity-more-data.json and capacity-16k.json."""
+    levers.json, scaling.json, ceiling.json and the capacity checks' (CAPACITY)."""
     data = {}
-    for name in ("table2", "investigation", "analyses", "generalization", "levers", "scaling", "ceiling", "capacity",
-                 "capacity-more-data", "capacity-16k"):
+    for name in ("table2", "investigation", "analyses", "generalization", "levers", "scaling", "ceiling", *CAPACITY):
         with open(f"{results}/{name}.json") as f:
             data[name] = json.load(f)
     return data
@@ -414,9 +413,7 @@ def doc_tables(root="."):
               "generalization": generalization_table(generalization), "planner": planner_line(generalization),
               "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"]),
               "scaling": scaling_lines(data["scaling"]), "scaling-sweep": sweep_lines(data["scaling"]),
-              "ceiling": ceiling_lines(data["ceiling"]), "capacity": capacity_lines(data["capacity"]),
-              "capacity-more-data": capacity_lines(data["capacity-more-data"]),
-              "capacity-16k": capacity_lines(data["capacity-16k"])}
+              "ceiling": ceiling_lines(data["ceiling"]), **{name: capacity_lines(data[name]) for name in CAPACITY}}
     for name, lines in tables.items():
         label = made_by({source: data[source] for source in SOURCES[name]})
         tables[name] = lines + [""] + label if label else lines
