@@ -116,6 +116,7 @@ def run_record(out, variant, train, episodes, seed, evaluation):
             "training": {"fit": training_fit(out), "master_log_std": master_log_std(out),
                          "wall_seconds": summary["wall_seconds"], "cpu_seconds": summary.get("cpu_seconds"),
                          "episodes_per_second": summary["train_episodes"] / summary["wall_seconds"],
+                         "sim_seconds": summary.get("sim_seconds"), "learn_seconds": summary.get("learn_seconds"),
                          "last100_success_rate": summary["last100_success_rate"],
                          "train_episodes": summary["train_episodes"], "train_collisions": summary["train_collisions"]}}
 
@@ -132,7 +133,15 @@ COLUMNS = [   # (header, metric of one run's record, shown in %): the tables of 
      False),
     ("wall [s]", lambda r: r["training"]["wall_seconds"], False),
     ("CPU [s]", lambda r: np.nan if r["training"]["cpu_seconds"] is None else r["training"]["cpu_seconds"], False),
-    ("episodes / s", lambda r: r["training"]["episodes_per_second"], False)]
+    ("episodes / s", lambda r: r["training"]["episodes_per_second"], False),
+    ("playing share", lambda r: playing_share(r["training"]), True)]
+
+
+def playing_share(training):
+    """The share of a run's training wall time spent playing episodes (the rest: the PPO updates),
+    from its summary.json's sim_seconds and learn_seconds; NaN for a record without them."""
+    sim, learn = training.get("sim_seconds"), training.get("learn_seconds")
+    return np.nan if sim is None or learn is None else sim / (sim + learn)
 
 
 def groups(runs, variants=None):
@@ -220,11 +229,14 @@ def coverage(data):
         per_wall = np.mean([t["episodes_per_second"] for t in training])
         per_cpu = [t["train_episodes"] / t["cpu_seconds"] for t in training if t["cpu_seconds"]]
         cpu = lambda b: f" ({b / np.mean(per_cpu) / 3600:.1f} h of CPU)" if per_cpu else ""
+        shares = [playing_share(t) for t in training if not np.isnan(playing_share(t))]
+        split = (f" ({100 * np.mean(shares):.0f}% of it playing episodes, the rest the PPO updates, by the runs' "
+                 "wall times)") if shares else ""
         lines += ["", "Not run: " + ", ".join(f"{b:,}" for b in missing) + " episodes. At the mean rate of the runs "
                   f"above ({per_wall:.1f} episodes per wall second"
                   + (f", {np.mean(per_cpu):.1f} per CPU second" if per_cpu else "") + ", one process each) one run "
                   "of " + ", ".join(f"{b:,} episodes would take about {b / per_wall / 3600:.1f} h of wall time{cpu(b)}"
-                                    for b in missing) + ", plus its evaluation."]
+                                    for b in missing) + f"{split}, plus its evaluation."]
     return lines
 
 

@@ -30,8 +30,10 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch)
     assert r["k3"]["episodes"] == 2 and r["k5"]["learners"] == 5 and r["split"]["k3"]["episodes"] == 2
     training = r["training"]
     assert set(training) == {"fit", "master_log_std", "wall_seconds", "cpu_seconds", "episodes_per_second",
-                             "last100_success_rate", "train_episodes", "train_collisions"}
+                             "sim_seconds", "learn_seconds", "last100_success_rate", "train_episodes",
+                             "train_collisions"}
     assert training["train_episodes"] == 8 and training["cpu_seconds"] > 0
+    assert 0 < Z.playing_share(training) < 1      # the run's wall time: playing, then the PPO updates
     assert training["master_log_std"] == pytest.approx(-1.6, abs=0.05)       # the recipe's start, one update on
     assert all(e["scenario"].startswith("f") for e in rows(tmp_path / "runs" / "maps-fresh-8-seed1"))
     report = (tmp_path / "results" / "scaling.md").read_text()
