@@ -240,6 +240,22 @@ def coverage(data):
     return lines
 
 
+def cost_lines(data, budget=BUDGETS[-1]):
+    """docs/speed.md: what training costs at each measured budget, and what `budget` episodes would
+    cost at that rate: per (variant, training set, budget), the mean over seeds of the episodes per
+    CPU second and of the playing share, and the CPU hours of one run of `budget` episodes, all of
+    it and its PPO updates alone (the CPU split as the wall time was)."""
+    lines = [f"| variant, training set, episodes | seeds | episodes / CPU s | playing share | CPU for {budget:,} "
+             "episodes at this rate [h] | of it the PPO updates [h] |", "|---|---|---:|---:|---:|---:|"]
+    for (v, t, episodes), records in groups(data["runs"]):
+        rate = np.mean([r["training"]["train_episodes"] / r["training"]["cpu_seconds"] for r in records])
+        share = np.mean([playing_share(r["training"]) for r in records])
+        hours = budget / rate / 3600
+        lines.append(f"| {VARIANTS[v][0].split(' (')[0]}, {t}, {episodes:,} | {', '.join(str(r['seed']) for r in records)}"
+                     f" | {rate:.0f} | {X.cell([share], True)} | {hours:.1f} | {X.cell([hours * (1 - share)])} |")
+    return lines
+
+
 def scaling_lines(data):
     """The table of docs/scaling.md and results/scaling.md: the command, every configuration over
     its seeds, what the results hold and what the missing budgets would take."""

@@ -79,8 +79,8 @@ def record(variant, train, episodes, seed, sr):
     return {"variant": variant, "train": train, "episodes": episodes, "seed": seed,
             **{k: dict(metrics) for k in ("k3", "k5", "random", "zero")}, "split": {"k3": metrics, "k5": metrics},
             "training": {"fit": sr, "master_log_std": None, "wall_seconds": 100.0, "cpu_seconds": 50.0,
-                         "episodes_per_second": episodes / 100.0, "last100_success_rate": sr,
-                         "train_episodes": episodes, "train_collisions": 0}}
+                         "episodes_per_second": episodes / 100.0, "sim_seconds": 60.0, "learn_seconds": 40.0,
+                         "last100_success_rate": sr, "train_episodes": episodes, "train_collisions": 0}}
 
 
 def test_the_tables_group_runs_by_configuration_in_the_studys_order_and_estimate_the_missing_budgets():
@@ -99,7 +99,18 @@ def test_the_tables_group_runs_by_configuration_in_the_studys_order_and_estimate
                     ["| no Master, 72, 10,000", "42, 43", "40 ± 127%"]]
     assert ("Not run: 100,000, 1,000,000 episodes. At the mean rate of the runs above (100.0 episodes per wall "
             "second, 200.0 per CPU second, one process each) one run of 100,000 episodes would take about 0.3 h of "
-            "wall time (0.1 h of CPU)") in lines[-1]
+            "wall time (0.1 h of CPU)") in lines[-1] and "(60% of it playing episodes, the rest the PPO updates" in lines[-1]
     sweep_rows = [line.split(" | ")[0] for line in Z.sweep_lines(data)[2:] if line.startswith("| ")][1:]
     assert sweep_rows == [f"| {name}: {Z.SWEEP[name][0]}" for name in ("recipe-32", "maps", "recipe-512")]
     assert Z.sweep_lines({"runs": runs}) == ["(No sweep in these results: `python -m research.scaling --sweep`.)"]
+
+
+def test_the_cost_table_gives_each_cells_rate_its_playing_share_and_a_million_episodes_at_that_rate():
+    """cost_lines (docs/speed.md): 10,000 episodes in 50 CPU s is 200 episodes per CPU second, so
+    10^6 take 5,000 CPU s (1.4 h); 60 of its 100 wall seconds played, so the PPO updates' 40% of
+    that is 0.556 h. A record without the split (an older summary.json) shows a dash."""
+    runs = {"r/maps-72-10000-seed42": record("maps", "72", 10000, 42, 0.5)}
+    lines = Z.cost_lines({"runs": runs})
+    assert lines[2] == "| MAPS, the default recipe, 72, 10,000 | 42 | 200 | 60% | 1.4 | 0.556 |"
+    del runs["r/maps-72-10000-seed42"]["training"]["sim_seconds"]
+    assert Z.cost_lines({"runs": runs})[2].endswith("| 200 | – | 1.4 | – |")
