@@ -56,6 +56,7 @@ from runfolder import atomic_write, make_env, moving_average, read_episodes, suc
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
 # wherever the sweep runs from
 
+R = ["--preset", "recipe"]        # python train.py's default, named
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
 G = ["--scenarios", os.path.join(ROOT, "splits", "train.json")]    # the levers train on the train split
 ALL = ["--differentiable-proto", "--central-value", "--prioritized-scenarios", "--log-std-init", "-2.3",
@@ -88,40 +89,40 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
                 ["--preset", "paper", "--imitate"]),
     "imitate-no-master": ("imitation with no Master (`--imitate --no-master`: z = 0, the Worker's own state "
                           "only)", ["--preset", "paper", "--imitate", "--no-master"]),
-    "imitate-then-rl": ("demonstrations followed by RL: the prototype's recipe without observation "
-                        "normalization, 3000 episodes, started from the `--imitate` run of the same seed "
-                        "(`--init-from`)", [*P, "--no-obs-norm", "--episodes-per-cycle", "3000"]),
-    "imitate-then-rl-low-std": ("demonstrations followed by RL as above, with the Master's std 0.2 "
-                                "(`--log-std-init -1.6`)", [*P, "--no-obs-norm", "--episodes-per-cycle", "3000",
-                                                            "--log-std-init", "-1.6"]),
-    "recipe": ("the recipe, `python train.py` (`--preset recipe`: the prototype's recipe with proto-plan std 0.2 "
-               "and 256-episode batches, minibatch 2048, 10 epochs, lr 1e-3)", ["--preset", "recipe"]),
-    "recipe-32": ("the recipe with the prototype's 32-episode batches (`--preset prototype --log-std-init -1.6`)",
-                  [*P, "--log-std-init", "-1.6"]),
-    "prototype": ("the prototype's recipe (`--preset prototype`: normalization, entropy 0.01, 32-episode "
-                  "batches, no Phase 1, joint updates, 10k episodes; proto-plan std 1)", P),
-    "no-master": ("the recipe's Workers trained with no Master (`--no-master`: z = 0)", ["--preset", "recipe",
-                                                                                         "--no-master"]),
-    "no-norm": ("the prototype's recipe without normalization (`--preset prototype --no-obs-norm "
-                "--no-reward-norm`)", [*P, "--no-obs-norm", "--no-reward-norm"]),
+    "imitate-then-rl": ("demonstrations followed by RL: the recipe with SB3's proto-plan std 1 and without "
+                        "observation normalization (the imitation has none), 3,000 episodes, started from the "
+                        "`--imitate` run of the same seed (`--init-from`)",
+                        [*R, "--log-std-init", "0", "--no-obs-norm", "--episodes-per-cycle", "3000"]),
+    "imitate-then-rl-low-std": ("demonstrations followed by RL as above, with the recipe's proto-plan std 0.2",
+                                [*R, "--no-obs-norm", "--episodes-per-cycle", "3000"]),
+    "recipe": ("the recipe, `python train.py` (`--preset recipe`: normalization, entropy 0.01, no Phase 1, joint "
+               "updates, 10k episodes, proto-plan std 0.2, and 256-episode batches, minibatch 2048, 10 epochs, lr "
+               "1e-3)", R),
+    "prototype": ("the prototype's recipe (`--preset prototype`: the recipe with proto-plan std 1 and 32-episode "
+                  "batches, minibatch 256, 5 epochs, lr 3e-4)", P),
+    "no-master": ("the recipe's Workers trained with no Master (`--no-master`: z = 0)", [*R, "--no-master"]),
+    # the recipe with one of its changes to the paper's configuration undone (docs/investigation.md)
+    "recipe-std1": ("the recipe with SB3's proto-plan std 1 (`--log-std-init 0`)", [*R, "--log-std-init", "0"]),
+    "recipe-32": ("the recipe with the prototype's batches: an update every 32 episodes, minibatch 256, 5 epochs, "
+                  "lr 3e-4 (`--preset prototype --log-std-init -1.6`)", [*P, "--log-std-init", "-1.6"]),
     "recipe-no-norm": ("the recipe without normalization (`--no-obs-norm --no-reward-norm`)",
-                       [*P, "--log-std-init", "-1.6", "--no-obs-norm", "--no-reward-norm"]),
+                       [*R, "--no-obs-norm", "--no-reward-norm"]),
     "recipe-paper-ppo": ("the recipe with the paper's PPO settings (lr 0.005, update every 2 episodes, 10 epochs, "
-                         "minibatch 32)", [*P, "--log-std-init", "-1.6", "--learning-rate", "0.005",
-                                           "--episodes-per-update", "2", "--n-epochs", "10", "--batch-size", "32"]),
-    "recipe-ent0": ("the recipe with no entropy bonus (`--ent-coef 0`, SB3's default)",
-                    [*P, "--log-std-init", "-1.6", "--ent-coef", "0"]),
-    "recipe-900": ("the recipe stopped at the paper's 900 episodes", ["--preset", "recipe", "--episodes-per-cycle", "900"]),
-    "recipe-2000": ("the recipe stopped at 2,000 episodes", ["--preset", "recipe", "--episodes-per-cycle", "2000"]),
-    "recipe-team-reward": ("the recipe with every Worker paid the Master's min reward (`--worker-reward team`)",
-                           ["--preset", "recipe", "--worker-reward", "team"]),
-    "recipe-master-ent0": ("the recipe with no entropy bonus on the Master (`--master-ent-coef 0`)",
-                           [*P, "--log-std-init", "-1.6", "--master-ent-coef", "0"]),
-    "recipe-std0.1": ("the recipe with proto-plan std 0.1 (`--log-std-init -2.3`)", [*P, "--log-std-init", "-2.3"]),
+                         "minibatch 32)", [*R, "--learning-rate", "0.005", "--episodes-per-update", "2", "--n-epochs",
+                                           "10", "--batch-size", "32"]),
+    "recipe-ent0": ("the recipe with no entropy bonus (`--ent-coef 0`, SB3's default)", [*R, "--ent-coef", "0"]),
     "recipe-alg1": ("the recipe with the paper's protocol: Phase 1, then Algorithm 1's alternation over 3 cycles "
-                    "of 3333 episodes", [*P, "--log-std-init", "-1.6", "--phase1", "--schedule", "alternate",
-                                         "--cycles", "3", "--episodes-per-cycle", "3333"]),
-    "squash": ("the prototype's recipe with a squashed Gaussian z (`--preset prototype --squash`)", [*P, "--squash"]),
+                    "of 3333 episodes", [*R, "--phase1", "--schedule", "alternate", "--cycles", "3",
+                                         "--episodes-per-cycle", "3333"]),
+    "recipe-900": ("the recipe stopped at the paper's 900 episodes", [*R, "--episodes-per-cycle", "900"]),
+    "recipe-2000": ("the recipe stopped at 2,000 episodes", [*R, "--episodes-per-cycle", "2000"]),
+    # other variations of the recipe
+    "recipe-team-reward": ("the recipe with every Worker paid the Master's min reward (`--worker-reward team`)",
+                           [*R, "--worker-reward", "team"]),
+    "recipe-master-ent0": ("the recipe with no entropy bonus on the Master (`--master-ent-coef 0`)",
+                           [*R, "--master-ent-coef", "0"]),
+    "recipe-std0.1": ("the recipe with proto-plan std 0.1 (`--log-std-init -2.3`)", [*R, "--log-std-init", "-2.3"]),
+    "recipe-squash": ("the recipe with a squashed Gaussian z (`--squash`: z = tanh(u))", [*R, "--squash"]),
     "paper-long": ("the paper's configuration with 10x the budget (`--episodes-per-cycle 3000`)",
                    ["--preset", "paper", "--episodes-per-cycle", "3000"]),
     "paper-squash": ("the paper's configuration with a squashed Gaussian z (`--squash`)",
@@ -165,7 +166,8 @@ TABLE2_NAMES = {"recipe": "MAPS, the recipe (`python train.py`)", "paper": "MAPS
                 "imitate-no-master": "imitation with no Master (`--imitate --no-master`)"}
 PAPER_TABLE2 = {"recipe": (21, 0, 7.8), "paper": (21, 0, 7.8), "qmixwd": (147, 31, 13.2),   # §5.1: CC, eval
                 "vn-maddpg": (132, 35, 12.7)}                                             # collisions, ATT
-INVESTIGATION = ["recipe", "no-master", "prototype", "recipe-no-norm", "recipe-paper-ppo", "recipe-ent0", "recipe-alg1"]
+INVESTIGATION = ["recipe", "no-master", "recipe-std1", "recipe-32", "recipe-no-norm", "recipe-paper-ppo", "recipe-ent0",
+                 "recipe-alg1"]   # the recipe and its ablations
 LEVERS = [v for v in VARIANTS if v.startswith("lever-") and not v.startswith("lever-imitate")]   # the sweep's runs
 INIT_FROM = {"imitate-then-rl": "imitate", "imitate-then-rl-low-std": "imitate", "lever-d": "lever-imitate-planner",
              "lever-d-no-master": "lever-imitate-planner-no-master"}   # variant: the variant it starts from

@@ -55,10 +55,12 @@ HEADLINE = [   # (variant, name, note on its training episodes); the rows of the
     ("imitate-no-master", "imitation with no Master (`--imitate --no-master`)", "")]
 ABLATIONS = [  # (label, flags on top of `python train.py`, variant of investigation.json)
     ("**none: the recipe**", "–", "recipe"),
-    ("proto-plan std 1 (SB3's `log_std_init = 0`; = `--preset prototype`)", "`--log-std-init 0`", "prototype"),
+    ("proto-plan std 1 (SB3's `log_std_init = 0`)", "`--log-std-init 0`", "recipe-std1"),
     ("no normalization of observations and returns", "`--no-obs-norm --no-reward-norm`", "recipe-no-norm"),
     ("the paper's PPO settings: lr 0.005, an update every 2 episodes, 10 epochs, minibatch 32",
      "`--learning-rate 0.005 --episodes-per-update 2 --n-epochs 10 --batch-size 32`", "recipe-paper-ppo"),
+    ("the prototype's PPO batches: an update every 32 episodes, 5 epochs, minibatch 256, lr 3e-4",
+     "`--episodes-per-update 32 --lockstep 32 --n-epochs 5 --batch-size 256 --learning-rate 3e-4`", "recipe-32"),
     ("no entropy bonus (SB3's `ent_coef = 0`)", "`--ent-coef 0`", "recipe-ent0"),
     ("the paper's protocol: Phase 1, then Algorithm 1's alternation (3 cycles × 3,333)",
      "`--phase1 --schedule alternate --cycles 3 --episodes-per-cycle 3333`", "recipe-alg1"),
@@ -70,14 +72,15 @@ OTHER_VARIANTS = [  # (label, flags, variant, results file)
     ("paper (Table 2)", "`--preset paper`", "paper", "table2"),
     ("paper-long", "`--preset paper --episodes-per-cycle 3000`", "paper-long", "investigation"),
     ("paper-low-std", "`--preset paper --log-std-init -1.6`", "paper-low-std", "investigation"),
-    ("no-norm (at std 1)", "`--preset prototype --no-obs-norm --no-reward-norm`", "no-norm", "investigation"),
-    ("squash", "`--preset prototype --squash` (z = tanh(u), std 1)", "squash", "investigation"),
+    ("prototype (std 1 and its 32-episode batches)", "`--preset prototype`", "prototype", "investigation"),
+    ("recipe-squash", "`--squash` (z = tanh(u))", "recipe-squash", "investigation"),
     ("recipe-std0.1", "`--log-std-init -2.3`", "recipe-std0.1", "investigation"),
     ("recipe-master-ent0", "`--master-ent-coef 0`", "recipe-master-ent0", "investigation"),
     ("recipe-team-reward", "`--worker-reward team`", "recipe-team-reward", "investigation"),
-    ("imitate-then-rl", "`--init-from` the `--imitate` run (+600 imitation episodes), `--preset prototype "
+    ("imitate-then-rl", "`--init-from` the `--imitate` run (+600 imitation episodes), `--log-std-init 0 "
      "--no-obs-norm`, 3,000 episodes", "imitate-then-rl", "investigation"),
-    ("imitate-then-rl-low-std", "the same with `--log-std-init -1.6`", "imitate-then-rl-low-std", "investigation"),
+    ("imitate-then-rl-low-std", "the same at the recipe's std 0.2 (`--no-obs-norm`)", "imitate-then-rl-low-std",
+     "investigation"),
     ("(`--imitate`, Table 2)", "DAgger on the rule policy, no RL", "imitate", "table2")]
 ALWAYS_DECELERATE = (0.0, 40, 60)   # its (SR, collisions, time-outs) on the 100 evaluation episodes (seed 0)
 

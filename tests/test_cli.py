@@ -144,8 +144,8 @@ CASES = [
     ("1-vn-maddpg-out-finished", "vn_maddpg", ["--out", "{W}/finished"], "--out {W}/finished already holds a finished run"),
     # row 4: nothing to report is an error, not a report of "n/a"
     ("4-investigate-no-runs", "experiments", ["investigate", "--no-train", "--root", "{W}/empty"],
-     "no finished runs of recipe, no-master, prototype, recipe-no-norm, recipe-paper-ppo, recipe-ent0, recipe-alg1 "
-     "under {W}/empty (run without --no-train)"),
+     "no finished runs of recipe, no-master, recipe-std1, recipe-32, recipe-no-norm, recipe-paper-ppo, recipe-ent0, "
+     "recipe-alg1 under {W}/empty (run without --no-train)"),
     # rows 5-7: every float flag finite and in its range
     ("5-learning-rate-inf", "train", ["--learning-rate", "inf"], "--learning-rate must be a finite number, got inf"),
     ("5-learning-rate-1e30", "train", ["--learning-rate", "1e30"], "--learning-rate must be in (0, 1], got 1e+30"),
