@@ -29,10 +29,13 @@ measured four ways:
 
 If the widest model that sees everything the planner knows fits and predicts the held-out labels
 and the paper's does not, the networks bound the copy; if none predicts them, the teacher is not
-learnable from this many configurations (more of them, --episodes, tells which). Writes
+learnable from this many configurations (more of them, --episodes, tells which). The labels are
+kept in --cache (runs/capacity) and read back by a later run on the same configurations, so a
+longer fit or another model costs its fit only. Writes
 results/capacity.md and .json (--report names another pair); `python -m research.tables` renders
 docs/ceiling.md's tables from them. Constants are ours.
 """
+import hashlib
 import os
 import re
 import shlex
@@ -43,6 +46,7 @@ import numpy as np
 import torch
 
 import env as E
+import planner
 import scenarios as S
 import vector_env as V
 from cli import SEEDS, Parser, entry_point, fail, number
@@ -53,6 +57,7 @@ from research import scaling as Z
 from research import train as research_train
 from research.imitate import IMITATE_LR, TEACHERS, decisions, imitation_loss, minibatches, play_and_label
 from research.networks import LeverWorker
+from runfolder import atomic_write
 
 EPISODES = 8192      # fresh configurations the planner labels for the fit
 HELD_OUT = 1024      # other fresh configurations, labelled for the held-out accuracy only
@@ -88,6 +93,26 @@ def label(scenarios):
                 data[key].extend(labelled[key])
             successes.append(bool(info["success"]))
     return {key: np.array(value) for key, value in data.items()}, float(np.mean(successes))
+
+
+def cached_label(scenarios, cache):
+    """label(scenarios), with the CPU seconds it took, kept in `cache` (a folder; None: no cache)
+    under a name hashed from the scenarios, the teacher and its margin, so a second fit of the
+    same configurations skips the labelling (most of a run's time). Returns (data, success rate,
+    CPU seconds of the labelling, whether it came from the cache)."""
+    key = hashlib.sha256(repr((TEACHER, planner.MARGIN, list(scenarios))).encode()).hexdigest()[:16]
+    path = cache and os.path.join(cache, f"labels-{key}.npz")
+    if path and os.path.isfile(path):
+        with np.load(path) as saved:
+            return ({k: saved[k] for k in ("master", "kinematics", "label")}, float(saved["success_rate"]),
+                    float(saved["cpu_seconds"]), True)
+    start = time.process_time()
+    data, success = label(scenarios)
+    cpu = time.process_time() - start
+    if path:
+        os.makedirs(cache, exist_ok=True)
+        atomic_write(path, lambda f: np.savez(f, **data, success_rate=success, cpu_seconds=cpu), binary=True)
+    return data, success, cpu, False
 
 
 def view(data, route):
@@ -147,19 +172,18 @@ def closed_loop(master, worker, use_master, route, scenarios, draws=None, seed=N
     return X.brief(summarize([{key: value[b] for key, value in info.items()} for b in range(len(info["steps"]))], 3))
 
 
-def capacity(models, seed, episodes, held_out, steps, eval_episodes, split, command, report="capacity"):
-    """Label the fresh configurations, the held-out ones and the split's; fit and measure every
-    model; write results/REPORT.md and .json."""
+def capacity(models, seed, episodes, held_out, steps, eval_episodes, split, command, report="capacity", cache=None):
+    """Label the fresh configurations, the held-out ones and the split's (or read their labels
+    from `cache`: cached_label); fit and measure every model; write results/REPORT.md and .json."""
     refused = research_train.held_out_forms()
     fresh = research_train.fresh_configurations(seed, list(range(episodes + held_out)), refused)
     test = S.load_scenarios(split)
     labelled, teacher = {}, {}
     for name, scenarios in (("train", fresh[:episodes]), ("held_out", fresh[episodes:]), ("test", test)):
-        start = time.process_time()
-        labelled[name], success = label(scenarios)
+        labelled[name], success, cpu, cached = cached_label(scenarios, cache)
         teacher[name] = {"episodes": len(scenarios), "labels": len(labelled[name]["label"]), "success_rate": success,
                          "accelerate_share": float(np.mean(labelled[name]["label"] == E.ACCELERATE)),
-                         "cpu_seconds": time.process_time() - start}
+                         "cpu_seconds": cpu, "cached": cached}
         print(f"labelled {name}: {teacher[name]}", flush=True)
     results = {}
     for name in models:
@@ -239,6 +263,8 @@ def main(argv=None):
     parser.add_argument("--split", default=research_train.TEST_SPLIT,
                         help="the unseen configurations labelled and driven, each once (default splits/test.json)")
     parser.add_argument("--report", default="capacity", help="the results' name: results/REPORT.md and .json")
+    parser.add_argument("--cache", default="runs/capacity", help="where the teacher's labels are kept between runs "
+                        "(labelling is most of a run's time); --cache '' labels afresh and keeps nothing")
     args = parser.parse_args(argv)
     if not re.fullmatch(r"[\w-]+", args.report):
         fail(f"--report {args.report!r}: a name of letters, digits, '_' and '-' (it names results/REPORT.md)")
@@ -247,7 +273,7 @@ def main(argv=None):
     V.check_against_highway(S.configurations())
     command = " ".join(["python -m research.capacity", *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
     capacity(args.models, args.seed, args.episodes, args.held_out, args.steps, args.eval_episodes,
-             os.path.abspath(args.split), command, args.report)
+             os.path.abspath(args.split), command, args.report, args.cache or None)
     return 0
 
 

@@ -39,3 +39,20 @@ def test_the_models_have_the_named_widths_and_a_fit_learns_its_labels():
     labels = (own[:, 0] > 0).long()            # accelerate when x > 0
     curve = C.fit_model(master, worker, (m_obs, own, labels), 300, 0, True)
     assert curve[-1][1] > 0.95 and curve[-1][0] == 300
+
+
+def test_the_labels_are_cached_by_their_configurations(tmp_path, monkeypatch):
+    """cached_label labels once and keeps the arrays, the teacher's SR and the CPU it took; the
+    same configurations then come back from the cache without driving, other ones are labelled
+    under another name, and no cache labels every time and writes nothing."""
+    scenarios = S.configurations()[:2]
+    data, success, cpu, cached = C.cached_label(scenarios, tmp_path)
+    assert not cached and success == 1.0 and cpu > 0 and len(list(tmp_path.iterdir())) == 1
+    monkeypatch.setattr(C, "label", lambda _: (_ for _ in ()).throw(AssertionError("labelled again")))
+    again, success_again, cpu_again, cached = C.cached_label(scenarios, tmp_path)
+    assert cached and (success_again, cpu_again) == (success, cpu)
+    assert all(np.array_equal(again[k], data[k]) and again[k].dtype == data[k].dtype for k in data)
+    monkeypatch.setattr(C, "label", lambda s: ({"master": np.zeros((0, 35)), "kinematics": np.zeros((0, 7)),
+                                                "label": np.zeros(0, int)}, 0.5))
+    assert C.cached_label(S.configurations()[2:3], tmp_path)[3] is False and len(list(tmp_path.iterdir())) == 2
+    assert C.cached_label(scenarios, None)[1] == 0.5 and len(list(tmp_path.iterdir())) == 2
