@@ -566,7 +566,17 @@ def investigate(variants, seeds, jobs, root, train=True, ray_address=None, comma
         lines += split_summary(variants, results) + [""]
     lines += summary_table(variants, root, results) + [""]
     lines += variant_tables(variants, seeds, root, results)
-    write_report(report, lines, {"runs": results})
+    write_report(report, lines, {"runs": results, "constant": constant_policies(episodes)})
+
+
+def constant_policies(episodes):
+    """The §4.4 metrics of the two constant policies, every learner always decelerating or always
+    accelerating, on the evaluation episodes of the 72 (drawn with seed 0, 3 learners): a run
+    whose deterministic policy collapsed to one of them evaluates exactly to it, and the doc
+    tables name the seeds that did (research.tables.sr_cell)."""
+    env = E.IntersectionEnv(S.configurations(), 3)
+    return {name: brief(evaluate(env, lambda obs, env, a=action: [a] * env.n_learners, episodes, 0))
+            for name, action in (("always decelerate", E.DECELERATE), ("always accelerate", E.ACCELERATE))}
 
 
 def by_variant_and_seed(runs):

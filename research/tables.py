@@ -82,7 +82,6 @@ OTHER_VARIANTS = [  # (label, flags, variant, results file)
     ("imitate-then-rl-low-std", "the same at the recipe's std 0.2 (`--no-obs-norm`)", "imitate-then-rl-low-std",
      "investigation"),
     ("(`--imitate`, Table 2)", "DAgger on the rule policy, no RL", "imitate", "table2")]
-ALWAYS_DECELERATE = (0.0, 40, 60)   # its (SR, collisions, time-outs) on the 100 evaluation episodes (seed 0)
 
 
 def regenerated(data):
@@ -139,12 +138,17 @@ def seed_metrics(r, per=100):
             r.get("zero", {}).get("success_rate", nan), r.get("k5", {}).get("success_rate", nan))
 
 
-def sr_cell(runs):
-    """Evaluation SR over seeds, and how many seeds end on 'always decelerate' (its signature)."""
+def sr_cell(runs, constant):
+    """Evaluation SR over seeds, and how many seeds collapsed to a constant policy: those whose
+    (SR, collisions, time-outs, ATT) are exactly its evaluation's (constant: investigation.json's
+    {name: metrics} of the constant policies on the same episodes)."""
+    signature = lambda m: tuple(None if v != v else v for v in     # no success: ATT is NaN, here None
+                                (m["success_rate"], m["collisions"], m["timeouts"], m["avg_travel_time"]))
     text = cell([r["k3"]["success_rate"] for r in runs], True)
-    stopped = sum((r["k3"]["success_rate"], r["k3"]["collisions"], r["k3"]["timeouts"]) == ALWAYS_DECELERATE
-                  for r in runs)
-    return text + (f" ({stopped} of {len(runs)} seeds \"always decelerate\")" if stopped else "")
+    for name, metrics in constant.items():
+        stopped = sum(signature(r["k3"]) == signature(metrics) for r in runs)
+        text += f" ({stopped} of {len(runs)} seeds \"{name}\")" if stopped else ""
+    return text
 
 
 def collisions_cell(runs):
@@ -165,7 +169,7 @@ def ablation_table(investigation, analyses):
         if variant == "d4":            # analyses.json holds the trained-z evaluation only (400 episodes)
             sr, collisions = cell(columns[0], True), cell(columns[1], ci=False)
         else:
-            sr, collisions = sr_cell(runs), collisions_cell(runs)
+            sr, collisions = sr_cell(runs, investigation.get("constant", {})), collisions_cell(runs)
         lines.append(f"| {label} | {flags} | {len(runs)} | {sr} | {collisions} | " +
                      " | ".join(cell(columns[i], True, ci=False) for i in (4, 5, 6)) + " |")
     return lines
@@ -180,7 +184,8 @@ def variants_table(investigation, table2):
         runs = groups[source][variant]
         columns = list(zip(*map(seed_metrics, runs)))
         episodes = cell([r["train"]["train_episodes"] + r["train"]["phase1_episodes"] for r in runs])
-        lines.append(f"| {label} | {flags} | {len(runs)} | {sr_cell(runs)} | {collisions_cell(runs)} | "
+        lines.append(f"| {label} | {flags} | {len(runs)} | {sr_cell(runs, investigation.get('constant', {}))} | "
+                     f"{collisions_cell(runs)} | "
                      f"{cell(columns[3], ci=False)} | " + " | ".join(cell(columns[i], True, ci=False) for i in (4, 5, 6))
                      + f" | {episodes} |")
     return lines
