@@ -144,11 +144,9 @@ def sr_cell(runs, constant):
     {name: metrics} of the constant policies on the same episodes)."""
     signature = lambda m: tuple(None if v != v else v for v in     # no success: ATT is NaN, here None
                                 (m["success_rate"], m["collisions"], m["timeouts"], m["avg_travel_time"]))
-    text = cell([r["k3"]["success_rate"] for r in runs], True)
-    for name, metrics in constant.items():
-        stopped = sum(signature(r["k3"]) == signature(metrics) for r in runs)
-        text += f" ({stopped} of {len(runs)} seeds \"{name}\")" if stopped else ""
-    return text
+    stopped = [(sum(signature(r["k3"]) == signature(m) for r in runs), name) for name, m in constant.items()]
+    said = "; ".join(f"{n} of {len(runs)} seeds \"{name}\"" for n, name in stopped if n)
+    return cell([r["k3"]["success_rate"] for r in runs], True) + (f" ({said})" if said else "")
 
 
 def collisions_cell(runs):
