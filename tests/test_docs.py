@@ -156,3 +156,14 @@ def test_the_seeds_that_end_on_the_same_evaluation_are_the_largest_group_that_ag
             ("4", run(0.1, -300.0))]
     assert X.same_outcome_seeds(runs) == ["42", "1", "3"]
     assert X.same_outcome_seeds(runs[1:3]) == []
+
+
+def test_a_seed_is_named_collapsed_when_it_evaluates_exactly_to_a_constant_policy():
+    """sr_cell names the seeds whose (SR, collisions, time-outs, ATT) are a constant policy's
+    (investigation.json's "constant"); ATT is NaN without a success, and NaN still matches NaN."""
+    m = lambda sr, collisions, timeouts, att: {"success_rate": sr, "collisions": collisions, "timeouts": timeouts,
+                                               "avg_travel_time": att}
+    constant = {"always decelerate": m(0.0, 85, 15, float("nan")), "always accelerate": m(0.0, 100, 0, 2.65)}
+    runs = [{"k3": m(0.0, 85, 15, float("nan"))}, {"k3": m(0.0, 100, 0, 2.65)}, {"k3": m(0.0, 100, 0, 2.7)}]
+    assert X.sr_cell(runs, constant) == '0% (1 of 3 seeds "always decelerate"; 1 of 3 seeds "always accelerate")'
+    assert X.sr_cell(runs[2:], constant) == "0%" and X.sr_cell(runs, {}) == "0%"

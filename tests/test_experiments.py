@@ -425,3 +425,14 @@ def test_the_levers_command_sweeps_the_lever_variants_into_runs_levers_with_200_
     assert X.main(["levers", "--no-train"]) == 0
     assert calls[0] == (X.LEVERS, [42, 1, 2], 2, "runs/levers", False, None, 200, X.REPORTS["levers"][4])
     assert calls[1] == ("levers", "# The levers for generalization: the tables")
+
+
+def test_the_constant_policies_fail_every_configuration_of_the_72():
+    """The 72 need coordination, so neither constant policy solves any of them: always accelerating
+    crashes every episode, always decelerating crashes or times out (the signatures the doc tables
+    name collapsed seeds by)."""
+    constant = X.constant_policies(6)
+    accelerate, decelerate = constant["always accelerate"], constant["always decelerate"]
+    assert accelerate["episodes"] == decelerate["episodes"] == 6 and accelerate["learners"] == 3
+    assert accelerate["success_rate"] == decelerate["success_rate"] == 0.0
+    assert accelerate["collisions"] == 6 and decelerate["collisions"] + decelerate["timeouts"] == 6
