@@ -135,9 +135,9 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
     # the analyses of §5.2 and §3.5.2 (research/analyses.py); "single-phase" (§5.2.3): 3 learners from the
     # start, no Phase 1, joint updates, 5,000 episodes (half the recipe's budget)
     "mean": ("the recipe with the mean Master reward (`--master-reward mean`, §3.5.2)",
-             ["--preset", "recipe", "--master-reward", "mean"]),
+             [*R, "--master-reward", "mean"]),
     **{f"d{d}": (f"the recipe, single-phase 5,000 episodes, d = {d}",
-                 ["--preset", "recipe", "--proto-dim", str(d), "--episodes-per-cycle", "5000"]) for d in (2, 4, 8, 16)},
+                 [*R, "--proto-dim", str(d), "--episodes-per-cycle", "5000"]) for d in (2, 4, 8, 16)},
     # the levers (docs/levers.md): the recipe on the train split, one lever each, and the no-Master control
     # wherever the lever applies without a Master; `python -m research.experiments levers`
     **{f"lever-{name}{control}": (f"{title}{' with no Master (`--no-master`)' if control else ''}",

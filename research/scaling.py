@@ -229,7 +229,7 @@ def coverage(data):
         per_wall = np.mean([t["episodes_per_second"] for t in training])
         per_cpu = [t["train_episodes"] / t["cpu_seconds"] for t in training if t["cpu_seconds"]]
         cpu = lambda b: f" ({b / np.mean(per_cpu) / 3600:.1f} h of CPU)" if per_cpu else ""
-        shares = [playing_share(t) for t in training if not np.isnan(playing_share(t))]
+        shares = [share for share in map(playing_share, training) if not np.isnan(share)]
         split = (f" ({100 * np.mean(shares):.0f}% of it playing episodes, the rest the PPO updates, by the runs' "
                  "wall times)") if shares else ""
         lines += ["", "Not run: " + ", ".join(f"{b:,}" for b in missing) + " episodes. At the mean rate of the runs "
