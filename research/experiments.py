@@ -13,7 +13,8 @@
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (with research
 flags `python -m research.train`, the baselines `python -m baselines.<algo>`), skipped when its
-folder already holds a finished run; each is then evaluated deterministically (evaluate.py: 100
+folder already holds a finished run and continued from its checkpoint (`--resume`) when it holds a
+MAPS run of the same flags that was interrupted; each is then evaluated deterministically (evaluate.py: 100
 episodes, seed 0) with 3 learners, with 5 (zero-shot, §5.3) and, for MAPS, with z replaced by
 random and zero (§5.2.1). Writes results/<command>.md (every seed, then the mean and a 95%
 confidence interval over seeds) and .json; `python -m research.tables` then renders the doc
@@ -49,9 +50,9 @@ import planner
 import scenarios as S
 import train
 from research import train as research_train
-from cli import SEEDS, Parser, entry_point, fail, number
+from cli import SEEDS, InputError, Parser, entry_point, fail, number
 from evaluate import evaluate, load_policy, run_algo
-from runfolder import atomic_write, make_env, moving_average, read_episodes, success_rate
+from runfolder import atomic_write, load_checkpoint, make_env, moving_average, read_episodes, success_rate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
 # wherever the sweep runs from
@@ -189,6 +190,21 @@ def entry(variant, flags=None):
     return ["-m", "research.train"] if research else [os.path.join(ROOT, "train.py")]
 
 
+def resumable(out, command, args):
+    """Whether `out` holds the checkpoint of an unfinished MAPS run that the training command
+    (`command`, entry()'s) with `args` started: an interrupted run of a study continues from it
+    (--resume: the numbers of a run never interrupted) instead of starting over (--force), as
+    one whose flags were others does. A baseline's run (900 episodes) always starts over."""
+    parse = {"train.py": train.parse_args, "research.train": research_train.parse_args}.get(
+        os.path.basename(command[-1]))
+    if parse is None or not os.path.isfile(f"{out}/checkpoint.pt"):
+        return False
+    try:
+        return load_checkpoint(out)["config"] == dataclasses.asdict(parse(args)[0])
+    except InputError:           # a checkpoint that does not load: start over
+        return False
+
+
 def train_run(args):
     """Train one (variant, seed, out) unless out has finished; (variant, seed, out, flags): with
     these train flags instead of VARIANTS[variant]'s (research.scaling's runs)."""
@@ -197,9 +213,10 @@ def train_run(args):
     if variant in INIT_FROM:                     # starts from another variant's run of the same seed
         start = INIT_FROM[variant]
         flags += ["--init-from", train_run((start, seed, f"{os.path.dirname(out)}/{start}-seed{seed}"))]
-    if not os.path.isfile(f"{out}/summary.json"):    # --force: an unfinished run starts over
-        cmd = [sys.executable, *entry(variant, flags), "--seed", str(seed), "--out", out, "--no-progress", "--force",
-               *flags]
+    if not os.path.isfile(f"{out}/summary.json"):
+        args = ["--seed", str(seed), "--out", out, "--no-progress", "--force", *flags]
+        command = entry(variant, flags)
+        cmd = [sys.executable, *command, *(["--resume", out] if resumable(out, command, args) else args)]
         path = os.pathsep.join(p for p in (ROOT, os.environ.get("PYTHONPATH")) if p)
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                               env={**os.environ, "PYTHONPATH": path})

@@ -18,9 +18,9 @@ research flag is given: the same run), trained on either training set:
            episode's own stream, kept past the gap and background filters and the test split;
            NOT checked for needing coordination, so many are easier than the 72).
 
-A finished run is not trained again (research.experiments.run_variants and train_run: the run
-folder names the budget and the training set, not --flags, so another recipe needs another
---root). Each run is then evaluated deterministically as research.experiments.evaluate_run does
+A finished run is not trained again and an interrupted one continues from its checkpoint
+(research.experiments.run_variants and train_run: the run folder names the budget and the
+training set, not --flags, so another recipe needs another --root). Each run is then evaluated deterministically as research.experiments.evaluate_run does
 (cached in its evaluation.json): 100 uniform draws of the 72 (seed 0) with 3 learners and with 5
 (zero-shot, §5.3), z random and zero (§5.2.1), and each configuration of the test split once
 (splits/test.json: 200, never trained on) with 3 and 5. Beside them, per run: its training fit

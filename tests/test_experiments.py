@@ -175,6 +175,29 @@ def test_a_sweep_trains_from_any_folder_and_a_failed_run_is_one_line(tmp_path, m
                                 "error: --clip-range must be a finite number, got nan")
 
 
+def test_an_interrupted_run_of_a_sweep_continues_from_its_checkpoint_and_one_of_other_flags_starts_over(
+        tmp_path, monkeypatch):
+    """A study's long runs can span sessions: train_run continues a run folder that holds a
+    checkpoint but no summary (an interrupted run) with --resume when the checkpoint's config is
+    the one the run's flags give, and starts it over (--force) when the flags are others."""
+    smoke = ["--preset", "smoke", "--cycles", "1"]
+    monkeypatch.setitem(X.VARIANTS, "smoke", ("the smoke preset", smoke))
+    monkeypatch.chdir(tmp_path)
+    X.train_run(("smoke", 1, "runs/smoke-seed1"))
+    finished = json.loads((tmp_path / "runs/smoke-seed1/summary.json").read_text())
+    (tmp_path / "runs/smoke-seed1/summary.json").unlink()          # as if stopped after its last checkpoint
+    commands, run = [], subprocess.run
+    monkeypatch.setattr(X.subprocess, "run", lambda cmd, **kw: commands.append(cmd) or run(cmd, **kw))
+    X.train_run(("smoke", 1, "runs/smoke-seed1"))
+    assert commands[-1][-2:] == ["--resume", "runs/smoke-seed1"] and "--force" not in commands[-1]
+    resumed = json.loads((tmp_path / "runs/smoke-seed1/summary.json").read_text())
+    assert resumed["train_episodes"] == finished["train_episodes"]
+    (tmp_path / "runs/smoke-seed1/summary.json").unlink()
+    run = lambda cmd, **kw: subprocess.CompletedProcess(cmd, 0, "", "")     # the command alone, not its run
+    X.train_run(("smoke", 1, "runs/smoke-seed1", [*smoke, "--clip-range", "0.1"]))      # other flags
+    assert "--resume" not in commands[-1] and commands[-1][-7:] == ["--force", *smoke, "--clip-range", "0.1"]
+
+
 def processes_naming(text):
     """The pids of the processes whose command line holds `text`."""
     pids = []
