@@ -13,10 +13,10 @@
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (with research
 flags `python -m research.train`, the baselines `python -m baselines.<algo>`), skipped when its
-folder already holds a finished run and continued from its checkpoint (`--resume`) when it holds a
-MAPS run of the same flags that was interrupted; each is then evaluated deterministically (evaluate.py: 100
-episodes, seed 0) with 3 learners, with 5 (zero-shot, §5.3) and, for MAPS, with z replaced by
-random and zero (§5.2.1). Writes results/<command>.md (every seed, then the mean and a 95%
+folder already holds a finished run and continued from its checkpoint (`--resume`) when it holds
+an interrupted MAPS run of the same flags; each is then evaluated deterministically (evaluate.py:
+100 episodes, seed 0) with 3 learners, with 5 (zero-shot, §5.3) and, for MAPS, with z replaced
+by random and zero (§5.2.1). Writes results/<command>.md (every seed, then the mean and a 95%
 confidence interval over seeds) and .json; `python -m research.tables` then renders the doc
 tables from them. `generalization` trains nothing: it evaluates the finished runs it finds, adding
 to each run's cached evaluations (evaluation.json) every configuration of the test split once,
