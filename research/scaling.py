@@ -19,17 +19,18 @@ research flag is given: the same run), trained on either training set:
            NOT checked for needing coordination, so many are easier than the 72).
 
 A finished run is not trained again and an interrupted one continues from its checkpoint
-(research.experiments.run_variants and train_run: the run folder names the budget and the
-training set, not --flags, so another recipe needs another --root). Each run is then evaluated deterministically as research.experiments.evaluate_run does
-(cached in its evaluation.json): 100 uniform draws of the 72 (seed 0) with 3 learners and with 5
-(zero-shot, §5.3), z random and zero (§5.2.1), and each configuration of the test split once
-(splits/test.json: 200, never trained on) with 3 and 5. Beside them, per run: its training fit
-(the success rate of its last 10% of training episodes, on its own training set, the policy
-sampling), the Master's final log-std (updates.jsonl; none without a Master), wall and CPU seconds
-(summary.json). Writes results/scaling.md (every configuration's mean and 95% CI over the seeds,
-then every run), results/scaling.json and results/scaling.png (SR against training episodes, log
-x: training fit, SR on the 72 and on the test split; a line style per variant: MAPS solid, no Master dashed);
-`python -m research.tables` renders the tables of docs/scaling.md from the JSON.
+(research.experiments.run_variants and train_run: the run folder names the budget and the training
+set, not --flags, so another recipe needs another --root). Each run is then evaluated
+deterministically as research.experiments.evaluate_run does (cached in its evaluation.json): 100
+uniform draws of the 72 (seed 0) with 3 learners and with 5 (zero-shot, §5.3), z random and zero
+(§5.2.1), and each configuration of the test split once (splits/test.json: 200, never trained on)
+with 3 and 5. Beside them, per run: its training fit (the success rate of its last 10% of training
+episodes, on its own training set, the policy sampling), the Master's final log-std (updates.jsonl;
+none without a Master), wall and CPU seconds (summary.json). Writes results/scaling.md (every
+configuration's mean and 95% CI over the seeds, then every run), results/scaling.json and
+results/scaling.png (SR against training episodes, log x: training fit, SR on the 72 and on the
+test split; a line style per variant: MAPS solid, no Master dashed); `python -m research.tables`
+renders the tables of docs/scaling.md from the JSON.
 
 --sweep adds the batch-size sweep that chose the default recipe (SWEEP): the prototype's
 32-episode batches (recipe-32), the default (256) and three other batches, 10^4 episodes on the 72 each
