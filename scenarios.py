@@ -14,6 +14,8 @@ then frozen in BASE_SCENARIOS.
     python scenarios.py --scenarios FILE   # the same for the configurations of FILE
     python scenarios.py --json             # the 72 configurations in the JSON shape load_scenarios() reads
     python scenarios.py --generate 200 --seed 1000 --out splits/test.json   # the test split
+    python scenarios.py --generate 1000 --seed 2000 --all-classes --out splits/fresh.json
+                                           # the fresh set: every draw, labelled by what it takes
 
 Needs coordination (§4.2.2, decided by coordination.py with 3 learners): solvable, some joint plan
 of per-learner action sequences gets every learner across with no collision, and no simple
@@ -36,7 +38,10 @@ a turn uniform over straight, left, right and a distance uniform on 0.0, 0.1, ..
 kept in order while they pass every filter; `--bases N` keeps a draw when all four of its
 rotations do (named s01, s02, ...). Same seed, same file, byte for byte; the first m
 configurations of N are those of --generate m. Beside --out FILE the rejection counts go to
-FILE.counts.json (FILE less .json).
+FILE.counts.json (FILE less .json). With --all-classes only the gap and background filters
+reject: every other draw is kept with its "class", coordination (it needs coordination; its
+plan as above), simple (with the behaviour that solves it, "solved_by") or unsolvable. That is
+the distribution `--scenarios fresh` trains on (research/train.py), sorted by what each takes.
 
 JSON shape: [{"name": str, "vehicles": [{"approach": "N|E|S|W", "distance": metres,
 "turn": "straight|left|right", "learner": bool}, ...]}, ...]; the generator writes one
@@ -209,6 +214,18 @@ def load_scenarios(path):
             parsed.append(V(v["approach"], v["distance"], v["turn"], v["learner"]))
         scenarios.append(validate(Scenario(str(name), tuple(parsed))))
     return scenarios
+
+
+def by_class(path):
+    """{class: its configurations, in file order} of a file that `--generate N --all-classes`
+    wrote (CLASSES: coordination, simple, unsolvable); ScenarioError if one has no class."""
+    scenarios = load_scenarios(path)
+    with open(path) as f:
+        labels = [entry.get("class") for entry in json.load(f)]
+    unknown = [s.name for s, label in zip(scenarios, labels) if label not in CLASSES]
+    if unknown:
+        raise ScenarioError(f"{path}: scenario {unknown[0]!r} has no class (write the file with --all-classes)")
+    return {c: [s for s, label in zip(scenarios, labels) if label == c] for c in CLASSES}
 
 
 def to_json(scenario, **extra):
@@ -431,12 +448,17 @@ def draw(seed, index, n_learners=3):
 BLOCK = 16      # draws whose reactive behaviours the generator plays in one batch
 
 
-def generate(count, seed, rotations=False, five=False, progress=None):
+CLASSES = ("coordination", "simple", "unsolvable")  # --all-classes: what a draw past the cheap filters is
+
+
+def generate(count, seed, rotations=False, five=False, progress=None, all_classes=False):
     """The first `count` draws of stream `seed` that need coordination (module docstring).
 
     rotations: each draw is a base scenario, kept when all four of its rotations pass, and named
     s01, s02, ... (the 72: count 18); five: also rejected when a simple behaviour solves it with 5
-    learners. Returns (kept, rejected, draws): JSON entries (record), the rejections (every
+    learners; all_classes: every draw past the cheap filters is kept, its "class" (CLASSES) in its
+    entry and, for a simple one, the behaviour that solves it ("solved_by"): the distribution
+    `--scenarios fresh` trains on (research/train.py), sorted by what it takes. Returns (kept, rejected, draws): JSON entries (record), the rejections (every
     filter's count, and the simple behaviours' one by one), the draws made; progress(entries,
     rejected, draws) is called with each draw kept. Draws are taken in order, so the first m of
     `generate(n, seed)` are `generate(m, seed)`."""
@@ -465,8 +487,13 @@ def generate(count, seed, rotations=False, five=False, progress=None):
                 if behaviour:
                     family = "common plan" if behaviour.startswith("common-") else behaviour
                     rejected["by behaviour"][family] = rejected["by behaviour"].get(family, 0) + 1
-                break
+                if not (all_classes and failed in CLASSES):
+                    break
+                entries.append(to_json(scenario, draw=index, **{"class": failed, "solved_by": behaviour}))
+                continue
             extra = dict(draw=index) if k is None else dict(base=drawn.name, rotation=90 * k, draw=index)
+            if all_classes:
+                extra["class"] = "coordination"
             entries.append(record(scenario, found, simple_5, **extra))
         else:
             kept += entries
@@ -495,17 +522,24 @@ def write_generated(args):
         print(f"kept {len(written)} of {draws} draws: {json.dumps(rejected)}", file=sys.stderr, flush=True)
 
     kept, rejected, draws = generate(count, args.seed, rotations=args.bases is not None, five=args.five_learners,
-                                     progress=progress)
+                                     progress=progress, all_classes=args.all_classes)
     out.write("\n]\n")
+    counts = {"command": " ".join(["python scenarios.py"] + sys.argv[1:]), "kept": len(kept), "draws": draws,
+              "rejected": rejected}
+    if args.all_classes:     # only the cheap filters reject; the rest is sorted into CLASSES
+        counts["rejected"] = {name: rejected[name] for name in ("gap", "background")}
+        counts["classes"] = {"coordination": len(kept) - rejected["simple"] - rejected["unsolvable"],
+                             **{name: rejected[name] for name in ("simple", "unsolvable", "by behaviour")}}
     if args.out:
         out.close()
         with open(counts_path(args.out), "w") as f:
-            json.dump({"command": " ".join(["python scenarios.py"] + sys.argv[1:]), "kept": len(kept),
-                       "draws": draws, "rejected": rejected}, f, indent=1)
+            json.dump(counts, f, indent=1)
             f.write("\n")
     seconds = time.perf_counter() - start
     print(f"kept {len(kept)} of {draws} draws (seed {args.seed}) in {seconds:.0f} s; rejected: "
-          + ", ".join(f"{n} {name}" for name, n in rejected.items() if name != "by behaviour"), file=sys.stderr)
+          + ", ".join(f"{n} {name}" for name, n in counts["rejected"].items() if name != "by behaviour")
+          + ("; kept: " + ", ".join(f"{counts['classes'][name]} {name}" for name in CLASSES) if args.all_classes else ""),
+          file=sys.stderr)
 
 
 def counts_path(path):
@@ -590,10 +624,16 @@ def main(argv=None):
     parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of --generate and --bases")
     parser.add_argument("--five-learners", action="store_true",
                         help="--generate/--bases: also reject what a simple behaviour solves with 5 learners")
+    parser.add_argument("--all-classes", action="store_true",
+                        help="--generate: keep every draw past the gap and background filters, each labelled "
+                        "coordination, simple (with the behaviour that solves it) or unsolvable: the distribution "
+                        "that `--scenarios fresh` trains on (splits/fresh.json)")
     parser.add_argument("--out", metavar="FILE", help="where --generate/--bases write their JSON (default: stdout)")
     args = parser.parse_args(argv)
     if args.generate is not None and args.bases is not None:
         fail("--generate and --bases: give one")
+    if args.all_classes and (args.generate is None or args.five_learners):
+        fail("--all-classes: give it with --generate, without --five-learners")
     if args.generate is not None or args.bases is not None:
         if args.out:
             check_out(args.out)

@@ -51,7 +51,8 @@ import scenarios as S
 import train
 from research import train as research_train
 from cli import SEEDS, InputError, Parser, entry_point, fail, number
-from evaluate import evaluate, load_policy, run_algo
+import vector_env as V
+from evaluate import evaluate, evaluate_vector, load_policy, run_algo
 from runfolder import atomic_write, load_checkpoint, make_env, moving_average, read_episodes, success_rate
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
@@ -249,13 +250,34 @@ def evaluate_conditions(out, conditions, scenarios, episodes, seed, each=False):
 K_CONDITIONS = [("k3", None, "trained"), ("k5", 5, "trained")]    # 3 learners (the run's), 5 (zero-shot)
 
 
-def evaluate_run(out, episodes=100, seed=0, split=None):
+def evaluate_classes(cfg, policy, path, batched=None):
+    """{class: §4.4 metrics, without the per-episode rewards} of a deterministic policy (of a run
+    with config cfg, its learners; {} for a reference: 3) on each class of a file that `scenarios.py
+    --generate N --all-classes` wrote (splits/fresh.json: configurations like those `--scenarios
+    fresh` trains on), each configuration once, on the vector env (the same numbers as
+    highway-env's, checked at the start; on highway-env if they are not). batched: as
+    evaluate.evaluate_vector's."""
+    classes, learners = S.by_class(path), cfg.get("learners", 3)
+    vector = V.check_against_highway([s for group in classes.values() for s in group], learners,
+                                     route_obs=cfg.get("route_obs", False))
+    results = {}
+    with torch.no_grad():
+        for name, scenarios in classes.items():
+            env = make_env(cfg, scenarios, learners)
+            results[name] = brief(evaluate_vector(env, policy, None, 0, True, batched) if vector
+                                  else evaluate(env, policy, None, 0, True))
+    return results
+
+
+def evaluate_run(out, episodes=100, seed=0, split=None, fresh=None):
     """The evaluations reported for one run folder: on the 72, `episodes` uniform draws with `seed`,
     with 3 learners ("k3"), 5 ("k5", zero-shot, §5.3) and, for MAPS, z random and zero (§5.2.1);
     with `split` (a scenario file: splits/test.json) also each of its configurations once, with 3
-    and 5 learners (results["split"]: {"k3", "k5"}). They are kept in the run's
-    evaluation.json and reused while that is newer than checkpoint.pt and was made with the same
-    episodes and seed (the split's: the same file content, by SHA-256); what is missing is added."""
+    and 5 learners (results["split"]: {"k3", "k5"}); with `fresh` (splits/fresh.json) each of its
+    configurations once with the run's learners, per class (evaluate_classes; results["fresh"]).
+    They are kept in the run's evaluation.json and reused while that is newer than checkpoint.pt
+    and was made with the same episodes and seed (a file's: the same content, by SHA-256); what is
+    missing is added."""
     torch.set_num_threads(1)
     cache, key = f"{out}/evaluation.json", {"episodes": episodes, "seed": seed}
     saved, changed = {}, False
@@ -269,13 +291,16 @@ def evaluate_run(out, episodes=100, seed=0, split=None):
         saved = {"key": key, "results": evaluate_conditions(out, conditions, S.configurations(), episodes, seed)}
         changed = True
     results = dict(saved["results"])
-    if split:
-        split_key = {"sha256": file_digest(split)}
-        if saved.get("split", {}).get("key") != split_key:
-            saved["split"] = {"key": split_key, "results": evaluate_conditions(
-                out, K_CONDITIONS, S.load_scenarios(split), None, seed, each=True)}
-            changed = True
-        results["split"] = saved["split"]["results"]
+    files = {"split": (split, lambda: evaluate_conditions(out, K_CONDITIONS, S.load_scenarios(split), None, seed,
+                                                          each=True)),
+             "fresh": (fresh, lambda: evaluate_classes(*load_policy(out, "trained", seed), fresh))}
+    for name, (path, evaluation) in files.items():
+        if path:
+            path_key = {"sha256": file_digest(path)}
+            if saved.get(name, {}).get("key") != path_key:
+                saved[name] = {"key": path_key, "results": evaluation()}
+                changed = True
+            results[name] = saved[name]["results"]
     if changed:
         atomic_write(cache, lambda f: json.dump(saved, f))
     with open(f"{out}/summary.json") as f:
@@ -395,9 +420,10 @@ def add_ray_argument(parser):
                              "must be on shared storage, at the same path on every node")
 
 
-def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, episodes=100, split=None, flags=None):
+def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, episodes=100, split=None, flags=None,
+                 fresh=None):
     """Train every (variant, seed) not trained yet, on job_pool(jobs, ray_address), and evaluate each
-    run (evaluate_run, `episodes` episodes, and each configuration of `split` if one is given).
+    run (evaluate_run, `episodes` episodes, and each configuration of `split` and of `fresh` if given).
     train=False only evaluates the runs that exist. flags: {variant: its train flags} in place of
     VARIANTS' (research.scaling's)."""
     runs = [(v, s, f"{root}/{v}-seed{s}", *([flags[v]] if flags else [])) for v in variants for s in seeds]
@@ -408,7 +434,7 @@ def run_variants(variants, seeds, jobs, root, train=True, ray_address=None, epis
         if missing:        # as research.analyses: no report of runs that are not there
             fail(f"no finished runs of {', '.join(missing)} under {root} (run without --no-train)")
         outs = map_jobs(train_run, runs)
-        evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes, split=split), outs)
+        evaluations = map_jobs(functools.partial(evaluate_run, episodes=episodes, split=split, fresh=fresh), outs)
     return dict(zip(outs, evaluations))
 
 

@@ -24,13 +24,20 @@ set, not --flags, so another recipe needs another --root). Each run is then eval
 deterministically as research.experiments.evaluate_run does (cached in its evaluation.json): 100
 uniform draws of the 72 (seed 0) with 3 learners and with 5 (zero-shot, §5.3), z random and zero
 (§5.2.1), and each configuration of the test split once (splits/test.json: 200, never trained on)
-with 3 and 5. Beside them, per run: its training fit (the success rate of its last 10% of training
-episodes, on its own training set, the policy sampling), the Master's final log-std (updates.jsonl;
-none without a Master), wall and CPU seconds (summary.json). Writes results/scaling.md (every
-configuration's mean and 95% CI over the seeds, then every run), results/scaling.json and
-results/scaling.png (SR against training episodes, log x: training fit, SR on the 72 and on the
-test split; a line style per variant: MAPS solid, no Master dashed); `python -m research.tables`
-renders the tables of docs/scaling.md from the JSON.
+with 3 and 5; and each configuration of the fresh set once (splits/fresh.json: 1,000 drawn as
+`--scenarios fresh` draws them, from a stream no run trains on, each labelled by what it takes:
+coordination, a simple behaviour, or no joint plan; `python scenarios.py --generate 1000 --seed
+2000 --all-classes --out splits/fresh.json`), with 3 learners, per label, beside the rule policy
+and the planner on it (cached in <root>/fresh-references.json). The fresh set asks what the test
+split cannot: how well a run fits the distribution the fresh runs train on, and whether it
+solves the configurations one simple behaviour would. Beside them, per run: its training fit
+(the success rate of its last 10% of training episodes, on its own training set, the policy
+sampling), the Master's final log-std (updates.jsonl; none without a Master), wall and CPU
+seconds (summary.json). Writes results/scaling.md (every configuration's mean and 95% CI over
+the seeds, the fresh set by label, then every run), results/scaling.json and results/scaling.png
+(SR against training episodes, log x: training fit, SR on the 72, the test split and the fresh
+set; a line style per variant: MAPS solid, no Master dashed); `python -m research.tables` renders
+the tables of docs/scaling.md from the JSON.
 
 --sweep adds the batch-size sweep that chose the default recipe (SWEEP): the prototype's
 32-episode batches (recipe-32), the default (256) and three other batches, 10^4 episodes on the 72 each
@@ -44,11 +51,13 @@ import sys
 
 import numpy as np
 
+import planner
 import scenarios as S
+import vector_env as V
 from cli import SEEDS, Parser, entry_point, fail, number
 from research import experiments as X
 from research import train as research_train
-from runfolder import read_episodes
+from runfolder import atomic_write, read_episodes
 
 VARIANTS = {"maps": ("MAPS, the default recipe", []),      # name: (what it is, train flags)
             "no-master": ("no Master (`--no-master`: z = 0, the recipe's control)", ["--no-master"]),
@@ -76,6 +85,12 @@ SWEEP = {   # name: (batch, train flags)
     "recipe-512": ("512 episodes, minibatch 4,096, 10 epochs, lr 1e-3", BATCH(512, 4096, 10, "1e-3"))}
 SWEEP_RUN = ("72", 10_000)    # the sweep's training set and budget
 FIT_SHARE = 0.1             # the training fit: the success rate over the last 10% of the training episodes
+# The fresh set: configurations drawn as `--scenarios fresh` draws them, from a stream no run trains on, each
+# labelled with what it takes (`python scenarios.py --generate 1000 --seed 2000 --all-classes --out splits/fresh.json`)
+FRESH_SET = os.path.join(X.ROOT, "splits", "fresh.json")
+CLASS_NAMES = {"coordination": "needs coordination", "simple": "simple", "unsolvable": "no joint plan"}  # S.CLASSES
+FRESH_REFERENCES = {"rule": lambda: V.row_by_row(S.rule_policy, V.highway_view),   # name: its batched policy on the
+                    "planner": planner.vector_policy}                               # vector env (evaluate.py's)
 
 
 def run_name(variant, train, episodes):
@@ -113,7 +128,7 @@ def run_record(out, variant, train, episodes, seed, evaluation):
     summary = evaluation["train"]
     return {"variant": variant, "train": train, "episodes": episodes, "seed": seed,
             **{k: X.brief(evaluation[k]) for k in ("k3", "k5", "random", "zero")},
-            "split": {k: X.brief(m) for k, m in evaluation["split"].items()},
+            "split": {k: X.brief(m) for k, m in evaluation["split"].items()}, "fresh": evaluation["fresh"],
             "training": {"fit": training_fit(out), "master_log_std": master_log_std(out),
                          "wall_seconds": summary["wall_seconds"], "cpu_seconds": summary.get("cpu_seconds"),
                          "episodes_per_second": summary["train_episodes"] / summary["wall_seconds"],
@@ -122,12 +137,21 @@ def run_record(out, variant, train, episodes, seed, evaluation):
                          "train_episodes": summary["train_episodes"], "train_collisions": summary["train_collisions"]}}
 
 
+def pooled(by_class, classes=S.CLASSES):
+    """The success rate over the configurations of `classes` of an evaluation per class (the fresh
+    set's: evaluate_classes); NaN when none is there."""
+    found = [by_class[c] for c in classes if c in by_class]
+    episodes = sum(m["episodes"] for m in found)
+    return sum(m["success_rate"] * m["episodes"] for m in found) / episodes if episodes else np.nan
+
+
 COLUMNS = [   # (header, metric of one run's record, shown in %): the tables of results/scaling.md and docs/scaling.md
     ("training fit (last 10%)", lambda r: r["training"]["fit"], True),
     ("SR, the 72", lambda r: r["k3"]["success_rate"], True),
     ("SR, test split", lambda r: r["split"]["k3"]["success_rate"], True),
     ("zero-shot SR (5), the 72", lambda r: r["k5"]["success_rate"], True),
     ("zero-shot SR (5), test split", lambda r: r["split"]["k5"]["success_rate"], True),
+    ("SR, fresh set", lambda r: pooled(r["fresh"]), True),
     ("collisions / 100, the 72", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], False),
     ("SR, z zero, the 72", lambda r: r["zero"]["success_rate"], True),
     ("Master log-std", lambda r: np.nan if r["training"]["master_log_std"] is None else r["training"]["master_log_std"],
@@ -163,6 +187,45 @@ def scaling_table(data):
     return X.seeds_table("variant, training set, episodes", rows, COLUMNS)
 
 
+def fresh_references(path, cache):
+    """{reference: {class: metrics}} of the rule policy and the planner (FRESH_REFERENCES) on the
+    fresh set `path` (evaluate_classes), kept in the JSON file `cache` and reused from it for the
+    same file content (by SHA-256): the planner's 1,000 searches take minutes."""
+    digest = X.file_digest(path)
+    if os.path.isfile(cache):
+        with open(cache) as f:
+            saved = json.load(f)
+        if saved.get("sha256") == digest:
+            return saved["references"]
+    references = {name: X.evaluate_classes({}, X.REFERENCES[name][1], path, batched())
+                  for name, batched in FRESH_REFERENCES.items()}
+    os.makedirs(os.path.dirname(cache) or ".", exist_ok=True)
+    atomic_write(cache, lambda f: json.dump({"sha256": digest, "references": references}, f))
+    return references
+
+
+def fresh_lines(data):
+    """docs/scaling.md: the success rate on the fresh set, over all of it and per class, per
+    (variant, training set, budget) over its seeds, then the rule policy's and the planner's."""
+    fresh = data.get("fresh")
+    if not fresh:
+        return ["(No fresh set in these results: they predate it.)"]
+    counts = fresh["classes"]
+    columns = [(f"SR, all {fresh['configurations']:,}", lambda r: pooled(r), True),
+               *[(f"SR, {CLASS_NAMES[c]} ({counts[c]:,})", lambda r, c=c: pooled(r, [c]), True) for c in S.CLASSES],
+               ("collisions / 100, all", lambda r: 100 * sum(m["collisions"] for m in r.values())
+                / sum(m["episodes"] for m in r.values()), False)]
+    rows = [(f"{VARIANTS[v][0].split(' (')[0]}, {t}, {episodes:,}", ", ".join(str(r["seed"]) for r in records),
+             [r["fresh"] for r in records]) for (v, t, episodes), records in groups(data["runs"])]
+    rows += [(X.REFERENCES[name][0], "–", [by_class]) for name, by_class in fresh["references"].items()]
+    return [f"{fresh['path']}: {fresh['configurations']:,} configurations drawn as `--scenarios fresh` draws them (the "
+            "gap and background filters only), from a stream no run trains on, each played once, deterministic, 3 "
+            f"learners; each labelled by what it takes (`scenarios.py --all-classes`): {counts['coordination']:,} need "
+            f"coordination, {counts['simple']:,} are solved by a simple behaviour (every learner the same plan or "
+            f"reaction) and {counts['unsolvable']:,} by no joint plan.", "",
+            *X.seeds_table("variant, training set, episodes", rows, columns)]
+
+
 def sweep_lines(data):
     """The batch-size sweep's table (docs/scaling.md), one row per batch over its seeds."""
     if "sweep" not in data:
@@ -184,12 +247,13 @@ def runs_table(runs):
 
 def plot(data, path):
     """SR against training episodes (log x), a panel per training set: the training fit, SR on the
-    72 and on the test split (colours), a line and marker per variant (STYLES: MAPS solid with circles,
+    72, on the test split and on the fresh set (colours), a line and marker per variant (STYLES: MAPS solid with circles,
     no Master dashed with squares); the mean over seeds, each seed a small mark."""
     plt = X.pyplot()
     measures = [("training fit (its own configurations, sampling)", lambda r: r["training"]["fit"]),
                 ("SR on the 72", lambda r: r["k3"]["success_rate"]),
-                ("SR on the test split", lambda r: r["split"]["k3"]["success_rate"])]
+                ("SR on the test split", lambda r: r["split"]["k3"]["success_rate"]),
+                ("SR on the fresh set", lambda r: pooled(r["fresh"]))]
     fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 5), sharey=True)
     found = groups(data["runs"])
     for ax, (train, (title, _)) in zip(axes, TRAIN_SETS.items()):
@@ -273,8 +337,14 @@ def report_lines(data):
             "5. Training fit: the success rate of the last 10% of the training episodes, on the run's own training "
             "set (fresh: configurations not checked for needing coordination), the policy sampling. Mean ± 95% CI "
             "over seeds (Student t). Plot: [scaling.png](scaling.png).", "", *scaling_lines(data), "",
+            "## On the fresh set, by what each configuration takes", "", *fresh_lines(data), "",
             "## The batch-size sweep", "", *sweep_lines(data), "", "## Every run", "", *runs_table(data["runs"]),
             *(["", "### The sweep's", "", *runs_table(data["sweep"]["runs"])] if "sweep" in data else [])]
+
+
+def relative(path):
+    """A scenario file's path as the report names it: relative to the project, if it is in it."""
+    return os.path.relpath(path, X.ROOT) if path.startswith(X.ROOT) else path
 
 
 def finished(names, seeds, root):
@@ -284,10 +354,13 @@ def finished(names, seeds, root):
 
 
 def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_episodes=100,
-            split=research_train.TEST_SPLIT, flags=(), command="python -m research.scaling", sweep_seeds=()):
+            split=research_train.TEST_SPLIT, flags=(), command="python -m research.scaling", sweep_seeds=(),
+            fresh=FRESH_SET):
     """Train (unless train=False) and evaluate every (variant, training set, budget, seed) with
-    research.experiments.run_variants, and with sweep_seeds the batch-size sweep (SWEEP at
-    SWEEP_RUN, those seeds); write results/scaling.md, .json and .png."""
+    research.experiments.run_variants (on `split` and on the fresh set `fresh` too), and with
+    sweep_seeds the batch-size sweep (SWEEP at SWEEP_RUN, those seeds); the rule policy and the
+    planner on the fresh set (fresh_references, cached under root); write results/scaling.md,
+    .json and .png."""
     study = {run_name(v, t, e): (v, t, e) for v in variants for t in train_sets for e in budgets}
     sweep = {run_name(v, *SWEEP_RUN): (v, *SWEEP_RUN) for v in SWEEP} if sweep_seeds else {}
     if not train:       # only the configurations with a finished run
@@ -298,14 +371,17 @@ def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_e
     for section, names, section_seeds in (("runs", study, seeds), ("sweep", sweep, sweep_seeds)):
         if names:
             results = X.run_variants(list(names), section_seeds, jobs, root, train, None, eval_episodes, split,
-                                     flags={n: run_flags(*key, flags) for n, key in names.items()})
+                                     flags={n: run_flags(*key, flags) for n, key in names.items()}, fresh=fresh)
             sections[section] = {out: run_record(out, *names[os.path.basename(out).rsplit("-seed", 1)[0]],
                                                  int(out.rsplit("-seed", 1)[1]), evaluation)
                                  for out, evaluation in results.items()}
     data = {"command": command, "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
             f"{platform.python_version()}", "flags": list(flags), "eval_episodes": eval_episodes,
-            "split": {"path": os.path.relpath(split, X.ROOT) if split.startswith(X.ROOT) else split,
+            "split": {"path": relative(split),
                       "sha256": X.file_digest(split), "configurations": len(S.load_scenarios(split))},
+            "fresh": {"path": relative(fresh), "sha256": X.file_digest(fresh), "configurations": len(S.load_scenarios(fresh)),
+                      "classes": {c: len(group) for c, group in S.by_class(fresh).items()},
+                      "references": fresh_references(fresh, f"{root}/fresh-references.json")},
             "runs": sections.get("runs", {}), **({"sweep": {"runs": sections["sweep"]}} if "sweep" in sections else {})}
     X.write_report("scaling", report_lines(data), data)
     plot(data, "results/scaling.png")
@@ -321,12 +397,13 @@ def add_evaluation_arguments(parser):
                         help="the unseen configurations evaluated on, each once (default splits/test.json)")
 
 
-def check_split(path):
-    """--split: a scenario file, or one error line before any run starts."""
+def check_split(path, flag="--split", labelled=False):
+    """--split (or another flag's scenario file): a scenario file (labelled: written with
+    --all-classes), or one error line before any run starts."""
     try:
-        S.load_scenarios(path)
+        S.by_class(path) if labelled else S.load_scenarios(path)
     except S.ScenarioError as e:
-        fail(f"--split: {e}")
+        fail(f"{flag}: {e}")
 
 
 @entry_point
@@ -353,15 +430,20 @@ def main(argv=None):
     parser.add_argument("--sweep", action="store_true", help="also the batch-size sweep that chose the default "
                         f"recipe: {', '.join(SWEEP)} ({SWEEP_RUN[1]:,} episodes on the 72, --sweep-seeds)")
     parser.add_argument("--sweep-seeds", type=number(int, SEEDS), nargs="+", default=[42])
+    parser.add_argument("--fresh-set", default=FRESH_SET, help="configurations like those --scenarios fresh trains on, "
+                        "labelled by what each takes (scenarios.py --all-classes), evaluated each once (default "
+                        "splits/fresh.json)")
     args = parser.parse_args(argv)
     check_split(args.split)
+    check_split(args.fresh_set, "--fresh-set", labelled=True)
     flags = shlex.split(args.flags)
     for v in args.variants:          # a bad --flags: one line before any run starts
         for t in args.train:
             research_train.parse_args([*run_flags(v, t, args.episodes[0], flags), "--out", os.devnull])
     command = " ".join(["python -m research.scaling", *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
     scaling(args.variants, args.train, args.episodes, args.seeds, args.jobs, args.root, not args.no_train,
-            args.eval_episodes, os.path.abspath(args.split), flags, command, args.sweep_seeds if args.sweep else ())
+            args.eval_episodes, os.path.abspath(args.split), flags, command, args.sweep_seeds if args.sweep else (),
+            os.path.abspath(args.fresh_set))
     return 0
 
 

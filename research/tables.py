@@ -20,7 +20,7 @@ from research.experiments import (PAPER_TABLE2, TABLE2, VARIANTS, by_variant, by
                                   generalization_table, split_summary)
 from research.capacity import capacity_lines
 from research.ceiling import ceiling_lines
-from research.scaling import cost_lines, scaling_lines, sweep_lines
+from research.scaling import cost_lines, fresh_lines, scaling_lines, sweep_lines
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.md, docs/ and results/
 
@@ -34,12 +34,14 @@ DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "vari
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
               "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md", "scaling-cost": "docs/speed.md",
+              "scaling-fresh": "docs/scaling.md",
               "ceiling": "docs/ceiling.md", **{name: "docs/ceiling.md" for name in CAPACITY},
               **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
            "scaling": ["scaling"], "scaling-sweep": ["scaling"], "scaling-cost": ["scaling"], "ceiling": ["ceiling"],
+           "scaling-fresh": ["scaling"],
            **{name: [name] for name in CAPACITY},
            "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
@@ -419,7 +421,7 @@ def doc_tables(root="."):
               "generalization": generalization_table(generalization), "planner": planner_line(generalization),
               "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"]),
               "scaling": scaling_lines(data["scaling"]), "scaling-sweep": sweep_lines(data["scaling"]),
-              "scaling-cost": cost_lines(data["scaling"]),
+              "scaling-cost": cost_lines(data["scaling"]), "scaling-fresh": fresh_lines(data["scaling"]),
               "ceiling": ceiling_lines(data["ceiling"]), **{name: capacity_lines(data[name]) for name in CAPACITY}}
     for name, lines in tables.items():
         label = made_by({source: data[source] for source in SOURCES[name]})

@@ -17,17 +17,28 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch)
     report a row per configuration and per run, and the plot is written."""
     split = tmp_path / "split.json"
     split.write_text(json.dumps([S.to_json(s) for s in S.load_scenarios(str(REPO / "splits" / "test.json"))[:2]]))
+    fresh = tmp_path / "fresh.json"         # one configuration of each class, and a second simple one
+    entries = json.loads((REPO / "splits" / "fresh.json").read_text())
+    fresh.write_text(json.dumps([next(e for e in entries if e["class"] == c) for c in S.CLASSES]
+                                + [[e for e in entries if e["class"] == "simple"][1]]))
     monkeypatch.chdir(tmp_path)
     assert Z.main(["--episodes", "8", "--seeds", "1", "--variants", "maps", "--train", "fresh", "--eval-episodes", "2",
-                   "--split", str(split), "--root", "runs", "--jobs", "1"]) == 0
+                   "--split", str(split), "--fresh-set", str(fresh), "--root", "runs", "--jobs", "1"]) == 0
     data = json.loads((tmp_path / "results" / "scaling.json").read_text())
-    assert set(data) == {"command", "machine", "flags", "eval_episodes", "split", "runs", "made_by"}
+    assert set(data) == {"command", "machine", "flags", "eval_episodes", "split", "fresh", "runs", "made_by"}
     assert data["split"]["configurations"] == 2 and data["eval_episodes"] == 2
+    assert data["fresh"]["classes"] == {"coordination": 1, "simple": 2, "unsolvable": 1}
+    planner = data["fresh"]["references"]["planner"]         # the privileged planner solves what a plan solves
+    assert [planner[c]["success_rate"] for c in S.CLASSES] == [1, 1, 0]
+    assert set(data["fresh"]["references"]) == {"rule", "planner"}
     assert list(data["runs"]) == ["runs/maps-fresh-8-seed1"]
     r = data["runs"]["runs/maps-fresh-8-seed1"]
-    assert set(r) == {"variant", "train", "episodes", "seed", "k3", "k5", "random", "zero", "split", "training"}
+    assert set(r) == {"variant", "train", "episodes", "seed", "k3", "k5", "random", "zero", "split", "fresh",
+                      "training"}
     assert (r["variant"], r["train"], r["episodes"], r["seed"]) == ("maps", "fresh", 8, 1)
     assert r["k3"]["episodes"] == 2 and r["k5"]["learners"] == 5 and r["split"]["k3"]["episodes"] == 2
+    assert {c: (m["episodes"], m["learners"]) for c, m in r["fresh"].items()} == \
+        {"coordination": (1, 3), "simple": (2, 3), "unsolvable": (1, 3)}
     training = r["training"]
     assert set(training) == {"fit", "master_log_std", "wall_seconds", "cpu_seconds", "episodes_per_second",
                              "sim_seconds", "learn_seconds", "last100_success_rate", "train_episodes",
@@ -38,6 +49,7 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch)
     assert all(e["scenario"].startswith("f") for e in rows(tmp_path / "runs" / "maps-fresh-8-seed1"))
     report = (tmp_path / "results" / "scaling.md").read_text()
     assert "| MAPS, the default recipe, fresh, 8 | 1 |" in report and "| maps-fresh-8-seed1 |" in report
+    assert "| the privileged planner" in report and "1 need coordination, 2 are solved by a simple" in report
     assert (tmp_path / "results" / "scaling.png").stat().st_size > 0
 
 
@@ -62,6 +74,7 @@ def test_training_fit_and_the_masters_last_log_std_come_from_the_run_logs(tmp_pa
     (["--train", "train.json"], "argument --train: invalid choice: 'train.json'"),
     (["--flags=--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     (["--split", "MISSING"], "--split: "),
+    (["--fresh-set", str(REPO / "splits" / "test.json")], "--fresh-set: "),
     (["--no-train", "--root", "EMPTY"], "no finished runs under"),
 ])
 def test_bad_arguments_are_one_error_line(argv, message, tmp_path, capsys):
@@ -78,6 +91,7 @@ def record(variant, train, episodes, seed, sr):
     metrics = {"success_rate": sr, "collisions": 0, "episodes": 100, "learners": 3, "avg_travel_time": 5.0}
     return {"variant": variant, "train": train, "episodes": episodes, "seed": seed,
             **{k: dict(metrics) for k in ("k3", "k5", "random", "zero")}, "split": {"k3": metrics, "k5": metrics},
+            "fresh": {c: dict(metrics) for c in S.CLASSES},
             "training": {"fit": sr, "master_log_std": None, "wall_seconds": 100.0, "cpu_seconds": 50.0,
                          "episodes_per_second": episodes / 100.0, "sim_seconds": 60.0, "learn_seconds": 40.0,
                          "last100_success_rate": sr, "train_episodes": episodes, "train_collisions": 0}}
@@ -114,3 +128,25 @@ def test_the_cost_table_gives_each_cells_rate_its_playing_share_and_a_million_ep
     assert lines[2] == "| MAPS, the default recipe, 72, 10,000 | 42 | 200 | 60% | 1.4 | 0.556 |"
     del runs["r/maps-72-10000-seed42"]["training"]["sim_seconds"]
     assert Z.cost_lines({"runs": runs})[2].endswith("| 200 | – | 1.4 | – |")
+
+
+def test_the_fresh_table_pools_the_classes_by_their_sizes_and_adds_the_references():
+    """fresh_lines: a class's SR and the SR over all: 1 of 10 that need coordination, 60 of 80
+    simple ones, none of 10 unsolvable is 61 of 100; collisions / 100 over all; a row per
+    (variant, training set, budget) over its seeds, then each reference."""
+    def by_class(successes, collisions=0):
+        return {c: {"success_rate": n / size, "episodes": size, "collisions": collisions, "learners": 3}
+                for c, n, size in zip(S.CLASSES, successes, (10, 80, 10))}
+    run = record("maps", "fresh", 10000, 42, 0.5)
+    run["fresh"] = by_class((1, 60, 0), collisions=5)
+    assert Z.pooled(run["fresh"]) == pytest.approx(0.61) and Z.pooled(run["fresh"], ["simple"]) == 0.75
+    data = {"runs": {"r/maps-fresh-10000-seed42": run},
+            "fresh": {"path": "splits/fresh.json", "configurations": 100,
+                      "classes": {"coordination": 10, "simple": 80, "unsolvable": 10},
+                      "references": {"planner": by_class((10, 80, 0))}}}
+    lines = Z.fresh_lines(data)
+    assert "10 need coordination, 80 are solved by a simple behaviour" in lines[0]
+    assert lines[2].startswith("| variant, training set, episodes | seeds | SR, all 100 | SR, needs coordination (10) |")
+    assert lines[4] == "| MAPS, the default recipe, fresh, 10,000 | 42 | 61% | 10% | 75% | 0% | 15 |"
+    assert lines[5].startswith("| the privileged planner") and lines[5].endswith("| – | 90% | 100% | 100% | 0% | 0 |")
+    assert Z.fresh_lines({"runs": {}}) == ["(No fresh set in these results: they predate it.)"]

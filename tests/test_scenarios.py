@@ -312,6 +312,60 @@ def test_the_rejection_counts_beside_a_file_add_up(path):
     assert sum(rejected["by behaviour"].values()) == rejected["simple"] + rejected["simple with 5 learners"]
 
 
+FRESH = ("splits/fresh.json", 1000, 2000)   # --generate 1000 --seed 2000 --all-classes --out splits/fresh.json
+
+
+def test_the_fresh_set_keeps_every_draw_past_the_cheap_filters_each_labelled():
+    """--all-classes: every draw in order that passes the gap and background filters is kept, with
+    its class; the counts add up (each draw kept or rejected by a cheap filter, the labels
+    counted, the simple ones' behaviours too); `--generate 1 --seed 2000 --all-classes` prints the
+    file's first configuration byte for byte; none is a configuration of the test split."""
+    path, size, seed = FRESH
+    lines, entries = lines_of(path), records(path)
+    assert len(entries) == size and [e["draw"] for e in entries] == sorted(e["draw"] for e in entries)
+    run = scenarios_cli("--generate", "1", "--seed", str(seed), "--all-classes")
+    assert run.returncode == 0, run.stderr
+    assert run.stdout == "\n".join([lines[0], lines[1].rstrip(","), "]"]) + "\n"
+    with open(os.path.join(ROOT, S.counts_path(path))) as f:
+        counts = json.load(f)
+    assert counts["command"].endswith(f"--all-classes --out {path}") and counts["kept"] == size
+    assert counts["rejected"]["gap"] + counts["rejected"]["background"] + size == counts["draws"]
+    assert counts["draws"] == entries[-1]["draw"] + 1
+    labels = [e["class"] for e in entries]
+    assert {c: labels.count(c) for c in S.CLASSES} == {c: counts["classes"][c] for c in S.CLASSES}
+    assert sum(counts["classes"]["by behaviour"].values()) == labels.count("simple")
+    assert all(("plan" in e) == (e["class"] == "coordination") for e in entries)
+    assert all((e.get("solved_by") is not None) == (e["class"] == "simple") for e in entries)
+    assert {c: len(group) for c, group in S.by_class(os.path.join(ROOT, path)).items()} == \
+        {c: counts["classes"][c] for c in S.CLASSES}
+    test = S.load_scenarios(os.path.join(ROOT, SPLITS["test"][0]))
+    assert S.shared_configurations(S.load_scenarios(os.path.join(ROOT, path)), test) == 0
+
+
+def test_a_fresh_configuration_is_what_its_label_says_when_re_checked(tmp_path):
+    """The first of each class of splits/fresh.json, read back through load_scenarios: a simple one
+    is solved in env.IntersectionEnv by every learner taking the behaviour it names; one that needs
+    coordination passes every filter (recheck); for an unsolvable one no simple behaviour and no
+    joint plan succeeds."""
+    entries = records(FRESH[0])
+    first = {c: next(e for e in entries if e["class"] == c) for c in S.CLASSES}
+    simple = S.load_scenarios(write(tmp_path, [first["simple"]]))[0]
+    assert S.run_episode(E.IntersectionEnv([simple], 3), C.behaviour_policy(first["simple"]["solved_by"]),
+                         simple)["success"]
+    recheck(tmp_path, first["coordination"], draw_seed=FRESH[2])
+    unsolvable = S.load_scenarios(write(tmp_path, [first["unsolvable"]]))[0]
+    assert S.cheap_rejections([unsolvable]) == [""]
+    found = C.examine(unsolvable, 3)
+    assert found.simple is None and found.plan is None
+
+
+def test_by_class_needs_a_labelled_file(tmp_path):
+    """by_class reads a file --all-classes wrote; a split of configurations that need coordination
+    (no "class") is one clear error."""
+    with pytest.raises(S.ScenarioError, match="has no class"):
+        S.by_class(os.path.join(ROOT, SPLITS["test"][0]))
+
+
 def test_the_test_split_shares_no_configuration_with_the_train_split_or_the_72():
     """The test split is never trained on: no configuration of it is one of the train split or
     of the 72 in any rotation, mirror image or order of vehicles (canonical forms)."""
@@ -338,9 +392,10 @@ def test_a_copy_turned_mirrored_or_reordered_is_the_same_configuration():
 @pytest.mark.parametrize("args", [
     ["--generate", "0"], ["--generate", "2", "--seed", "-1"], ["--generate", "2", "--seed", str(2 ** 32)],
     ["--generate", "2", "--bases", "2"], ["--generate", "2", "--out", "/no/such/folder/split.json"],
-    ["--generate", "two"], ["--bases", "0"], ["--scenarios", "/no/such/file.json"]],
+    ["--generate", "two"], ["--bases", "0"], ["--scenarios", "/no/such/file.json"], ["--bases", "2", "--all-classes"],
+    ["--generate", "2", "--all-classes", "--five-learners"]],
     ids=["N-0", "seed-minus-1", "seed-2-32", "generate-and-bases", "out-no-folder", "N-not-a-number",
-         "bases-0", "scenarios-missing"])
+         "bases-0", "scenarios-missing", "all-classes-bases", "all-classes-five"])
 def test_bad_generator_arguments_give_one_error_line_and_exit_2(args):
     """`python scenarios.py --generate ...` with a bad argument: exit 2, one `error: ...` line on
     stderr, nothing on stdout, no traceback, before any draw."""
