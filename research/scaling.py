@@ -8,6 +8,8 @@
     python -m research.scaling --episodes 10000 --seeds 42 --sweep  # and the batch-size sweep (SWEEP)
     python -m research.scaling --variants fixed-std no-master-entropy --train fresh --episodes 100000
                                                                 # the recipe with z's noise held down
+    python -m research.scaling --variants full-view --train fresh --episodes 100000
+                                                                # the Workers see every vehicle and route
 
 Each run is `python -m research.train --seed S --out <root>/<variant>-<train>-<episodes>-seedS
 [--flags] [--no-master] [--scenarios fresh] --cycles 1 --episodes-per-cycle N` (train.py when no
@@ -64,9 +66,12 @@ VARIANTS = {"maps": ("MAPS, the default recipe", []),      # name: (what it is, 
             "fixed-std": ("MAPS, the Master's std fixed (`--fixed-master-std`: z's noise stays at its initial 0.2)",
                           ["--fixed-master-std"]),
             "no-master-entropy": ("MAPS, no entropy bonus on the Master (`--master-ent-coef 0`)",
-                                  ["--master-ent-coef", "0"])}
-STUDY = ["maps", "no-master"]     # the variants run by default; the other two ask whether z's noise bounds it
-STYLES = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D")]     # the plot's line and marker, in VARIANTS' order
+                                  ["--master-ent-coef", "0"]),
+            "full-view": ("MAPS, the full-view diagnostic (`--worker-sees-all --route-obs`: each Worker also reads "
+                          "every vehicle's state and route)", ["--worker-sees-all", "--route-obs"])}
+STUDY = ["maps", "no-master"]     # the variants run by default; fixed-std and no-master-entropy ask whether z's
+                                  # noise bounds it, full-view whether what a Worker needs is in what it sees
+STYLES = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1, 1, 1, 1, 1)), "v")]   # in VARIANTS' order
 TRAIN_SETS = {"72": ("the 72 configurations", []),
               "fresh": ("fresh configurations (`--scenarios fresh`: a new one every episode)",
                         ["--scenarios", research_train.FRESH])}
@@ -419,7 +424,8 @@ def main(argv=None):
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=STUDY,
                         help="maps (the default recipe) and no-master (its --no-master control), the default; "
                         "fixed-std (--fixed-master-std) and no-master-entropy (--master-ent-coef 0): the recipe with "
-                        "the Master's exploration noise held down")
+                        "the Master's exploration noise held down; full-view (--worker-sees-all --route-obs): each "
+                        "Worker also sees every vehicle's state and route (a diagnostic, not the paper's)")
     parser.add_argument("--flags", default="", help="train flags on top of the default recipe for every run, "
                         "quoted (e.g. \"--episodes-per-update 64\"; one flag alone: --flags=--no-obs-norm); the "
                         "run folders do not name them: give another --root")
