@@ -129,11 +129,12 @@ def master_log_std(out):
 
 def run_record(out, variant, train, episodes, seed, evaluation):
     """What results/scaling.json keeps of one run: its settings, its evaluations (without the
-    per-episode rewards) and its training figures."""
+    per-episode rewards; the fresh set's when it was evaluated on it) and its training figures."""
     summary = evaluation["train"]
     return {"variant": variant, "train": train, "episodes": episodes, "seed": seed,
             **{k: X.brief(evaluation[k]) for k in ("k3", "k5", "random", "zero")},
-            "split": {k: X.brief(m) for k, m in evaluation["split"].items()}, "fresh": evaluation["fresh"],
+            "split": {k: X.brief(m) for k, m in evaluation["split"].items()},
+            **({"fresh": evaluation["fresh"]} if "fresh" in evaluation else {}),
             "training": {"fit": training_fit(out), "master_log_std": master_log_std(out),
                          "wall_seconds": summary["wall_seconds"], "cpu_seconds": summary.get("cpu_seconds"),
                          "episodes_per_second": summary["train_episodes"] / summary["wall_seconds"],
