@@ -25,8 +25,9 @@ on fresh configurations) whether reward improves on it. The DAgger runs label a 
 200,000 labels (DAGGER: the planner is most of a run's cost). Each run is `python -m
 research.train --seed S --out <root>/<run>-seedS <flags>`, evaluated as research.experiments.
 evaluate_run does (the 72: 100 uniform draws, seed 0, 3 and 5 learners, z random and zero; each
-configuration of splits/test.json once, 3 and 5), beside the teacher, the planner and the rule
-policy on the same episodes (research.experiments.evaluate_reference). Writes results/ceiling.md
+configuration of splits/test.json once, 3 and 5; each of the fresh set, splits/fresh.json, once,
+per label, as research.scaling does), beside the teacher, the planner and the rule policy on the
+same episodes (research.experiments.evaluate_reference; the fresh set's: the planner and the rule). Writes results/ceiling.md
 and .json; `python -m research.tables` renders docs/ceiling.md's table from the JSON.
 """
 import json
@@ -75,6 +76,10 @@ def label_accuracy(out):
     return last
 
 
+FRESH_COLUMNS = [   # the fresh set (research.scaling.FRESH_SET): all of it, and the configurations that need coordination
+    ("SR, fresh set", lambda r: Z.pooled(r["fresh"]) if "fresh" in r else np.nan, True),
+    ("SR, fresh set, needs coordination", lambda r: Z.pooled(r["fresh"], ["coordination"]) if "fresh" in r else np.nan,
+     True)]
 COLUMNS = [   # (header, metric of one run's record, shown in %): the tables of results/ceiling.md and docs/ceiling.md
     ("training episodes", lambda r: r["training"]["train_episodes"], False),
     ("label accuracy (last fit)", lambda r: np.nan if r.get("label_accuracy") is None else r["label_accuracy"], True),
@@ -84,6 +89,7 @@ COLUMNS = [   # (header, metric of one run's record, shown in %): the tables of 
     ("collisions / 100, test split", lambda r: 100 * r["split"]["k3"]["collisions"] / r["split"]["k3"]["episodes"],
      False),
     ("zero-shot SR (5), test split", lambda r: r["split"]["k5"]["success_rate"], True),
+    *FRESH_COLUMNS,
     ("SR, z random, the 72", lambda r: r["random"]["success_rate"], True),
     ("SR, z zero, the 72", lambda r: r["zero"]["success_rate"], True),
     ("CPU [s]", lambda r: np.nan if r["training"]["cpu_seconds"] is None else r["training"]["cpu_seconds"], False)]
@@ -92,7 +98,7 @@ REFERENCE_COLUMNS = [   # the same measures for a reference policy, where they a
     ("SR, test split", lambda r: r["split"]["k3"]["success_rate"], True),
     ("collisions / 100, test split", lambda r: 100 * r["split"]["k3"]["collisions"] / r["split"]["k3"]["episodes"],
      False),
-    ("zero-shot SR (5), test split", lambda r: r["split"]["k5"]["success_rate"], True)]
+    ("zero-shot SR (5), test split", lambda r: r["split"]["k5"]["success_rate"], True), *FRESH_COLUMNS]
 
 
 def ceiling_lines(data):
@@ -115,23 +121,25 @@ def report_lines(data):
     """results/ceiling.md."""
     return ["# The ceiling at scale: the margin planner copied on fresh configurations", "",
             f"Evaluation: {data['eval_episodes']} deterministic episodes drawn uniformly from the 72 with seed 0, and "
-            f"each configuration of {data['split']} once; 3 learners, zero-shot 5. Label accuracy: the copy's agreement "
+            f"each configuration of {data['split']} once; 3 learners, zero-shot 5; each of {data['fresh']} once, 3 "
+            "learners (SR over all of it, and over those that need coordination). Label accuracy: the copy's agreement "
             "with the teacher on the labels it keeps, after its last fit. Training fit: the success rate of the last "
             "10% of the training episodes (fresh configurations, the copy driving). Mean ± 95% CI over seeds "
             "(Student t).", "", *ceiling_lines(data)]
 
 
 def ceiling(names, seeds, jobs, root, train=True, eval_episodes=100, split=research_train.TEST_SPLIT,
-            command="python -m research.ceiling"):
+            command="python -m research.ceiling", fresh=Z.FRESH_SET):
     """Train (unless train=False) and evaluate every (run, seed) in RUNS' order, each seed's runs
-    together (dagger-rl starts from its seed's dagger run), and the references; write
-    results/ceiling.md and .json."""
+    together (dagger-rl starts from its seed's dagger run), on the 72, `split` and the fresh set
+    `fresh`, and the references (the rule policy and the planner on the fresh set too:
+    research.scaling.fresh_references); write results/ceiling.md and .json."""
     runs = {}
     for seed in seeds:
         chosen = [n for n in RUNS if n in names and (train or os.path.isfile(f"{root}/{n}-seed{seed}/summary.json"))]
         if chosen:
             results = X.run_variants(chosen, [seed], jobs, root, train, None, eval_episodes, split,
-                                     flags={n: RUNS[n][1](root, seed) for n in chosen})
+                                     flags={n: RUNS[n][1](root, seed) for n in chosen}, fresh=fresh)
             for out, evaluation in results.items():
                 name = os.path.basename(out).rsplit("-seed", 1)[0]
                 runs[out] = {"run": name, **Z.run_record(out, name, research_train.FRESH, None, seed, evaluation),
@@ -139,9 +147,11 @@ def ceiling(names, seeds, jobs, root, train=True, eval_episodes=100, split=resea
     if not runs:
         fail(f"no finished runs under {root} (run without --no-train)")
     references = X.reference_metrics(REFERENCES, split, jobs, f"{root}/references.json")
-    data = {"command": command, "eval_episodes": eval_episodes,
-            "split": os.path.relpath(split, X.ROOT) if split.startswith(X.ROOT) else split,
-            "split_sha256": X.file_digest(split), "runs": runs, "references": references}
+    for name, by_class in Z.fresh_references(fresh, f"{root}/fresh-references.json", REFERENCES).items():
+        references[name]["fresh"] = by_class
+    data = {"command": command, "eval_episodes": eval_episodes, "split": Z.relative(split),
+            "split_sha256": X.file_digest(split), "fresh": Z.relative(fresh), "fresh_sha256": X.file_digest(fresh),
+            "runs": runs, "references": references}
     X.write_report("ceiling", report_lines(data), data)
     return data
 
@@ -158,6 +168,7 @@ def main(argv=None):
     Z.add_evaluation_arguments(parser)
     args = parser.parse_args(argv)
     Z.check_split(args.split)
+    Z.check_split(args.fresh_set, "--fresh-set", labelled=True)
     if "dagger-rl" in args.runs and "dagger" not in args.runs and not args.no_train:
         missing = [s for s in args.seeds if not os.path.isfile(f"{args.root}/dagger-seed{s}/summary.json")]
         if missing:
@@ -165,7 +176,7 @@ def main(argv=None):
                  f"seed {', '.join(map(str, missing))})")
     command = " ".join(["python -m research.ceiling", *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
     ceiling(args.runs, args.seeds, args.jobs, args.root, not args.no_train, args.eval_episodes,
-            os.path.abspath(args.split), command)
+            os.path.abspath(args.split), command, os.path.abspath(args.fresh_set))
     return 0
 
 

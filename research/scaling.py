@@ -94,8 +94,9 @@ FIT_SHARE = 0.1             # the training fit: the success rate over the last 1
 # labelled with what it takes (`python scenarios.py --generate 1000 --seed 2000 --all-classes --out splits/fresh.json`)
 FRESH_SET = os.path.join(X.ROOT, "splits", "fresh.json")
 CLASS_NAMES = {"coordination": "needs coordination", "simple": "simple", "unsolvable": "no joint plan"}  # S.CLASSES
-FRESH_REFERENCES = {"rule": lambda: V.row_by_row(S.rule_policy, V.highway_view),   # name: its batched policy on the
-                    "planner": planner.vector_policy}                               # vector env (evaluate.py's)
+FRESH_REFERENCES = {   # name (research.experiments.REFERENCES): its batched policy on the vector env (evaluate.py's)
+    "rule": lambda: V.row_by_row(S.rule_policy, V.highway_view), "planner": planner.vector_policy,
+    "planner-margin": lambda: planner.vector_policy(planner.MARGIN)}
 
 
 def run_name(variant, train, episodes):
@@ -193,21 +194,22 @@ def scaling_table(data):
     return X.seeds_table("variant, training set, episodes", rows, COLUMNS)
 
 
-def fresh_references(path, cache):
-    """{reference: {class: metrics}} of the rule policy and the planner (FRESH_REFERENCES) on the
-    fresh set `path` (evaluate_classes), kept in the JSON file `cache` and reused from it for the
-    same file content (by SHA-256): the planner's 1,000 searches take minutes."""
-    digest = X.file_digest(path)
+def fresh_references(path, cache, names=("rule", "planner")):
+    """{reference: {class: metrics}} of the named FRESH_REFERENCES (default the rule policy and
+    the planner) on the fresh set `path` (evaluate_classes), kept in the JSON file `cache` and reused
+    from it for the same file content (by SHA-256)."""
+    digest, saved = X.file_digest(path), {}
     if os.path.isfile(cache):
         with open(cache) as f:
-            saved = json.load(f)
-        if saved.get("sha256") == digest:
-            return saved["references"]
-    references = {name: X.evaluate_classes({}, X.REFERENCES[name][1], path, batched())
-                  for name, batched in FRESH_REFERENCES.items()}
-    os.makedirs(os.path.dirname(cache) or ".", exist_ok=True)
-    atomic_write(cache, lambda f: json.dump({"sha256": digest, "references": references}, f))
-    return references
+            found = json.load(f)
+        saved = found["references"] if found.get("sha256") == digest else {}
+    missing = [name for name in names if name not in saved]
+    for name in missing:
+        saved[name] = X.evaluate_classes({}, X.REFERENCES[name][1], path, FRESH_REFERENCES[name]())
+    if missing:
+        os.makedirs(os.path.dirname(cache) or ".", exist_ok=True)
+        atomic_write(cache, lambda f: json.dump({"sha256": digest, "references": saved}, f))
+    return {name: saved[name] for name in names}
 
 
 def fresh_lines(data):
@@ -395,12 +397,16 @@ def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_e
 
 
 def add_evaluation_arguments(parser):
-    """--no-train, --eval-episodes and --split: how a study's runs are evaluated (research.ceiling's too)."""
+    """--no-train, --eval-episodes, --split and --fresh-set: how a study's runs are evaluated
+    (research.ceiling's too)."""
     parser.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
     parser.add_argument("--eval-episodes", type=number(int, "[1, inf)"), default=100,
                         help="evaluation episodes on the 72 (seed 0)")
     parser.add_argument("--split", default=research_train.TEST_SPLIT,
                         help="the unseen configurations evaluated on, each once (default splits/test.json)")
+    parser.add_argument("--fresh-set", default=FRESH_SET, help="configurations like those --scenarios fresh trains on, "
+                        "labelled by what each takes (scenarios.py --all-classes), evaluated each once (default "
+                        "splits/fresh.json)")
 
 
 def check_split(path, flag="--split", labelled=False):
@@ -437,9 +443,6 @@ def main(argv=None):
     parser.add_argument("--sweep", action="store_true", help="also the batch-size sweep that chose the default "
                         f"recipe: {', '.join(SWEEP)} ({SWEEP_RUN[1]:,} episodes on the 72, --sweep-seeds)")
     parser.add_argument("--sweep-seeds", type=number(int, SEEDS), nargs="+", default=[42])
-    parser.add_argument("--fresh-set", default=FRESH_SET, help="configurations like those --scenarios fresh trains on, "
-                        "labelled by what each takes (scenarios.py --all-classes), evaluated each once (default "
-                        "splits/fresh.json)")
     args = parser.parse_args(argv)
     check_split(args.split)
     check_split(args.fresh_set, "--fresh-set", labelled=True)

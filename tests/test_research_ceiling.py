@@ -8,6 +8,7 @@ import pytest
 import scenarios as S
 from research import ceiling as C
 from research import experiments as X
+from test_research_scaling import small_fresh_set
 from test_train import REPO, rows
 
 
@@ -30,8 +31,9 @@ def test_the_ceiling_trains_the_copy_then_rl_from_it_and_reports_both(tmp_path, 
     monkeypatch.setattr(C, "RL_EPISODES", 4)
     monkeypatch.setattr(X, "evaluate_reference", fake_reference)
     monkeypatch.chdir(tmp_path)
+    fresh = small_fresh_set(tmp_path)
     assert C.main(["--runs", "dagger", "dagger-rl", "--seeds", "3", "--eval-episodes", "2", "--split", str(split),
-                   "--root", "runs"]) == 0
+                   "--fresh-set", str(fresh), "--root", "runs"]) == 0
     data = json.loads((tmp_path / "results" / "ceiling.json").read_text())
     assert list(data["runs"]) == ["runs/dagger-seed3", "runs/dagger-rl-seed3"]
     copy, rl = data["runs"]["runs/dagger-seed3"], data["runs"]["runs/dagger-rl-seed3"]
@@ -43,6 +45,9 @@ def test_the_ceiling_trains_the_copy_then_rl_from_it_and_reports_both(tmp_path, 
     config = json.loads((tmp_path / "runs" / "dagger-rl-seed3" / "config.json").read_text())
     assert config["init_from"] == "runs/dagger-seed3" and config["scenarios"] == "fresh"
     assert set(data["references"]) == set(C.REFERENCES) and data["references"]["planner"]["split"]["k5"]["learners"] == 5
+    assert {c: m["episodes"] for c, m in copy["fresh"].items()} == {"coordination": 1, "simple": 2, "unsolvable": 1}
+    margin = data["references"]["planner-margin"]["fresh"]     # the teacher, on the fresh set too
+    assert margin["unsolvable"]["success_rate"] == 0 and data["fresh"] == str(fresh)
     report = (tmp_path / "results" / "ceiling.md").read_text()
     assert f"| dagger: {C.RUNS['dagger'][0]} | 3 |" in report and f"| {X.REFERENCES['planner-margin'][0]} | – |" in report
 

@@ -10,6 +10,16 @@ from research import scaling as Z
 from test_train import REPO, rows
 
 
+def small_fresh_set(tmp_path):
+    """A fresh set of 4 from splits/fresh.json: the first configuration of each class, and the
+    second simple one."""
+    entries = json.loads((REPO / "splits" / "fresh.json").read_text())
+    fresh = tmp_path / "fresh.json"
+    fresh.write_text(json.dumps([next(e for e in entries if e["class"] == c) for c in S.CLASSES]
+                                + [[e for e in entries if e["class"] == "simple"][1]]))
+    return fresh
+
+
 def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch):
     """8 Phase 2 episodes of the recipe on fresh configurations, seed 1, 2 evaluation episodes on
     the 72 and a 2-configuration split: the run folder is named by variant, training set and budget
@@ -17,10 +27,7 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch)
     report a row per configuration and per run, and the plot is written."""
     split = tmp_path / "split.json"
     split.write_text(json.dumps([S.to_json(s) for s in S.load_scenarios(str(REPO / "splits" / "test.json"))[:2]]))
-    fresh = tmp_path / "fresh.json"         # one configuration of each class, and a second simple one
-    entries = json.loads((REPO / "splits" / "fresh.json").read_text())
-    fresh.write_text(json.dumps([next(e for e in entries if e["class"] == c) for c in S.CLASSES]
-                                + [[e for e in entries if e["class"] == "simple"][1]]))
+    fresh = small_fresh_set(tmp_path)
     monkeypatch.chdir(tmp_path)
     assert Z.main(["--episodes", "8", "--seeds", "1", "--variants", "maps", "--train", "fresh", "--eval-episodes", "2",
                    "--split", str(split), "--fresh-set", str(fresh), "--root", "runs", "--jobs", "1"]) == 0
