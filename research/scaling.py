@@ -269,8 +269,8 @@ def plot(data, path):
             points = [(episodes, records) for (variant, t, episodes), records in found if (variant, t) == (v, train)]
             for n, (_, f) in enumerate(measures):
                 if points:
-                    ax.plot([e for e, _ in points], [np.mean([f(r) for r in records]) for _, records in points], style,
-                            color=f"C{n}", marker=marker)
+                    ax.plot([e for e, _ in points], [np.mean([f(r) for r in records]) for _, records in points],
+                            ls=style, color=f"C{n}", marker=marker)
                 for e, records in points:
                     ax.scatter([e] * len(records), [f(r) for r in records], color=f"C{n}", marker=marker, s=8,
                                alpha=0.4)

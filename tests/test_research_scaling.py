@@ -157,3 +157,13 @@ def test_the_fresh_table_pools_the_classes_by_their_sizes_and_adds_the_reference
     assert lines[4] == "| MAPS, the default recipe, fresh, 10,000 | 42 | 61% | 10% | 75% | 0% | 15 |"
     assert lines[5].startswith("| the privileged planner") and lines[5].endswith("| – | 90% | 100% | 100% | 0% | 0 |")
     assert Z.fresh_lines({"runs": {}}) == ["(No fresh set in these results: they predate it.)"]
+
+
+def test_the_plot_draws_every_variant_on_both_training_sets(tmp_path):
+    """plot: a run of each variant on each training set at two budgets gives one PNG (each
+    variant has a line style and a marker of its own)."""
+    runs = {f"r/{v}-{t}-{e}-seed42": record(v, t, e, 42, 0.5) for v in Z.VARIANTS for t in Z.TRAIN_SETS
+            for e in (10000, 100000)}
+    assert len(Z.STYLES) == len(Z.VARIANTS) and len(set(Z.STYLES)) == len(Z.STYLES)
+    Z.plot({"runs": runs}, str(tmp_path / "scaling.png"))
+    assert (tmp_path / "scaling.png").read_bytes()[:4] == b"\x89PNG"
