@@ -262,7 +262,7 @@ def plot(data, path):
                 ("SR on the 72", lambda r: r["k3"]["success_rate"]),
                 ("SR on the test split", lambda r: r["split"]["k3"]["success_rate"]),
                 ("SR on the fresh set", lambda r: pooled(r["fresh"]))]
-    fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 5), sharey=True)
+    fig, axes = plt.subplots(1, len(TRAIN_SETS), figsize=(11, 5.5), sharey=True)
     found = groups(data["runs"])
     for ax, (train, (title, _)) in zip(axes, TRAIN_SETS.items()):
         for v, (style, marker) in zip(VARIANTS, STYLES):
@@ -281,8 +281,8 @@ def plot(data, path):
     present = {variant for (variant, _, _), _ in found}
     handles += [plt.Line2D([], [], color="k", ls=style, marker=marker, label=VARIANTS[v][0].split(" (")[0])
                 for v, (style, marker) in zip(VARIANTS, STYLES) if v in present]
-    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), fontsize=8)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 3), fontsize=8)
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
