@@ -68,10 +68,14 @@ VARIANTS = {"maps": ("MAPS, the default recipe", []),      # name: (what it is, 
             "no-master-entropy": ("MAPS, no entropy bonus on the Master (`--master-ent-coef 0`)",
                                   ["--master-ent-coef", "0"]),
             "full-view": ("MAPS, the full-view diagnostic (`--worker-sees-all --route-obs`: each Worker also reads "
-                          "every vehicle's state and route)", ["--worker-sees-all", "--route-obs"])}
+                          "every vehicle's state and route)", ["--worker-sees-all", "--route-obs"]),
+            "team-reward": ("MAPS, every Worker paid the Master's reward (`--worker-reward team`: Eq. 8 for all)",
+                            ["--worker-reward", "team"])}
 STUDY = ["maps", "no-master"]     # the variants run by default; fixed-std and no-master-entropy ask whether z's
-                                  # noise bounds it, full-view whether what a Worker needs is in what it sees
-STYLES = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1, 1, 1, 1, 1)), "v")]   # in VARIANTS' order
+                                  # noise bounds it, full-view whether what a Worker needs is in what it sees,
+                                  # team-reward whether each Worker's own reward (Eq. 7) does
+STYLES = [("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"), ((0, (5, 1, 1, 1, 1, 1)), "v"),
+          ((0, (1, 1)), "P")]     # the plot's line and marker, in VARIANTS' order
 TRAIN_SETS = {"72": ("the 72 configurations", []),
               "fresh": ("fresh configurations (`--scenarios fresh`: a new one every episode)",
                         ["--scenarios", research_train.FRESH])}
@@ -432,7 +436,8 @@ def main(argv=None):
                         help="maps (the default recipe) and no-master (its --no-master control), the default; "
                         "fixed-std (--fixed-master-std) and no-master-entropy (--master-ent-coef 0): the recipe with "
                         "the Master's exploration noise held down; full-view (--worker-sees-all --route-obs): each "
-                        "Worker also sees every vehicle's state and route (a diagnostic, not the paper's)")
+                        "Worker also sees every vehicle's state and route (a diagnostic, not the paper's); "
+                        "team-reward (--worker-reward team): every Worker paid the Master's reward")
     parser.add_argument("--flags", default="", help="train flags on top of the default recipe for every run, "
                         "quoted (e.g. \"--episodes-per-update 64\"; one flag alone: --flags=--no-obs-norm); the "
                         "run folders do not name them: give another --root")
