@@ -27,8 +27,9 @@ research.train --seed S --out <root>/<run>-seedS <flags>`, evaluated as research
 evaluate_run does (the 72: 100 uniform draws, seed 0, 3 and 5 learners, z random and zero; each
 configuration of splits/test.json once, 3 and 5; each of the fresh set, splits/fresh.json, once,
 per label, as research.scaling does), beside the teacher, the planner and the rule policy on the
-same episodes (research.experiments.evaluate_reference; the fresh set's: the planner and the rule). Writes results/ceiling.md
-and .json; `python -m research.tables` renders docs/ceiling.md's table from the JSON.
+same episodes (research.experiments.evaluate_reference; on the fresh set
+research.scaling.fresh_references). Writes results/ceiling.md and .json; `python -m
+research.tables` renders docs/ceiling.md's table from the JSON.
 """
 import json
 import os
@@ -132,7 +133,7 @@ def ceiling(names, seeds, jobs, root, train=True, eval_episodes=100, split=resea
             command="python -m research.ceiling", fresh=Z.FRESH_SET):
     """Train (unless train=False) and evaluate every (run, seed) in RUNS' order, each seed's runs
     together (dagger-rl starts from its seed's dagger run), on the 72, `split` and the fresh set
-    `fresh`, and the references (the rule policy and the planner on the fresh set too:
+    `fresh`, and the references (REFERENCES, on the fresh set too:
     research.scaling.fresh_references); write results/ceiling.md and .json."""
     runs = {}
     for seed in seeds:

@@ -49,9 +49,9 @@ import env as E
 import planner
 import scenarios as S
 import train
+import vector_env as V
 from research import train as research_train
 from cli import SEEDS, InputError, Parser, entry_point, fail, number
-import vector_env as V
 from evaluate import evaluate, evaluate_vector, load_policy, run_algo
 from runfolder import atomic_write, load_checkpoint, make_env, moving_average, read_episodes, success_rate
 

@@ -200,8 +200,8 @@ def scaling_table(data):
 
 def fresh_references(path, cache, names=("rule", "planner")):
     """{reference: {class: metrics}} of the named FRESH_REFERENCES (default the rule policy and
-    the planner) on the fresh set `path` (evaluate_classes), kept in the JSON file `cache` and reused
-    from it for the same file content (by SHA-256)."""
+    the planner) on the fresh set `path` (evaluate_classes), kept in the JSON file `cache` and
+    reused from it for the same file content (by SHA-256)."""
     digest, saved = X.file_digest(path), {}
     if os.path.isfile(cache):
         with open(cache) as f:
@@ -259,8 +259,9 @@ def runs_table(runs):
 
 def plot(data, path):
     """SR against training episodes (log x), a panel per training set: the training fit, SR on the
-    72, on the test split and on the fresh set (colours), a line and marker per variant (STYLES: MAPS solid with circles,
-    no Master dashed with squares); the mean over seeds, each seed a small mark."""
+    72, on the test split and on the fresh set (colours), a line and marker per variant (STYLES:
+    MAPS solid with circles, no Master dashed with squares); the mean over seeds, each seed a small
+    mark."""
     plt = X.pyplot()
     measures = [("training fit (its own configurations, sampling)", lambda r: r["training"]["fit"]),
                 ("SR on the 72", lambda r: r["k3"]["success_rate"]),
