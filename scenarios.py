@@ -216,6 +216,9 @@ def load_scenarios(path):
     return scenarios
 
 
+CLASSES = ("coordination", "simple", "unsolvable")  # --all-classes: what a draw past the cheap filters is
+
+
 def by_class(path):
     """{class: its configurations, in file order} of a file that `--generate N --all-classes`
     wrote (CLASSES: coordination, simple, unsolvable); ScenarioError if one has no class."""
@@ -448,9 +451,6 @@ def draw(seed, index, n_learners=3):
 BLOCK = 16      # draws whose reactive behaviours the generator plays in one batch
 
 
-CLASSES = ("coordination", "simple", "unsolvable")  # --all-classes: what a draw past the cheap filters is
-
-
 def generate(count, seed, rotations=False, five=False, progress=None, all_classes=False):
     """The first `count` draws of stream `seed` that need coordination (module docstring).
 
@@ -458,7 +458,8 @@ def generate(count, seed, rotations=False, five=False, progress=None, all_classe
     s01, s02, ... (the 72: count 18); five: also rejected when a simple behaviour solves it with 5
     learners; all_classes: every draw past the cheap filters is kept, its "class" (CLASSES) in its
     entry and, for a simple one, the behaviour that solves it ("solved_by"): the distribution
-    `--scenarios fresh` trains on (research/train.py), sorted by what it takes. Returns (kept, rejected, draws): JSON entries (record), the rejections (every
+    `--scenarios fresh` trains on (research/train.py), sorted by what it takes. Returns (kept,
+    rejected, draws): JSON entries (record), the rejections (every
     filter's count, and the simple behaviours' one by one), the draws made; progress(entries,
     rejected, draws) is called with each draw kept. Draws are taken in order, so the first m of
     `generate(n, seed)` are `generate(m, seed)`."""
