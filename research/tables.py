@@ -16,11 +16,12 @@ import sys
 import numpy as np
 
 from cli import Parser, entry_point
-from research.experiments import (PAPER_TABLE2, TABLE2, VARIANTS, by_variant, by_variant_and_seed, cell, fmt,
-                                  generalization_table, split_summary)
+from research.experiments import (PAPER_TABLE2, TABLE2, TABLE2_NAMES, VARIANTS, by_variant, by_variant_and_seed, cell,
+                                  fmt, generalization_table, split_summary)
 from research.capacity import capacity_lines
-from research.ceiling import ceiling_lines
-from research.scaling import cost_lines, fresh_lines, scaling_lines, sweep_lines
+from research.ceiling import RUNS as CEILING_RUNS, ceiling_lines
+from research.scaling import VARIANTS as SCALING_VARIANTS, cost_lines, fresh_lines, scaling_lines, sweep_lines
+from research.scaling import groups as scaling_groups
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.md, docs/ and results/
 
@@ -34,14 +35,14 @@ DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "vari
               "analyses": "docs/analyses.md", "training-speed": "docs/speed.md", "rule": "docs/scenarios.md",
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
               "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md", "scaling-cost": "docs/speed.md",
-              "scaling-fresh": "docs/scaling.md",
+              "scaling-fresh": "docs/scaling.md", "targets": "docs/results.md",
               "ceiling": "docs/ceiling.md", **{name: "docs/ceiling.md" for name in CAPACITY},
               **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
            "scaling": ["scaling"], "scaling-sweep": ["scaling"], "scaling-cost": ["scaling"], "ceiling": ["ceiling"],
-           "scaling-fresh": ["scaling"],
+           "scaling-fresh": ["scaling"], "targets": ["table2", "generalization", "scaling", "ceiling"],
            **{name: [name] for name in CAPACITY},
            "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
@@ -379,6 +380,81 @@ def pretrained_blocks(pretrained):
                 "solve. Learners are green, background vehicles blue.*"]}
 
 
+TARGETS = [   # (the target, one run's measure, its unit, its bound, whether higher is better)
+    ("SR on the 72 ≥ 97%", lambda r: r["k3"]["success_rate"], "%", 0.97, True),
+    ("collisions on the 72 ≤ 2 / 100", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], "", 2, False),
+    ("zero-shot SR (5 learners) on the 72 ≥ 85%", lambda r: r["k5"]["success_rate"], "%", 0.85, True),
+    ("trained z ahead of random and of zero z by ≥ 20 points on the 72 (each seed against the better of the two)",
+     lambda r: r["k3"]["success_rate"] - max(r["random"]["success_rate"], r["zero"]["success_rate"]), "points", 0.20,
+     True),
+    ("SR on the test split ≥ 90%", lambda r: r["split"]["k3"]["success_rate"], "%", 0.90, True)]
+MASTER_GAIN = 0.10     # MAPS ahead of its no-Master control on the 72 by this much
+PLANNER_SHARE = 0.9    # and on the test split, at least this share of the planner's SR
+DEFAULT_MINUTES = 5    # `python train.py` on 2 cores
+DEFAULT = f"{TABLE2_NAMES['recipe']} (Table 2)"
+
+
+def learned_runs(data):
+    """({name: [one record per seed]}, {name: its no-Master control's name}) of every learned
+    policy the results hold: Table 2's methods (with their test-split evaluation from
+    generalization.json, seed by seed), the scaling study's rows and the ceiling's runs."""
+    unseen = {v: dict(pairs) for v, pairs in by_variant_and_seed(data["generalization"]["runs"]).items()}
+    table2 = lambda v: f"{TABLE2_NAMES[v]} (Table 2)"
+    scaling = lambda v, t, episodes: f"{SCALING_VARIANTS[v][0].split(' (')[0]}, {t}, {episodes:,} (the scaling study)"
+    runs = {table2(v): [{**r, "split": unseen[v][seed]["split"]} for seed, r in pairs if seed in unseen.get(v, {})]
+            for v, pairs in by_variant_and_seed(data["table2"]["runs"]).items()}
+    controls = {table2("recipe"): table2("no-master")}
+    for (v, t, episodes), records in scaling_groups(data["scaling"]["runs"]):
+        runs[scaling(v, t, episodes)] = records
+        controls[scaling("maps", t, episodes)] = scaling("no-master", t, episodes)
+    for r in data["ceiling"]["runs"].values():
+        runs.setdefault(f"the ceiling's {r['run']}: {CEILING_RUNS[r['run']][0].split(' (')[0]}", []).append(r)
+    runs = {name: records for name, records in runs.items() if records}
+    return runs, {name: control for name, control in controls.items() if name in runs and control in runs}
+
+
+def measure_or_nan(measure, record):
+    """measure(record), or NaN where the record was not evaluated on it (a baseline has no z)."""
+    try:
+        return measure(record)
+    except KeyError:
+        return np.nan
+
+
+def targets_table(data, pretrained):
+    """docs/results.md: each target for the default on the rebuilt sets, what the default reaches
+    (Table 2's seeds of `python train.py`) and whether its mean over seeds meets it, and the best
+    mean of any learned policy in the results, named."""
+    runs, controls = learned_runs(data)
+    lines = ["| target | the default: `python train.py` over its seeds | met | the best of any learned policy in the "
+             "results (its mean over seeds) | met |", "|---|---:|:---:|---|:---:|"]
+
+    def row(target, means, shown, bound, higher):
+        """A line of the table: means {name: mean over seeds}, shown(name) the cell of a mean."""
+        met = lambda name: "yes" if (means[name] >= bound if higher else means[name] <= bound) else "no"
+        best = max(means, key=lambda name: means[name] if higher else -means[name])
+        lines.append(f"| {target} | {shown(DEFAULT)} | {met(DEFAULT)} | {shown(best)}: {best} | {met(best)} |")
+
+    planner = data["generalization"]["references"]["planner"]["split"]["k3"]["success_rate"]
+    share = (f"SR on the test split ≥ {PLANNER_SHARE} × the planner's {cell([planner], True)}", TARGETS[-1][1], "%",
+             PLANNER_SHARE * planner, True)
+    for target, measure, unit, bound, higher in [*TARGETS, share]:
+        measured = {name: [measure_or_nan(measure, r) for r in records] for name, records in runs.items()}
+        measured = {name: values for name, values in measured.items() if np.isfinite(values).any()}
+        row(target, {name: np.nanmean(values) for name, values in measured.items()},
+            lambda name: cell(measured[name], bool(unit)).replace("%", "%" if unit == "%" else " points"), bound, higher)
+    sr = lambda name: np.mean([r["k3"]["success_rate"] for r in runs[name]])
+    gains = {name: sr(name) - sr(control) for name, control in controls.items()}
+    row(f"MAPS ahead of its no-Master control on the 72 by ≥ {100 * MASTER_GAIN:.0f} points (the difference of their "
+        "means)", gains, lambda name: f"{100 * gains[name]:+.3g} points", MASTER_GAIN, True)
+    with open(f"{pretrained}/made_by.json") as f:
+        made = json.load(f)
+    within = "yes" if made["train"]["wall_seconds"] <= 60 * DEFAULT_MINUTES else "no"
+    lines.append(f"| `python train.py` within {DEFAULT_MINUTES} minutes on 2 cores | {made['train']['wall_seconds']:.0f} "
+                 f"s (seed {made['seed']}, pretrained/made_by.json) | {within} | – | – |")
+    return lines
+
+
 def load_results(results):
     """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json,
     levers.json, scaling.json, ceiling.json and the capacity checks' (CAPACITY)."""
@@ -422,7 +498,8 @@ def doc_tables(root="."):
               "levers": split_summary([v for v in VARIANTS if v.startswith("lever-")], data["levers"]["runs"]),
               "scaling": scaling_lines(data["scaling"]), "scaling-sweep": sweep_lines(data["scaling"]),
               "scaling-cost": cost_lines(data["scaling"]), "scaling-fresh": fresh_lines(data["scaling"]),
-              "ceiling": ceiling_lines(data["ceiling"]), **{name: capacity_lines(data[name]) for name in CAPACITY}}
+              "ceiling": ceiling_lines(data["ceiling"]), **{name: capacity_lines(data[name]) for name in CAPACITY},
+              "targets": targets_table(data, f"{root}/pretrained")}
     for name, lines in tables.items():
         label = made_by({source: data[source] for source in SOURCES[name]})
         tables[name] = lines + [""] + label if label else lines
