@@ -10,6 +10,8 @@
                                                                 # the recipe with z's noise held down
     python -m research.scaling --variants full-view --train fresh --episodes 100000
                                                                 # the Workers see every vehicle and route
+    python -m research.scaling --no-train --keep results/scaling.json   # new runs beside the earlier
+                                                                # records, whose run folders are gone
 
 Each run is `python -m research.train --seed S --out <root>/<variant>-<train>-<episodes>-seedS
 [--flags] [--no-master] [--scenarios fresh] --cycles 1 --episodes-per-cycle N` (train.py when no
@@ -252,7 +254,8 @@ def runs_table(runs):
     """One row per run."""
     lines = ["| run | " + " | ".join(h for h, _, _ in COLUMNS) + " |", "|---|" + "---:|" * len(COLUMNS)]
     for out, r in runs.items():
-        lines.append(f"| {os.path.basename(out)} | " + " | ".join(X.cell([f(r)], percent) for _, f, percent in COLUMNS)
+        lines.append(f"| {os.path.basename(out)}{' (kept)' * ('made_by' in r)} | "
+                     + " | ".join(X.cell([f(r)], percent) for _, f, percent in COLUMNS)
                      + " |")
     return lines
 
@@ -301,6 +304,16 @@ def coverage(data):
         f"{VARIANTS[v][0].split(' (')[0]} on {TRAIN_SETS[t][0].split(' (')[0]}, {episodes:,} episodes, "
         f"seed{'s' * (len(records) > 1)} "
         + ", ".join(str(r["seed"]) for r in records) for (v, t, episodes), records in found) + "."]
+    kept = {}
+    for section in (data["runs"], data.get("sweep", {}).get("runs", {})):
+        for r in section.values():
+            if "made_by" in r:
+                m = r["made_by"]
+                kept.setdefault((m["command"], m["date"][:10], m["commit"][:8]), []).append(r)
+    if kept:
+        lines += ["", "Kept from an earlier results file (`--keep`; their run folders were not there to evaluate "
+                  "again): " + "; ".join(f"{len(records)} run{'s' * (len(records) > 1)} measured by `{command}` on {date} at commit {commit}"
+                                         for (command, date, commit), records in kept.items()) + "."]
     missing = [b for b in BUDGETS if b not in {episodes for (_, _, episodes), _ in found}]
     training = [r["training"] for _, records in found for r in records]
     if missing and training:
@@ -360,6 +373,28 @@ def relative(path):
     return os.path.relpath(path, X.ROOT) if path.startswith(X.ROOT) else path
 
 
+def kept_records(path, split, fresh):
+    """{section ("runs", "sweep"): {run folder: record}} of an earlier results/scaling.json, for a
+    study whose run folders are gone: each record with what made it ("made_by": its own if it has
+    one, else the file's). One error line when the file is missing or was evaluated on another
+    split or fresh set (its SHA-256s)."""
+    try:
+        with open(path) as f:
+            earlier = json.load(f)
+    except OSError as e:
+        fail(f"--keep: cannot read {path}: {e.strerror}")
+    except ValueError:
+        fail(f"--keep: {path} is not JSON")
+    if not isinstance(earlier, dict) or not {"split", "fresh", "runs", "made_by"} <= set(earlier):
+        fail(f"--keep: {path} is not a results file of this study (results/scaling.json)")
+    digests = earlier["split"]["sha256"], earlier["fresh"]["sha256"]
+    for name, digest, current in (("split", digests[0], split), ("fresh set", digests[1], fresh)):
+        if digest != X.file_digest(current):
+            fail(f"--keep: {path} was evaluated on another {name} than {relative(current)}")
+    stamp = lambda runs: {out: {**r, "made_by": r.get("made_by", earlier["made_by"])} for out, r in runs.items()}
+    return {"runs": stamp(earlier["runs"]), "sweep": stamp(earlier.get("sweep", {}).get("runs", {}))}
+
+
 def finished(names, seeds, root):
     """The run names of `names` ({name: key}) with a finished run under root for one of `seeds`."""
     return {n: key for n, key in names.items() if any(os.path.isfile(f"{root}/{n}-seed{s}/summary.json")
@@ -368,26 +403,33 @@ def finished(names, seeds, root):
 
 def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_episodes=100,
             split=research_train.TEST_SPLIT, flags=(), command="python -m research.scaling", sweep_seeds=(),
-            fresh=FRESH_SET):
+            fresh=FRESH_SET, keep=None):
     """Train (unless train=False) and evaluate every (variant, training set, budget, seed) with
     research.experiments.run_variants (on `split` and on the fresh set `fresh` too), and with
     sweep_seeds the batch-size sweep (SWEEP at SWEEP_RUN, those seeds); the rule policy and the
     planner on the fresh set (fresh_references, cached under root); write results/scaling.md,
-    .json and .png."""
+    .json and .png. keep: an earlier results/scaling.json whose records stand in for the asked-for
+    runs that have no run folder under root (kept_records), each saying what made it."""
     study = {run_name(v, t, e): (v, t, e) for v in variants for t in train_sets for e in budgets}
     sweep = {run_name(v, *SWEEP_RUN): (v, *SWEEP_RUN) for v in SWEEP} if sweep_seeds else {}
-    if not train:       # only the configurations with a finished run
-        study, sweep = finished(study, seeds, root), finished(sweep, sweep_seeds, root)
-        if not study and not sweep:
-            fail(f"no finished runs under {root} (run without --no-train)")
+    kept = kept_records(keep, split, fresh) if keep else {"runs": {}, "sweep": {}}
     sections = {}
     for section, names, section_seeds in (("runs", study, seeds), ("sweep", sweep, sweep_seeds)):
-        if names:
-            results = X.run_variants(list(names), section_seeds, jobs, root, train, None, eval_episodes, split,
-                                     flags={n: run_flags(*key, flags) for n, key in names.items()}, fresh=fresh)
-            sections[section] = {out: run_record(out, *names[os.path.basename(out).rsplit("-seed", 1)[0]],
-                                                 int(out.rsplit("-seed", 1)[1]), evaluation)
-                                 for out, evaluation in results.items()}
+        records, present = {}, finished(names, section_seeds, root) if not train else names
+        if present:
+            results = X.run_variants(list(present), section_seeds, jobs, root, train, None, eval_episodes, split,
+                                     flags={n: run_flags(*key, flags) for n, key in present.items()}, fresh=fresh)
+            records = {out: run_record(out, *names[os.path.basename(out).rsplit("-seed", 1)[0]],
+                                       int(out.rsplit("-seed", 1)[1]), evaluation) for out, evaluation in results.items()}
+        for out, r in kept[section].items():      # asked for, and not evaluated from a run folder here
+            if run_name(r["variant"], r["train"], r["episodes"]) in names and r["seed"] in section_seeds:
+                records.setdefault(out, r)
+        if records:
+            order = lambda item: (list(names).index(run_name(*(item[1][k] for k in ("variant", "train", "episodes")))),
+                                  item[1]["seed"])
+            sections[section] = dict(sorted(records.items(), key=order))
+    if not sections:
+        fail(f"no finished runs under {root} (run without --no-train)" + (f", and none in {keep}" if keep else ""))
     data = {"command": command, "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
             f"{platform.python_version()}", "flags": list(flags), "eval_episodes": eval_episodes,
             "split": {"path": relative(split),
@@ -449,7 +491,12 @@ def main(argv=None):
     parser.add_argument("--sweep", action="store_true", help="also the batch-size sweep that chose the default "
                         f"recipe: {', '.join(SWEEP)} ({SWEEP_RUN[1]:,} episodes on the 72, --sweep-seeds)")
     parser.add_argument("--sweep-seeds", type=number(int, SEEDS), nargs="+", default=[42])
+    parser.add_argument("--keep", metavar="JSON", help="with --no-train: an earlier results/scaling.json whose records "
+                        "stand in for the runs asked for that have no run folder under --root (each keeps the record "
+                        "of what made it), so a study can grow on a machine without its earlier run folders")
     args = parser.parse_args(argv)
+    if args.keep and not args.no_train:
+        fail("--keep tabulates earlier records beside the runs there are: give --no-train too (train new runs first)")
     check_split(args.split)
     check_split(args.fresh_set, "--fresh-set", labelled=True)
     flags = shlex.split(args.flags)
@@ -459,7 +506,7 @@ def main(argv=None):
     command = " ".join(["python -m research.scaling", *map(shlex.quote, sys.argv[1:] if argv is None else argv)])
     scaling(args.variants, args.train, args.episodes, args.seeds, args.jobs, args.root, not args.no_train,
             args.eval_episodes, os.path.abspath(args.split), flags, command, args.sweep_seeds if args.sweep else (),
-            os.path.abspath(args.fresh_set))
+            os.path.abspath(args.fresh_set), args.keep)
     return 0
 
 

@@ -20,7 +20,7 @@ def small_fresh_set(tmp_path):
     return fresh
 
 
-def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch):
+def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch, capsys):
     """8 Phase 2 episodes of the recipe on fresh configurations, seed 1, 2 evaluation episodes on
     the 72 and a 2-configuration split: the run folder is named by variant, training set and budget
     and its episodes are fresh ones; the JSON holds the run's evaluations and training figures, the
@@ -59,6 +59,28 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch)
     assert "| the privileged planner" in report and "1 need coordination, 2 are solved by a simple" in report
     assert (tmp_path / "results" / "scaling.png").stat().st_size > 0
 
+    # On a machine without that run folder, --keep tabulates its record beside the runs there are
+    # (none here), saying what made it; a record not asked for is not kept.
+    made_by = data["made_by"]
+    tabulate = ["--no-train", "--episodes", "8", "--variants", "maps", "no-master", "--train", "fresh",
+                "--eval-episodes", "2", "--split", str(split), "--fresh-set", str(fresh), "--root", "elsewhere",
+                "--keep", "results/scaling.json"]
+    assert Z.main([*tabulate, "--seeds", "1", "2"]) == 0
+    kept = json.loads((tmp_path / "results" / "scaling.json").read_text())
+    assert kept["runs"] == {"runs/maps-fresh-8-seed1": {**r, "made_by": made_by}}
+    report = (tmp_path / "results" / "scaling.md").read_text()
+    assert "| maps-fresh-8-seed1 (kept) |" in report and "| MAPS, the default recipe, fresh, 8 | 1 |" in report
+    assert f"1 run measured by `{made_by['command']}` on {made_by['date'][:10]} at commit " in report
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        Z.main([*tabulate, "--seeds", "2"])
+    assert "no finished runs under elsewhere (run without --no-train), and none in" in capsys.readouterr().err
+    other = tmp_path / "other.json"                # a file evaluated on another split is refused
+    other.write_text(json.dumps(json.loads(split.read_text())[:1]))
+    with pytest.raises(SystemExit):
+        Z.main([*tabulate, "--seeds", "1", "--split", str(other)])
+    assert "was evaluated on another split than" in capsys.readouterr().err
+
 
 def test_training_fit_and_the_masters_last_log_std_come_from_the_run_logs(tmp_path):
     """The training fit is the success rate of the last 10% of Phase 2 episodes (Phase 1's left
@@ -83,6 +105,9 @@ def test_training_fit_and_the_masters_last_log_std_come_from_the_run_logs(tmp_pa
     (["--split", "MISSING"], "--split: "),
     (["--fresh-set", str(REPO / "splits" / "test.json")], "--fresh-set: "),
     (["--no-train", "--root", "EMPTY"], "no finished runs under"),
+    (["--keep", "MISSING"], "--keep tabulates earlier records beside the runs there are: give --no-train"),
+    (["--no-train", "--keep", "MISSING"], "--keep: cannot read"),
+    (["--no-train", "--keep", str(REPO / "splits" / "test.json")], "is not a results file of this study"),
 ])
 def test_bad_arguments_are_one_error_line(argv, message, tmp_path, capsys):
     argv = [str(tmp_path / a.lower()) if a in ("MISSING", "EMPTY") else a for a in argv]
