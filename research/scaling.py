@@ -373,11 +373,12 @@ def relative(path):
     return os.path.relpath(path, X.ROOT) if path.startswith(X.ROOT) else path
 
 
-def kept_records(path, split, fresh):
+def kept_records(path, split, fresh, eval_episodes, flags):
     """{section ("runs", "sweep"): {run folder: record}} of an earlier results/scaling.json, for a
     study whose run folders are gone: each record with what made it ("made_by": its own if it has
-    one, else the file's). One error line when the file is missing or was evaluated on another
-    split or fresh set (its SHA-256s)."""
+    one, else the file's). One error line when the file is missing, or was evaluated on another
+    split or fresh set (their SHA-256s) or number of evaluation episodes, or trained with other
+    --flags."""
     try:
         with open(path) as f:
             earlier = json.load(f)
@@ -385,12 +386,16 @@ def kept_records(path, split, fresh):
         fail(f"--keep: cannot read {path}: {e.strerror}")
     except ValueError:
         fail(f"--keep: {path} is not JSON")
-    if not isinstance(earlier, dict) or not {"split", "fresh", "runs", "made_by"} <= set(earlier):
+    if not isinstance(earlier, dict) or not {"split", "fresh", "runs", "made_by", "eval_episodes", "flags"} <= set(earlier):
         fail(f"--keep: {path} is not a results file of this study (results/scaling.json)")
-    digests = earlier["split"]["sha256"], earlier["fresh"]["sha256"]
-    for name, digest, current in (("split", digests[0], split), ("fresh set", digests[1], fresh)):
+    for name, digest, current in (("split", earlier["split"]["sha256"], split),
+                                  ("fresh set", earlier["fresh"]["sha256"], fresh)):
         if digest != X.file_digest(current):
             fail(f"--keep: {path} was evaluated on another {name} than {relative(current)}")
+    if earlier["eval_episodes"] != eval_episodes:
+        fail(f"--keep: {path} was evaluated on {earlier['eval_episodes']} episodes of the 72, not {eval_episodes}")
+    if earlier["flags"] != list(flags):
+        fail(f"--keep: {path} was trained with --flags \"{shlex.join(earlier['flags'])}\", not \"{shlex.join(flags)}\"")
     stamp = lambda runs: {out: {**r, "made_by": r.get("made_by", earlier["made_by"])} for out, r in runs.items()}
     return {"runs": stamp(earlier["runs"]), "sweep": stamp(earlier.get("sweep", {}).get("runs", {}))}
 
@@ -412,7 +417,7 @@ def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_e
     runs that have no run folder under root (kept_records), each saying what made it."""
     study = {run_name(v, t, e): (v, t, e) for v in variants for t in train_sets for e in budgets}
     sweep = {run_name(v, *SWEEP_RUN): (v, *SWEEP_RUN) for v in SWEEP} if sweep_seeds else {}
-    kept = kept_records(keep, split, fresh) if keep else {"runs": {}, "sweep": {}}
+    kept = kept_records(keep, split, fresh, eval_episodes, flags) if keep else {"runs": {}, "sweep": {}}
     sections = {}
     for section, names, section_seeds in (("runs", study, seeds), ("sweep", sweep, sweep_seeds)):
         records, present = {}, finished(names, section_seeds, root) if not train else names

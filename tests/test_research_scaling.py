@@ -80,6 +80,12 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch,
     with pytest.raises(SystemExit):
         Z.main([*tabulate, "--seeds", "1", "--split", str(other)])
     assert "was evaluated on another split than" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        Z.main([*tabulate, "--seeds", "1", "--eval-episodes", "3"])
+    assert "was evaluated on 2 episodes of the 72, not 3" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        Z.main([*tabulate, "--seeds", "1", "--flags=--no-obs-norm"])
+    assert 'was trained with --flags "", not "--no-obs-norm"' in capsys.readouterr().err
 
 
 def test_training_fit_and_the_masters_last_log_std_come_from_the_run_logs(tmp_path):
