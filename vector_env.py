@@ -19,9 +19,12 @@ highway-env's vehicles, which highway_view rebuilds from a row.
 
 Why bit for bit, not merely close. A nearly stopped car saturates highway-env's steering
 controller (its lateral command is divided by the speed), so a one-ulp difference in a sine grows
-into metres and can flip an outcome. Exactness therefore rests on the numeric stack too (libm,
-NumPy's loops): check_against_highway plays a few episodes both ways at start-up and says in one
-line when this machine's build differs.
+into metres and can flip an outcome. Exactness therefore rests on the numeric stack too. Where
+highway-env calls BLAS (np.dot and np.linalg.norm of 2-vectors, a polygon's rotation matmul),
+whose kernels fuse a product into a sum on some CPUs and not on others, this module calls the
+same BLAS routine per vehicle (dot, corners), so both round as the machine does; NumPy's own
+loops (sin, arctan2, ...) are the same calls in both. check_against_highway plays a few episodes
+both ways at start-up and says in one line when this machine's build still differs.
 
 Slots. Row b holds its scenario's vehicles in env.IntersectionEnv's order (env.cars: scenario
 order, less the learners k drops), slots 0..4; a scenario with fewer vehicles leaves slots empty
@@ -107,6 +110,16 @@ LANES = lane_table()
 
 
 # --- lanes (highway_env.road.lane) ------------------------------------------------------------------
+def dot(ax, ay, bx, by):
+    """np.dot of the 2-vectors (ax, ay) and (bx, by), elementwise over arrays that broadcast, rounded
+    as this machine's np.dot rounds it. highway-env takes np.dot and np.linalg.norm (the square root
+    of a vector's dot with itself) of 2-vectors, which call BLAS's ddot, and ddot's kernel fuses the
+    second product into the sum (one rounding, an FMA) on some CPUs and not on others; np.vecdot
+    calls the same kernel for every pair, so the two sims round alike on any machine."""
+    ax, ay, bx, by = np.broadcast_arrays(ax, ay, bx, by)
+    return np.vecdot(np.stack([ax, ay], -1), np.stack([bx, by], -1))
+
+
 def wrap_to_pi(x):
     """utils.wrap_to_pi: ((x + pi) mod 2 pi) - pi, NumPy's floored remainder as in highway-env."""
     return np.remainder(x + np.pi, 2 * np.pi) - np.pi
@@ -117,15 +130,15 @@ def local_coordinates(lane, x, y):
     StraightLane.local_coordinates, and CircularLane's for the vehicles on a turn."""
     L = LANES
     dx, dy = x - L.start_x[lane], y - L.start_y[lane]
-    longitudinal = dx * L.dir_x[lane] + dy * L.dir_y[lane]      # np.dot of 2-vectors, no FMA
-    lateral = dx * L.lat_x[lane] + dy * L.lat_y[lane]
+    longitudinal = dot(dx, dy, L.dir_x[lane], L.dir_y[lane])
+    lateral = dot(dx, dy, L.lat_x[lane], L.lat_y[lane])
     on_arc = np.flatnonzero(L.circular[lane])
     if len(on_arc):
         arc = lane[on_arc]
         cx, cy = x[on_arc] - L.center_x[arc], y[on_arc] - L.center_y[arc]
         phase = L.start_phase[arc]
         phi = phase + wrap_to_pi(np.arctan2(cy, cx) - phase)   # kept as highway-env writes it: the
-        r = np.sqrt(cx * cx + cy * cy)                          # rounding of (phi - phase) matters
+        r = np.sqrt(dot(cx, cy, cx, cy))                        # rounding of (phi - phase) matters
         longitudinal[on_arc] = (L.sense[arc] * (phi - phase)) * L.radius[arc]
         lateral[on_arc] = L.sense[arc] * (L.radius[arc] - r)
     return longitudinal, lateral
@@ -204,8 +217,10 @@ def integrate(x, y, heading, speed, steering, acceleration, crashed, impact, imp
 def corners(x, y, heading):
     """(n, 4) corner x and y of the vehicles' rectangles: RoadObject.polygon (rotation @ points,
     then + position), without its closing fifth point."""
-    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    return c * CORNER_X + -s * CORNER_Y + x[:, None], s * CORNER_X + c * CORNER_Y + y[:, None]
+    c, s = np.cos(heading), np.sin(heading)
+    rotation = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)        # (n, 2, 2), a matmul each:
+    points = rotation @ np.stack([CORNER_X, CORNER_Y])                            # BLAS rounds as for one
+    return points[:, 0] + x[:, None], points[:, 1] + y[:, None]
 
 
 EDGE_START = np.arange(8)                                # the 4 edges of a, then the 4 of b,
@@ -226,14 +241,14 @@ def are_polygons_intersecting(a, b, displacement_a, displacement_b):
     px, py = np.concatenate([ax, bx], 1), np.concatenate([ay, by], 1)            # (n, 8)
     p1x, p1y, p2x, p2y = px[:, EDGE_START], py[:, EDGE_START], px[:, EDGE_END], py[:, EDGE_END]
     nx, ny = -p2y + p1y, p2x - p1x                                               # (n, 8) edge normals
-    norm = np.sqrt(nx * nx + ny * ny)
+    norm = np.sqrt(dot(nx, ny, nx, ny))
     nx, ny = nx / norm, ny / norm
-    on_a = ax[:, None, :] * nx[..., None] + ay[:, None, :] * ny[..., None]       # (n, 8, 4) projections
-    on_b = bx[:, None, :] * nx[..., None] + by[:, None, :] * ny[..., None]
+    on_a = dot(ax[:, None, :], ay[:, None, :], nx[..., None], ny[..., None])     # (n, 8, 4) projections
+    on_b = dot(bx[:, None, :], by[:, None, :], nx[..., None], ny[..., None])
     min_a, max_a, min_b, max_b = on_a.min(2), on_a.max(2), on_b.min(2), on_b.max(2)
     intersecting = ~(interval_distance(min_a, max_a, min_b, max_b) > 0).any(1)
     dvx, dvy = displacement_a[0] - displacement_b[0], displacement_a[1] - displacement_b[1]
-    velocity_projection = nx * dvx[:, None] + ny * dvy[:, None]
+    velocity_projection = dot(nx, ny, dvx[:, None], dvy[:, None])
     swept = velocity_projection < 0
     min_a, max_a = np.where(swept, min_a + velocity_projection, min_a), np.where(swept, max_a, max_a + velocity_projection)
     distance = interval_distance(min_a, max_a, min_b, max_b)
@@ -243,7 +258,7 @@ def are_polygons_intersecting(a, b, displacement_a, displacement_b):
     best, nx, ny = np.abs(distance)[rows, axis], nx[rows, axis], ny[rows, axis]
     center_x = (((ax[:, 0] + ax[:, 1]) + ax[:, 2]) + ax[:, 3]) / 4 - (((bx[:, 0] + bx[:, 1]) + bx[:, 2]) + bx[:, 3]) / 4
     center_y = (((ay[:, 0] + ay[:, 1]) + ay[:, 2]) + ay[:, 3]) / 4 - (((by[:, 0] + by[:, 1]) + by[:, 2]) + by[:, 3]) / 4
-    sign = np.where(center_x * nx + center_y * ny > 0, 1.0, -1.0)                # d.dot(normal) > 0
+    sign = np.where(dot(center_x, center_y, nx, ny) > 0, 1.0, -1.0)              # d.dot(normal) > 0
     return intersecting, will_intersect, best * (sign * nx), best * (sign * ny)
 
 
@@ -262,7 +277,7 @@ def collision_test(a, b):
     (xa, ya, ha, va), (xb, yb, hb, vb) = a, b
     gap_x, gap_y = xb - xa, yb - ya
     with np.errstate(invalid="ignore"):
-        near = np.flatnonzero(np.sqrt(gap_x * gap_x + gap_y * gap_y) <= (DIAGONAL + DIAGONAL) / 2 + va * DT)
+        near = np.flatnonzero(np.sqrt(dot(gap_x, gap_y, gap_x, gap_y)) <= (DIAGONAL + DIAGONAL) / 2 + va * DT)
     hit, will, tx, ty = np.zeros(len(xa), bool), np.zeros(len(xa), bool), np.zeros(len(xa)), np.zeros(len(xa))
     if len(near):
         xa, ya, ha, va, xb, yb, hb, vb = (v[near] for v in (xa, ya, ha, va, xb, yb, hb, vb))
@@ -540,7 +555,7 @@ class VectorIntersectionEnv:
         learner's own features, zeros once it has left the road. float32, as env.py's."""
         on_road = self.on_road
         approach = np.where(on_road, self.lane // (3 * len(E.TURNS)), len(E.APPROACHES))  # off the road: last
-        distance = np.sqrt(self.x * self.x + self.y * self.y)                              # np.linalg.norm
+        distance = np.sqrt(dot(self.x, self.y, self.x, self.y))                            # np.linalg.norm
         order = np.lexsort((distance, approach), axis=-1)                                  # (B, 5)
         features = np.where(on_road[..., None], self._features(), 0.0)
         b = np.arange(self.num_envs)[:, None]
