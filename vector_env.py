@@ -22,7 +22,7 @@ controller (its lateral command is divided by the speed), so a one-ulp differenc
 into metres and can flip an outcome. Exactness therefore rests on the numeric stack too. Where
 highway-env calls BLAS (np.dot and np.linalg.norm of 2-vectors, a polygon's rotation matmul),
 whose kernels fuse a product into a sum on some CPUs and not on others, this module calls the
-same BLAS routine per vehicle (dot, corners), so both round as the machine does; NumPy's own
+same BLAS routine per vehicle (dot, norm, corners), so both round as the machine does; NumPy's own
 loops (sin, arctan2, ...) are the same calls in both. check_against_highway plays a few episodes
 both ways at start-up and says in one line when this machine's build still differs.
 
@@ -110,14 +110,27 @@ LANES = lane_table()
 
 
 # --- lanes (highway_env.road.lane) ------------------------------------------------------------------
+def pairs_of(x, y, shape):
+    """(..., 2) float64: the 2-vectors (x, y), broadcast to `shape`."""
+    v = np.empty((*shape, 2))
+    v[..., 0], v[..., 1] = x, y
+    return v
+
+
 def dot(ax, ay, bx, by):
     """np.dot of the 2-vectors (ax, ay) and (bx, by), elementwise over arrays that broadcast, rounded
     as this machine's np.dot rounds it. highway-env takes np.dot and np.linalg.norm (the square root
     of a vector's dot with itself) of 2-vectors, which call BLAS's ddot, and ddot's kernel fuses the
     second product into the sum (one rounding, an FMA) on some CPUs and not on others; np.vecdot
     calls the same kernel for every pair, so the two sims round alike on any machine."""
-    ax, ay, bx, by = np.broadcast_arrays(ax, ay, bx, by)
-    return np.vecdot(np.stack([ax, ay], -1), np.stack([bx, by], -1))
+    shape = np.broadcast_shapes(np.shape(ax), np.shape(ay), np.shape(bx), np.shape(by))
+    return np.vecdot(pairs_of(ax, ay, shape), pairs_of(bx, by, shape))
+
+
+def norm(x, y):
+    """np.linalg.norm of the 2-vectors (x, y), elementwise: the square root of dot((x, y), (x, y))."""
+    v = pairs_of(x, y, np.broadcast_shapes(np.shape(x), np.shape(y)))
+    return np.sqrt(np.vecdot(v, v))
 
 
 def wrap_to_pi(x):
@@ -138,7 +151,7 @@ def local_coordinates(lane, x, y):
         cx, cy = x[on_arc] - L.center_x[arc], y[on_arc] - L.center_y[arc]
         phase = L.start_phase[arc]
         phi = phase + wrap_to_pi(np.arctan2(cy, cx) - phase)   # kept as highway-env writes it: the
-        r = np.sqrt(dot(cx, cy, cx, cy))                        # rounding of (phi - phase) matters
+        r = norm(cx, cy)                                            # rounding of (phi - phase) matters
         longitudinal[on_arc] = (L.sense[arc] * (phi - phase)) * L.radius[arc]
         lateral[on_arc] = L.sense[arc] * (L.radius[arc] - r)
     return longitudinal, lateral
@@ -241,8 +254,8 @@ def are_polygons_intersecting(a, b, displacement_a, displacement_b):
     px, py = np.concatenate([ax, bx], 1), np.concatenate([ay, by], 1)            # (n, 8)
     p1x, p1y, p2x, p2y = px[:, EDGE_START], py[:, EDGE_START], px[:, EDGE_END], py[:, EDGE_END]
     nx, ny = -p2y + p1y, p2x - p1x                                               # (n, 8) edge normals
-    norm = np.sqrt(dot(nx, ny, nx, ny))
-    nx, ny = nx / norm, ny / norm
+    length = norm(nx, ny)
+    nx, ny = nx / length, ny / length
     on_a = dot(ax[:, None, :], ay[:, None, :], nx[..., None], ny[..., None])     # (n, 8, 4) projections
     on_b = dot(bx[:, None, :], by[:, None, :], nx[..., None], ny[..., None])
     min_a, max_a, min_b, max_b = on_a.min(2), on_a.max(2), on_b.min(2), on_b.max(2)
@@ -277,7 +290,7 @@ def collision_test(a, b):
     (xa, ya, ha, va), (xb, yb, hb, vb) = a, b
     gap_x, gap_y = xb - xa, yb - ya
     with np.errstate(invalid="ignore"):
-        near = np.flatnonzero(np.sqrt(dot(gap_x, gap_y, gap_x, gap_y)) <= (DIAGONAL + DIAGONAL) / 2 + va * DT)
+        near = np.flatnonzero(norm(gap_x, gap_y) <= (DIAGONAL + DIAGONAL) / 2 + va * DT)
     hit, will, tx, ty = np.zeros(len(xa), bool), np.zeros(len(xa), bool), np.zeros(len(xa)), np.zeros(len(xa))
     if len(near):
         xa, ya, ha, va, xb, yb, hb, vb = (v[near] for v in (xa, ya, ha, va, xb, yb, hb, vb))
@@ -555,7 +568,7 @@ class VectorIntersectionEnv:
         learner's own features, zeros once it has left the road. float32, as env.py's."""
         on_road = self.on_road
         approach = np.where(on_road, self.lane // (3 * len(E.TURNS)), len(E.APPROACHES))  # off the road: last
-        distance = np.sqrt(dot(self.x, self.y, self.x, self.y))                            # np.linalg.norm
+        distance = norm(self.x, self.y)                                                    # np.linalg.norm
         order = np.lexsort((distance, approach), axis=-1)                                  # (B, 5)
         features = np.where(on_road[..., None], self._features(), 0.0)
         b = np.arange(self.num_envs)[:, None]

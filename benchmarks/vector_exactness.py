@@ -21,6 +21,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) 
 import argparse  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
+from fractions import Fraction  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -37,6 +38,19 @@ CHUNK = 256      # rows in lockstep (and highway-env envs alive) at a time
 SEED = 0
 
 
+def ddot_rounding(pairs=2000, seed=0):
+    """How this machine's np.dot rounds a0 b0 + a1 b1 (BLAS's ddot, which highway-env calls for
+    2-vectors): "two roundings" (each product, then the sum), "fused" (a0 b0 rounded, then a1 b1
+    added to it with one rounding: an FMA), or "neither", by exact rational arithmetic on random
+    pairs."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.uniform(-50, 50, (pairs, 2)), rng.uniform(-1, 1, (pairs, 2))
+    dots = [float(np.dot(x, y)) for x, y in zip(a, b)]
+    two = [float(x[0] * y[0] + x[1] * y[1]) for x, y in zip(a, b)]
+    fused = [float(Fraction(float(x[0] * y[0])) + Fraction(x[1]) * Fraction(y[1])) for x, y in zip(a, b)]
+    return "two roundings" if dots == two else "fused" if dots == fused else "neither"
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--limit", type=int, default=None, help="only the first LIMIT scenarios of each source")
@@ -44,7 +58,7 @@ def main(argv=None):
     scenarios = [s for load in SOURCES.values() for s in load()[:args.limit]]
     start_cpu, start_wall = time.process_time(), time.perf_counter()
     print(f"Machine: {platform.platform()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-          f"numpy {np.__version__}; load average {os.getloadavg()[0]:.2f}")
+          f"numpy {np.__version__}, np.dot of 2-vectors: {ddot_rounding()}; load average {os.getloadavg()[0]:.2f}")
     print(f"{len(scenarios)} scenarios ({', '.join(SOURCES)}), k = {LEARNERS}, mixes {list(MIXES)}, seed {SEED}\n")
     print("| k | actions | episodes | steps | steps differing | outcomes differing | success | collision | timeout |")
     print("|---:|---|---:|---:|---:|---:|---:|---:|---:|")
