@@ -234,7 +234,7 @@ def enlarged_corners(x, y, heading, margin):
     """(n, 4) corner x and y of the vehicles' rectangles, each side pushed out by margin / 2 [m]
     (vector_env.corners of a rectangle margin longer and margin wider)."""
     c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    dx, dy = VE.CORNER_X + np.sign(VE.CORNER_X) * margin / 2, VE.CORNER_Y + np.sign(VE.CORNER_Y) * margin / 2
+    dx, dy = VE.CORNERS[0] + np.sign(VE.CORNERS[0]) * margin / 2, VE.CORNERS[1] + np.sign(VE.CORNERS[1]) * margin / 2
     return c * dx - s * dy + x[:, None], s * dx + c * dy + y[:, None]
 
 
@@ -245,7 +245,7 @@ def breaches_lined(sa, sb, margin):
     midpoint within margin / 2 of both, inside both enlarged rectangles."""
     with np.errstate(invalid="ignore"):
         gap = np.sqrt((sb[..., 0] - sa[..., 0]) ** 2 + (sb[..., 1] - sa[..., 1]) ** 2)
-        near = gap <= np.hypot(VE.CORNER_X[2] * 2 + margin, VE.CORNER_Y[1] * 2 + margin) + REACH_SLACK
+        near = gap <= np.hypot(VE.CORNERS[0][2] * 2 + margin, VE.CORNERS[1][1] * 2 + margin) + REACH_SLACK
     i, s = np.nonzero(near)
     a, b = sa[i, s], sb[i, s]
     still = np.zeros(len(i))

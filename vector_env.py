@@ -57,9 +57,9 @@ PAIRS = np.array([(i, j) for i in range(SLOTS) for j in range(i + 1, SLOTS)])   
 DT = 1.0 / E.SIMULATION_FREQUENCY     # [s] one simulation sub-step, as env.IntersectionEnv._simulate
 SUBSTEPS = E.SIMULATION_FREQUENCY // E.POLICY_FREQUENCY
 DIAGONAL = np.sqrt(CV.LENGTH ** 2 + CV.WIDTH ** 2)    # [m] RoadObject.diagonal
-# a vehicle's rectangle in its own frame, RoadObject.polygon's corner order
-CORNER_X = np.array([-CV.LENGTH / 2, -CV.LENGTH / 2, +CV.LENGTH / 2, +CV.LENGTH / 2])
-CORNER_Y = np.array([-CV.WIDTH / 2, +CV.WIDTH / 2, +CV.WIDTH / 2, -CV.WIDTH / 2])
+# a vehicle's rectangle in its own frame, (2, 4) rows x and y, RoadObject.polygon's corner order
+CORNERS = np.array([[-CV.LENGTH / 2, -CV.LENGTH / 2, +CV.LENGTH / 2, +CV.LENGTH / 2],
+                    [-CV.WIDTH / 2, +CV.WIDTH / 2, +CV.WIDTH / 2, -CV.WIDTH / 2]])
 
 # A route is an (approach, turn); its lanes are route_id * 3 + stage, stage 0 the approach,
 # 1 the turn through the intersection, 2 the exit (env.route_for).
@@ -232,7 +232,7 @@ def corners(x, y, heading):
     then + position), without its closing fifth point."""
     c, s = np.cos(heading), np.sin(heading)
     rotation = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)        # (n, 2, 2), a matmul each:
-    points = rotation @ np.stack([CORNER_X, CORNER_Y])                            # BLAS rounds as for one
+    points = rotation @ CORNERS                                                   # BLAS rounds as for one
     return points[:, 0] + x[:, None], points[:, 1] + y[:, None]
 
 

@@ -309,7 +309,7 @@ def coverage(data):
         for r in section.values():
             if "made_by" in r:
                 m = r["made_by"]
-                kept.setdefault((m["command"], m["date"][:10], m["commit"][:8]), []).append(r)
+                kept.setdefault((m["command"], m["date"][:10], (m["commit"] or "(none)")[:8]), []).append(r)
     if kept:
         lines += ["", "Kept from an earlier results file (`--keep`; their run folders were not there to evaluate "
                   "again): " + "; ".join(f"{len(records)} run{'s' * (len(records) > 1)} measured by `{command}` on {date} at commit {commit}"
@@ -386,7 +386,9 @@ def kept_records(path, split, fresh, eval_episodes, flags):
         fail(f"--keep: cannot read {path}: {e.strerror}")
     except ValueError:
         fail(f"--keep: {path} is not JSON")
-    if not isinstance(earlier, dict) or not {"split", "fresh", "runs", "made_by", "eval_episodes", "flags"} <= set(earlier):
+    fields = {"split", "fresh", "runs", "made_by", "eval_episodes", "flags"}
+    if not isinstance(earlier, dict) or not fields <= set(earlier) or not all(
+            isinstance(earlier[k], dict) and "sha256" in earlier[k] for k in ("split", "fresh")):
         fail(f"--keep: {path} is not a results file of this study (results/scaling.json)")
     for name, digest, current in (("split", earlier["split"]["sha256"], split),
                                   ("fresh set", earlier["fresh"]["sha256"], fresh)):
@@ -426,9 +428,11 @@ def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_e
                                      flags={n: run_flags(*key, flags) for n, key in present.items()}, fresh=fresh)
             records = {out: run_record(out, *names[os.path.basename(out).rsplit("-seed", 1)[0]],
                                        int(out.rsplit("-seed", 1)[1]), evaluation) for out, evaluation in results.items()}
+        key = lambda r: (r["variant"], r["train"], r["episodes"], r["seed"])
+        here = {key(r) for r in records.values()}
         for out, r in kept[section].items():      # asked for, and not evaluated from a run folder here
-            if run_name(r["variant"], r["train"], r["episodes"]) in names and r["seed"] in section_seeds:
-                records.setdefault(out, r)
+            if run_name(*key(r)[:3]) in names and r["seed"] in section_seeds and key(r) not in here:
+                records[out] = r
         if records:
             order = lambda item: (list(names).index(run_name(*(item[1][k] for k in ("variant", "train", "episodes")))),
                                   item[1]["seed"])

@@ -20,8 +20,8 @@ from research.experiments import (PAPER_TABLE2, TABLE2, TABLE2_NAMES, VARIANTS, 
                                   fmt, generalization_table, split_summary)
 from research.capacity import capacity_lines
 from research.ceiling import RUNS as CEILING_RUNS, ceiling_lines
-from research.scaling import VARIANTS as SCALING_VARIANTS, cost_lines, fresh_lines, scaling_lines, sweep_lines
-from research.scaling import groups as scaling_groups
+from research.scaling import (VARIANTS as SCALING_VARIANTS, cost_lines, fresh_lines, groups as scaling_groups,
+                              scaling_lines, sweep_lines)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))     # README.md, docs/ and results/
 
@@ -380,6 +380,7 @@ def pretrained_blocks(pretrained):
                 "solve. Learners are green, background vehicles blue.*"]}
 
 
+SPLIT_SR = lambda r: r["split"]["k3"]["success_rate"]      # one run's SR on the test split
 TARGETS = [   # (the target, one run's measure, its unit, its bound, whether higher is better)
     ("SR on the 72 ≥ 97%", lambda r: r["k3"]["success_rate"], "%", 0.97, True),
     ("collisions on the 72 ≤ 2 / 100", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], "", 2, False),
@@ -387,7 +388,7 @@ TARGETS = [   # (the target, one run's measure, its unit, its bound, whether hig
     ("trained z ahead of random and of zero z by ≥ 20 points on the 72 (each seed against the better of the two)",
      lambda r: r["k3"]["success_rate"] - max(r["random"]["success_rate"], r["zero"]["success_rate"]), "points", 0.20,
      True),
-    ("SR on the test split ≥ 90%", lambda r: r["split"]["k3"]["success_rate"], "%", 0.90, True)]
+    ("SR on the test split ≥ 90%", SPLIT_SR, "%", 0.90, True)]
 MASTER_GAIN = 0.10     # MAPS ahead of its no-Master control on the 72 by this much
 PLANNER_SHARE = 0.9    # and on the test split, at least this share of the planner's SR
 DEFAULT_MINUTES = 5    # `python train.py` on 2 cores
@@ -401,8 +402,8 @@ def learned_runs(data):
     unseen = {v: dict(pairs) for v, pairs in by_variant_and_seed(data["generalization"]["runs"]).items()}
     table2 = lambda v: f"{TABLE2_NAMES[v]} (Table 2)"
     scaling = lambda v, t, episodes: f"{SCALING_VARIANTS[v][0].split(' (')[0]}, {t}, {episodes:,} (the scaling study)"
-    runs = {table2(v): [{**r, "split": unseen[v][seed]["split"]} for seed, r in pairs if seed in unseen.get(v, {})]
-            for v, pairs in by_variant_and_seed(data["table2"]["runs"]).items()}
+    runs = {table2(v): [{**r, **({"split": unseen[v][seed]["split"]} if seed in unseen.get(v, {}) else {})}
+                        for seed, r in pairs] for v, pairs in by_variant_and_seed(data["table2"]["runs"]).items()}
     controls = {table2("recipe"): table2("no-master")}
     for (v, t, episodes), records in scaling_groups(data["scaling"]["runs"]):
         runs[scaling(v, t, episodes)] = records
@@ -430,13 +431,15 @@ def targets_table(data, pretrained):
              "results (its mean over seeds) | met |", "|---|---:|:---:|---|:---:|"]
 
     def row(target, means, shown, bound, higher):
-        """A line of the table: means {name: mean over seeds}, shown(name) the cell of a mean."""
-        met = lambda name: "yes" if (means[name] >= bound if higher else means[name] <= bound) else "no"
+        """A line of the table: means {name: mean over seeds}, shown(name) the cell of a mean; the
+        bound is met within rounding (0.6 - 0.5 meets 0.1)."""
+        met = lambda name: "yes" if round((means[name] - bound) * (1 if higher else -1), 9) >= 0 else "no"
         best = max(means, key=lambda name: means[name] if higher else -means[name])
-        lines.append(f"| {target} | {shown(DEFAULT)} | {met(DEFAULT)} | {shown(best)}: {best} | {met(best)} |")
+        seeds = f"{len(runs[best])} seed{'s' * (len(runs[best]) > 1)}"
+        lines.append(f"| {target} | {shown(DEFAULT)} | {met(DEFAULT)} | {shown(best)}: {best}, {seeds} | {met(best)} |")
 
     planner = data["generalization"]["references"]["planner"]["split"]["k3"]["success_rate"]
-    share = (f"SR on the test split ≥ {PLANNER_SHARE} × the planner's {cell([planner], True)}", TARGETS[-1][1], "%",
+    share = (f"SR on the test split ≥ {PLANNER_SHARE} × the planner's {cell([planner], True)}", SPLIT_SR, "%",
              PLANNER_SHARE * planner, True)
     for target, measure, unit, bound, higher in [*TARGETS, share]:
         measured = {name: [measure_or_nan(measure, r) for r in records] for name, records in runs.items()}
@@ -451,7 +454,7 @@ def targets_table(data, pretrained):
         made = json.load(f)
     within = "yes" if made["train"]["wall_seconds"] <= 60 * DEFAULT_MINUTES else "no"
     lines.append(f"| `python train.py` within {DEFAULT_MINUTES} minutes on 2 cores | {made['train']['wall_seconds']:.0f} "
-                 f"s (seed {made['seed']}, pretrained/made_by.json) | {within} | – | – |")
+                 f"s (seed {made['seed']}, {made['machine']['cpus']} CPUs, pretrained/made_by.json) | {within} | – | – |")
     return lines
 
 

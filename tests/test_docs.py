@@ -173,14 +173,14 @@ def test_the_targets_table_sets_the_default_and_the_best_learned_policy_against_
     """Made-up results: two seeds of the recipe and its no-Master control (Table 2), a baseline
     with no z, one scaling row of MAPS and of its control, one ceiling run. The default's SR 0.5
     and 0.7 (mean 60%) misses 97% and the scaling row's 0.98 meets it, named as the best; on the
-    test split the ceiling run is best; MAPS − no Master is 60 − 40 = +20 points in Table 2
-    against 98 − 90 = +8 in the scaling study; the baseline, evaluated without z ablations, is
+    test split the ceiling run is best; MAPS − no Master is 60 − 50 = +10 points in Table 2, met
+    although 0.6 - 0.5 < 0.1 in floating point, against 98 − 90 = +8 in the scaling study; the baseline, evaluated without z ablations, is
     left out of the z target."""
     m = lambda sr, collisions=0, episodes=100: {"success_rate": sr, "collisions": collisions, "episodes": episodes}
     run = lambda sr, split, random=0.1, zero=0.1: {"k3": m(sr, round(100 * (1 - sr))), "k5": m(sr), "random": m(random),
                                                    "zero": m(zero), "split": {"k3": m(split), "k5": m(split)}}
     table2 = {f"runs/table2/{v}-seed{s}": {k: r[k] for k in ("k3", "k5", "random", "zero")}
-              for v, srs in (("recipe", (0.5, 0.7)), ("no-master", (0.4, 0.4))) for s, r in zip((42, 1), map(
+              for v, srs in (("recipe", (0.5, 0.7)), ("no-master", (0.4, 0.6))) for s, r in zip((42, 1), map(
                   lambda sr: run(sr, 0.3), srs))}
     table2["runs/table2/qmixwd-seed42"] = {"k3": m(0.2, 80), "k5": m(0.2)}
     generalization = {out: {"split": {"k3": m(0.3), "k5": m(0.3)}} for out in table2}
@@ -190,16 +190,16 @@ def test_the_targets_table_sets_the_default_and_the_best_learned_policy_against_
     ceiling = {"runs/ceiling/dagger-seed42": {**run(0.1, 0.95, zero=0.0), "run": "dagger", "seed": 42}}
     data = {"table2": {"runs": table2}, "generalization": {"runs": generalization, "references": {
         "planner": {"split": {"k3": m(1.0)}}}}, "scaling": {"runs": scaling}, "ceiling": {"runs": ceiling}}
-    (tmp_path / "made_by.json").write_text(json.dumps({"seed": 42, "train": {"wall_seconds": 400.0}}))
+    (tmp_path / "made_by.json").write_text(json.dumps({"seed": 42, "machine": {"cpus": 2}, "train": {"wall_seconds": 400.0}}))
     rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in X.targets_table(data, str(tmp_path))[2:]}
     maps_72 = "MAPS, the default recipe, 72, 1,000 (the scaling study)"
-    assert rows["SR on the 72 ≥ 97%"] == ["60 ± 127%", "no", f"98%: {maps_72}", "yes |"]
-    assert rows["collisions on the 72 ≤ 2 / 100"] == ["40 ± 127", "no", f"2: {maps_72}", "yes |"]
+    assert rows["SR on the 72 ≥ 97%"] == ["60 ± 127%", "no", f"98%: {maps_72}, 1 seed", "yes |"]
+    assert rows["collisions on the 72 ≤ 2 / 100"] == ["40 ± 127", "no", f"2: {maps_72}, 1 seed", "yes |"]
     z = next(row for target, row in rows.items() if target.startswith("trained z"))
-    assert z == ["50 ± 127 points", "yes", f"50 ± 127 points: {X.DEFAULT}", "yes |"]    # 60 − 10 against 98 − 50
+    assert z == ["50 ± 127 points", "yes", f"50 ± 127 points: {X.DEFAULT}, 2 seeds", "yes |"]    # 60 − 10 against 98 − 50
     share = next(row for target, row in rows.items() if target.startswith("SR on the test split ≥ 0.9"))
     best_split = "the ceiling's dagger: the paper's Workers"
-    assert share == ["30%", "no", f"95%: {best_split}", "yes |"]
+    assert share == ["30%", "no", f"95%: {best_split}, 1 seed", "yes |"]
     gain = next(row for target, row in rows.items() if target.startswith("MAPS ahead"))
-    assert gain == ["+20 points", "yes", f"+20 points: {X.DEFAULT}", "yes |"]
+    assert gain == ["+10 points", "yes", f"+10 points: {X.DEFAULT}, 2 seeds", "yes |"]
     assert rows["`python train.py` within 5 minutes on 2 cores"][1] == "no"            # 400 s

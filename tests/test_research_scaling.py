@@ -71,6 +71,9 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch,
     report = (tmp_path / "results" / "scaling.md").read_text()
     assert "| maps-fresh-8-seed1 (kept) |" in report and "| MAPS, the default recipe, fresh, 8 | 1 |" in report
     assert f"1 run measured by `{made_by['command']}` on {made_by['date'][:10]} at commit " in report
+    assert Z.main([*tabulate, "--seeds", "1", "--root", "./runs"]) == 0   # the run is here: its own record only
+    again = json.loads((tmp_path / "results" / "scaling.json").read_text())["runs"]
+    assert list(again) == ["./runs/maps-fresh-8-seed1"] and "made_by" not in again["./runs/maps-fresh-8-seed1"]
     capsys.readouterr()
     with pytest.raises(SystemExit):
         Z.main([*tabulate, "--seeds", "2"])
