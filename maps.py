@@ -94,7 +94,7 @@ class RunningNorm(nn.Module):
 
 def row_draws(draw, generator, *tensors):
     """draw(*tensors, generator=generator); with a list of generators, one per row of the tensors
-    (the episodes of a lockstep, train.run_episode), each row drawn from its own, as if alone."""
+    (the episodes of a lockstep, train.run_episodes), each row drawn from its own, as if alone."""
     if not isinstance(generator, list):
         return draw(*tensors, generator=generator)
     return torch.stack([draw(*row, generator=g) for *row, g in zip(*tensors, generator)])

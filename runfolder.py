@@ -4,9 +4,8 @@ Nothing here is the paper's method; it is what every method writes and reads the
 student may skip it. In the order a run uses it:
 
     parse_run_args, run_command       a training command: its CLI over a Config, its first and last lines
-    Run                               a MAPS training run: seeding, its learner state (networks,
-                                      optimizers, PPO generator, counters), the run folder, the
-                                      checkpoint and --resume, the progress bar
+    Run                               around a MAPS training run (train.Trainer): its run folder,
+                                      counters, checkpoint and --resume, the progress bar
     check_out, start_run              before a run writes: a folder that holds a run is refused
                                       unless --force, and a run being written has no summary.json
     seed_everything                   Python's, NumPy's and torch's global RNGs
@@ -377,34 +376,22 @@ def run_command(argv, parse, train, schedule_name):
 
 # --- a MAPS training run -------------------------------------------------------------------------
 class Run:
-    """A MAPS training run: what Algorithm 1 carries from batch to batch (lines 1-4: the networks,
-    their Adam optimizers, the PPO shuffle generator, the counters; the buffers are made per
-    episode by the player) and the plumbing around it. In order:
+    """The plumbing around a MAPS training run (train.Trainer): its run folder, its counters
+    (`progress`), checkpoint.pt and --resume, the progress bar and where the time goes.
 
-    - seeds the global RNGs (torch's draws the initial weights), builds the player
-      (`make_player(cfg)`: the networks, reward scales and envs, train.Player) and the optimizers;
-    - new: refuses an --out that holds a run (check_out), writes config.json, empty logs and a
-      first checkpoint; resume: loads checkpoint.pt and cuts the logs back to it;
+    - new: writes config.json, empty logs and a first checkpoint; resume: loads checkpoint.pt into
+      the trainer and cuts the logs back to it;
+    - `playing()` around each batch's episodes: saves first when cfg.checkpoint_seconds have passed
+      since the last save, and counts the time as playing; checkpoint.pt is also written after
+      every stage (Phase 1, a cycle: `end_stage`);
     - `going(total)`: the progress bar around the training loop; Ctrl-C keeps the last checkpoint
       and ends with one line; at the end summary.json and curves.png (`summary`).
-
-    Each episode draws from its own random streams (train.episode_streams), so its draws do not
-    depend on the episodes it is played beside (--lockstep). checkpoint.pt is written after every
-    stage (Phase 1, a cycle) and between two batches once cfg.checkpoint_seconds have passed
-    since the last save.
     """
 
-    def __init__(self, cfg, make_player, resume=False):
-        torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
+    def __init__(self, cfg, trainer, resume=False):
         if not resume:
             check_out(cfg.out, cfg.force)
-        self.cfg = cfg
-        seed_everything(cfg.seed)
-        self.player = make_player(cfg)
-        self.master, self.worker = self.player.master, self.player.worker
-        adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
-        self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
-        self.generator = torch.Generator().manual_seed(cfg.seed)     # the PPO minibatch shuffles
+        self.cfg, self.trainer = cfg, trainer
         # stage: how many of Phase 1 (if any), the cycles (or the imitation) are done; stage_episodes:
         # how many episodes of the next are; successes: theirs, in Phase 1 (its criterion reads them)
         self.progress = {"stage": 0, "stage_episodes": 0, "successes": [], "episode": 0, "phase1_episodes": 0,
@@ -427,23 +414,19 @@ class Run:
 
     # --- the checkpoint
     def state_dict(self):
-        """checkpoint.pt's content. Python's, NumPy's and torch's global RNGs are seeded (torch's
-        draws the initial weights) but never drawn in training."""
-        return {"config": dataclasses.asdict(self.cfg), **self.player.state(),
-                "master_opt": self.master_opt.state_dict(), "worker_opt": self.worker_opt.state_dict(),
-                "progress": dict(self.progress), "rng": {"ppo": self.generator.get_state()},
-                **self.player.extra_state()}
+        """checkpoint.pt's content: the config, the trainer's state, the counters and the PPO
+        generator. Python's, NumPy's and torch's global RNGs are seeded (torch's draws the initial
+        weights) but never drawn in training."""
+        return {"config": dataclasses.asdict(self.cfg), **self.trainer.state_dict(), "progress": dict(self.progress),
+                "rng": {"ppo": self.trainer.generator.get_state()}}
 
     def load_state_dict(self, state):
         if "stage_episodes" not in state["progress"]:
             raise CheckpointError(f"{self.cfg.out}/checkpoint.pt was written before each episode had its own random "
                                   "streams: it cannot be resumed, train it again")
-        self.player.load(state)
-        self.master_opt.load_state_dict(state["master_opt"])
-        self.worker_opt.load_state_dict(state["worker_opt"])
+        self.trainer.load_state_dict(state)
         self.progress = dict(state["progress"])
-        self.generator.set_state(state["rng"]["ppo"])
-        self.player.load_extra_state(state)
+        self.trainer.generator.set_state(state["rng"]["ppo"])
         self.started = time.perf_counter() - self.progress["wall_seconds"]
         self.cpu_started = time.process_time() - self.progress.get("cpu_seconds", 0.0)   # 0 for a checkpoint without cpu_seconds
         self.saved_episode = self.progress["episode"]
@@ -468,27 +451,23 @@ class Run:
         self.save()
 
     # --- the episodes
-    def play(self, phase, size, learn_master, learn_workers):
-        """Algorithm 1, lines 6-8, for the next `size` episodes of `phase`: ExecuteEpisode for each,
-        with the run's networks, --lockstep at a time (train.Player.play_batch). The results come
-        in episode order. Saves first if it is due."""
+    @contextlib.contextmanager
+    def playing(self):
+        """Around the playing of a batch (Algorithm 1, lines 6-8): save first if it is due (between
+        two batches), and count the time as playing."""
         self.learned()
-        if time.perf_counter() - self.saved >= self.cfg.checkpoint_seconds:    # between two batches
+        if time.perf_counter() - self.saved >= self.cfg.checkpoint_seconds:
             self.save()
-        first = self.progress["episode"] + 1
-        jobs = [self.player.job(phase, n, learn_master, learn_workers) for n in range(first, first + size)]
         start = time.perf_counter()
-        results = self.player.play_batch(jobs)
+        yield
         self.learning = time.perf_counter()
         self.progress["sim_seconds"] += self.learning - start
-        return results
 
-    def log_episode(self, phase, cycle, episode):
+    def log_episode(self, phase, cycle, stats):
         """Count and log one played episode (a row of episodes.csv: Algorithm 1's c and S)."""
         self.progress["episode"] += 1
         self.progress["stage_episodes"] += 1
-        self.log.episode({"episode": self.progress["episode"], "phase": phase, "cycle": cycle, **episode["stats"]})
-        self.player.record(episode, self.progress["episode"])
+        self.log.episode({"episode": self.progress["episode"], "phase": phase, "cycle": cycle, **stats})
 
     # --- the screen
     def announce(self, phase, cycle, learn_master, learn_workers):

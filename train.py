@@ -1,26 +1,19 @@
 """Train MAPS: Algorithm 1 (alternating Master-Worker PPO) inside the incremental protocol (§3.7).
 
     python train.py                   # the recipe that learns: 10,000 episodes, seed 42
-    python train.py --preset paper    # the paper's configuration, literally: Phase 1 (1 learner),
+    python train.py --preset paper    # the paper's configuration (App. A): Phase 1 (1 learner),
                                       # then Phase 2 (3 learners, 3 cycles x 300 episodes)
-    python train.py --preset smoke    # a few episodes, for a quick look
     python train.py --resume DIR      # continue an interrupted run (the same numbers as if it was not)
 
-Where the recipe (the default) departs from the paper, and why (docs/investigation.md,
-docs/scaling.md): the paper's configuration taken literally does not learn (docs/results.md), so
-the recipe standardizes observations and rewards by running statistics (--obs-norm, --reward-norm;
-SB3's VecNormalize), updates on large batches (256 episodes played at once on the vector env,
-minibatch 2048, 10 epochs, learning rate 1e-3, entropy 0.01), skips Phase 1, updates both modules
-in one joint cycle instead of alternating them, trains 10,000 episodes instead of 900 and starts
-the proto-plan's std at 0.2. `--preset paper` is
-Config's defaults, the paper's values (App. A), and runs Algorithm 1's alternation.
-
-Beside the paper (MAPS §3.7, Algorithm 1 / alg:joint-training): `run_episode` is ExecuteEpisode,
-`update_ppo` UpdatePPO, `which_modules_learn` lines 13-19 (cycle 0 both modules, odd cycles the
-Workers, even cycles the Master), `algorithm_1` the loop, `phase1` Phase 1 of the incremental
-protocol (§3.7.1: one learner until it converges; Phase 2 is Algorithm 1 with three) and `train`
-the whole run. The plumbing (the run folder, checkpoints, --resume, the progress bar) is
-runfolder.Run's; the research switches are research/train.py's.
+Beside the paper (§3.7, Algorithm 1): `run_episodes` is ExecuteEpisode, `Trainer.update`
+UpdatePPO, `which_modules_learn` lines 13-19, `algorithm_1` the loop, `phase1` Phase 1 of the
+incremental protocol and `train` the whole run. Config's defaults are the paper's values; the
+recipe (the default preset) departs from them where the paper taken literally does not learn:
+running-statistics normalization of observations and rewards (SB3's VecNormalize), 256-episode
+batches, one joint cycle of 10,000 episodes, no Phase 1 and the proto-plan's std at 0.2
+(docs/deviations.md says why, row by row). The plumbing (run folder, checkpoint, --resume, the
+command line) is runfolder.Run's; research/train.py adds the research switches by subclassing
+Trainer.
 """
 import dataclasses
 import sys
@@ -35,7 +28,7 @@ import vector_env as V
 from cli import SEEDS, entry_point, option, validate
 from maps import RunningNorm, proto_plan, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
-from runfolder import Run, make_networks, parse_run_args, run_command
+from runfolder import Run, make_networks, parse_run_args, run_command, seed_everything
 
 
 @dataclasses.dataclass
@@ -91,12 +84,8 @@ class Config:
     GROUPS = {"environment": "learners", "networks": "proto_dim", "PPO": "learning_rate", "Algorithm 1": "cycles",
               "incremental protocol (Phase 1)": "phase1", "I/O": "seed"}    # --help's groups: their first field
 
-    def checks(self):
-        """(ok, message) pairs that relate fields (cli.validate)."""
-        return []
-
     def __post_init__(self):
-        validate(self, self.checks())
+        validate(self)
         self.out = self.out or f"runs/seed{self.seed}"
 
 
@@ -119,16 +108,14 @@ DEFAULT_PRESET = "recipe"
 class RewardScale:
     """Rewards divided by the running std of their discounted return, clipped to +-10: SB3
     VecNormalize's reward normalization (ours; the paper forgoes reward normalization, §3.5.1).
-    Disabled, it passes rewards through. Its statistics are frozen while a batch is collected and
-    take in the batch's discounted returns (run_episode keeps them per episode) after its PPO
-    update, like the observation statistics."""
+    Disabled, it passes rewards through. Its statistics take in a batch's discounted returns after
+    the batch's PPO update, like the observation statistics."""
 
     def __init__(self, gamma=0.99, enabled=False):
         self.gamma, self.enabled = gamma, enabled
         self.stats = RunningNorm(())        # of the discounted return
 
     def __call__(self, reward):
-        """The rewards (any shape) as the learner sees them."""
         if not self.enabled:
             return reward
         return np.clip(reward / np.sqrt(self.stats.var.item() + self.stats.eps), -10.0, 10.0)
@@ -140,50 +127,37 @@ class RewardScale:
 
 # --- one episode (Algorithm 1, lines 7-8: ExecuteEpisode, and the trajectory into the buffers) ----
 def episode_streams(seed, episode):
-    """The random streams of episode number `episode` of a run (ours): the env's reset seed, which
-    draws the scenario (uniformly from the env's), and a torch.Generator for every action the
-    Master and the Workers sample, both from np.random.SeedSequence([seed, episode]). An episode's
-    draws depend on nothing else, so it plays the same alone or beside others (--lockstep)."""
+    """Episode number `episode`'s random streams, from np.random.SeedSequence([seed, episode]): the
+    env's reset seed (it draws the configuration) and a torch.Generator for every action sampled.
+    They depend on nothing else, so an episode plays the same alone or beside others (--lockstep)."""
     env_seed, torch_seed = np.random.SeedSequence([seed, episode]).generate_state(2, np.uint64)
     return int(env_seed), torch.Generator().manual_seed(int(torch_seed))
 
 
-def run_episode(venv, master, worker, buffers, streams, reward_scale=None, use_master=True, scenarios=None):
-    """Play venv.num_envs episodes at once, in lockstep on the vector env (vector_env.py), both
-    modules stochastic; store each episode's Master steps and each of its learners' steps.
+def run_episodes(venv, master, worker, buffers, streams, reward_scale=None, use_master=True, scenarios=None):
+    """Play venv.num_envs episodes in lockstep, both modules stochastic, into their buffers.
 
-    Each step the Master samples a proto-plan (Eq. 5) from s^M, every learner's Worker reads
-    [its x, y, vx, vy, z] (Eq. 4) and samples an action (Eq. 6), for the episodes still running,
-    their forward passes batched. A learner's path ends at its own terminal step (it arrived or
-    crashed, §3.5.3): finished with V = 0. At an episode's end its open paths (the Master's, and
-    the learners still on the road) are finished the same way if it terminated, and bootstrapped
-    if it was cut at the time limit: the Master with V_M(s_T), each Worker with V_W at s_T read
-    with the Master's mean z (PPO paths that are truncated, not ended).
-
-    buffers: per episode, {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or
-        None}; None is a module that is not learning now. evaluate.py has the deterministic policy.
-    streams: per episode, (env seed, torch.Generator) from episode_streams: its every random draw.
-        Each episode samples from its own generator, so its draws do not depend on which episodes
-        share its lockstep; with one episode at a time the numbers are highway-env's own (the
-        vector env is bit-identical to env.IntersectionEnv), with more the batched forward passes
-        round differently (within a few ulps).
+    Each step the Master samples z (Eq. 5) from s^M and every learner's Worker reads [its x, y, vx,
+    vy, z] (Eq. 4) and samples an action (Eq. 6), the running episodes' forward passes batched.
+    A learner's path ends at its own terminal step (it arrived or crashed, §3.5.3) with V = 0; at
+    the episode's end its open paths end the same way if it terminated, and are bootstrapped if it
+    was cut at the time limit (the Master with V_M(s_T), a Worker with V_W at s_T and the mean z).
+    buffers: per episode {"master": RolloutBuffer or None, "workers": [RolloutBuffer] * k or None}
+    (None: that module is not learning). streams: per episode, episode_streams'. scenarios: per
+    episode its configuration, or None to draw it with the env seed as env.reset(seed) does.
     reward_scale: {"master": RewardScale, "workers": RewardScale}, or None for the raw rewards.
-    use_master=False: the no-Master control, the Workers get z = 0 (the Master still samples, unused).
-    scenarios: per episode, its configuration, or None to draw it from venv.scenarios with its
-        env seed (as env.IntersectionEnv.reset(seed=...) draws it).
-    Returns each episode's statistics (a row of episodes.csv) and the discounted returns each
-    RewardScale saw in it (step by step, the learners of a step in order; none if it is disabled).
+    Returns each episode's statistics (a row of episodes.csv) and the discounted returns that
+    each RewardScale takes in (none while it is disabled).
     """
-    rows, k = range(venv.num_envs), venv.n_learners
-    scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
+    k = venv.n_learners
+    reward_scale = reward_scale or {"master": RewardScale(), "workers": RewardScale()}
     generators = [generator for _, generator in streams]
     drawn = [venv.scenarios[int(seeding.np_random(env_seed)[0].integers(len(venv.scenarios)))]
              for env_seed, _ in streams]
     scenarios = [s if s is not None else d for s, d in zip(scenarios or [None] * len(drawn), drawn)]
     master_rows = worker.reads_master_obs               # s^M in every Worker row too (maps.worker_obs)
     obs, info = venv.reset(options={"scenarios": scenarios})                             # line 20
-    steps = []          # per step, the rows still running and what they did (the trajectories)
-    ended = np.zeros(venv.num_envs, bool)            # terminated (not cut at the time limit)
+    steps, ended = [], np.zeros(venv.num_envs, bool)    # per step, what the running rows did; terminated
     while venv.running.any():
         playing = np.flatnonzero(venv.running)                                   # the R rows still running
         row_generators = [generators[b] for b in playing]
@@ -206,39 +180,31 @@ def run_episode(venv, master, worker, buffers, streams, reward_scale=None, use_m
         last_master = master.value(m_obs)
         z_mean = proto_plan(master, m_obs, use_master)
         last_workers = worker.value(worker_obs(obs["workers"], z_mean[:, None], m_obs[:, None] if master_rows else None))
-    paths = episode_paths(steps, venv.num_envs)
     seen = []
-    for b, path in enumerate(paths):
-        m_returns, w_returns = discounted_returns(path["m_reward"], scale["master"].gamma), \
-            discounted_returns(path["w_reward"], scale["workers"].gamma, path["active"])
-        seen.append({"master": m_returns.tolist() if scale["master"].enabled else [],
-                     "workers": w_returns[path["active"]].tolist() if scale["workers"].enabled else []})
+    for b, path in enumerate(episode_paths(steps, venv.num_envs)):
+        m_returns = discounted_returns(path["m_reward"], reward_scale["master"].gamma)
+        w_returns = discounted_returns(path["w_reward"], reward_scale["workers"].gamma, path["active"])
+        seen.append({"master": m_returns.tolist() if reward_scale["master"].enabled else [],
+                     "workers": w_returns[path["active"]].tolist() if reward_scale["workers"].enabled else []})
+        bootstrap = lambda value: 0.0 if ended[b] else value.item()    # V(s_T) when cut at the time limit
         if buffers[b]["master"] is not None:
-            buffers[b]["master"].extend(path["m_obs"], path["m_action"], scale["master"](path["m_reward"]),
+            buffers[b]["master"].extend(path["m_obs"], path["m_action"], reward_scale["master"](path["m_reward"]),
                                         path["m_value"], path["m_log_prob"])
-            buffers[b]["master"].finish_path(0.0 if ended[b] else last_master[b].item(), terminated=bool(ended[b]))
-        if buffers[b]["workers"] is None:
-            continue
-        w_rewards = scale["workers"](path["w_reward"])
-        for i in range(k):
-            on = path["active"][:, i]                    # the steps learner i drove
-            if not on.any():
-                continue
-            buffers[b]["workers"][i].extend(path["w_obs"][on, i], path["actions"][on, i], w_rewards[on, i],
-                                            path["w_value"][on, i], path["w_log_prob"][on, i])
-            if path["last"][on, i][-1]:                  # its terminal step: arrived or crashed
-                buffers[b]["workers"][i].finish_path(0.0, terminated=True)
-            else:                                        # still on the road at the episode's end
-                buffers[b]["workers"][i].finish_path(0.0 if ended[b] else last_workers[b, i].item(),
-                                                     terminated=bool(ended[b]))
-    stats = [E.episode_stats({key: value[b] for key, value in info.items()}) for b in rows]
-    return stats, seen
+            buffers[b]["master"].finish_path(bootstrap(last_master[b]), terminated=bool(ended[b]))
+        w_rewards = reward_scale["workers"](path["w_reward"])
+        for i in range(k) if buffers[b]["workers"] is not None else ():
+            on, buffer = path["active"][:, i], buffers[b]["workers"][i]          # the steps learner i drove
+            if on.any():
+                buffer.extend(path["w_obs"][on, i], path["actions"][on, i], w_rewards[on, i],
+                              path["w_value"][on, i], path["w_log_prob"][on, i])
+                last = path["last"][on, i][-1]                                  # arrived or crashed
+                buffer.finish_path(0.0 if last else bootstrap(last_workers[b, i]), terminated=bool(last or ended[b]))
+    return [E.episode_stats({key: value[b] for key, value in info.items()}) for b in range(venv.num_envs)], seen
 
 
 def episode_paths(steps, width):
-    """run_episode's steps as each episode's own: per episode, each quantity over the T_b steps it
-    played, (T_b, ...). An episode plays from the first step until it ends, so its steps are the
-    first T_b."""
+    """run_episodes' steps as each episode's own: per episode, each quantity over the T_b steps
+    it played, (T_b, ...) (an episode plays from the first step until it ends)."""
     played = np.zeros(width, int)
     full = {key: np.zeros((len(steps), width, *np.shape(value)[1:]), np.asarray(value).dtype)
             for key, value in steps[0].items() if key != "playing"}     # (T, width, ...), zero where not playing
@@ -250,9 +216,8 @@ def episode_paths(steps, width):
 
 
 def discounted_returns(rewards, gamma, active=None):
-    """The discounted return after each step of one path, G_t = gamma * G_{t-1} + r_t from G = 0,
-    what RewardScale's statistics take in. rewards: (T,) or (T, k); active: (T, k), the steps each
-    learner drove (its return stands still on the others)."""
+    """G_t = gamma * G_{t-1} + r_t from G = 0 after each step of one path (what RewardScale takes
+    in). rewards: (T,) or (T, k); active: (T, k), the steps each learner drove."""
     returns, g = np.zeros_like(rewards, dtype=np.float64), np.zeros(np.shape(rewards)[1:])
     for t in range(len(rewards)):
         g = g * gamma + rewards[t] if active is None else np.where(active[t], g * gamma + rewards[t], g)
@@ -260,18 +225,24 @@ def discounted_returns(rewards, gamma, active=None):
     return returns
 
 
-class Player:
-    """What playing an episode needs: the networks, the reward scales and the two envs (Phase 1:
-    one learner; Phase 2: cfg.learners); they are the run's own, saved and loaded with its
-    checkpoint (`state`, `load`). A job is (env, episode number, learn the Master?, learn the
-    Workers?, reset options)."""
+# --- Algorithm 1 -----------------------------------------------------------------------------------
+class Trainer:
+    """What Algorithm 1 carries from batch to batch (lines 1-4): the networks, their Adam
+    optimizers, the reward scales, the PPO shuffle generator and the counters, in a run folder.
+    The global RNGs are seeded once (torch's draws the initial weights) and never drawn again:
+    every episode samples from its own streams (episode_streams)."""
 
-    def __init__(self, cfg):
+    def __init__(self, cfg, resume=False):
+        torch.set_num_threads(1)   # tiny MLPs: one thread is fastest and steadiest
         self.cfg = cfg
+        seed_everything(cfg.seed)
         self.master, self.worker = self.make_networks()
-        self.reward_scale = {"master": RewardScale(cfg.gamma, cfg.reward_norm),
-                             "workers": RewardScale(cfg.gamma, cfg.reward_norm)}
+        self.reward_scale = {m: RewardScale(cfg.gamma, cfg.reward_norm) for m in ("master", "workers")}
         self.envs = {"phase1": self.make_env(1), "phase2": self.make_env(cfg.learners)}
+        adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
+        self.generator = torch.Generator().manual_seed(cfg.seed)     # the PPO minibatch shuffles
+        self.run = Run(cfg, self, resume)      # the run folder, the counters and the checkpoint
 
     def make_networks(self):
         return make_networks(dataclasses.asdict(self.cfg))
@@ -279,121 +250,77 @@ class Player:
     def make_env(self, learners):
         return E.IntersectionEnv(S.configurations(), learners, self.cfg.master_reward)
 
-    def state(self):
-        """The networks (the observation statistics with them) and the reward statistics."""
+    def state_dict(self):
         return {"master": self.master.state_dict(), "worker": self.worker.state_dict(),
-                "reward_scale": {k: v.stats.state_dict() for k, v in self.reward_scale.items()}}
+                "reward_scale": {k: v.stats.state_dict() for k, v in self.reward_scale.items()},
+                "master_opt": self.master_opt.state_dict(), "worker_opt": self.worker_opt.state_dict()}
 
-    def load(self, state):
-        self.master.load_state_dict(state["master"])
-        self.worker.load_state_dict(state["worker"])
+    def load_state_dict(self, state):
+        for name in ("master", "worker", "master_opt", "worker_opt"):
+            getattr(self, name).load_state_dict(state[name])
         for k, v in self.reward_scale.items():
             v.stats.load_state_dict(state["reward_scale"][k])
 
-    def job(self, phase, episode, learn_master, learn_workers):
-        """Episode number `episode` of `phase` as a job for play (called in episode order)."""
-        return phase, episode, learn_master, learn_workers, None
-
-    def play_batch(self, jobs):
-        """The jobs' results in order: cfg.lockstep episodes at a time in lockstep on the vector
-        env (the episodes of one env together), each with its own streams, storing the steps of
-        the modules that learn. A result: its episodes.csv statistics, a batch per learning module
-        (RolloutBuffer.get; the Workers' learner by learner) or None, the discounted returns each
-        RewardScale saw, and the reset options of the job."""
-        results = [None] * len(jobs)
-        for start in range(0, len(jobs), self.cfg.lockstep):
-            group = range(start, min(start + self.cfg.lockstep, len(jobs)))
-            for env_key in dict.fromkeys(jobs[n][0] for n in group):
-                members = [n for n in group if jobs[n][0] == env_key]
-                for n, result in zip(members, self.play_lockstep([jobs[n] for n in members])):
-                    results[n] = result
+    def play(self, phase, episodes, learn_master, learn_workers, scenarios=None):
+        """Lines 6-8 for the episode numbers `episodes` of `phase`: ExecuteEpisode for each, with
+        its trajectory in fresh buffers (line 2) for the modules that learn; cfg.lockstep at a
+        time, on the vector env. Returns, per episode, its
+        statistics, a batch per learning module (None for the other) and the returns it saw."""
+        cfg, env, results = self.cfg, self.envs[phase], []
+        for start in range(0, len(episodes), cfg.lockstep):
+            chunk = episodes[start:start + cfg.lockstep]
+            new = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
+            buffers = [{"master": new() if learn_master else None,
+                        "workers": [new() for _ in range(env.n_learners)] if learn_workers else None} for _ in chunk]
+            stats, seen = run_episodes(self.lockstep_env(env, len(chunk)), self.master, self.worker, buffers,
+                                       [episode_streams(cfg.seed, n) for n in chunk], self.reward_scale, cfg.master,
+                                       scenarios and scenarios[start:start + cfg.lockstep])
+            results += [{"stats": st, "seen": sn, "master": None if b["master"] is None else b["master"].get(),
+                         "workers": None if b["workers"] is None else concat_batches([w.get() for w in b["workers"]
+                                                                                      if len(w)])}
+                        for st, sn, b in zip(stats, seen, buffers)]
         return results
 
-    def play_lockstep(self, jobs):
-        """play_batch for jobs of one env, all at once (train.run_episode)."""
-        cfg, env = self.cfg, self.envs[jobs[0][0]]
-        new_buffer = lambda: RolloutBuffer(cfg.gamma, cfg.gae_lambda)
-        buffers = [{"master": new_buffer() if learn_master else None,                # line 2, for the modules
-                    "workers": [new_buffer() for _ in range(env.n_learners)] if learn_workers else None}
-                   for _, _, learn_master, learn_workers, _ in jobs]
-        stats, seen = run_episode(self.make_vector_env(env, len(jobs)), self.master, self.worker, buffers,
-                                  [episode_streams(cfg.seed, episode) for _, episode, *_ in jobs], self.reward_scale,
-                                  cfg.master, [options and options["scenario"] for *_, options in jobs])
-        arrays = lambda batch: {k: v.numpy() for k, v in batch.items()}
-        return [{"stats": episode_stats, "master": None if b["master"] is None else arrays(b["master"].get()),
-                 "workers": None if b["workers"] is None else
-                 arrays(concat_batches([w.get() for w in b["workers"] if len(w)])),
-                 "seen": episode_seen, "options": job[4]}
-                for job, b, episode_stats, episode_seen in zip(jobs, buffers, stats, seen)]
-
-    def make_vector_env(self, env, width):
-        """The vector env that plays `width` of env's episodes at once: its configurations, k and
-        rewards, each episode once (no autoreset)."""
+    def lockstep_env(self, env, width):
+        """`width` of env's episodes at once: its configurations, k and rewards, each played once."""
         return V.VectorIntersectionEnv(env.scenarios, env.n_learners, width, env.master_reward, env.route_obs,
                                        autoreset_mode=V.AutoresetMode.DISABLED)
 
-    def learner(self, module, run):
-        """(model, optimizer, extra ppo_update arguments) that UpdatePPO trains for `module`."""
-        return (self.master, run.master_opt, {}) if module == "master" else (self.worker, run.worker_opt, {})
+    def update(self, episodes, phase, cycle):
+        """UpdatePPO (lines 14, 16, 18) on the batch of each learning module: PPO on the Master's
+        steps, and on the Workers' merged (one shared network, §3.6). Then the running observation
+        and reward statistics take in the batch (acted on and learned from with the same ones).
+        Logs a line of updates.jsonl: PPO's diagnostics, and the Master's deterministic z."""
+        cfg, progress = self.cfg, self.run.progress
+        batch = {m: None if episodes[0][m] is None else concat_batches([e[m] for e in episodes])
+                 for m in ("master", "workers")}
+        seen = {m: [g for e in episodes for g in e["seen"][m]] for m in ("master", "workers")}
+        progress["updates"] += 1
+        row = {"update": progress["updates"], "episode": progress["episode"], "phase": phase, "cycle": cycle}
+        for module, prefix, net, optimizer in (("master", "master", self.master, self.master_opt),
+                                               ("workers", "worker", self.worker, self.worker_opt)):
+            if batch[module] is None:
+                continue
+            obs = batch[module]["obs"]
+            with torch.no_grad():
+                z_mean = net(obs) if module == "master" else None   # (N, d) the tanh means
+            stats = self.ppo(module, net, optimizer, batch[module])
+            if cfg.obs_norm:
+                net.obs_norm.update(obs if module == "master" else obs[:, :net.features])
+            self.reward_scale[module].update(seen[module])
+            row.update({f"{prefix}/{k}": v for k, v in stats.items()})
+            if module == "master":
+                row.update({"master/z_abs_mean": z_mean.abs().mean().item(),
+                            "master/z_spread": z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0,
+                            "master/log_std": net.log_std.mean().item()})
+        self.run.log.update(row)
 
-    def record(self, episode, number):
-        """Take in a logged episode's result (in episode order; for a player that draws from them)."""
-
-    def extra_state(self):
-        """What else checkpoint.pt keeps of the player (beside `state`)."""
-        return {}
-
-    def load_extra_state(self, state):
-        """Load what extra_state saved."""
-
-
-def collate(episodes):
-    """A batch's episodes as what UpdatePPO takes: each learning module's steps, episode after
-    episode (None for a module that is not learning), and the returns each RewardScale saw."""
-    batch = {}
-    for module in ("master", "workers"):
-        batches = [e[module] for e in episodes]
-        batch[module] = None if batches[0] is None else {
-            k: torch.as_tensor(np.concatenate([b[k] for b in batches])) for k in batches[0]}
-    batch["seen"] = {k: [g for e in episodes for g in e["seen"][k]] for k in ("master", "workers")}
-    return batch
-
-
-# --- Algorithm 1 -----------------------------------------------------------------------------------
-def update_ppo(run, batch, phase, cycle):
-    """UpdatePPO (Algorithm 1, lines 14, 16, 18) for each module that has a batch in `batch`
-    (collate's): PPO on the Master's, and on the Workers' steps merged (one shared network, §3.6).
-
-    Then the running observation and reward statistics (--obs-norm, --reward-norm; ours) take in
-    the batch, so a batch is acted on and learned from with the same statistics. Logs one line of
-    updates.jsonl: each module's PPO diagnostics, and the Master's deterministic z on the batch.
-    """
-    cfg, player = run.cfg, run.player
-    kwargs = dict(n_epochs=cfg.n_epochs, batch_size=cfg.batch_size, clip_range=cfg.clip_range,
-                  vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm,
-                  generator=run.generator)
-    run.progress["updates"] += 1
-    row = {"update": run.progress["updates"], "episode": run.progress["episode"], "phase": phase, "cycle": cycle}
-    if batch["master"] is not None:
-        master, optimizer, extra = player.learner("master", run)
-        with torch.no_grad():
-            z_mean = master(batch["master"]["obs"])      # (N, d) the tanh means
-        stats = ppo_update(master, optimizer, batch["master"], **{**kwargs, **extra})
-        if cfg.obs_norm:
-            master.obs_norm.update(batch["master"]["obs"])
-        player.reward_scale["master"].update(batch["seen"]["master"])
-        row.update({f"master/{k}": v for k, v in stats.items()})
-        row["master/z_abs_mean"] = z_mean.abs().mean().item()
-        row["master/z_spread"] = z_mean.std(0).mean().item() if len(z_mean) > 1 else 0.0
-        row["master/log_std"] = master.log_std.mean().item()
-    if batch["workers"] is not None:
-        model, optimizer, extra = player.learner("workers", run)
-        stats = ppo_update(model, optimizer, batch["workers"], **{**kwargs, **extra})
-        if cfg.obs_norm:
-            player.worker.obs_norm.update(batch["workers"]["obs"][:, :player.worker.features])
-        player.reward_scale["workers"].update(batch["seen"]["workers"])
-        row.update({f"worker/{k}": v for k, v in stats.items()})
-    run.log.update(row)
+    def ppo(self, module, net, optimizer, batch, **settings):
+        """ppo_update on one module's batch with the run's settings (those in `settings` instead)."""
+        cfg = self.cfg
+        return ppo_update(net, optimizer, batch, **{**dict(
+            n_epochs=cfg.n_epochs, batch_size=cfg.batch_size, clip_range=cfg.clip_range, vf_coef=cfg.vf_coef,
+            ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm, generator=self.generator), **settings})
 
 
 def which_modules_learn(cycle):
@@ -407,82 +334,77 @@ def which_modules_learn(cycle):
 
 
 def joint(cycle):
-    """Both modules learn in every cycle, like Algorithm 1's cycle 0: Phase 1 (§3.7.1), and
-    --schedule joint (ours)."""
+    """Both modules learn in every cycle, as in cycle 0: Phase 1 (§3.7.1) and --schedule joint (ours)."""
     return True, True
 
 
-def algorithm_1(run, phase, cycles, episodes_per_cycle, schedule=which_modules_learn, converged=None):
+def algorithm_1(trainer, phase, cycles, episodes_per_cycle, schedule=which_modules_learn, converged=None):
     """Alternating Master-Worker training (MAPS §3.7, Algorithm 1 / alg:joint-training).
 
-    Each cycle plays `episodes_per_cycle` episodes on the "phase1" env (one learner) or the
-    "phase2" one (cfg.learners), a batch of cfg.episodes_per_update at a time (App. A: "Every 2
-    Episodes"; Algorithm 1 as printed updates after every episode; a cycle's last batch may be
-    smaller), logs each episode and runs UpdatePPO on the modules `schedule(cycle)` names after
-    every batch; then run.end_stage() writes the checkpoint. cycles: the cycle numbers to run (a
-    resumed run starts mid-way, mid-cycle too, at progress["stage_episodes"]).
-    converged(successes) -> bool: Phase 1's criterion, on the stage's successes so far. It is
-    checked after each episode in episode order once the batch is back; the episodes after the
-    first one that satisfies it are dropped, unlogged and unlearned from, and the stage ends
-    after the update on the rest, as if it had been checked while playing episode by episode.
-    The comments are Algorithm 1's line numbers, counted as the algorithmic package prints them
-    (end-if and end-for lines too); lines 1-4 are runfolder.Run's, line 20's E.Reset() opens
-    each run_episode.
+    Each cycle plays `episodes_per_cycle` episodes of `phase` ("phase1": one learner, "phase2":
+    cfg.learners), cfg.episodes_per_update at a time (App. A: "Every 2 Episodes"; as printed,
+    Algorithm 1 updates after every episode), logs each and runs UpdatePPO on the modules that
+    `schedule(cycle)` names after every batch. cycles: the cycle numbers to run (a resumed run
+    starts mid-way, at progress["stage_episodes"]). converged(successes) -> bool, Phase 1's
+    criterion, is checked episode by episode once a batch is back; the episodes after the first
+    that meets it are dropped, unlogged and unlearned from, as if checked while playing. The
+    comments are Algorithm 1's line numbers (lines 1-4: Trainer; line 20, E.Reset(), opens each
+    run_episodes).
     """
-    cfg, progress = run.cfg, run.progress
+    cfg, run = trainer.cfg, trainer.run
+    progress = run.progress
     for cycle in cycles:                                                        # line 5
         learn_master, learn_workers = schedule(cycle)
         learn_master = learn_master and cfg.master         # --no-master (ours): the Master never learns
         run.announce(phase, cycle, learn_master, learn_workers)
         stop = False
         while progress["stage_episodes"] < episodes_per_cycle and not stop:     # line 6, a batch at a time
+            first = progress["episode"] + 1
             size = min(cfg.episodes_per_update, episodes_per_cycle - progress["stage_episodes"])
-            episodes = run.play(phase, size, learn_master, learn_workers)        # lines 7-8
+            with run.playing():
+                episodes = trainer.play(phase, range(first, first + size), learn_master, learn_workers)  # lines 7-8
             for n, episode in enumerate(episodes):
-                run.log_episode(phase, cycle, episode)                           # lines 9-12: c and S
+                run.log_episode(phase, cycle, episode["stats"])               # lines 9-12: c and S
                 if converged is not None:
                     progress["successes"].append(episode["stats"]["success"])
                     stop = converged(progress["successes"])
                     if stop:
                         episodes = episodes[:n + 1]
                         break
-            update_ppo(run, collate(episodes), phase, cycle)                     # lines 13-19
+            trainer.update(episodes, phase, cycle)                               # lines 13-19
         if converged is not None:          # how long Phase 1 ran and whether it converged (summary.json)
             progress.update(phase1_episodes=progress["stage_episodes"], phase1_converged=stop)
         run.end_stage()
 
 
-def phase1(run):
-    """Phase 1 of the incremental protocol (MAPS §3.7.1): "Train with 1 learning agent until
-    convergence", before Phase 2 adds two more (Algorithm 1 with cfg.learners).
-
-    One cycle of joint updates with one learner (logged as cycle -1), stopped as soon as the
-    success rate over the last cfg.phase1_window episodes reaches cfg.phase1_target, or after
-    cfg.phase1_max_episodes. The paper gives neither criterion nor budget: both are ours.
-    """
-    cfg = run.cfg
+def phase1(trainer):
+    """Phase 1 of the incremental protocol (§3.7.1): "Train with 1 learning agent until
+    convergence": one joint cycle (logged as cycle -1), stopped once the success rate over the
+    last cfg.phase1_window episodes reaches cfg.phase1_target, or after cfg.phase1_max_episodes
+    (the paper gives neither criterion nor budget: both are ours)."""
+    cfg = trainer.cfg
 
     def converged(successes):
         window = successes[-cfg.phase1_window:]
         return len(successes) >= cfg.phase1_window and bool(np.mean(window) >= cfg.phase1_target)
-    algorithm_1(run, "phase1", [-1], cfg.phase1_max_episodes, joint, converged)
-    run.shorten(cfg.phase1_max_episodes - run.progress["phase1_episodes"])     # the bar's total
+    algorithm_1(trainer, "phase1", [-1], cfg.phase1_max_episodes, joint, converged)
+    trainer.run.shorten(cfg.phase1_max_episodes - trainer.run.progress["phase1_episodes"])   # the bar's total
 
 
-# --- the whole run ---------------------------------------------------------------------------------
-def train(cfg, resume=False, make_player=Player):
-    """Run the protocol: Phase 1 (if cfg.phase1), then Algorithm 1 with cfg.learners learners.
-    resume=True continues cfg.out's checkpoint from its last save. Writes the run folder (an --out
-    that already holds a run is refused unless cfg.force) and returns summary.json's content."""
-    run = Run(cfg, make_player, resume)        # Algorithm 1, lines 1-4, and the plumbing (runfolder.py)
-    phase1_episodes = run.progress["phase1_episodes"] if run.progress["stage"] else cfg.phase1_max_episodes
-    with run.going(cfg.phase1 * phase1_episodes + cfg.cycles * cfg.episodes_per_cycle):
-        if cfg.phase1 and run.progress["stage"] == 0:
-            phase1(run)
+def train(cfg, resume=False, make_trainer=Trainer):
+    """The protocol: Phase 1 (if cfg.phase1), then Algorithm 1 with cfg.learners learners, into the
+    run folder cfg.out (resume: from its checkpoint). Returns summary.json's content."""
+    trainer = make_trainer(cfg, resume)
+    progress = trainer.run.progress
+    phase1_episodes = progress["phase1_episodes"] if progress["stage"] else cfg.phase1_max_episodes
+    with trainer.run.going(cfg.phase1 * phase1_episodes + cfg.cycles * cfg.episodes_per_cycle):
+        if cfg.phase1 and progress["stage"] == 0:
+            phase1(trainer)
         schedule = which_modules_learn if cfg.schedule == "alternate" else joint
-        algorithm_1(run, "phase2", range(run.progress["stage"] - int(cfg.phase1), cfg.cycles), cfg.episodes_per_cycle,
+        algorithm_1(trainer, "phase2", range(progress["stage"] - int(cfg.phase1), cfg.cycles), cfg.episodes_per_cycle,
                     schedule)
-    return run.summary
+    return trainer.run.summary
+
 
 
 # --- the command line ------------------------------------------------------------------------------

@@ -63,7 +63,7 @@ TEACHERS = {"rule": rule_teacher,            # Config.teacher: teacher(venv, row
             "planner-margin": functools.partial(planner.planner_actions, margin=planner.MARGIN)}   # with a gap
 
 
-def imitate(run):
+def imitate(trainer):
     """DAgger on the teacher (cfg.teacher), gradient through z (Master -> Worker).
 
     The first cfg.imitate_round episodes are driven by the teacher; after that by the learned
@@ -73,25 +73,25 @@ def imitate(run):
     together by cross-entropy (fit), the Worker reading [kinematics, Master mean z] (z = 0 with
     --no-master: the ceiling of a Worker that sees only its own state; with --worker-sees-all also
     s^M): on all labels so far, or with cfg.imitate_replay on the newest labels (fit).
-    run: a runfolder.Run (its networks, its player's 3-learner env on the 72, cfg.scenarios or
-    fresh configurations, its progress counters and log, and its PPO generator, which shuffles the
-    labels). Plays cfg.imitate_episodes episodes, a round's episodes cfg.lockstep at a time
+    trainer: a research.train.Trainer (its networks, its 3-learner env on the 72, cfg.scenarios or
+    fresh configurations, its run's progress counters and log, and its PPO generator, which
+    shuffles the labels). Plays cfg.imitate_episodes episodes, a round's episodes cfg.lockstep at a time
     (play_and_label).
     """
-    cfg, player, env, progress, log = run.cfg, run.player, run.player.envs["phase2"], run.progress, run.log
-    master, worker = run.master, run.worker
+    cfg, env, progress, log = trainer.cfg, trainer.envs["phase2"], trainer.run.progress, trainer.run.log
+    master, worker = trainer.master, trainer.worker
     params = list(master.policy_net.parameters()) + list(worker.policy_net.parameters())
     optimizer = torch.optim.Adam(params, lr=IMITATE_LR)
     data = {"master": [], "kinematics": [], "label": []}
-    if not player.fresh:
+    if not trainer.fresh:
         drawn = drawn_configurations(env.scenarios, cfg.seed + 1, cfg.imitate_episodes)
     for start in range(0, cfg.imitate_episodes, cfg.imitate_round):
         stop = min(start + cfg.imitate_round, cfg.imitate_episodes)
         learned = None if start == 0 else maps_policy(master, worker, use_master=cfg.master)
-        scenarios = (player.draw_fresh(range(start, stop)) if player.fresh else drawn[start:stop])
+        scenarios = (trainer.draw_fresh(range(start, stop)) if trainer.fresh else drawn[start:stop])
         for first in range(start, stop, cfg.lockstep):
             episodes = range(first, min(first + cfg.lockstep, stop))
-            venv = player.make_vector_env(env, len(episodes))
+            venv = trainer.lockstep_env(env, len(episodes))
             masks = None if learned is None else label_masks(cfg.seed, episodes, cfg.imitate_label_share)
             group = scenarios[first - start:first - start + len(episodes)]
             for labelled, info in play_and_label(venv, group, TEACHERS[cfg.teacher], learned, masks):
@@ -103,7 +103,7 @@ def imitate(run):
         if cfg.imitate_replay:
             for key in data:        # the newest imitate_replay labels
                 del data[key][:-cfg.imitate_replay]
-        stats = fit(master, worker, data, optimizer, run.generator, cfg.master,
+        stats = fit(master, worker, data, optimizer, trainer.generator, cfg.master,
                     cfg.imitate_fit_steps if cfg.imitate_replay else 0)
         log.update({"update": progress["updates"] + 1, "episode": progress["episode"], "phase": "imitate", **stats})
         progress["updates"] += 1

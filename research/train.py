@@ -8,11 +8,11 @@ method and each is off by default, so with none given this trains exactly as tra
     python -m research.train --scenarios fresh                        # a new configuration every episode
     python -m research.train --help                                   # every flag, train.py's too
 
-ResearchConfig is train.Config with the research fields; ResearchPlayer is train.Player with the
-switches in the places they act: the networks (research/networks.py), the envs (the scenario
-file, the route observation, the team reward), what each episode draws (prioritized
-configurations, a varying number of learners, a fresh configuration) and what each update
-trains (a differentiable proto-plan, a centralized value, the Master's own entropy bonus).
+Config is train.Config with the research fields; Trainer is train.Trainer with the switches in
+the methods where they act: the networks (research/networks.py), the envs (the scenario file, the
+route observation, the team reward), what each episode plays (prioritized configurations, a
+varying number of learners, a fresh configuration) and what each update trains (a differentiable
+proto-plan, a centralized value, the Master's own entropy bonus).
 --imitate runs research/imitate.py's DAgger in place of Algorithm 1.
 """
 import dataclasses
@@ -26,10 +26,10 @@ import env as E
 import scenarios as S
 import train as T
 import vector_env as V
-from cli import ConfigError, entry_point, option
+from cli import ConfigError, entry_point, option, validate
 from research.imitate import IMITATE_ROUND, imitate
 from research.networks import ThroughProtoPlan, make_networks
-from runfolder import Run, copy_networks, parse_run_args, run_command
+from runfolder import copy_networks, parse_run_args, run_command
 
 TEST_SPLIT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "splits", "test.json")
 
@@ -90,15 +90,13 @@ class Config(T.Config):
               "research: the levers (docs/levers.md)": "differentiable_proto",
               "research: diagnostics, not the paper's method": "route_obs"}
 
-    def checks(self):
-        return [(self.teacher == "rule" or self.imitate, "--teacher is the policy --imitate copies: add --imitate"),
-                (self.master or not self.differentiable_proto,
-                 "--differentiable-proto trains the Master: drop --no-master"),
-                (self.scenarios != FRESH or not self.prioritized_scenarios,
-                 "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios fresh")]
-
     def __post_init__(self):
         super().__post_init__()
+        validate(self, [(self.teacher == "rule" or self.imitate, "--teacher is the policy --imitate copies: add --imitate"),
+                        (self.master or not self.differentiable_proto,
+                         "--differentiable-proto trains the Master: drop --no-master"),
+                        (self.scenarios != FRESH or not self.prioritized_scenarios,
+                         "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios fresh")])
         if self.scenarios and self.scenarios != FRESH:
             training_scenarios(self.scenarios)
 
@@ -185,97 +183,114 @@ class TeamReward:
         return obs, {**reward, "workers": team}, terminated, truncated, info
 
 
-class Player(T.Player):
-    """train.Player with the research switches of cfg (a research Config)."""
+class Trainer(T.Trainer):
+    """train.Trainer with the research switches of cfg (a research Config)."""
 
-    def __init__(self, cfg):
-        self.fresh = cfg.scenarios == FRESH     # every episode's configuration given by play_batch
+    def __init__(self, cfg, resume=False):
+        self.fresh = cfg.scenarios == FRESH     # every episode's configuration drawn by play
         self.configs = training_scenarios(cfg.scenarios) if cfg.scenarios and not self.fresh else S.configurations()
         self.refused = held_out_forms() if self.fresh else set()
-        super().__init__(cfg)
+        self.sampler = S.PrioritizedSampler(len(self.configs)) if cfg.prioritized_scenarios else None
+        self.drawn = {}                 # episode number: the configuration index the sampler drew for it
+        super().__init__(cfg, resume)
         if cfg.vary_learners:           # one env per k, for the episodes that draw it (job)
             self.envs.update({k: self.make_env(k) for k in range(1, E.N_MAX + 1)})
-        if cfg.init_from:               # demonstrations (an --imitate run) followed by RL
-            copy_networks(cfg.init_from, self.master, self.worker)
-            with torch.no_grad():       # exploration restarts from --log-std-init (imitation never trains it)
-                self.master.log_std.fill_(cfg.log_std_init)
-        if cfg.fixed_master_std:        # no gradient reaches it, so Adam leaves it where it starts
-            self.master.log_std.requires_grad_(False)
-        self.sampler = S.PrioritizedSampler(len(self.envs["phase2"].scenarios)) if cfg.prioritized_scenarios else None
-        self.drawn = {}                 # episode number: the configuration index the sampler drew for it
 
     def make_networks(self):
-        return make_networks(dataclasses.asdict(self.cfg))
+        """research/networks.py's networks; --init-from's copied in, --fixed-master-std's frozen."""
+        cfg = self.cfg
+        master, worker = make_networks(dataclasses.asdict(cfg))
+        if cfg.init_from:               # demonstrations (an --imitate run) followed by RL
+            copy_networks(cfg.init_from, master, worker)
+            with torch.no_grad():       # exploration restarts from --log-std-init (imitation never trains it)
+                master.log_std.fill_(cfg.log_std_init)
+        if cfg.fixed_master_std:        # no gradient reaches it, so Adam leaves it where it starts
+            master.log_std.requires_grad_(False)
+        return master, worker
 
     def make_env(self, learners):
         env = E.IntersectionEnv(self.configs, learners, self.cfg.master_reward, route_obs=self.cfg.route_obs)
         return TeamReward(env) if self.cfg.worker_reward == "team" else env
 
-    def make_vector_env(self, env, width):
-        venv = super().make_vector_env(env, width)
+    def lockstep_env(self, env, width):
+        venv = super().lockstep_env(env, width)
         return TeamReward(venv) if self.cfg.worker_reward == "team" else venv
 
-    def job(self, phase, episode, learn_master, learn_workers):
+    def job(self, phase, episode):
         """What the levers draw for episode number `episode` before it is played: the env it plays
         on (`phase`'s; with --vary-learners, Phase 2's with k drawn uniformly from 1..N_MAX) and
-        the configuration (the env's reset draws it uniformly; with --prioritized-scenarios the
-        sampler, from the batches before). In the main process, in episode order, from the third
-        word of the episode's SeedSequence (train.episode_streams uses the first two): the same
-        draws for any --lockstep."""
+        its configuration (None: the env's reset draws it uniformly; with --prioritized-scenarios
+        the sampler's, from the batches before). In episode order, from the third word of the
+        episode's SeedSequence (train.episode_streams uses the first two): the same draws for any
+        --lockstep."""
         cfg = self.cfg
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, episode]).generate_state(3, np.uint64)[2])
         env = int(rng.integers(1, E.N_MAX + 1)) if cfg.vary_learners and phase == "phase2" else phase
-        options = None
-        if self.sampler is not None:
-            self.drawn[episode] = index = self.sampler.draw(rng, episode)
-            options = {"scenario": self.envs[env].scenarios[index]}
-        return env, episode, learn_master, learn_workers, options
+        if self.sampler is None:
+            return env, None
+        self.drawn[episode] = index = self.sampler.draw(rng, episode)
+        return env, self.envs[env].scenarios[index]
 
-    def play_batch(self, jobs):
-        """train.Player.play_batch; with --scenarios fresh each job plays its episode's fresh
-        configuration (fresh_configurations), drawn here in the main process for the whole batch."""
+    def play(self, phase, episodes, learn_master, learn_workers, scenarios=None):
+        """train.Trainer.play for the episodes as the levers draw them (job; with --scenarios fresh
+        each its fresh configuration, fresh_configurations): cfg.lockstep at a time, the episodes
+        of one env together."""
+        jobs = [self.job(phase, n) for n in episodes]
         if self.fresh:
-            drawn = self.draw_fresh([job[1] for job in jobs])
-            jobs = [(*job[:4], {"scenario": scenario}) for job, scenario in zip(jobs, drawn)]
-        return super().play_batch(jobs)
+            jobs = [(env, scenario) for (env, _), scenario in zip(jobs, self.draw_fresh(episodes))]
+        results = [None] * len(jobs)
+        for start in range(0, len(jobs), self.cfg.lockstep):
+            group = range(start, min(start + self.cfg.lockstep, len(jobs)))
+            for env in dict.fromkeys(jobs[n][0] for n in group):
+                members = [n for n in group if jobs[n][0] == env]
+                played = super().play(env, [episodes[n] for n in members], learn_master, learn_workers,
+                                      [jobs[n][1] for n in members])
+                for n, result in zip(members, played):
+                    results[n] = result
+        return results
 
     def draw_fresh(self, episodes):
         """The fresh configurations of these episode numbers (--scenarios fresh; fresh_configurations)."""
         return fresh_configurations(self.cfg.seed, list(episodes), self.refused)
 
-    def record(self, episode, number):
-        """--prioritized-scenarios: the logged episode's outcome updates its configuration's score."""
+    def update(self, episodes, phase, cycle):
+        """--prioritized-scenarios: the outcomes of the batch's logged episodes (the last ones the
+        run counted) update their configurations' scores; then train.Trainer.update."""
         if self.sampler is not None:
-            self.sampler.record(self.drawn.pop(number), episode["stats"]["success"], number)
+            last = self.run.progress["episode"]
+            for number, episode in zip(range(last - len(episodes) + 1, last + 1), episodes):
+                self.sampler.record(self.drawn.pop(number), episode["stats"]["success"], number)
+        super().update(episodes, phase, cycle)
 
-    def extra_state(self):
-        return {"sampler": self.sampler.state_dict()} if self.sampler is not None else {}
+    def ppo(self, module, net, optimizer, batch):
+        """--master-ent-coef for the Master; for the Workers --differentiable-proto's model (and both
+        optimizers) and --central-value's value normalization."""
+        if module == "master":
+            ent = {} if self.cfg.master_ent_coef < 0 else {"ent_coef": self.cfg.master_ent_coef}
+            return super().ppo(module, net, optimizer, batch, **ent)
+        if self.cfg.differentiable_proto:     # lever a: the Workers' loss trains the Master through z
+            net, optimizer = ThroughProtoPlan(self.master, self.worker), [self.worker_opt, self.master_opt]
+        return super().ppo(module, net, optimizer, batch, value_norm=self.worker.value_norm)
 
-    def load_extra_state(self, state):
+    def state_dict(self):
+        return {**super().state_dict(), **({"sampler": self.sampler.state_dict()} if self.sampler else {})}
+
+    def load_state_dict(self, state):
+        super().load_state_dict(state)
         if self.sampler is not None:
             self.sampler.load_state_dict(state["sampler"])
 
-    def learner(self, module, run):
-        """--master-ent-coef for the Master; for the Workers --differentiable-proto's model (and both
-        optimizers) and --central-value's value normalization."""
-        model, optimizer, extra = super().learner(module, run)
-        if module == "master":
-            return model, optimizer, {} if self.cfg.master_ent_coef < 0 else {"ent_coef": self.cfg.master_ent_coef}
-        if self.cfg.differentiable_proto:     # lever a: the Workers' loss trains the Master through z
-            model, optimizer = ThroughProtoPlan(self.master, self.worker), [run.worker_opt, run.master_opt]
-        return model, optimizer, {"value_norm": self.worker.value_norm}
-
 
 def train(cfg, resume=False):
-    """train.train with the research player, or --imitate's one stage of DAgger (research/imitate.py)."""
+    """train.train with the research trainer, or --imitate's one stage of DAgger (research/imitate.py)."""
     if not cfg.imitate:
-        return T.train(cfg, resume, Player)
-    run = Run(cfg, Player, resume)
-    with run.going(cfg.imitate_episodes):
-        if run.progress["stage"] == 0:
-            imitate(run)
-            run.end_stage()
-    return run.summary
+        return T.train(cfg, resume, Trainer)
+    trainer = Trainer(cfg, resume)
+    with trainer.run.going(cfg.imitate_episodes):
+        if trainer.run.progress["stage"] == 0:
+            imitate(trainer)
+            trainer.run.end_stage()
+    return trainer.run.summary
 
 
 def parse_args(argv):

@@ -1,6 +1,7 @@
 """Tests for research/train.py: the research switches over train.py's Algorithm 1 (the
 investigation's options, the levers, the diagnostics and the imitation; docs/levers.md). Each is off
 by default, and a run with none is train.py's run (tests/test_train.py)."""
+import dataclasses
 import json
 
 import numpy as np
@@ -19,6 +20,12 @@ from test_train import REPO, SMOKE, assert_same_run, load, rows, spy_on_updates,
 
 def smoke(out, **overrides):
     return R.Config(**{**SMOKE, **overrides}, out=str(out))
+
+
+def make_trainer(cfg):
+    """A research Trainer of cfg's settings, in a run folder of its own beside cfg.out (a Trainer
+    writes its run folder, and cfg.out stays free for the run a test trains)."""
+    return R.Trainer(dataclasses.replace(cfg, out=f"{cfg.out}-trainer"))
 
 
 @pytest.fixture(scope="module")
@@ -66,13 +73,13 @@ def test_init_from_starts_from_another_runs_networks(core_run, tmp_path):
     given run's final ones, except the Master's exploration, which restarts at --log-std-init; a
     run whose networks do not fit is one error line."""
     src = core_run
-    player = R.Player(smoke(tmp_path / "b", init_from=str(src), log_std_init=-1.6))
+    player = make_trainer(smoke(tmp_path / "b", init_from=str(src), log_std_init=-1.6))
     master = player.master.state_dict()
     assert torch.equal(master.pop("log_std"), torch.full((4,), -1.6))
     assert_same(master, {k: v for k, v in load(src)["master"].items() if k != "log_std"}, "master")
     assert_same(player.worker.state_dict(), load(src)["worker"], "worker")
     with pytest.raises(SystemExit, match="do not fit"):
-        R.Player(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
+        make_trainer(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
 
 
 def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
@@ -92,7 +99,7 @@ def test_fixed_master_std_keeps_the_log_std_at_its_start_while_the_masters_mean_
     """--fixed-master-std (ours): under an entropy bonus that widens the Gaussian (the test above),
     the log-std stays exactly at --log-std-init, and the Master's mean network still trains."""
     cfg = smoke(tmp_path / "fixed", master_ent_coef=10.0, cycles=1, log_std_init=-1.6, fixed_master_std=True)
-    start = R.Player(cfg).master.state_dict()
+    start = make_trainer(cfg).master.state_dict()
     R.train(cfg)
     state = load(cfg.out)
     assert torch.equal(state["master"]["log_std"], torch.full_like(start["log_std"], -1.6))
@@ -106,10 +113,10 @@ def test_team_reward_pays_every_active_worker_the_masters_reward(tmp_path):
     """--worker-reward team: each stored Worker reward is the Master's Eq. 8 reward of that step
     (the min over active learners), so all learners active at a step get the same number."""
     cfg, _, _ = R.parse_args(["--preset", "smoke", "--worker-reward", "team", "--out", str(tmp_path / "a")])
-    player = R.Player(cfg)
+    player = make_trainer(cfg)
     buffers = {"master": T.RolloutBuffer(0.99, 0.95), "workers": [T.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
-    venv = player.make_vector_env(player.envs["phase2"], 1)
-    T.run_episode(venv, player.master, player.worker, [buffers], [T.episode_streams(42, 1)])
+    venv = player.lockstep_env(player.envs["phase2"], 1)
+    T.run_episodes(venv, player.master, player.worker, [buffers], [T.episode_streams(42, 1)])
     master_rewards = buffers["master"].rewards
     for b in buffers["workers"]:
         assert b.rewards == master_rewards[:len(b.rewards)]   # a learner's steps are the episode's first ones
@@ -230,7 +237,7 @@ def test_central_value_rows_carry_s_m_its_statistics_learn_and_the_run_evaluates
     s^M of the Master's own steps; after a run the checkpoint holds the 28-input value net and
     value statistics that took in the returns, and evaluate.py rebuilds and drives it."""
     cfg = smoke(tmp_path, phase1=False, cycles=1, central_value=True)
-    result = R.Player(cfg).play_batch([("phase2", 1, True, True, None)])[0]
+    result = make_trainer(cfg).play("phase2", [1], True, True)[0]
     rows, master_obs = result["workers"]["obs"], result["master"]["obs"]
     assert rows.shape[1] == 28
     assert {tuple(r) for r in rows[:, 8:].tolist()} <= {tuple(r) for r in master_obs.tolist()}
@@ -270,11 +277,11 @@ def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_ge
     """Lever f: with --vary-learners each Phase 2 episode draws its k (all of 1..5 within 60
     episodes; Phase 1 keeps its one learner) and is played on the k-learner env: k Worker
     buffers, one path each, besides the Master's. Without the flag every episode is Phase 2's."""
-    player = R.Player(smoke(tmp_path, vary_learners=True))
-    ks = [player.job("phase2", n, True, True)[0] for n in range(1, 61)]
+    player = make_trainer(smoke(tmp_path / "k", vary_learners=True))
+    ks = [player.job("phase2", n)[0] for n in range(1, 61)]
     assert set(ks) == {1, 2, 3, 4, 5}
-    assert {player.job("phase1", n, True, True)[0] for n in range(1, 21)} == {"phase1"}
-    assert R.Player(smoke(tmp_path)).job("phase2", 1, True, True) == ("phase2", 1, True, True, None)
+    assert {player.job("phase1", n)[0] for n in range(1, 21)} == {"phase1"}
+    assert make_trainer(smoke(tmp_path / "plain")).job("phase2", 1) == ("phase2", None)
     buffers = []
 
     class CountingBuffer(RolloutBuffer):
@@ -289,7 +296,7 @@ def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_ge
     monkeypatch.setattr(T, "RolloutBuffer", CountingBuffer)
     for k in range(1, 6):
         buffers.clear()
-        player.play_batch([(k, ks.index(k) + 1, True, True, None)])
+        player.play(k, [ks.index(k) + 1], True, True)
         master, workers = buffers[0], buffers[1:]
         assert player.envs[k].n_learners == k and len(workers) == k
         assert master.paths == 1 and [b.paths for b in workers] == [1] * k
@@ -303,7 +310,7 @@ def test_a_route_obs_run_trains_and_evaluate_py_and_experiments_observe_its_rout
     would not fit the networks)."""
     from research import experiments
     cfg = smoke(tmp_path, route_obs=True)
-    assert R.Player(cfg).envs["phase2"].observation_space["workers"].shape == (3, 7)
+    assert make_trainer(cfg).envs["phase2"].observation_space["workers"].shape == (3, 7)
     R.train(cfg)
     state = load(tmp_path)
     assert state["master"]["policy_net.0.weight"].shape == (128, 35)
@@ -321,7 +328,7 @@ def test_route_obs_with_central_value_differentiable_proto_and_obs_norm_trains(t
     and a smoke run finishes."""
     cfg = smoke(tmp_path, phase1=False, cycles=2, route_obs=True, central_value=True, differentiable_proto=True,
                 obs_norm=True)
-    result = R.Player(cfg).play_batch([("phase2", 1, True, True, None)])[0]
+    result = make_trainer(cfg).play("phase2", [1], True, True)[0]
     assert result["workers"]["obs"].shape[1] == 46 and result["master"]["obs"].shape[1] == 35
     summary = R.train(cfg)
     assert summary["train_episodes"] == 8
@@ -401,8 +408,8 @@ def test_the_teacher_labels_only_the_masked_decisions_of_a_learned_round():
     from research.imitate import TEACHERS, play_and_label
     import vector_env as V
     scenarios = S.configurations()[:4]
-    player = T.Player(T.Config(**SMOKE))
-    learned = evaluate.maps_policy(player.master, player.worker)
+    master, worker = T.make_networks(dataclasses.asdict(T.Config(**SMOKE)))
+    learned = evaluate.maps_policy(master, worker)
     played = {}
     for name, masks in (("none", None), ("all", np.ones((4, E.MAX_STEPS), bool)),
                         ("clear", np.zeros((4, E.MAX_STEPS), bool))):

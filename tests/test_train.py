@@ -1,5 +1,5 @@
 """Tests for train.py: Algorithm 1's schedule (MAPS §3.7, Algorithm 1 / alg:joint-training), where
-run_episode ends each learner's path and bootstraps, Phase 1's early stop (§3.7.1), the run
+run_episodes ends each learner's path and bootstraps, Phase 1's early stop (§3.7.1), the run
 folder, seeding, resume after Ctrl-C, the CLI's one-line errors (STYLE §5) and what it prints.
 
 Every run here is the smoke preset: Phase 1 of up to 4 episodes, then 3 cycles x 4 episodes,
@@ -72,14 +72,14 @@ def smoke_run(tmp_path_factory):
 def spy_on_updates(monkeypatch, snapshot=None):
     """Record each UpdatePPO call as (phase, cycle, Master updated?, Workers updated?); with
     `snapshot(t)`, also what it returns before and after the call."""
-    calls, update_ppo = [], train.update_ppo
+    calls, update = [], train.Trainer.update
 
-    def spy(t, batch, phase, cycle):
+    def spy(t, episodes, phase, cycle):
         before = snapshot(t) if snapshot else None
-        update_ppo(t, batch, phase, cycle)
-        calls.append(((phase, cycle, batch["master"] is not None, batch["workers"] is not None),
+        update(t, episodes, phase, cycle)
+        calls.append(((phase, cycle, episodes[0]["master"] is not None, episodes[0]["workers"] is not None),
                       before, snapshot(t) if snapshot else None))
-    monkeypatch.setattr(train, "update_ppo", spy)
+    monkeypatch.setattr(train.Trainer, "update", spy)
     return calls
 
 
@@ -132,7 +132,7 @@ def test_frozen_module_keeps_its_weights_master_in_cycle_1_workers_in_cycle_2(tm
                        2: {"master": True, "worker": False}}      # Master only
 
 
-# --- run_episode: where each learner's path ends, and the bootstrap at the time limit -------------
+# --- run_episodes: where each learner's path ends, and the bootstrap at the time limit -------------
 class ScriptedEnv:
     """Two learners in one row on the interface of vector_env.VectorIntersectionEnv (no
     autoreset): learner 0 arrives on step 2; on step 3 learner 1, still driving, is cut by the time
@@ -191,7 +191,7 @@ def play_scripted(terminated, no_master=False):
     torch.manual_seed(0)
     master, worker, env = Master(), Worker(), ScriptedEnv(terminated)
     buffers = {"master": RecordingBuffer(), "workers": [RecordingBuffer(), RecordingBuffer()]}
-    train.run_episode(env, master, worker, [buffers], [train.episode_streams(0, 1)], use_master=not no_master)
+    train.run_episodes(env, master, worker, [buffers], [train.episode_streams(0, 1)], use_master=not no_master)
     return master, worker, {k: v[0] for k, v in env.last.items()}, buffers
 
 
@@ -234,12 +234,12 @@ def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_p
     --phase1-target: with successes 0, 1, 1, 1, 0, ... a window of 3 at target 1 is reached on the
     4th episode, not before (the first 3 hold a failure) and not at the window's first fill. Phase 1
     then updates at once (its buffer holds 1 episode), and Phase 2 starts at episode 5."""
-    script, run_episode = iter([0, 1, 1, 1] + [0] * 100), train.run_episode
+    script, run_episode = iter([0, 1, 1, 1] + [0] * 100), train.run_episodes
 
     def scripted(*args, **kwargs):
         stats, seen = run_episode(*args, **kwargs)
         return [{**s, "success": next(script)} for s in stats], seen
-    monkeypatch.setattr(train, "run_episode", scripted)
+    monkeypatch.setattr(train, "run_episodes", scripted)
     cfg = smoke(tmp_path, phase1_window=3, phase1_target=1.0, phase1_max_episodes=20, cycles=1)
     summary = train.train(cfg)
     eps = rows(tmp_path)
@@ -326,7 +326,7 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
     out_a, _ = smoke_run
     out_b = tmp_path / "b"
     before_cycle_1 = load(out_a)["progress"]["phase1_episodes"] + 4      # Phase 1, then cycle 0
-    played, run_episode = [], train.run_episode
+    played, run_episode = [], train.run_episodes
 
     def interrupting_episode(venv, master, worker, buffers, *args, **kwargs):   # a batch's episodes at once
         if len(played) + len(buffers) > before_cycle_1 + 3:
@@ -334,7 +334,7 @@ def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_unin
         played.extend([1] * len(buffers))
         return run_episode(venv, master, worker, buffers, *args, **kwargs)
 
-    monkeypatch.setattr(train, "run_episode", interrupting_episode)
+    monkeypatch.setattr(train, "run_episodes", interrupting_episode)
     with pytest.raises(SystemExit) as exit_:
         train.train(smoke(out_b))
     monkeypatch.undo()
@@ -428,19 +428,19 @@ def test_a_run_depends_on_its_seed_and_lockstep_alone(tmp_path, monkeypatch):
     episodes played one at a time (--lockstep 1) or a batch of 3 at once (--lockstep 3). Phase 1
     converges on its first episode (window 1, target 0), in the middle of a batch whose other two
     episodes are dropped, in either."""
-    groups, play = [], train.Player.play_lockstep
+    groups, lockstep_env = [], train.Trainer.lockstep_env
 
-    def disturbed_play(self, jobs):
-        groups.append(len(jobs))
+    def disturbed_play(self, env, width):           # right before each group of episodes is played
+        groups.append(width)
         random.random(), np.random.random(), torch.rand(1)
-        return play(self, jobs)
+        return lockstep_env(self, env, width)
     for lockstep, sizes in ((1, [1] * 18), (3, [3] + [3, 2] * 3)):
         base = dict(BATCHES, lockstep=lockstep, phase1_window=1, phase1_target=0.0)
         plain, disturbed = smoke(tmp_path / f"{lockstep}", **base), smoke(tmp_path / f"{lockstep}-disturbed", **base,
                                                                           checkpoint_seconds=0.0)
         train.train(plain)
         with monkeypatch.context() as patch:
-            patch.setattr(train.Player, "play_lockstep", disturbed_play)
+            patch.setattr(train.Trainer, "lockstep_env", disturbed_play)
             groups.clear()
             train.train(disturbed)
         assert groups == sizes
@@ -451,18 +451,18 @@ def test_a_run_depends_on_its_seed_and_lockstep_alone(tmp_path, monkeypatch):
 
 def train_interrupted(monkeypatch, cfg, at_update, run=train.train):
     """run(cfg) (train.train) stopped by Ctrl-C during its `at_update`-th PPO update; returns the
-    SystemExit (train's own update_ppo is back in place afterwards)."""
-    calls, update_ppo = [], train.update_ppo
+    SystemExit (train's own Trainer.update is back in place afterwards)."""
+    calls, update = [], train.Trainer.update
 
     def interrupting_update(*args):
         calls.append(1)
         if len(calls) == at_update:
             raise KeyboardInterrupt
-        return update_ppo(*args)
-    monkeypatch.setattr(train, "update_ppo", interrupting_update)
+        return update(*args)
+    monkeypatch.setattr(train.Trainer, "update", interrupting_update)
     with pytest.raises(SystemExit) as exit_:
         run(cfg)
-    monkeypatch.setattr(train, "update_ppo", update_ppo)
+    monkeypatch.setattr(train.Trainer, "update", update)
     return exit_.value
 
 
@@ -490,12 +490,12 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
     episode; '|' is the checkpoint after the first batch of 3) a window of 3 at target 1 is
     reached at episode 4, only if episodes 2 and 3 still count after --resume."""
     script = {1: 0, 2: 1, 3: 1, 4: 1}
-    play = train.Player.play_lockstep
+    play = train.Trainer.play
 
-    def scripted_play(self, jobs):
-        return [{**result, "stats": {**result["stats"], "success": script.get(job[1], 0)}}
-                for job, result in zip(jobs, play(self, jobs))]
-    monkeypatch.setattr(train.Player, "play_lockstep", scripted_play)
+    def scripted_play(self, phase, episodes, *args, **kwargs):
+        return [{**result, "stats": {**result["stats"], "success": script.get(n, 0)}}
+                for n, result in zip(episodes, play(self, phase, episodes, *args, **kwargs))]
+    monkeypatch.setattr(train.Trainer, "play", scripted_play)
     base = dict(phase1_window=3, phase1_target=1.0, phase1_max_episodes=12, episodes_per_update=3, cycles=1,
                 checkpoint_seconds=0.0)
     reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", **base)
@@ -634,7 +634,7 @@ def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_visibly_u
     (out / "evaluation.json").write_text("{}")          # research.experiments' cache of the old run's evaluation
     with pytest.raises(SystemExit, match="already holds a finished run"):
         train.train(smoke(out))
-    monkeypatch.setattr(train, "run_episode", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
+    monkeypatch.setattr(train, "run_episodes", lambda *args: (_ for _ in ()).throw(KeyboardInterrupt))
     with pytest.raises(SystemExit) as exit_:
         train.main(["--preset", "smoke", "--out", str(out), "--force"])
     monkeypatch.undo()
@@ -683,11 +683,10 @@ def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, 
     its weights stay as they were initialized."""
     cfg, _, _ = train.parse_args(["--preset", "smoke", "--no-master", "--out", str(tmp_path / "a")])
     assert cfg.master is False           # "--no-master" must not read as the negation of a "no_master"
-    runfolder.seed_everything(cfg.seed)           # as the run does before it builds the networks
-    player = train.Player(cfg)
-    before = {k: v.clone() for k, v in player.master.state_dict().items()}
+    trainer = train.Trainer(dataclasses.replace(cfg, out=str(tmp_path / "t")))     # the run's initial networks
+    before = {k: v.clone() for k, v in trainer.master.state_dict().items()}
     buffers = {"master": None, "workers": [train.RolloutBuffer(0.99, 0.95) for _ in range(3)]}
-    train.run_episode(player.make_vector_env(player.envs["phase2"], 1), player.master, player.worker, [buffers],
+    train.run_episodes(trainer.lockstep_env(trainer.envs["phase2"], 1), trainer.master, trainer.worker, [buffers],
                       [train.episode_streams(42, 1)], use_master=False)
     batch = train.concat_batches([b.get() for b in buffers["workers"] if len(b)])
     assert torch.all(batch["obs"][:, 4:] == 0)
@@ -709,8 +708,8 @@ def test_joint_schedule_updates_both_modules_in_every_cycle(tmp_path, monkeypatc
 def normalization_statistics(t):
     """Copies of every running statistic: the Master's and the Worker's observation RunningNorm
     and the two RewardScales' return statistics, as {name: (mean, var, count)}."""
-    norms = {"master": t.master.obs_norm, "worker": t.worker.obs_norm, "reward/master": t.player.reward_scale[
-        "master"].stats, "reward/workers": t.player.reward_scale["workers"].stats}
+    norms = {"master": t.master.obs_norm, "worker": t.worker.obs_norm, "reward/master": t.reward_scale[
+        "master"].stats, "reward/workers": t.reward_scale["workers"].stats}
     return {k: tuple(b.clone() for b in (n.mean, n.var, n.count)) for k, n in norms.items()}
 
 
@@ -723,7 +722,7 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
     statistics are saved with the networks."""
     cfg = smoke(tmp_path / "a", obs_norm=True, reward_norm=True)
     trainer, episodes = {}, []
-    real_init, run_episode = train.Run.__init__, train.run_episode
+    real_init, run_episode = train.Trainer.__init__, train.run_episodes
 
     def remembering_init(self, *args, **kwargs):
         real_init(self, *args, **kwargs)
@@ -736,21 +735,22 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
         return result
 
     steps, learning = [], []
-    calls, update_ppo, ppo_update = [], train.update_ppo, train.ppo_update
+    calls, update, ppo_update = [], train.Trainer.update, train.ppo_update
 
-    def watched_update(t, batch, phase, cycle):
-        steps.append(tuple(0 if batch[m] is None else len(batch[m]["obs"]) for m in ("master", "workers")))
+    def watched_update(t, episodes, phase, cycle):
+        steps.append(tuple(0 if episodes[0][m] is None else sum(len(e[m]["obs"]) for e in episodes)
+                           for m in ("master", "workers")))
         before = normalization_statistics(t)
-        update_ppo(t, batch, phase, cycle)
+        update(t, episodes, phase, cycle)
         calls.append((cycle, before, normalization_statistics(t)))
 
     def watched_ppo_update(model, *args, **kwargs):
         keys = ["master", "reward/master"] if model is trainer["t"].master else ["worker", "reward/workers"]
         learning.append((len(calls), keys, normalization_statistics(trainer["t"])))
         return ppo_update(model, *args, **kwargs)
-    monkeypatch.setattr(train.Run, "__init__", remembering_init)
-    monkeypatch.setattr(train, "run_episode", watched_episode)
-    monkeypatch.setattr(train, "update_ppo", watched_update)
+    monkeypatch.setattr(train.Trainer, "__init__", remembering_init)
+    monkeypatch.setattr(train, "run_episodes", watched_episode)
+    monkeypatch.setattr(train.Trainer, "update", watched_update)
     monkeypatch.setattr(train, "ppo_update", watched_ppo_update)
     train.train(cfg)
 
