@@ -1,28 +1,21 @@
-"""Evaluate a trained MAPS run deterministically: the metrics of §4.4 and Table 2's MAPS row.
+"""Evaluate a trained run deterministically: the metrics of §4.4 and Table 2's rows.
 
     python evaluate.py RUN_DIR                 # 100 episodes, uniform over the 72, seed 0
     python evaluate.py RUN_DIR --learners 5    # the zero-shot test of §5.3: every vehicle learns
     python evaluate.py RUN_DIR --proto zero    # the Master ablation of §5.2.1 (Eqs. 9-11)
+    python evaluate.py RUN_DIR --scenarios splits/test.json --each   # each configuration once
+    python evaluate.py RUN_DIR --sim vector    # the same episodes, in lockstep on the vector env
     python evaluate.py --rule                  # the rule-based reference policy (not MAPS)
-    python evaluate.py --planner               # the privileged planner (planner.py; not MAPS)
-    python evaluate.py runs/baselines/qmixwd-seed42   # a baseline's run folder, alike
-    python evaluate.py RUN_DIR --scenarios splits/test.json --each   # unseen configurations:
-                                               # each of the 200 of the test split once, in file order
-    python evaluate.py RUN_DIR --sim vector    # the same metrics, the episodes played in lockstep as
-                                               # arrays (vector_env.py), bit-identical to highway-env
+    python evaluate.py --planner               # the privileged planner (not MAPS)
 
-Episodes: by default `--episodes` draws uniform over the configurations (the 72, or a --scenarios
-file) with `--seed`, the paper's protocol (§4.2.4); --each instead plays every configuration once,
-in order, so a split is measured on all of it and nothing twice (the generalization test).
-
-Deterministic (§4.2.4): the Master's mean z (its tanh output) and the Workers' argmax action.
-Metrics (§4.4): SR, the share of episodes in which every learner crossed with no collision;
-CR = 1 - SR (failures include time-outs); collisions, the episodes with a collision; R, the mean
-cumulative episode reward (sum over learners and steps of Eq. 7); ATT, the mean travel time in
-steps of the learners that crossed.
+Deterministic (§4.2.4): the Master's mean z and the Workers' argmax action. Metrics (§4.4): SR,
+the share of episodes in which every learner crossed with no collision; CR = 1 - SR (time-outs
+fail too); collisions; R, the mean episode reward (Eq. 7 summed over learners and steps); ATT,
+the mean steps to cross of the learners that crossed. A baseline's run folder (baselines/), the
+rule policy and the planner (tools/) are loaded only when asked for.
 """
 import argparse
-import importlib
+import dataclasses
 import json
 import math
 import os
@@ -32,63 +25,84 @@ import numpy as np
 import torch
 
 import env as E
-import planner
 import scenarios as S
+import train as T
 import vector_env as V
-from cli import SEEDS, Parser, entry_point, fail, number
 from maps import proto_plan, worker_obs
-from runfolder import METHODS, load_run, make_env
 
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained")   # committed
+ALGOS = ("maps", "qmixwd", "vn-maddpg")      # config.json's "algo": the method that trained a run
 
 
 def maps_policy(master, worker, proto="trained", rng=None, use_master=True):
-    """policy(obs, env) -> actions: deterministic MAPS, with z as in Eq. 9 (trained: the
-    Master's mean), Eq. 10 (random: U(-1, 1)^d, drawn each step from `rng`) or Eq. 11 (zero).
-    use_master=False is a run trained without a Master (--no-master): z = 0 throughout training,
-    so its trained z is zero too. It also takes R episodes' observations at once, (R, ...) ->
-    (R, k), their forward passes batched (research/imitate.py)."""
+    """policy(obs, env) -> actions: deterministic MAPS with z of Eq. 9 (trained: the Master's
+    mean), Eq. 10 (random: U(-1, 1)^d from `rng`, each step) or Eq. 11 (zero); use_master=False
+    is a --no-master run (its z was zero throughout). Takes R episodes' observations at once too."""
     def policy(obs, env):
         z = proto_plan(master, torch.as_tensor(obs["master"]), use_master and proto != "zero").detach()   # (d,), (R, d)
         if proto == "random":
             z = torch.as_tensor(rng.uniform(-1.0, 1.0, z.shape), dtype=torch.float32)
-        s_m = obs["master"][..., None, :] if worker.reads_master_obs else None  # --central-value, --worker-sees-all
+        s_m = obs["master"][..., None, :] if worker.reads_master_obs else None  # a research Worker's rows
         actions, _, _ = worker.act(worker_obs(obs["workers"], z[..., None, :], s_m), deterministic=True)
         return actions.numpy()
     return policy
 
 
 def run_algo(run_dir):
-    """The method that trained a run folder: config.json's "algo"; MAPS when it names none (or
+    """The method that trained a run folder: config.json's "algo" (MAPS when it names none, or
     when there is no readable config.json: load_run then says what is wrong)."""
     try:
         with open(os.path.join(run_dir, "config.json")) as f:
             algo = json.load(f).get("algo", "maps")
     except (OSError, ValueError, AttributeError):
         return "maps"
-    if not isinstance(algo, str) or algo not in METHODS:
-        fail(f"{run_dir}: unknown algo {algo!r} in config.json")
+    if not isinstance(algo, str) or algo not in ALGOS:
+        T.fail(f"{run_dir}: unknown algo {algo!r} in config.json")
     return algo
 
 
+def load_run(run_dir):
+    """(config dict, Master, Worker) of a MAPS run folder rebuilt from its checkpoint alone, in
+    eval mode: the paper's networks, or research/networks.py's for a run with research settings."""
+    research = T.load_checkpoint(run_dir, needs=("learners", "proto_dim"), config=None)
+    research = set(research["config"]) - {f.name for f in dataclasses.fields(T.Config)}
+    state = T.load_checkpoint(run_dir, needs=("learners", "proto_dim"), config=None if research else T.Config)
+    make_networks = T.make_networks
+    if research:
+        from research.networks import make_networks
+    with T.checkpoint_fits(run_dir):
+        master, worker = make_networks(state["config"])
+        master.load_state_dict(state["master"])
+        worker.load_state_dict(state["worker"])
+    return state["config"], master.eval(), worker.eval()
+
+
+def make_env(cfg, scenarios, learners=None):
+    """The env a run's policy plays on, observed as the run was: `learners` learners, or the run's."""
+    return E.IntersectionEnv(scenarios, learners or cfg["learners"], route_obs=cfg.get("route_obs", False))
+
+
 def load_policy(run_dir, proto="trained", seed=0):
-    """(config, deterministic policy) of any run folder: MAPS with z as `proto` (random z drawn
-    from a generator seeded `seed`), or a baseline's greedy policy."""
+    """(config, deterministic policy) of any run folder: MAPS with z as `proto` (random z from a
+    generator seeded `seed`), or a baseline's greedy policy."""
     algo = run_algo(run_dir)
     if algo != "maps":
         if proto != "trained":
-            fail(f"--proto {proto}: {algo} has no proto-plan")
-        return importlib.import_module(METHODS[algo]).load_policy(run_dir)
+            T.fail(f"--proto {proto}: {algo} has no proto-plan")
+        if algo == "qmixwd":
+            from baselines import qmixwd as method
+        else:
+            from baselines import vn_maddpg as method
+        return method.load_policy(run_dir)
     cfg, master, worker = load_run(run_dir)
     return cfg, maps_policy(master, worker, proto, np.random.default_rng(seed), cfg.get("master", True))
 
 
 def evaluate(env, policy, episodes, seed, each=False):
-    """Run `episodes` episodes, scenarios drawn uniformly with `seed`, or with each=True every
-    scenario of env once, in order (`episodes` and `seed` unused); returns the §4.4 metrics."""
+    """`episodes` episodes, configurations drawn uniformly with `seed` (or, each=True, every one of
+    env's once, in order), played on highway-env: the §4.4 metrics."""
     finals = []
-    episodes = len(env.scenarios) if each else episodes
-    for n in range(episodes):
+    for n in range(len(env.scenarios) if each else episodes):
         if each:
             obs, info = env.reset(options={"scenario": env.scenarios[n]})
         else:
@@ -102,27 +116,21 @@ def evaluate(env, policy, episodes, seed, each=False):
 
 
 def evaluate_vector(env, policy, episodes, seed, each=False, batched=None):
-    """evaluate() with the episodes played at once in lockstep on the vector env (vector_env.py):
-    the same scenarios in the same order (env's list; drawn as env.reset(seed) draws them, or
-    each once), the same per-row policy calls (vector_env.row_by_row), so the same metrics.
-    batched: policy(obs, venv) -> (B, k) for all the running rows at once, in place of policy row
-    by row (the planner's batched search, planner.vector_policy: the same actions)."""
+    """evaluate() played at once on the vector env: the same configurations in the same order, the
+    same per-row policy calls (vector_env.row_by_row), so the same metrics. batched: policy(obs,
+    venv) -> (B, k) for all running rows at once (the planner's batched search: the same actions)."""
     kwargs = {"master_reward": env.master_reward, "route_obs": env.route_obs}
-    batched = batched or V.row_by_row(policy)
-    if each:
-        info = V.play(env.scenarios, env.n_learners, batched, **kwargs)
-    else:
-        info = V.play(env.scenarios, env.n_learners, batched, draws=episodes, seed=seed, **kwargs)
-    finals = [{key: value[b] for key, value in info.items()} for b in range(len(info["steps"]))]
-    return summarize(finals, env.n_learners)
+    draws = {} if each else {"draws": episodes, "seed": seed}
+    info = V.play(env.scenarios, env.n_learners, batched or V.row_by_row(policy), **draws, **kwargs)
+    return summarize([{key: value[b] for key, value in info.items()} for b in range(len(info["steps"]))],
+                     env.n_learners)
 
 
 def summarize(finals, learners):
     """The §4.4 metrics of episodes from their last infos (module docstring)."""
     rows = [E.episode_stats(info) for info in finals]
     travel = [t for info in finals for t in info["travel_time"][info["arrived"]].tolist()]
-    episodes = len(rows)
-    successes = sum(r["success"] for r in rows)
+    episodes, successes = len(rows), sum(r["success"] for r in rows)
     return {"episodes": episodes, "learners": learners, "success_rate": successes / episodes,
             "collision_rate": 1 - successes / episodes, "collisions": sum(r["collision"] for r in rows),
             "timeouts": sum(not r["success"] and not r["collision"] for r in rows),
@@ -132,7 +140,7 @@ def summarize(finals, learners):
 
 
 def format_table(name, m):
-    """A Table-2-style row."""
+    """A Table-2-style row under its header."""
     head = f"{'policy':28} {'episodes':>8} {'SR':>6} {'CR':>6} {'collisions':>10} {'timeouts':>8} {'R':>8} {'ATT':>6}"
     row = (f"{name:28} {m['episodes']:8d} {m['success_rate']:6.1%} {m['collision_rate']:6.1%} "
            f"{m['collisions']:10d} {m['timeouts']:8d} {m['mean_reward']:8.1f} {m['avg_travel_time']:6.2f}")
@@ -148,36 +156,33 @@ def check_gif(path):
     """--gif PATH, checked before any episode is played: a .gif file in a writable folder."""
     folder = os.path.dirname(path) or "."
     if not path.lower().endswith(".gif"):
-        fail(f"--gif {path}: the file name must end in .gif")
+        T.fail(f"--gif {path}: the file name must end in .gif")
     if not os.path.isdir(folder):
-        fail(f"--gif {path}: no folder {folder}")
+        T.fail(f"--gif {path}: no folder {folder}")
     if os.path.isdir(path) or not os.access(folder, os.W_OK | os.X_OK):
-        fail(f"--gif {path}: cannot write {'a folder' if os.path.isdir(path) else 'into ' + folder}")
+        T.fail(f"--gif {path}: cannot write {'a folder' if os.path.isdir(path) else 'into ' + folder}")
 
 
 def read_scenarios(path):
-    """--scenarios FILE (scenarios.load_scenarios), each scenario marking at least one learner:
-    one error line otherwise."""
+    """--scenarios FILE, each configuration marking at least one learner: one error line otherwise."""
     try:
         scenarios = S.load_scenarios(path)
-    except S.ScenarioError as e:
-        fail(str(e))
-    except UnicodeDecodeError:
-        fail(f"{path}: cannot read scenarios: not UTF-8 text")
+    except (S.ScenarioError, UnicodeDecodeError) as e:
+        T.fail(str(e) if isinstance(e, S.ScenarioError) else f"{path}: cannot read scenarios: not UTF-8 text")
     unmarked = [s.name for s in scenarios if not any(v.learner for v in s.vehicles)]
     if unmarked:     # select_learners would promote background vehicles without a word
-        fail(f"{path}: scenario {unmarked[0]!r} marks no vehicle as a learner")
+        T.fail(f"{path}: scenario {unmarked[0]!r} marks no vehicle as a learner")
     return scenarios
 
 
-@entry_point
+@T.entry_point
 def main(argv=None):
-    parser = Parser(description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = T.Parser(description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("run_dir", nargs="?", default=PRETRAINED, help="run folder with checkpoint.pt")
-    parser.add_argument("--episodes", type=number(int, "[1, inf)"), default=argparse.SUPPRESS,
+    parser.add_argument("--episodes", type=T.number(int, "[1, inf)"), default=argparse.SUPPRESS,
                         help="evaluation episodes, drawn uniformly (§4.2.4; default: 100)")
-    parser.add_argument("--seed", type=number(int, SEEDS), default=0, help="seed of the scenario draws")
-    parser.add_argument("--learners", type=number(int, f"[1, {E.N_MAX}]"), default=None,
+    parser.add_argument("--seed", type=T.number(int, T.SEEDS), default=0, help="seed of the scenario draws")
+    parser.add_argument("--learners", type=T.number(int, f"[1, {E.N_MAX}]"), default=None,
                         help="learning vehicles (default: the run's; 5 = zero-shot test of §5.3)")
     parser.add_argument("--scenarios", metavar="FILE", help="scenario JSON file instead of the 72 configurations")
     parser.add_argument("--each", action="store_true",
@@ -187,7 +192,7 @@ def main(argv=None):
     reference = parser.add_mutually_exclusive_group()
     reference.add_argument("--rule", action="store_true", help="evaluate the rule-based reference policy instead")
     reference.add_argument("--planner", action="store_true",
-                           help="evaluate the privileged receding-horizon planner (planner.py) instead")
+                           help="evaluate the privileged receding-horizon planner (tools/planner.py) instead")
     parser.add_argument("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--sim", choices=["highway", "vector"], default="highway",
@@ -200,29 +205,29 @@ def main(argv=None):
     if args.gif:
         check_gif(args.gif)
     if args.sim == "vector" and args.proto == "random":
-        fail("--sim vector: --proto random draws z in episode order, one episode after another; use --sim highway")
+        T.fail("--sim vector: --proto random draws z in episode order, one episode after another; use --sim highway")
     scenarios = read_scenarios(args.scenarios) if args.scenarios else S.configurations()
     torch.set_num_threads(1)
 
-    batched = None          # --sim vector: the rows' actions at once (default: policy row by row)
-    if args.rule:           # it reads highway-env's vehicles: on the vector env, each row's highway-env view
-        name, learners, policy, cfg = "rule-based reference", args.learners or 3, S.rule_policy, {}
-        batched = V.row_by_row(S.rule_policy, V.highway_view)
-    elif args.planner:      # on the vector env, every row's search in one batch
-        name, learners, policy, cfg = "privileged planner", args.learners or 3, planner.planner_policy, {}
-        batched = planner.vector_policy()
+    batched, cfg = None, {}  # batched: --sim vector's actions of all rows at once (default: row by row)
+    if args.rule:            # it reads highway-env's vehicles: on the vector env, each row's highway-env view
+        from tools.rule import rule_policy as policy
+        name, learners, batched = "rule-based reference", args.learners or 3, V.row_by_row(policy, V.highway_view)
+    elif args.planner:       # on the vector env, every row's search in one batch
+        from tools import planner
+        name, learners, policy, batched = "privileged planner", args.learners or 3, planner.planner_policy, \
+            planner.vector_policy()
     else:
         cfg, policy = load_policy(args.run_dir, args.proto, args.seed)
-        run = os.path.basename(os.path.normpath(args.run_dir))
-        algo = cfg.get("algo", "maps")
+        run, algo = os.path.basename(os.path.normpath(args.run_dir)), cfg.get("algo", "maps")
         name = f"MAPS ({run}, z {args.proto})" if algo == "maps" else f"{algo} ({run})"
         if algo == "maps" and args.proto == "trained" and not cfg.get("master", True):
             name = name.replace("z trained", "no Master: z zero")
         learners = args.learners or cfg["learners"]
     if any(len(s.vehicles) < learners for s in scenarios):
         given = "--learners" if args.learners else "the rule's default" if args.rule else "the run's"
-        fail(f"{learners} learners ({given}): some scenarios have fewer vehicles")
-    env = make_env(cfg, scenarios, learners)          # observed as the run was (--route-obs)
+        T.fail(f"{learners} learners ({given}): some scenarios have fewer vehicles")
+    env = make_env(cfg, scenarios, learners)
     with torch.no_grad():
         vector = args.sim == "vector" and V.check_against_highway(scenarios, learners, route_obs=env.route_obs)
         if args.sim == "vector" and not vector:

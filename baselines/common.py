@@ -7,9 +7,11 @@ Observations are the ones the paper gives every method (MAPS §4.3, "Fair compar
 its own kinematics s^{W_i} without z (obs["workers"][i], Eq. 4), the centralized parts the Master's
 s^M (obs["master"], Eqs. 2-3) as the global state. Rewards are Eq. 7, per learner.
 """
+import contextlib
 import csv
 import dataclasses
 import json
+import sys
 import time
 
 import numpy as np
@@ -18,9 +20,8 @@ import torch
 import env as E
 import scenarios as S
 import vector_env as V
-from cli import Parser, add_config_flags, entry_point
-from runfolder import (CSV_FIELDS, RunLog, atomic_write, check_out, checkpoint_fits, load_checkpoint, resumed_config,
-                       save_checkpoint, start_run)
+from train import (CSV_FIELDS, Parser, RunLog, add_config_flags, atomic_write, check_out, checkpoint_fits, entry_point,
+                   fail, load_checkpoint, resumed_config, save_checkpoint, start_run)
 
 
 # --- one episode as padded arrays ----------------------------------------------------------------
@@ -75,7 +76,7 @@ def play_episode(env, act):
 
 # --- the CLI over a Config dataclass ---------------------------------------------------------------
 def parse_config(cls, algo, argv, description):
-    """The CLI over the dataclass `cls` (cli.add_config_flags), plus --resume DIR. Returns
+    """The CLI over the dataclass `cls` (train.add_config_flags), plus --resume DIR. Returns
     (config, resume?); bad input, a --resume folder without a usable `algo` checkpoint or an
     --out that holds a run (without --force) is one `error:` line."""
     parser = Parser(description=description)
@@ -93,9 +94,26 @@ def parse_config(cls, algo, argv, description):
     return cfg, False
 
 
+@contextlib.contextmanager
+def stops_cleanly(out, log):
+    """Around a run's training loop: Ctrl-C closes the logs and ends the run with one line naming
+    its checkpoint and exit status 130; a non-finite loss (FloatingPointError) with one error line
+    (exit status 2). Either way summary.json is not written: the run is visibly unfinished."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        log.close()
+        print(f"\ninterrupted: {out}/checkpoint.pt holds the last checkpoint; continue with --resume {out}",
+              file=sys.stderr)
+        raise SystemExit(130) from None
+    except FloatingPointError as e:
+        log.close()
+        fail(f"{e}: the run stopped; {out}/checkpoint.pt holds its last checkpoint")
+
+
 # --- the run folder --------------------------------------------------------------------------------
 class RunFolder:
-    """config.json, episodes.csv and updates.jsonl (runfolder.RunLog), checkpoint.pt and summary.json.
+    """config.json, episodes.csv and updates.jsonl (train.RunLog), checkpoint.pt and summary.json.
 
     Training episodes are logged as phase "phase2", cycle 0, so the columns match MAPS's Phase 2.
     Episodes that are not part of the training budget (QMIXwD's demonstration stage) go to
@@ -114,7 +132,7 @@ class RunFolder:
         self.config = {"algo": algo, **dataclasses.asdict(cfg)}
         self.pretrain, self.train, self.episodes, self.start = [], [], 0, time.perf_counter()
         if resume:
-            state = load_checkpoint(self.out, algo)
+            state = load_checkpoint(self.out, algo, config=type(cfg))
             with checkpoint_fits(self.out, "cannot be resumed"):
                 learner.load_state_dict(state)
                 replay.load_state_dict(state["replay"])

@@ -29,10 +29,10 @@ from tqdm import tqdm
 
 import env as E
 from baselines import common
-from baselines.common import RunFolder, greedy_policy, load_replay, make_env, play_episode, replay_state
-from cli import SEEDS, option, validate
+from baselines.common import (RunFolder, greedy_policy, load_replay, make_env, play_episode, replay_state,
+                              stops_cleanly)
 from maps import mlp
-from runfolder import checkpoint_fits, load_checkpoint, seed_everything, stops_cleanly
+from train import SEEDS, checkpoint_fits, load_checkpoint, option, seed_everything, validate
 
 ALGO = "vn-maddpg"   # config.json's "algo"
 
@@ -282,7 +282,7 @@ def train(cfg, resume=False):
 def load_policy(run_dir):
     """(config dict, policy): the deterministic decentralized policy, argmax of mu(o_i) per learner,
     for any number of learners (shared weights)."""
-    state = load_checkpoint(run_dir, ALGO, needs=("learners", "hidden"))
+    state = load_checkpoint(run_dir, ALGO, needs=("learners", "hidden"), config=Config)
     with checkpoint_fits(run_dir, f"is not a usable {ALGO} checkpoint"):
         actor = actor_network(state["config"]["hidden"])
         actor.load_state_dict(state["actor"])

@@ -30,10 +30,9 @@ import numpy as np
 import torch
 
 import scenarios as S
-from cli import SEEDS, Parser, check_folder, entry_point, number
-from evaluate import evaluate, load_policy, maps_policy
+from evaluate import evaluate, load_policy, load_run, make_env, maps_policy
 from research.experiments import add_ray_argument, job_pool, mean_ci, plot_dynamics, provenance, pyplot, train_run
-from runfolder import load_run, make_env, moving_average, read_episodes
+from train import SEEDS, Parser, check_folder, entry_point, moving_average, number, read_episodes
 
 ANALYSES = ["master", "pca", "dim", "reward", "dynamics"]
 PROTO_CONDITIONS = ["trained", "random", "zero"]                       # Eqs. 9, 10, 11

@@ -49,7 +49,6 @@ import env as E
 import planner
 import scenarios as S
 import vector_env as V
-from cli import SEEDS, Parser, entry_point, fail, number
 from evaluate import maps_policy, summarize
 from maps import Master
 from research import experiments as X
@@ -57,7 +56,7 @@ from research import scaling as Z
 from research import train as research_train
 from research.imitate import IMITATE_LR, TEACHERS, decisions, imitation_loss, minibatches, play_and_label
 from research.networks import LeverWorker
-from runfolder import atomic_write
+from train import SEEDS, Parser, atomic_write, entry_point, fail, number
 
 EPISODES = 8192      # fresh configurations the planner labels for the fit
 HELD_OUT = 1024      # other fresh configurations, labelled for the held-out accuracy only

@@ -38,7 +38,7 @@ import sys
 
 import numpy as np
 
-from cli import SEEDS, Parser, entry_point, fail, number
+from train import SEEDS, Parser, entry_point, fail, number
 from research import experiments as X
 from research import scaling as Z
 from research import train as research_train

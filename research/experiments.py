@@ -51,9 +51,9 @@ import scenarios as S
 import train
 import vector_env as V
 from research import train as research_train
-from cli import SEEDS, InputError, Parser, entry_point, fail, number
-from evaluate import evaluate, evaluate_vector, load_policy, run_algo
-from runfolder import atomic_write, load_checkpoint, make_env, moving_average, read_episodes, success_rate
+from evaluate import evaluate, evaluate_vector, load_policy, make_env, run_algo
+from train import (SEEDS, InputError, Parser, atomic_write, entry_point, fail, load_checkpoint, moving_average, number,
+                   read_episodes, success_rate)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
 # wherever the sweep runs from
@@ -201,7 +201,7 @@ def resumable(out, command, args):
     if parse is None or not os.path.isfile(f"{out}/checkpoint.pt"):
         return False
     try:
-        return load_checkpoint(out)["config"] == dataclasses.asdict(parse(args)[0])
+        return load_checkpoint(out, config=None)["config"] == dataclasses.asdict(parse(args)[0])
     except InputError:           # a checkpoint that does not load: start over
         return False
 

@@ -58,10 +58,9 @@ import numpy as np
 import planner
 import scenarios as S
 import vector_env as V
-from cli import SEEDS, Parser, entry_point, fail, number
 from research import experiments as X
 from research import train as research_train
-from runfolder import atomic_write, read_episodes
+from train import SEEDS, Parser, atomic_write, entry_point, fail, number, read_episodes
 
 VARIANTS = {"maps": ("MAPS, the default recipe", []),      # name: (what it is, train flags)
             "no-master": ("no Master (`--no-master`: z = 0, the recipe's control)", ["--no-master"]),

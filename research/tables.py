@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-from cli import Parser, entry_point
+from train import Parser, entry_point
 from research.experiments import (PAPER_TABLE2, TABLE2, TABLE2_NAMES, VARIANTS, by_variant, by_variant_and_seed, cell,
                                   fmt, generalization_table, split_summary)
 from research.capacity import capacity_lines

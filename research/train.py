@@ -26,10 +26,10 @@ import env as E
 import scenarios as S
 import train as T
 import vector_env as V
-from cli import ConfigError, entry_point, option, validate
 from research.imitate import IMITATE_ROUND, imitate
 from research.networks import ThroughProtoPlan, make_networks
-from runfolder import copy_networks, parse_run_args, run_command
+from evaluate import load_run
+from train import ConfigError, entry_point, fail, option, parse_run_args, run_command, validate
 
 TEST_SPLIT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "splits", "test.json")
 
@@ -181,6 +181,18 @@ class TeamReward:
         obs, reward, terminated, truncated, info = self.env.step(actions)
         team = np.broadcast_to(np.asarray(reward["master"])[..., None], np.shape(reward["workers"])).copy()
         return obs, {**reward, "workers": team}, terminated, truncated, info
+
+
+def copy_networks(run_dir, master, worker):
+    """Load a MAPS run folder's networks into `master` and `worker` (--init-from); one error line
+    if they do not fit."""
+    _, source_master, source_worker = load_run(run_dir)
+    try:
+        master.load_state_dict(source_master.state_dict())
+        worker.load_state_dict(source_worker.state_dict())
+    except RuntimeError:
+        fail(f"--init-from {run_dir}: its networks do not fit this config (proto-dim, obs-norm, squash, central-value "
+             "and route-obs must match)")
 
 
 class Trainer(T.Trainer):
