@@ -4,7 +4,7 @@
     python evaluate.py RUN_DIR --learners 5    # the zero-shot test of §5.3: every vehicle learns
     python evaluate.py RUN_DIR --proto zero    # the Master ablation of §5.2.1 (Eqs. 9-11)
     python evaluate.py --rule                  # the rule-based reference policy (not MAPS)
-    python evaluate.py --planner               # the privileged planner (planner.py; not MAPS)
+    python evaluate.py --planner               # the privileged planner (tools/planner.py; not MAPS)
     python evaluate.py runs/baselines/qmixwd-seed42   # a baseline's run folder, alike
     python evaluate.py RUN_DIR --scenarios splits/test.json --each   # unseen configurations:
                                                # each of the 200 of the test split once, in file order
@@ -32,7 +32,6 @@ import numpy as np
 import torch
 
 import env as E
-import planner
 import scenarios as S
 import vector_env as V
 from cli import SEEDS, Parser, entry_point, fail, number
@@ -106,7 +105,7 @@ def evaluate_vector(env, policy, episodes, seed, each=False, batched=None):
     the same scenarios in the same order (env's list; drawn as env.reset(seed) draws them, or
     each once), the same per-row policy calls (vector_env.row_by_row), so the same metrics.
     batched: policy(obs, venv) -> (B, k) for all the running rows at once, in place of policy row
-    by row (the planner's batched search, planner.vector_policy: the same actions)."""
+    by row (the planner's batched search, tools.planner.vector_policy: the same actions)."""
     kwargs = {"master_reward": env.master_reward, "route_obs": env.route_obs}
     batched = batched or V.row_by_row(policy)
     if each:
@@ -187,7 +186,7 @@ def main(argv=None):
     reference = parser.add_mutually_exclusive_group()
     reference.add_argument("--rule", action="store_true", help="evaluate the rule-based reference policy instead")
     reference.add_argument("--planner", action="store_true",
-                           help="evaluate the privileged receding-horizon planner (planner.py) instead")
+                           help="evaluate the privileged receding-horizon planner (tools/planner.py) instead")
     parser.add_argument("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--sim", choices=["highway", "vector"], default="highway",
@@ -206,9 +205,11 @@ def main(argv=None):
 
     batched = None          # --sim vector: the rows' actions at once (default: policy row by row)
     if args.rule:           # it reads highway-env's vehicles: on the vector env, each row's highway-env view
-        name, learners, policy, cfg = "rule-based reference", args.learners or 3, S.rule_policy, {}
-        batched = V.row_by_row(S.rule_policy, V.highway_view)
+        from tools import rule
+        name, learners, policy, cfg = "rule-based reference", args.learners or 3, rule.rule_policy, {}
+        batched = V.row_by_row(rule.rule_policy, V.highway_view)
     elif args.planner:      # on the vector env, every row's search in one batch
+        from tools import planner
         name, learners, policy, cfg = "privileged planner", args.learners or 3, planner.planner_policy, {}
         batched = planner.vector_policy()
     else:

@@ -14,8 +14,8 @@ control), Vehicle.step (the kinematic bicycle model), Road.step's pair loop with
 RoadObject.handle_collisions and utils.are_polygons_intersecting, the lanes' local coordinates.
 Every position, heading, speed, flag, reward and observation equals env.IntersectionEnv's bit for
 bit (tests/test_vector_env.py, benchmarks/vector_exactness.py). env.IntersectionEnv stays the
-reference and the renderer; the privileged policies (scenarios.rule_policy, planner.py) read
-highway-env's vehicles, which highway_view rebuilds from a row.
+reference and the renderer; the privileged policies (tools.rule.rule_policy, tools/planner.py)
+read highway-env's vehicles, which highway_view rebuilds from a row.
 
 Why bit for bit, not merely close. A nearly stopped car saturates highway-env's steering
 controller (its lateral command is divided by the speed), so a one-ulp difference in a sine grows
@@ -618,7 +618,7 @@ def row_by_row(policy, view=None):
     """policy(obs, venv) -> (B, k) from a one-episode policy(obs, env) -> (k,): each running row
     decides alone, in the shapes env.IntersectionEnv gives. A policy that reads only its
     observation (MAPS, the baselines) gets env None; one that reads highway-env's vehicles (the
-    privileged ones: scenarios.rule_policy, planner.planner_policy) gets view=highway_view, the
+    privileged ones: tools.rule.rule_policy, tools.planner.planner_policy) gets view=highway_view, the
     row as it would be on env.IntersectionEnv. A batched forward pass of the same networks rounds
     differently (torch picks other kernels for other batch sizes: one-ulp differences), which
     could flip a near-tie argmax; row by row the actions are highway-env's exactly."""
@@ -633,7 +633,7 @@ def row_by_row(policy, view=None):
 # --- vehicles alone: tracks and their pairwise collisions ---------------------------------------------
 # In env.py no vehicle reacts to another, so until the first impact each vehicle's trajectory
 # depends on its own actions only: an episode's outcome follows from each vehicle driven alone
-# and highway-env's collision test on each pair of those tracks (planner.py's argument).
+# and highway-env's collision test on each pair of those tracks (tools/planner.py's argument).
 @dataclass
 class Tracks:
     """N vehicles each driven alone: the state after every simulation sub-step while on the road
@@ -770,7 +770,7 @@ ROAD_RANDOM = np.random.RandomState(0)
 @dataclass
 class HighwayView:
     """Row b of a VectorIntersectionEnv as the privileged policies read an env.IntersectionEnv
-    (scenarios.rule_policy, planner.planner_policy): its cars (env.Car, in slot order, each with a
+    (tools.rule.rule_policy, tools.planner.planner_policy): its cars (env.Car, in slot order, each with a
     highway-env body), its learners, k and its decisions so far. It reads; it is never stepped."""
     cars: list
     learners: list

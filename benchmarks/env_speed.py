@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 
 import env as E  # noqa: E402
 import scenarios as S  # noqa: E402
+from tools.rule import outcome  # noqa: E402
 
 N_LEARNERS = 3   # the paper's main setting (§4.2.3)
 SEED = 0         # of the random action sequences
@@ -53,7 +54,7 @@ def run_ours(route_lanes_only, configs, actions):
             t, steps, done = t + 1, steps + 1, terminated or truncated
             trajectory.append(np.array([car.body.position for car in env.cars]))
         trajectories.append(trajectory)
-        outcomes.append(S.outcome(info))
+        outcomes.append(outcome(info))
     return seconds, steps, trajectories, outcomes
 
 

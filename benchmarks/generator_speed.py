@@ -4,9 +4,10 @@ code against this one, side by side in one run, and whether both write the same 
     python benchmarks/generator_speed.py                       # --generate 20 --seed 5
     python benchmarks/generator_speed.py --generate 30 --seed 1000 --old 4ae2bec
 
-Each column runs `python scenarios.py --generate N --seed S --out FILE` in a child process, one
-after the other: the --old revision's root modules (extracted with git archive into a temporary
-folder), then this tree's. A draw is checked by every filter it reaches (scenarios.rejection: the
+Each column runs `python -m tools.generator --generate N --seed S --out FILE` (a revision from
+before tools/: `python scenarios.py --generate ...`) in a child process, one after the other: the
+--old revision's root modules and tools/ (extracted with git archive into a temporary folder),
+then this tree's. A draw is checked by every filter it reaches (tools.generator.rejection: the
 gap and background checks, the reactive behaviours, coordination.examine's common plans and joint
 search, the 5-learner check of a kept one); kept draws need coordination. Reported per column:
 draws, kept, wall and CPU seconds (the child's user + system), draws and kept per CPU second, and
@@ -30,10 +31,12 @@ from planner_speed import OLD, extract  # noqa: E402
 
 
 def generate(tree, count, seed, out):
-    """scenarios.py --generate of `tree` in a child process: (wall, cpu [s], draws, kept, the JSON's bytes)."""
+    """The generator of `tree` in a child process: (wall, cpu [s], draws, kept, the JSON's bytes)."""
+    new = os.path.isfile(os.path.join(tree, "tools", "generator.py"))      # else a revision from before tools/
+    command = ["-m", "tools.generator"] if new else ["scenarios.py"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall = time.perf_counter()
-    done = subprocess.run([sys.executable, "scenarios.py", "--generate", str(count), "--seed", str(seed), "--out", out],
+    done = subprocess.run([sys.executable, *command, "--generate", str(count), "--seed", str(seed), "--out", out],
                           cwd=tree, capture_output=True, text=True)
     wall = time.perf_counter() - wall
     if done.returncode:
@@ -61,7 +64,7 @@ def main():
         runs[f"old ({args.old})"] = generate(old_tree, args.generate, args.seed, os.path.join(folder, "old.json"))
         runs["this tree"] = generate(ROOT, args.generate, args.seed, os.path.join(folder, "new.json"))
     reference = runs[f"old ({args.old})"][4]
-    print(f"scenarios.py --generate {args.generate} --seed {args.seed}; {platform.machine()}, {os.cpu_count()} cores, "
+    print(f"tools.generator --generate {args.generate} --seed {args.seed}; {platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, NumPy {np.__version__}")
     print(f"{'':16} {'draws':>6} {'kept':>5} {'wall [s]':>9} {'CPU [s]':>8} {'draws/CPU s':>12} {'kept/CPU s':>11} "
           f"{'same file':>10}")

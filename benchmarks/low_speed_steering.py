@@ -32,9 +32,10 @@ from highway_env.vehicle.controller import ControlledVehicle  # noqa: E402
 
 import env as E  # noqa: E402
 import evaluate  # noqa: E402
-import planner  # noqa: E402
 import scenarios as S  # noqa: E402
 import vector_env as V  # noqa: E402
+from tools import planner  # noqa: E402
+from tools.rule import rule_policy  # noqa: E402
 
 SLOW = 0.2            # [m/s]
 OFF_LANE = np.radians(10)
@@ -111,7 +112,7 @@ def main():
     _, maps = evaluate.load_policy(evaluate.PRETRAINED)
     cases = [("MAPS pretrained, the 72", play_vector, configs, V.row_by_row(maps)),
              ("MAPS pretrained, test split", play_vector, test, V.row_by_row(maps)),
-             ("rule policy, the 72", play_highway, configs, S.rule_policy),
+             ("rule policy, the 72", play_highway, configs, rule_policy),
              ("privileged planner, the 72", play_highway, configs, planner.planner_policy)]
     for seed in range(3):
         for name, scenarios in (("the 72", configs), ("test split", test)):

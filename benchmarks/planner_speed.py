@@ -1,4 +1,4 @@
-"""How many configurations a second the privileged planner (planner.py) plays: an older version of
+"""How many configurations a second the privileged planner (tools/planner.py) plays: an older version of
 the code against this one, side by side in one run.
 
     python benchmarks/planner_speed.py                                  # the 72, 3 learners
@@ -6,8 +6,9 @@ the code against this one, side by side in one run.
     python benchmarks/planner_speed.py --old 4ae2bec                    # the version to compare with
 
 One episode per configuration, each played to its end with the planner choosing every action:
-  old       planner.planner_policy of the --old revision's root modules (extracted with git
-            archive into a temporary folder), in env.IntersectionEnv, one episode after another;
+  old       planner.planner_policy of the --old revision's root modules and tools/ (extracted
+            with git archive into a temporary folder), in env.IntersectionEnv, one episode after
+            another;
   highway   this tree's planner.planner_policy, the same way;
   vector    this tree's planner.vector_policy, every configuration a row of one vector env
             (vector_env.play): the rows' searches batched at every decision.
@@ -47,7 +48,7 @@ def measure_highway(path, limit, learners):
     """One planner episode per configuration in env.IntersectionEnv, with the planner importable
     from sys.path (the tree under test). Prints a JSON line: wall, cpu, outcomes."""
     import env as E
-    import planner
+    planner = import_planner()
     configs = load(path, limit)
     env = E.IntersectionEnv(configs, learners)
     wall, cpu = time.perf_counter(), time.process_time()
@@ -62,6 +63,16 @@ def measure_highway(path, limit, learners):
     print(json.dumps({"wall": time.perf_counter() - wall, "cpu": time.process_time() - cpu, "outcomes": outcomes}))
 
 
+def import_planner():
+    """The planner of the tree first on sys.path: tools/planner.py, or the root planner.py of a
+    revision from before tools/."""
+    try:
+        from tools import planner
+    except ImportError:
+        import planner
+    return planner
+
+
 def child(tree, args):
     """measure_highway in a child process whose modules come from `tree` first."""
     command = [sys.executable, os.path.abspath(__file__), "--measure", tree, "--learners", str(args.learners),
@@ -73,10 +84,11 @@ def child(tree, args):
 
 
 def extract(revision, folder):
-    """The root modules (*.py) of `revision` written into `folder`."""
+    """The root modules (*.py) of `revision`, and its tools/ package if it has one, written into `folder`."""
     names = subprocess.run(["git", "-C", ROOT, "ls-tree", "--name-only", revision], capture_output=True, text=True,
                            check=True).stdout.split()
-    archive = subprocess.run(["git", "-C", ROOT, "archive", revision] + [n for n in names if n.endswith(".py")],
+    archive = subprocess.run(["git", "-C", ROOT, "archive", revision] + [n for n in names if n.endswith(".py")
+                                                                          or n == "tools"],
                              capture_output=True, check=True).stdout
     subprocess.run(["tar", "-x", "-C", folder], input=archive, check=True)
 
@@ -96,8 +108,8 @@ def main():
     sys.path.insert(0, ROOT)
     import numpy as np
     import torch
-    import planner
     import vector_env as VE
+    from tools import planner
     torch.set_num_threads(1)
     configs = load(args.scenarios, args.limit)
     with tempfile.TemporaryDirectory() as folder:

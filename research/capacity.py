@@ -46,7 +46,6 @@ import numpy as np
 import torch
 
 import env as E
-import planner
 import scenarios as S
 import vector_env as V
 from cli import SEEDS, Parser, entry_point, fail, number
@@ -58,6 +57,7 @@ from research import train as research_train
 from research.imitate import IMITATE_LR, TEACHERS, decisions, imitation_loss, minibatches, play_and_label
 from research.networks import LeverWorker
 from runfolder import atomic_write
+from tools import planner
 
 EPISODES = 8192      # fresh configurations the planner labels for the fit
 HELD_OUT = 1024      # other fresh configurations, labelled for the held-out accuracy only

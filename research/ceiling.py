@@ -8,8 +8,8 @@ What bounds MAPS on configurations it has not seen? RL fits about half of its tr
 configurations and generalizes worse than it fits (docs/scaling.md); supervised learning on a pool
 of 1,000 configurations fits its labels and overfits the pool (docs/levers.md). Here the learning
 signal is the best one there is, and a pool to overfit there is none: the Master and the Workers
-are trained end to end to copy the margin planner (planner.py with planner.MARGIN: its plans keep
-a gap, so a copy that is right on most decisions need not collide on the others), by DAgger
+are trained end to end to copy the margin planner (tools/planner.py with planner.MARGIN: its plans
+keep a gap, so a copy that is right on most decisions need not collide on the others), by DAgger
 (research/imitate.py) on a fresh configuration every episode (`--scenarios fresh`), for
 EPISODES episodes. Then:
 

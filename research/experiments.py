@@ -46,7 +46,6 @@ import numpy as np
 import torch
 
 import env as E
-import planner
 import scenarios as S
 import train
 import vector_env as V
@@ -54,6 +53,9 @@ from research import train as research_train
 from cli import SEEDS, InputError, Parser, entry_point, fail, number
 from evaluate import evaluate, evaluate_vector, load_policy, run_algo
 from runfolder import atomic_write, load_checkpoint, make_env, moving_average, read_episodes, success_rate
+from tools import planner
+from tools.generator import by_class
+from tools.rule import rule_policy
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
 # wherever the sweep runs from
@@ -252,12 +254,12 @@ K_CONDITIONS = [("k3", None, "trained"), ("k5", 5, "trained")]    # 3 learners (
 
 def evaluate_classes(cfg, policy, path, batched=None):
     """{class: §4.4 metrics, without the per-episode rewards} of a deterministic policy (of a run
-    with config cfg, its learners; {} for a reference: 3) on each class of a file that `scenarios.py
-    --generate N --all-classes` wrote (splits/fresh.json: configurations like those `--scenarios
-    fresh` trains on), each configuration once, on the vector env (the same numbers as
+    with config cfg, its learners; {} for a reference: 3) on each class of a file that
+    `python -m tools.generator --generate N --all-classes` wrote (splits/fresh.json: configurations
+    like those `--scenarios fresh` trains on), each configuration once, on the vector env (the same numbers as
     highway-env's, checked at the start; on highway-env if they are not). batched: as
     evaluate.evaluate_vector's."""
-    classes, learners = S.by_class(path), cfg.get("learners", 3)
+    classes, learners = by_class(path), cfg.get("learners", 3)
     vector = V.check_against_highway([s for group in classes.values() for s in group], learners,
                                      route_obs=cfg.get("route_obs", False))
     results = {}
@@ -481,7 +483,7 @@ def table2(seeds, jobs, root, ray_address=None):
     """Table 2 side by side (§5.1): the paper's rows next to ours, every method over `seeds`,
     the rule-based reference policy, and Fig. 3 over the first 900 training episodes."""
     results = run_variants(TABLE2, seeds, jobs, root, ray_address=ray_address)
-    rule = {k: evaluate(E.IntersectionEnv(S.configurations(), k), S.rule_policy, 100, 0) for k in (3, 5)}
+    rule = {k: evaluate(E.IntersectionEnv(S.configurations(), k), rule_policy, 100, 0) for k in (3, 5)}
     by_variant = {v: [results[o] for o in results if os.path.basename(o).rsplit("-seed", 1)[0] == v] for v in TABLE2}
     column = lambda v, f: mean_ci([f(r) for r in by_variant[v]])
     lines = ["# Table 2, reproduced: every method side by side", "",
@@ -661,14 +663,14 @@ def split_summary(variants, results):
 
 
 # --- how far each method generalizes (`python -m research.experiments generalization`) -------
-TEST_SPLIT = "splits/test.json"   # 200 unseen configurations (`scenarios.py --generate 200 --seed 1000`)
+TEST_SPLIT = "splits/test.json"   # 200 unseen configurations (`python -m tools.generator --generate 200 --seed 1000`)
 GENERALIZATION = ["recipe", "paper", "no-master", "imitate", "imitate-no-master", "qmixwd", "vn-maddpg"]  # --root
 CEILING = ["imitate-planner", "imitate-planner-no-master"]                                         # --ceiling-root
-REFERENCES = {"rule": ("the rule-based reference policy (`scenarios.rule_policy`; privileged, not learned)",
-                       S.rule_policy),
-              "planner": ("the privileged planner (`planner.py`: receding-horizon search; not learned)",
+REFERENCES = {"rule": ("the rule-based reference policy (`tools.rule.rule_policy`; privileged, not learned)",
+                       rule_policy),
+              "planner": ("the privileged planner (`tools/planner.py`: receding-horizon search; not learned)",
                           planner.planner_policy),
-              "planner-margin": ("the margin planner (`planner.py` keeping planner.MARGIN between vehicles; "
+              "planner-margin": ("the margin planner (`tools/planner.py` keeping planner.MARGIN between vehicles; "
                                  "privileged, not learned)", planner.margin_planner_policy)}
 GENERALIZATION_NAMES = {**TABLE2_NAMES, "imitate-planner": "the ceiling: MAPS by imitation of the planner on "
                         "splits/train.json (`--imitate --teacher planner --scenarios splits/train.json`)",

@@ -9,7 +9,7 @@
 
 Instead of PPO, the Master and the Workers are trained end to end, by supervised learning, to
 copy a privileged teacher with DAgger (Ross et al. 2011): the rule-based reference policy
-(scenarios.rule_policy, --teacher rule) or the receding-horizon planner (planner.planner_policy,
+(tools.rule.rule_policy, --teacher rule) or the receding-horizon planner (tools.planner.planner_policy,
 --teacher planner; with a safety margin, --teacher planner-margin). The gradient of the Worker's cross-entropy flows through z into the Master.
 What it reaches is what these networks can represent when the learning signal is not the problem
 (docs/investigation.md). The run folder is train.py's: episodes are logged as phase
@@ -39,11 +39,11 @@ import torch
 from gymnasium.utils import seeding
 
 import env as E
-import planner
-import scenarios as S
 import vector_env as V
 from evaluate import maps_policy
 from maps import proto_plan
+from tools import planner
+from tools.rule import rule_policy
 
 IMITATE_ROUND = 20     # episodes per DAgger round (Config.imitate_round's default): the first round is the
                        # teacher's, then a fit after each
@@ -54,8 +54,8 @@ LABEL_STREAM = 2       # SeedSequence([seed, episode, LABEL_STREAM]): which of a
 
 
 def rule_teacher(venv, rows):
-    """(len(rows), k): scenarios.rule_policy's actions for rows `rows`, each on a highway-env view of its row."""
-    return np.array([S.rule_policy(None, V.highway_view(venv, b)) for b in rows], int).reshape(len(rows), -1)
+    """(len(rows), k): tools.rule.rule_policy's actions for rows `rows`, each on a highway-env view of its row."""
+    return np.array([rule_policy(None, V.highway_view(venv, b)) for b in rows], int).reshape(len(rows), -1)
 
 
 TEACHERS = {"rule": rule_teacher,            # Config.teacher: teacher(venv, rows) -> (len(rows), k), the rows'

@@ -18,7 +18,7 @@ Each run is `python -m research.train --seed S --out <root>/<variant>-<train>-<e
 research flag is given: the same run), trained on either training set:
 
     72     the 72 configurations (scenarios.configurations), drawn uniformly each episode;
-    fresh  a new configuration every episode (`--scenarios fresh`: scenarios.draw from the
+    fresh  a new configuration every episode (`--scenarios fresh`: tools.generator.draw from the
            episode's own stream, kept past the gap and background filters and the test split;
            NOT checked for needing coordination, so many are easier than the 72).
 
@@ -30,11 +30,11 @@ uniform draws of the 72 (seed 0) with 3 learners and with 5 (zero-shot, §5.3), 
 (§5.2.1), and each configuration of the test split once (splits/test.json: 200, never trained on)
 with 3 and 5; and each configuration of the fresh set once (splits/fresh.json: 1,000 drawn as
 `--scenarios fresh` draws them, from a stream no run trains on, each labelled by what it takes:
-coordination, a simple behaviour, or no joint plan; `python scenarios.py --generate 1000 --seed
-2000 --all-classes --out splits/fresh.json`), with 3 learners, per label, beside the rule policy
-and the planner on it (cached in <root>/fresh-references.json). The fresh set asks what the test
-split cannot: how well a run fits the distribution the fresh runs train on, and whether it
-solves the configurations one simple behaviour would. Beside them, per run: its training fit
+coordination, a simple behaviour, or no joint plan; `python -m tools.generator --generate 1000
+--seed 2000 --all-classes --out splits/fresh.json`), with 3 learners, per label, beside the rule
+policy and the planner on it (cached in <root>/fresh-references.json). The fresh set asks what
+the test split cannot: how well a run fits the distribution the fresh runs train on, and whether
+it solves the configurations one simple behaviour would. Beside them, per run: its training fit
 (the success rate of its last 10% of training episodes, on its own training set, the policy
 sampling), the Master's final log-std (updates.jsonl; none without a Master), wall and CPU
 seconds (summary.json). Writes results/scaling.md (every configuration's mean and 95% CI over
@@ -55,13 +55,14 @@ import sys
 
 import numpy as np
 
-import planner
 import scenarios as S
 import vector_env as V
 from cli import SEEDS, Parser, entry_point, fail, number
 from research import experiments as X
 from research import train as research_train
 from runfolder import atomic_write, read_episodes
+from tools import generator, planner
+from tools.rule import rule_policy
 
 VARIANTS = {"maps": ("MAPS, the default recipe", []),      # name: (what it is, train flags)
             "no-master": ("no Master (`--no-master`: z = 0, the recipe's control)", ["--no-master"]),
@@ -96,12 +97,13 @@ SWEEP = {   # name: (batch, train flags)
     "recipe-512": ("512 episodes, minibatch 4,096, 10 epochs, lr 1e-3", BATCH(512, 4096, 10, "1e-3"))}
 SWEEP_RUN = ("72", 10_000)    # the sweep's training set and budget
 FIT_SHARE = 0.1             # the training fit: the success rate over the last 10% of the training episodes
-# The fresh set: configurations drawn as `--scenarios fresh` draws them, from a stream no run trains on, each
-# labelled with what it takes (`python scenarios.py --generate 1000 --seed 2000 --all-classes --out splits/fresh.json`)
+# The fresh set: configurations drawn as `--scenarios fresh` draws them, from a stream no run trains on,
+# each labelled with what it takes
+# (`python -m tools.generator --generate 1000 --seed 2000 --all-classes --out splits/fresh.json`)
 FRESH_SET = os.path.join(X.ROOT, "splits", "fresh.json")
-CLASS_NAMES = {"coordination": "needs coordination", "simple": "simple", "unsolvable": "no joint plan"}  # S.CLASSES
+CLASS_NAMES = {"coordination": "needs coordination", "simple": "simple", "unsolvable": "no joint plan"}  # generator.CLASSES
 FRESH_REFERENCES = {   # name (research.experiments.REFERENCES): its batched policy on the vector env (evaluate.py's)
-    "rule": lambda: V.row_by_row(S.rule_policy, V.highway_view), "planner": planner.vector_policy,
+    "rule": lambda: V.row_by_row(rule_policy, V.highway_view), "planner": planner.vector_policy,
     "planner-margin": lambda: planner.vector_policy(planner.MARGIN)}
 
 
@@ -150,7 +152,7 @@ def run_record(out, variant, train, episodes, seed, evaluation):
                          "train_episodes": summary["train_episodes"], "train_collisions": summary["train_collisions"]}}
 
 
-def pooled(by_class, classes=S.CLASSES):
+def pooled(by_class, classes=generator.CLASSES):
     """The success rate over the configurations of `classes` of an evaluation per class (the fresh
     set's: evaluate_classes); NaN when none is there."""
     found = [by_class[c] for c in classes if c in by_class]
@@ -226,7 +228,7 @@ def fresh_lines(data):
         return ["(No fresh set in these results: they predate it.)"]
     counts = fresh["classes"]
     columns = [(f"SR, all {fresh['configurations']:,}", lambda r: pooled(r), True),
-               *[(f"SR, {CLASS_NAMES[c]} ({counts[c]:,})", lambda r, c=c: pooled(r, [c]), True) for c in S.CLASSES],
+               *[(f"SR, {CLASS_NAMES[c]} ({counts[c]:,})", lambda r, c=c: pooled(r, [c]), True) for c in generator.CLASSES],
                ("collisions / 100, all", lambda r: 100 * sum(m["collisions"] for m in r.values())
                 / sum(m["episodes"] for m in r.values()), False)]
     rows = [(f"{VARIANTS[v][0].split(' (')[0]}, {t}, {episodes:,}", ", ".join(str(r["seed"]) for r in records),
@@ -234,9 +236,9 @@ def fresh_lines(data):
     rows += [(X.REFERENCES[name][0], "–", [by_class]) for name, by_class in fresh["references"].items()]
     return [f"{fresh['path']}: {fresh['configurations']:,} configurations drawn as `--scenarios fresh` draws them (the "
             "gap and background filters only), from a stream no run trains on, each played once, deterministic, 3 "
-            f"learners; each labelled by what it takes (`scenarios.py --all-classes`): {counts['coordination']:,} need "
-            f"coordination, {counts['simple']:,} are solved by a simple behaviour (every learner the same plan or "
-            f"reaction) and {counts['unsolvable']:,} by no joint plan.", "",
+            "learners; each labelled by what it takes (`python -m tools.generator --all-classes`): "
+            f"{counts['coordination']:,} need coordination, {counts['simple']:,} are solved by a simple behaviour "
+            f"(every learner the same plan or reaction) and {counts['unsolvable']:,} by no joint plan.", "",
             *X.seeds_table("variant, training set, episodes", rows, columns)]
 
 
@@ -444,7 +446,7 @@ def scaling(variants, train_sets, budgets, seeds, jobs, root, train=True, eval_e
             "split": {"path": relative(split),
                       "sha256": X.file_digest(split), "configurations": len(S.load_scenarios(split))},
             "fresh": {"path": relative(fresh), "sha256": X.file_digest(fresh), "configurations": len(S.load_scenarios(fresh)),
-                      "classes": {c: len(group) for c, group in S.by_class(fresh).items()},
+                      "classes": {c: len(group) for c, group in generator.by_class(fresh).items()},
                       "references": fresh_references(fresh, f"{root}/fresh-references.json")},
             "runs": sections.get("runs", {}), **({"sweep": {"runs": sections["sweep"]}} if "sweep" in sections else {})}
     X.write_report("scaling", report_lines(data), data)
@@ -461,15 +463,15 @@ def add_evaluation_arguments(parser):
     parser.add_argument("--split", default=research_train.TEST_SPLIT,
                         help="the unseen configurations evaluated on, each once (default splits/test.json)")
     parser.add_argument("--fresh-set", default=FRESH_SET, help="configurations like those --scenarios fresh trains on, "
-                        "labelled by what each takes (scenarios.py --all-classes), evaluated each once (default "
-                        "splits/fresh.json)")
+                        "labelled by what each takes (python -m tools.generator --all-classes), evaluated each "
+                        "once (default splits/fresh.json)")
 
 
 def check_split(path, flag="--split", labelled=False):
     """--split (or another flag's scenario file): a scenario file (labelled: written with
     --all-classes), or one error line before any run starts."""
     try:
-        S.by_class(path) if labelled else S.load_scenarios(path)
+        generator.by_class(path) if labelled else S.load_scenarios(path)
     except S.ScenarioError as e:
         fail(f"{flag}: {e}")
 

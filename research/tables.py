@@ -125,7 +125,7 @@ def headline_table(table2, generalization):
     for name, k3, k5, split in (
             ("rule-based reference policy (privileged, centralized; not learned)", rule["3"], rule["5"],
              references["rule"]["split"]["k3"]),
-            ("privileged planner (`planner.py`: receding-horizon search; the reference, not learned)", planner["k3"],
+            ("privileged planner (`tools/planner.py`: receding-horizon search; the reference, not learned)", planner["k3"],
              planner["k5"], planner["split"]["k3"])):
         lines.append(f"| {name} | – | {cell([k3['success_rate']], True)} | {cell([split['success_rate']], True)} | "
                      f"{k3['collisions']} | {cell([k3['avg_travel_time']])} | – | {cell([k5['success_rate']], True)} | – |")

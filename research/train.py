@@ -29,7 +29,9 @@ import vector_env as V
 from cli import ConfigError, entry_point, option, validate
 from research.imitate import IMITATE_ROUND, imitate
 from research.networks import ThroughProtoPlan, make_networks
+from research.sampler import PrioritizedSampler
 from runfolder import copy_networks, parse_run_args, run_command
+from tools import generator
 
 TEST_SPLIT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "splits", "test.json")
 
@@ -56,7 +58,7 @@ class Config(T.Config):
                                  "(ours, for the zero-shot test of §5.3); --learners stays the evaluation's")
     scenarios: str = option("", "train on this scenario JSON file (e.g. splits/train.json) instead of the 72 "
                             "configurations, the test split refused; or 'fresh': every episode a new configuration "
-                            "drawn in the paper's ranges (scenarios.draw), kept if it passes the gap and background "
+                            "drawn in the paper's ranges (tools.generator.draw), kept if it passes the gap and background "
                             "filters and is no test-split configuration, NOT checked for needing coordination "
                             "(ours)")
     init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
@@ -81,8 +83,8 @@ class Config(T.Config):
                                         "labels, drawn per episode and decision (the teacher's own round is labelled "
                                         "whole): below 1 the teacher's cost, most of a run's with the planner, falls "
                                         "in proportion (ours)", "(0, 1]")
-    teacher: str = option("rule", "the policy --imitate copies: rule (scenarios.rule_policy), planner "
-                          "(planner.planner_policy, privileged receding-horizon search) or planner-margin (the "
+    teacher: str = option("rule", "the policy --imitate copies: rule (tools.rule.rule_policy), planner "
+                          "(tools.planner.planner_policy, privileged receding-horizon search) or planner-margin (the "
                           "planner keeping a gap of planner.MARGIN between vehicles) (ours)",
                           choices=("rule", "planner", "planner-margin"))
 
@@ -114,7 +116,7 @@ def training_scenarios(path):
         raise ConfigError(None, f"--scenarios {path}: not a scenario file ({e})") from None
     same_file = os.path.isfile(TEST_SPLIT) and os.path.samefile(path, TEST_SPLIT)
     test = S.load_scenarios(TEST_SPLIT) if os.path.isfile(TEST_SPLIT) else []
-    shared = S.shared_configurations(scenarios, test)   # as canonical forms: rotated, mirrored, reordered
+    shared = generator.shared_configurations(scenarios, test)   # as canonical forms: rotated, mirrored, reordered
     if same_file or shared:
         what = "is" if same_file else f"shares {shared} configurations with"
         raise ConfigError(None, f"--scenarios {path}: {what} the test split (splits/test.json), which is never "
@@ -123,13 +125,13 @@ def training_scenarios(path):
 
 
 def held_out_forms():
-    """The canonical forms (scenarios.canonical) of the test split's configurations: what a fresh
-    draw must not be (none if the file is not there)."""
-    return {S.canonical(s) for s in S.load_scenarios(TEST_SPLIT)} if os.path.isfile(TEST_SPLIT) else set()
+    """The canonical forms (tools.generator.canonical) of the test split's configurations: what a
+    fresh draw must not be (none if the file is not there)."""
+    return {generator.canonical(s) for s in S.load_scenarios(TEST_SPLIT)} if os.path.isfile(TEST_SPLIT) else set()
 
 
 def fresh_stream(seed, episode):
-    """The scenarios.draw stream of episode number `episode`'s fresh configuration (ours): the
+    """The tools.generator.draw stream of episode number `episode`'s fresh configuration (ours): the
     fourth word of SeedSequence([seed, episode]) (train.episode_streams uses the first two,
     Player.job the third) with its top bit set, so it is never one of the 32-bit seeds the splits
     were drawn from (splits/72.json: 72, test.json: 1000, train.json: 0, fresh.json: 2000)."""
@@ -139,9 +141,9 @@ def fresh_stream(seed, episode):
 def fresh_configurations(seed, episodes, refused):
     """Each episode's fresh configuration (--scenarios fresh, ours): of draws 0, 1, 2, ... of its
     stream (fresh_stream; five vehicles in the paper's ranges, the first three learners), the
-    first that passes the cheap filters (scenarios.cheap_rejections: no two vehicles of an approach
-    closer than 10 m, no background collision alone) and whose canonical form is not in `refused`
-    (the test split's: held_out_forms). Whether it needs coordination is not checked (that
+    first that passes the cheap filters (tools.generator.cheap_rejections: no two vehicles of an
+    approach closer than 10 m, no background collision alone) and whose canonical form is not in
+    `refused` (the test split's: held_out_forms). Whether it needs coordination is not checked (that
     search costs about 0.2 s a configuration), so many are solved by a simple behaviour. Each
     round takes every pending episode to its next draw with no gap (scenarios.validate, cheap)
     and drives their background traffic in one batch; an episode's answer depends on its own
@@ -152,14 +154,14 @@ def fresh_configurations(seed, episodes, refused):
         for e in pending:
             while True:
                 draws[e] += 1
-                candidate = S.draw(fresh_stream(seed, e), draws[e])
+                candidate = generator.draw(fresh_stream(seed, e), draws[e])
                 try:
                     candidates.append(S.validate(candidate))
                     break
                 except S.ScenarioError:      # the gap filter
                     pass
-        for e, candidate, failed in zip(pending, candidates, S.cheap_rejections(candidates)):
-            if not failed and S.canonical(candidate) not in refused:
+        for e, candidate, failed in zip(pending, candidates, generator.cheap_rejections(candidates)):
+            if not failed and generator.canonical(candidate) not in refused:
                 chosen[e] = dataclasses.replace(candidate, name=f"f{e}-{draws[e]}")
     return [chosen[e] for e in episodes]
 
@@ -190,7 +192,7 @@ class Trainer(T.Trainer):
         self.fresh = cfg.scenarios == FRESH     # every episode's configuration drawn by play
         self.configs = training_scenarios(cfg.scenarios) if cfg.scenarios and not self.fresh else S.configurations()
         self.refused = held_out_forms() if self.fresh else set()
-        self.sampler = S.PrioritizedSampler(len(self.configs)) if cfg.prioritized_scenarios else None
+        self.sampler = PrioritizedSampler(len(self.configs)) if cfg.prioritized_scenarios else None
         self.drawn = {}                 # episode number: the configuration index the sampler drew for it
         super().__init__(cfg, resume)
         if cfg.vary_learners:           # one env per k, for the episodes that draw it (job)

@@ -21,6 +21,8 @@ import vector_env as V
 from baselines import qmixwd, vn_maddpg
 from baselines.common import greedy_policy, play_episode
 from conftest import assert_same
+from tools.coordination import run_episode
+from tools.rule import rule_policy
 
 REPO = Path(__file__).resolve().parent.parent
 # the columns of every method's episodes.csv (train.py's), so evaluate.py and Fig. 4 read them alike
@@ -134,7 +136,7 @@ def test_play_episode_masks_finished_learners():
     (done) once, and a learner earns rewards only while alive; at the end nobody is alive (a
     terminated episode)."""
     env = V.VectorIntersectionEnv([S.configurations()[0]], 3, 1, autoreset_mode=V.AutoresetMode.DISABLED)
-    ep = play_episode(env, lambda obs: S.rule_policy(obs, V.highway_view(env, 0)))
+    ep = play_episode(env, lambda obs: rule_policy(obs, V.highway_view(env, 0)))
     T = len(ep["actions"])
     assert ep["state"].shape == (T + 1, 20) and ep["obs"].shape == (T + 1, 3, 4) and ep["alive"].shape == (T + 1, 3)
     assert ep["terminated"] and ep["stats"]["success"] == 1
@@ -227,7 +229,7 @@ def test_qmixwd_demonstration_stage_is_logged_apart_from_the_budget(tmp_path):
     assert len(rows) == 3 and rows[0]["phase"] == "pretrain"
     # the first is the expert's (rule policy) episode: its outcome on the configuration it drew
     scenario = {c.name: c for c in S.configurations()}[rows[0]["scenario"]]
-    expert = S.run_episode(E.IntersectionEnv([scenario], 3), S.rule_policy, scenario)
+    expert = run_episode(E.IntersectionEnv([scenario], 3), rule_policy, scenario)
     assert (rows[0]["success"], rows[0]["steps"]) == (str(int(expert["success"])), str(expert["steps"]))
 
 

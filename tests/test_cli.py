@@ -130,7 +130,7 @@ def test_an_input_error_crosses_a_process_pool_unchanged():
 # --- every entry point, bad input --------------------------------------------------------------------
 SCRIPTS = {"train": "train.py", "evaluate": "evaluate.py", "scenarios": "scenarios.py", "ppo": "ppo.py",
            "research": "research.train", "experiments": "research.experiments", "analyses": "research.analyses",
-           "qmixwd": "baselines.qmixwd", "vn_maddpg": "baselines.vn_maddpg"}
+           "qmixwd": "baselines.qmixwd", "vn_maddpg": "baselines.vn_maddpg", "generator": "tools.generator"}
 # (id, entry point, argv, what the error line says); {W} is the workspace, each case's working
 # directory an empty folder inside it
 CASES = [
@@ -170,7 +170,7 @@ CASES = [
     ("8-qmixwd-seed-negative", "qmixwd", ["--seed", "-1"], "--seed must be in [0, 4294967295], got -1"),
     ("8-vn-maddpg-seed-2-32", "vn_maddpg", ["--seed", "4294967296"], "--seed must be in [0, 4294967295], got 4294967296"),
     ("8-evaluate-seed-negative", "evaluate", ["--seed", "-1"], "argument --seed: must be in [0, 4294967295], got -1"),
-    ("8-scenarios-seed-negative", "scenarios", ["--bases", "1", "--seed", "-1"],
+    ("8-generator-seed-negative", "generator", ["--bases", "1", "--seed", "-1"],
      "argument --seed: must be in [0, 4294967295], got -1"),
     ("8-table2-seeds-negative", "experiments", ["table2", "--seeds", "-1"],
      "argument --seeds: must be in [0, 4294967295], got -1"),
@@ -206,6 +206,8 @@ CASES = [
     # rows 13-14: scenario files
     ("13-scenarios-not-utf-8", "evaluate", ["--rule", "--scenarios", "{W}/latin1.json"],
      "{W}/latin1.json: cannot read scenarios: not UTF-8 text"),
+    ("13-scenarios-py-not-utf-8", "scenarios", ["--scenarios", "{W}/latin1.json"],
+     "{W}/latin1.json: cannot read scenarios: not UTF-8 text"),
     ("14-scenarios-no-learner", "evaluate", ["--rule", "--scenarios", "{W}/no-learner.json"],
      "{W}/no-learner.json: scenario 'all-background' marks no vehicle as a learner"),
     # row 15: a run folder whose logs are shorter than its checkpoint
@@ -219,10 +221,10 @@ CASES = [
     ("16-algo-is-a-list", "evaluate", ["{W}/algo-list"], "{W}/algo-list: unknown algo ['qmixwd'] in config.json"),
     ("16-a-bare-tensor", "evaluate", ["{W}/bare-tensor"],
      "{W}/bare-tensor/checkpoint.pt is not a usable MAPS checkpoint: it holds no config"),
-    # row 17: scenarios.py --bases N and --generate N need N >= 1
-    ("17-bases-negative", "scenarios", ["--bases", "-1"], "argument --bases: must be >= 1, got -1"),
-    ("17-bases-0", "scenarios", ["--bases", "0"], "argument --bases: must be >= 1, got 0"),
-    ("17-generate-0", "scenarios", ["--generate", "0"], "argument --generate: must be >= 1, got 0"),
+    # row 17: tools.generator --bases N and --generate N need N >= 1
+    ("17-bases-negative", "generator", ["--bases", "-1"], "argument --bases: must be >= 1, got -1"),
+    ("17-bases-0", "generator", ["--bases", "0"], "argument --bases: must be >= 1, got 0"),
+    ("17-generate-0", "generator", ["--generate", "0"], "argument --generate: must be >= 1, got 0"),
     # row 19: no prefix matching
     ("19-train-proto", "train", ["--proto", "8"], "unrecognized arguments: --proto 8"),
     ("19-evaluate-epi", "evaluate", ["--rule", "--epi", "1"], "unrecognized arguments: --epi"),   # 1 is RUN_DIR

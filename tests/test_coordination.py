@@ -1,4 +1,4 @@
-"""Tests for coordination.py: the simple behaviours, vehicles driven alone under every plan, the
+"""Tests for tools/coordination.py: the simple behaviours, vehicles driven alone under every plan, the
 pairwise compatibility of plans and the joint search that decide whether a configuration needs
 coordination (MAPS §4.2.2)."""
 import copy
@@ -7,19 +7,20 @@ import itertools
 import numpy as np
 import pytest
 
-import coordination as C
 import env as E
-import planner as P
 import scenarios as S
+from tools import coordination as C
+from tools import generator as G
+from tools import planner as P
 
 # Learners 0 and 1 touch at the last sub-step of the decision in which both cross (an impact, not
 # yet a crash): highway-env removes them before the impact is applied, so the joint plan succeeds.
-LAST_SUBSTEP = S.draw(2000, 15, 3)
+LAST_SUBSTEP = G.draw(2000, 15, 3)
 LAST_SUBSTEP_PLANS = (55, 198, 0)
 # Learner 0 under plan 544 touches a background vehicle at the last sub-step of the decision in
 # which it crosses (the 5th) and the background vehicle does not: no crash if the episode ends
 # then (the others accelerate throughout and have crossed), a crash otherwise.
-DEADLINE = S.draw(2000, 46, 3)
+DEADLINE = G.draw(2000, 46, 3)
 DEADLINE_PLANS = ((544, 1023, 1023), (544, 0b0000111111, 0b0000111111))
 
 
@@ -70,7 +71,7 @@ def test_priority_to_the_right_yields_to_the_right_only():
 
 def test_the_reactive_behaviours_give_the_same_outcomes_in_a_batch_and_in_the_env():
     """play (vector_env, all 22 in one batch) and env.IntersectionEnv episodes agree (k = 3)."""
-    scenario = S.draw(3000, 4, 3)
+    scenario = G.draw(3000, 4, 3)
     names = [name for name, _, _ in C.reactive_behaviours()]
     for k in (3,):
         env = E.IntersectionEnv([scenario], k)
@@ -124,7 +125,7 @@ def test_predicted_joint_plans_succeed_exactly_when_they_do_in_the_env():
     with a last-sub-step impact) are predicted to succeed exactly when env.IntersectionEnv says so
     (the pair tables only for the plans tried)."""
     rng = np.random.default_rng(0)
-    for scenario, plans in ((S.draw(1000, 36, 3), [tuple(rng.integers(0, 1024, 3)) for _ in range(24)]),
+    for scenario, plans in ((G.draw(1000, 36, 3), [tuple(rng.integers(0, 1024, 3)) for _ in range(24)]),
                             (LAST_SUBSTEP, [LAST_SUBSTEP_PLANS]), (DEADLINE, DEADLINE_PLANS)):
         solos = C.solo_tracks(scenario, 3)
         per = C.with_background(solos)
@@ -170,7 +171,7 @@ def test_the_joint_search_counts_what_enumeration_counts():
 
 def test_a_configuration_that_needs_coordination_is_examined_as_such():
     """examine: no simple behaviour, a plan that replays, the chance floor from the count."""
-    found = C.examine(S.draw(1000, 36, 3))
+    found = C.examine(G.draw(1000, 36, 3))
     assert found.simple is None and found.replayed and len(found.plan) == 3
     assert 0 < found.successes < 2 ** 30 and found.chance() == found.successes / 2 ** 30
     assert C.examine(S.BASE_SCENARIOS[0], 3, reactive="keep-speed-A").simple == "keep-speed-A"

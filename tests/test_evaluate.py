@@ -23,6 +23,7 @@ import evaluate
 import scenarios as S
 import train
 from maps import Master
+from tools import rule as R
 
 REPO = Path(__file__).resolve().parent.parent
 # s01 at 0 deg and s03 at 0 deg: the rule crosses all 3 learners, always-accelerate crashes
@@ -59,10 +60,10 @@ def error_line(argv, capsys):
 # --- the metrics of §4.4 ------------------------------------------------------------------------------
 def test_rule_policy_crosses_every_learner_so_sr_is_1_and_mean_r_is_165_minus_15_att():
     """SR = share of episodes where every learner crossed with no collision (§4.4); the rule
-    solves every configuration (scenarios.py, §4.2.2). R and ATT then obey the module docstring's
+    solves every configuration (tools/generator.py's filter table, §4.2.2). R and ATT then obey the module docstring's
     identity mean R = 165 - 15 ATT (Eq. 7)."""
     env = E.IntersectionEnv(TWO_CONFIGURATIONS, 3)
-    m = evaluate.evaluate(env, S.rule_policy, episodes=4, seed=0)
+    m = evaluate.evaluate(env, R.rule_policy, episodes=4, seed=0)
     assert m.keys() == METRICS
     assert (m["episodes"], m["learners"]) == (4, 3)
     assert (m["success_rate"], m["collision_rate"], m["collisions"], m["timeouts"]) == (1.0, 0.0, 0, 0)
@@ -74,7 +75,7 @@ def test_always_accelerate_collides_in_every_episode_of_the_same_configurations(
     """Non-triviality (§4.2.2): on these configurations flooring it crashes, so collisions equal
     episodes, SR = 0 and CR = 1 - SR = 1, with no time-outs."""
     env = E.IntersectionEnv(TWO_CONFIGURATIONS, 3)
-    m = evaluate.evaluate(env, S.always_accelerate, episodes=4, seed=0)
+    m = evaluate.evaluate(env, R.always_accelerate, episodes=4, seed=0)
     assert (m["collisions"], m["success_rate"], m["collision_rate"], m["timeouts"]) == (4, 0.0, 1.0, 0)
     assert m["mean_reward"] <= -300 + 3 * 50      # at least one -300 (Eq. 7), at most three +50s
 
@@ -290,7 +291,7 @@ def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_
 def test_json_gives_null_for_the_travel_time_when_no_learner_crossed(monkeypatch, capsys):
     """With every learner braking throughout, nobody crosses, so ATT is no
     number; --json prints null there (NaN is not JSON: a strict parser refuses it)."""
-    monkeypatch.setattr(S, "rule_policy", lambda obs, env: np.full(env.n_learners, E.DECELERATE))
+    monkeypatch.setattr(R, "rule_policy", lambda obs, env: np.full(env.n_learners, E.DECELERATE))
     assert evaluate.main(["--rule", "--episodes", "1", "--json"]) == 0
 
     def refuse(constant):
@@ -335,7 +336,7 @@ def test_each_plays_every_configuration_once_in_file_order(tmp_path):
     def spy(obs, env):
         if env.steps == 0:
             seen.append(env.scenario.name)
-        return S.always_accelerate(obs, env)
+        return R.always_accelerate(obs, env)
     m = evaluate.evaluate(env, spy, 100, 7, each=True)
     assert m["episodes"] == 4 and seen == ["g1000-000051", "g1000-000007"] * 2
     seen.clear()

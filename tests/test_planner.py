@@ -1,14 +1,15 @@
-"""Tests for planner.py: the privileged receding-horizon planner (not the paper's method).
+"""Tests for tools/planner.py: the privileged receding-horizon planner (not the paper's method).
 
 Its predictions are checked against env.step, and it is shown solving a conflict that the rule
-policy of scenarios.py (MAPS §4.2.2's "rule-based policies") fails."""
+policy of tools/rule.py (MAPS §4.2.2's "rule-based policies") fails."""
 import numpy as np
 
-import coordination as C
 import env as E
-import planner as P
 import scenarios as S
 import vector_env as VE
+from tools import coordination as C
+from tools import planner as P
+from tools import rule as R
 
 # One learner coming from the east straight through, one background car from the north turning
 # right: both leave by the west exit at the same moment. The rule policy yields once, then speeds
@@ -30,7 +31,7 @@ GRAZE = S.rotate(S.BASE_SCENARIOS[11], 1)
 def play(env, scenario, decelerations):
     """The open-loop joint plan "learner i decelerates decelerations[i] times, then accelerates"
     played in the env; returns the last info."""
-    return S.run_episode(env, C.open_loop(["D" * n for n in decelerations]), scenario)
+    return C.run_episode(env, C.open_loop(["D" * n for n in decelerations]), scenario)
 
 
 def test_a_plan_decelerates_n_times_then_accelerates():
@@ -64,10 +65,10 @@ def test_the_planner_solves_a_merge_that_the_rule_policy_fails():
     """The receding-horizon planner gets the learner across MERGE; the rule policy, always
     accelerating, keep-speed and fixed yielding at 20 m collide."""
     env = E.IntersectionEnv([MERGE], 1)
-    assert S.outcome(S.run_episode(env, S.rule_policy, MERGE)) == "collision"
+    assert R.outcome(C.run_episode(env, R.rule_policy, MERGE)) == "collision"
     for name in ("common-AAAAAAAAAA", "keep-speed-A", "fixed-yield-20m"):
-        assert S.outcome(S.run_episode(env, C.behaviour_policy(name), MERGE)) == "collision", name
-    info = S.run_episode(env, P.planner_policy, MERGE)
+        assert R.outcome(C.run_episode(env, C.behaviour_policy(name), MERGE)) == "collision", name
+    info = C.run_episode(env, P.planner_policy, MERGE)
     assert info["success"] and info["travel_time"].tolist() == [5]
 
 
@@ -92,7 +93,7 @@ def test_a_found_plan_stays_a_success_and_re_planning_only_shortens_it():
 
 
 def test_planner_policy_returns_one_action_per_learner_like_the_rule_policy():
-    """Same signature as scenarios.rule_policy: (obs, env) -> (k,) actions in {0, 1}."""
+    """Same signature as tools.rule.rule_policy: (obs, env) -> (k,) actions in {0, 1}."""
     scenario = S.BASE_SCENARIOS[0]
     env = E.IntersectionEnv([scenario], 3)
     obs, _ = env.reset(options={"scenario": scenario})
@@ -108,7 +109,7 @@ def test_the_vector_policy_plays_the_planners_episodes():
     scenarios = [CROSSING, LEFT_TURNS]
     info = VE.play(scenarios, 3, P.vector_policy())
     for b, scenario in enumerate(scenarios):
-        played = S.run_episode(E.IntersectionEnv([scenario], 3), P.planner_policy, scenario)
+        played = C.run_episode(E.IntersectionEnv([scenario], 3), P.planner_policy, scenario)
         assert (info["success"][b], info["steps"][b]) == (played["success"], played["steps"])
         assert info["travel_time"][b].tolist() == played["travel_time"].tolist()
     env, venv = E.IntersectionEnv([CROSSING], 3), VE.VectorIntersectionEnv([CROSSING], 3)

@@ -8,6 +8,7 @@ import pytest
 import scenarios as S
 from research import scaling as Z
 from test_train import REPO, rows
+from tools.generator import CLASSES
 
 
 def small_fresh_set(tmp_path):
@@ -15,7 +16,7 @@ def small_fresh_set(tmp_path):
     second simple one."""
     entries = json.loads((REPO / "splits" / "fresh.json").read_text())
     fresh = tmp_path / "fresh.json"
-    fresh.write_text(json.dumps([next(e for e in entries if e["class"] == c) for c in S.CLASSES]
+    fresh.write_text(json.dumps([next(e for e in entries if e["class"] == c) for c in CLASSES]
                                 + [[e for e in entries if e["class"] == "simple"][1]]))
     return fresh
 
@@ -36,7 +37,7 @@ def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch,
     assert data["split"]["configurations"] == 2 and data["eval_episodes"] == 2
     assert data["fresh"]["classes"] == {"coordination": 1, "simple": 2, "unsolvable": 1}
     planner = data["fresh"]["references"]["planner"]         # the privileged planner solves what a plan solves
-    assert [planner[c]["success_rate"] for c in S.CLASSES] == [1, 1, 0]
+    assert [planner[c]["success_rate"] for c in CLASSES] == [1, 1, 0]
     assert set(data["fresh"]["references"]) == {"rule", "planner"}
     assert list(data["runs"]) == ["runs/maps-fresh-8-seed1"]
     r = data["runs"]["runs/maps-fresh-8-seed1"]
@@ -132,7 +133,7 @@ def record(variant, train, episodes, seed, sr):
     metrics = {"success_rate": sr, "collisions": 0, "episodes": 100, "learners": 3, "avg_travel_time": 5.0}
     return {"variant": variant, "train": train, "episodes": episodes, "seed": seed,
             **{k: dict(metrics) for k in ("k3", "k5", "random", "zero")}, "split": {"k3": metrics, "k5": metrics},
-            "fresh": {c: dict(metrics) for c in S.CLASSES},
+            "fresh": {c: dict(metrics) for c in CLASSES},
             "training": {"fit": sr, "master_log_std": None, "wall_seconds": 100.0, "cpu_seconds": 50.0,
                          "episodes_per_second": episodes / 100.0, "sim_seconds": 60.0, "learn_seconds": 40.0,
                          "last100_success_rate": sr, "train_episodes": episodes, "train_collisions": 0}}
@@ -177,7 +178,7 @@ def test_the_fresh_table_pools_the_classes_by_their_sizes_and_adds_the_reference
     (variant, training set, budget) over its seeds, then each reference."""
     def by_class(successes, collisions=0):
         return {c: {"success_rate": n / size, "episodes": size, "collisions": collisions, "learners": 3}
-                for c, n, size in zip(S.CLASSES, successes, (10, 80, 10))}
+                for c, n, size in zip(CLASSES, successes, (10, 80, 10))}
     run = record("maps", "fresh", 10000, 42, 0.5)
     run["fresh"] = by_class((1, 60, 0), collisions=5)
     assert Z.pooled(run["fresh"]) == pytest.approx(0.61) and Z.pooled(run["fresh"], ["simple"]) == 0.75

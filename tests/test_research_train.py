@@ -15,7 +15,11 @@ import train as T
 from conftest import assert_same
 from ppo import RolloutBuffer
 from research import train as R
+from research.sampler import PrioritizedSampler
 from test_train import REPO, SMOKE, assert_same_run, load, rows, spy_on_updates, train_interrupted, updates
+from tools import generator as G
+from tools.coordination import run_episode
+from tools.rule import rule_policy
 
 
 def smoke(out, **overrides):
@@ -163,7 +167,7 @@ def test_the_imitation_plays_the_same_episodes_and_labels_one_at_a_time_or_in_lo
     labels = 0
     for row in rows(tmp_path / "1"):
         env.reset()
-        info = S.run_episode(env, S.rule_policy, env.scenario)
+        info = run_episode(env, rule_policy, env.scenario)
         assert (row["scenario"], row["success"], row["collision"], row["steps"]) == \
                (info["scenario"], str(int(info["success"])), str(int(info["collision"])), str(info["steps"]))
         labels += info["travel_time"].sum()
@@ -258,7 +262,7 @@ def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_and_survi
                 prioritized_scenarios=True)
     reference, cfg = smoke(tmp_path / "a", **base), smoke(tmp_path / "b", **base)
     R.train(reference)
-    names, sampler, eps = [c.name for c in S.configurations()], S.PrioritizedSampler(72), rows(reference.out)
+    names, sampler, eps = [c.name for c in S.configurations()], PrioritizedSampler(72), rows(reference.out)
     for start in range(0, 9, 3):
         for r in eps[start:start + 3]:
             n = int(r["episode"])
@@ -347,11 +351,11 @@ def test_fresh_configurations_are_the_seeds_own_and_pass_the_cheap_filters():
     assert R.fresh_configurations(42, episodes[::-1], set())[::-1] == first
     assert R.fresh_configurations(42, episodes[5:9], set()) == first[5:9]
     assert [s.vehicles for s in R.fresh_configurations(43, episodes, set())] != [s.vehicles for s in first]
-    assert S.cheap_rejections(first) == [""] * len(first)
+    assert G.cheap_rejections(first) == [""] * len(first)
     for n, s in zip(episodes, first):
         episode, draw = map(int, s.name[1:].split("-"))
-        assert episode == n and s.vehicles == S.draw(R.fresh_stream(42, n), draw).vehicles
-        assert all(S.cheap_rejections([S.draw(R.fresh_stream(42, n), d)]) != [""] for d in range(draw))
+        assert episode == n and s.vehicles == G.draw(R.fresh_stream(42, n), draw).vehicles
+        assert all(G.cheap_rejections([G.draw(R.fresh_stream(42, n), d)]) != [""] for d in range(draw))
     assert sum(s.name.endswith("-0") for s in first) < len(first)     # some first draws were refused
 
 
@@ -360,13 +364,13 @@ def test_a_fresh_run_never_plays_a_test_split_configuration_and_ignores_lockstep
     split holding episode 3's first choice, rotated, mirrored and renamed: it is drawn past), and
     the configurations a run plays, Phase 1's too, are fresh_configurations' whatever --lockstep."""
     alone = R.fresh_configurations(42, [3], set())[0]
-    copy = S.rotate(S.Scenario("t", tuple(S.V(S.MIRROR[v.approach], v.distance, S.MIRROR_TURN[v.turn], v.learner)
+    copy = S.rotate(S.Scenario("t", tuple(S.V(G.MIRROR[v.approach], v.distance, G.MIRROR_TURN[v.turn], v.learner)
                                           for v in alone.vehicles)), 1)
     split = tmp_path / "test.json"
     split.write_text(json.dumps([S.to_json(copy)]))
     monkeypatch.setattr(R, "TEST_SPLIT", str(split))
     refused = R.fresh_configurations(42, [3], R.held_out_forms())[0]
-    assert S.canonical(refused) != S.canonical(alone) and int(refused.name.split("-")[1]) > int(alone.name.split("-")[1])
+    assert G.canonical(refused) != G.canonical(alone) and int(refused.name.split("-")[1]) > int(alone.name.split("-")[1])
     played = {}
     for lockstep in (1, 4):
         out = tmp_path / f"lockstep{lockstep}"

@@ -8,10 +8,10 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import env as E
-import planner
-import scenarios as S
 import vector_env as V
 from scenarios import Scenario, V as Veh, configurations
+from tools import planner
+from tools.rule import rule_policy
 
 L, B = True, False   # learner, background
 MIXES = {"uniform": 0.5, "mostly-decelerate": 0.2, "mostly-accelerate": 0.8}   # P(accelerate)
@@ -265,7 +265,7 @@ def assert_views_match(scenarios, k, actions, planner_decisions=0):
                                        [id(c) for c in env.learners] == [id(c) for c in env.cars if c.learner],
                                        env.n_learners, env.steps)
             assert bookkeeping(view) == bookkeeping(henv), (scenarios[b].name, t)
-            assert np.array_equal(S.rule_policy(None, view), S.rule_policy(None, henv))
+            assert np.array_equal(rule_policy(None, view), rule_policy(None, henv))
             if b == 0 and t < planner_decisions:
                 assert np.array_equal(planner.planner_policy(None, view), planner.planner_policy(None, henv))
             henv.step(actions[b, t])

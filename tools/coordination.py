@@ -1,9 +1,10 @@
 """Configurations that need coordination (MAPS §4.2.2): the simple behaviours, solvability over
 per-learner plans, and the check that puts them together. Not the paper's method: the paper asks
 that every scenario be solvable and that "simple reactive behaviors such as fixed yielding" not
-resolve it; this module decides both. Needs env.py, planner.py and vector_env.py beside it.
+resolve it; this module decides both. Needs env.py and vector_env.py (the repository root) and
+tools/planner.py.
 
-    import coordination as C
+    from tools import coordination as C
     C.simple_behaviours()              # [(name, kind, what)]: every behaviour below, by name
     C.behaviour_policy(name)           # one of them as a policy(obs, env), to play in env.py
     record = C.examine(scenario)       # what solves it: a simple behaviour, a joint plan, neither
@@ -45,8 +46,8 @@ from dataclasses import dataclass
 import numpy as np
 
 import env as E
-import planner as P
 import vector_env as VE
+from tools import planner as P
 
 SEQUENCE_LENGTH = 10                 # actions of a plan before it accelerates to the end
 RADII = tuple(range(5, 55, 5))       # [m] of fixed yielding and of priority to the right

@@ -3,11 +3,11 @@
 Not the paper's method. It reads every vehicle's simulator state (highway-env bodies), which no
 MAPS agent sees, and plans for all learners at once: the reference row of the generalization table,
 the teacher of imitation. Its single-vehicle tracks and pairwise contact tables (contacts,
-contacts_lined) are also what coordination.py decides solvability with (MAPS §4.2.2), over a
+contacts_lined) are also what tools/coordination.py decides solvability with (MAPS §4.2.2), over a
 broader plan family than the planner's.
 
-    import planner
-    actions = planner.planner_policy(obs, env)   # same signature as scenarios.rule_policy
+    from tools import planner
+    actions = planner.planner_policy(obs, env)   # same signature as tools.rule.rule_policy
     plan = planner.search(env)                   # the best joint plan from env's current state
     actions = planner.margin_planner_policy(obs, env)          # the margin planner (a teacher)
     info = vector_env.play(scenarios, 3, planner.vector_policy())   # many episodes in one batch
@@ -53,7 +53,7 @@ flipped actions need tracks outside the plan family. Plan n > 0 one decision lat
 so once a plan keeps the margin one is kept. MARGIN = 1.5 m: two vehicles passing each other in
 adjacent lanes (4 m lanes, 2 m wide cars) are 2 m apart, so a margin of 2 m or more would forbid
 every such pass.
-Needs env.py and vector_env.py beside it.
+Needs env.py and vector_env.py (the repository root).
 """
 from dataclasses import dataclass
 
