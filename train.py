@@ -688,8 +688,9 @@ DROPPED = ("processes", "workers")   # settings older configs have that changed 
 
 def load_checkpoint(run_dir, algo="maps", needs=(), config=Config):
     """The checkpoint dict of a run folder written by `algo` (a MAPS run names none), loaded with
-    weights_only, whose config holds `needs` and is a valid `config` (a Config dataclass; missing
-    settings take its defaults; None: not checked). CheckpointError, one line, otherwise."""
+    weights_only, whose config holds `needs` and is a valid `config` (a Config dataclass, by default
+    train.Config for a MAPS run and none for another method's; missing settings take its defaults;
+    None: not checked). CheckpointError, one line, otherwise."""
     path = os.path.join(run_dir, "checkpoint.pt")
     name = "MAPS" if algo == "maps" else algo
     unusable = lambda why: CheckpointError(f"{path} is not a usable {name} checkpoint: {why}")
@@ -702,6 +703,7 @@ def load_checkpoint(run_dir, algo="maps", needs=(), config=Config):
     if not isinstance(state, dict) or not isinstance(state.get("config"), dict):
         raise unusable("it holds no config")
     settings = state["config"] = {k: v for k, v in state["config"].items() if k not in DROPPED}
+    config = None if algo != "maps" and config is Config else config
     if settings.get("algo", "maps") != algo:
         raise CheckpointError(f"{path} is not a {name} checkpoint (its config says {settings.get('algo', 'maps')})")
     missing = [k for k in needs if k not in settings]

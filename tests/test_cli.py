@@ -1,5 +1,5 @@
-"""Tests for cli.py and for bad input at every entry point: one `error:` line, exit
-status 2, no traceback, and nothing written.
+"""Tests for the command line (train.py's Parser, option, validate) and for bad input at every
+entry point: one `error:` line, exit status 2, no traceback, and nothing written.
 
 The matrix runs each entry point as a script does (`runpy`, run_name "__main__", so the
 `if __name__ == "__main__"` line and sys.exit are part of it), every case in one subprocess so
@@ -21,30 +21,28 @@ from pathlib import Path
 import pytest
 import torch
 
-import cli
-import runfolder as R
 import train
 from baselines import qmixwd
 
 REPO = Path(__file__).resolve().parent.parent
 
 
-# --- cli.py: ranges, the validator, the parser ------------------------------------------------------
+# --- the command line: ranges, the validator, the parser ------------------------------------------------------
 @dataclass
 class Toy:
-    rate: float = cli.option(0.5, "a rate (ours)", "(0, 1]")
-    count: int = cli.option(2, "a count", "[1, inf)")
-    mode: str = cli.option("a", "a mode", choices=("a", "b"))
-    name: str = cli.option("", "a name")
-    on: bool = cli.option(True, "a switch")
+    rate: float = train.option(0.5, "a rate (ours)", "(0, 1]")
+    count: int = train.option(2, "a count", "[1, inf)")
+    mode: str = train.option("a", "a mode", choices=("a", "b"))
+    name: str = train.option("", "a name")
+    on: bool = train.option(True, "a switch")
 
     def __post_init__(self):
-        cli.validate(self, [(self.count < 10 or self.rate < 1, "--count >= 10 needs --rate < 1")])
+        train.validate(self, [(self.count < 10 or self.rate < 1, "--count >= 10 needs --rate < 1")])
 
 
 def parser_for(defaults=None):
-    parser = cli.Parser(prog="toy")
-    cli.add_config_flags(parser, Toy, defaults)
+    parser = train.Parser(prog="toy")
+    train.add_config_flags(parser, Toy, defaults)
     return parser
 
 
@@ -75,7 +73,7 @@ def test_config_flags_help_shows_the_given_defaults_else_the_fields():
     (dict(count=10, rate=1.0), "--count >= 10 needs --rate < 1"),
 ])
 def test_validate_checks_type_finiteness_range_and_the_checks_between_fields(values, message):
-    with pytest.raises(cli.ConfigError) as error:
+    with pytest.raises(train.ConfigError) as error:
         Toy(**values)
     assert str(error.value) == message
 
@@ -83,36 +81,36 @@ def test_validate_checks_type_finiteness_range_and_the_checks_between_fields(val
 def test_a_range_includes_exactly_its_closed_bounds():
     Toy(rate=1.0, count=1)              # both closed bounds are allowed
     Toy(rate=1, count=9) and Toy(rate=0.5, count=10 ** 9)   # an int is a float too; [1, inf) has no top
-    assert cli.problem(0.0, float, "(0, 1]") and not cli.problem(1e-300, float, "(0, 1]")
-    assert cli.problem(2 ** 32, int, cli.SEEDS) and not cli.problem(2 ** 32 - 1, int, cli.SEEDS)
+    assert train.problem(0.0, float, "(0, 1]") and not train.problem(1e-300, float, "(0, 1]")
+    assert train.problem(2 ** 32, int, train.SEEDS) and not train.problem(2 ** 32 - 1, int, train.SEEDS)
 
 
 def test_parser_takes_whole_flag_names_only_and_fails_in_one_line():
     """allow_abbrev=False: `--rat 2` is not `--rate 2`; the error is an
     InputError (a SystemExit), `error: ...` with no usage block."""
-    with pytest.raises(cli.InputError) as error:
+    with pytest.raises(train.InputError) as error:
         parser_for().parse_args(["--rat", "0.2"])
     assert error.value.code == "error: unrecognized arguments: --rat 0.2"
-    with pytest.raises(cli.InputError, match="argument --count: invalid int value: 'x'"):
+    with pytest.raises(train.InputError, match="argument --count: invalid int value: 'x'"):
         parser_for().parse_args(["--count", "x"])
-    with pytest.raises(cli.InputError, match=r"argument --mode: invalid choice: 'c' \(choose from 'a', 'b'\)"):
+    with pytest.raises(train.InputError, match=r"argument --mode: invalid choice: 'c' \(choose from 'a', 'b'\)"):
         parser_for().parse_args(["--mode", "c"])
-    with pytest.raises(cli.InputError, match="argument --name: must not be empty"):
+    with pytest.raises(train.InputError, match="argument --name: must not be empty"):
         parser_for().parse_args(["--name", ""])
 
 
 def test_number_applies_the_same_check_to_a_plain_flag():
-    parser = cli.Parser()
-    parser.add_argument("--seed", type=cli.number(int, cli.SEEDS))
+    parser = train.Parser()
+    parser.add_argument("--seed", type=train.number(int, train.SEEDS))
     assert parser.parse_args(["--seed", "4294967295"]).seed == 2 ** 32 - 1
-    with pytest.raises(cli.InputError, match=r"argument --seed: must be in \[0, 4294967295\], got -1"):
+    with pytest.raises(train.InputError, match=r"argument --seed: must be in \[0, 4294967295\], got -1"):
         parser.parse_args(["--seed", "-1"])
 
 
 def test_entry_point_makes_an_input_error_one_line_and_exit_2(capsys):
-    @cli.entry_point
+    @train.entry_point
     def main(argv=None):
-        cli.fail("what went wrong, and where")
+        train.fail("what went wrong, and where")
 
     with pytest.raises(SystemExit) as exit_:
         main([])
@@ -122,15 +120,15 @@ def test_entry_point_makes_an_input_error_one_line_and_exit_2(capsys):
 def test_an_input_error_crosses_a_process_pool_unchanged():
     """A sweep's run that fails in a worker process arrives in the driver as the same one line."""
     from concurrent.futures import ProcessPoolExecutor
-    with ProcessPoolExecutor(1) as pool, pytest.raises(cli.InputError) as error:
-        pool.submit(cli.fail, "a run failed").result()
+    with ProcessPoolExecutor(1) as pool, pytest.raises(train.InputError) as error:
+        pool.submit(train.fail, "a run failed").result()
     assert error.value.code == "error: a run failed"
 
 
 # --- every entry point, bad input --------------------------------------------------------------------
 SCRIPTS = {"train": "train.py", "evaluate": "evaluate.py", "scenarios": "scenarios.py", "ppo": "ppo.py",
            "research": "research.train", "experiments": "research.experiments", "analyses": "research.analyses",
-           "qmixwd": "baselines.qmixwd", "vn_maddpg": "baselines.vn_maddpg"}
+           "qmixwd": "baselines.qmixwd", "vn_maddpg": "baselines.vn_maddpg", "generator": "tools.generator"}
 # (id, entry point, argv, what the error line says); {W} is the workspace, each case's working
 # directory an empty folder inside it
 CASES = [
@@ -170,7 +168,7 @@ CASES = [
     ("8-qmixwd-seed-negative", "qmixwd", ["--seed", "-1"], "--seed must be in [0, 4294967295], got -1"),
     ("8-vn-maddpg-seed-2-32", "vn_maddpg", ["--seed", "4294967296"], "--seed must be in [0, 4294967295], got 4294967296"),
     ("8-evaluate-seed-negative", "evaluate", ["--seed", "-1"], "argument --seed: must be in [0, 4294967295], got -1"),
-    ("8-scenarios-seed-negative", "scenarios", ["--bases", "1", "--seed", "-1"],
+    ("8-generator-seed-negative", "generator", ["--bases", "1", "--seed", "-1"],
      "argument --seed: must be in [0, 4294967295], got -1"),
     ("8-table2-seeds-negative", "experiments", ["table2", "--seeds", "-1"],
      "argument --seeds: must be in [0, 4294967295], got -1"),
@@ -206,6 +204,8 @@ CASES = [
     # rows 13-14: scenario files
     ("13-scenarios-not-utf-8", "evaluate", ["--rule", "--scenarios", "{W}/latin1.json"],
      "{W}/latin1.json: cannot read scenarios: not UTF-8 text"),
+    ("13-scenarios-py-not-utf-8", "scenarios", ["--scenarios", "{W}/latin1.json"],
+     "{W}/latin1.json: cannot read scenarios: not UTF-8 text"),
     ("14-scenarios-no-learner", "evaluate", ["--rule", "--scenarios", "{W}/no-learner.json"],
      "{W}/no-learner.json: scenario 'all-background' marks no vehicle as a learner"),
     # row 15: a run folder whose logs are shorter than its checkpoint
@@ -219,10 +219,10 @@ CASES = [
     ("16-algo-is-a-list", "evaluate", ["{W}/algo-list"], "{W}/algo-list: unknown algo ['qmixwd'] in config.json"),
     ("16-a-bare-tensor", "evaluate", ["{W}/bare-tensor"],
      "{W}/bare-tensor/checkpoint.pt is not a usable MAPS checkpoint: it holds no config"),
-    # row 17: scenarios.py --bases N and --generate N need N >= 1
-    ("17-bases-negative", "scenarios", ["--bases", "-1"], "argument --bases: must be >= 1, got -1"),
-    ("17-bases-0", "scenarios", ["--bases", "0"], "argument --bases: must be >= 1, got 0"),
-    ("17-generate-0", "scenarios", ["--generate", "0"], "argument --generate: must be >= 1, got 0"),
+    # row 17: tools.generator --bases N and --generate N need N >= 1
+    ("17-bases-negative", "generator", ["--bases", "-1"], "argument --bases: must be >= 1, got -1"),
+    ("17-bases-0", "generator", ["--bases", "0"], "argument --bases: must be >= 1, got 0"),
+    ("17-generate-0", "generator", ["--generate", "0"], "argument --generate: must be >= 1, got 0"),
     # row 19: no prefix matching
     ("19-train-proto", "train", ["--proto", "8"], "unrecognized arguments: --proto 8"),
     ("19-evaluate-epi", "evaluate", ["--rule", "--epi", "1"], "unrecognized arguments: --epi"),   # 1 is RUN_DIR
@@ -347,10 +347,10 @@ def workspace(tmp_path_factory):
     for name, change in (("qmixwd", {}), ("qmixwd-hidden-32", {"hidden": 32})):
         (W / name).mkdir()
         (W / name / "config.json").write_text(json.dumps({**state["config"], **change}))
-        R.save_checkpoint(W / name, {**state, "config": {**state["config"], **change}})
+        train.save_checkpoint(W / name, {**state, "config": {**state["config"], **change}})
     (W / "qmixwd-no-hidden").mkdir()
     (W / "qmixwd-no-hidden" / "config.json").write_text(json.dumps({"algo": "qmixwd"}))
-    R.save_checkpoint(W / "qmixwd-no-hidden", {**state, "config": {k: v for k, v in state["config"].items()
+    train.save_checkpoint(W / "qmixwd-no-hidden", {**state, "config": {k: v for k, v in state["config"].items()
                                                                      if k != "hidden"}})
     (W / "notes").mkdir()
     (W / "notes" / "a.txt").write_text("a folder that is not a run\n")

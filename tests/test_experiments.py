@@ -379,7 +379,7 @@ def test_the_committed_networks_are_a_runs_networks_without_its_optimizer_state(
     Master and the Worker only, like pretrained/, and evaluates exactly as the run folder does."""
     import dataclasses
     import evaluate
-    from runfolder import make_networks, save_checkpoint
+    from train import make_networks, save_checkpoint
     run = tmp_path / "run"                  # an untrained run folder: its networks, and the state of its optimizers
     run.mkdir()
     cfg = dataclasses.asdict(train.Config(**train.PRESETS["recipe"], out=str(run)))

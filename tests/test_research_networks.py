@@ -7,7 +7,7 @@ from torch.distributions import Normal
 
 from maps import Master, Worker, worker_obs
 from research.networks import LeverWorker, SquashedMaster, ThroughProtoPlan
-from runfolder import make_networks
+from research.networks import make_networks
 
 torch.set_num_threads(1)
 
@@ -144,7 +144,7 @@ def test_route_obs_widens_only_the_first_layers_to_7_features_per_vehicle():
     """Diagnostic g (--route-obs, ours): 7 features per vehicle give the Master 7*N_max = 35 inputs
     and the Worker 7 + d = 11 (its centralized value 11 + 35 = 46); the hidden layers stay
     128-256-128 and 64-32-16-8, the observation statistics cover the 7 features, and
-    runfolder.make_networks builds them from a run's config. ThroughProtoPlan slices such rows
+    research.networks.make_networks builds them from a run's config. ThroughProtoPlan slices such rows
     the same way: its log-probabilities are the plain Worker's."""
     master, worker = make_networks({"proto_dim": 4, "route_obs": True, "obs_norm": True})
     assert widths(master.policy_net) == [35, 128, 256, 128, 4] and widths(master.value_net)[0] == 35

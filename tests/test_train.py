@@ -24,7 +24,6 @@ import pytest
 import torch
 from PIL import Image
 
-import runfolder
 import train
 from conftest import assert_same, like_a_terminal
 from maps import Master, Worker, worker_obs
@@ -566,12 +565,12 @@ ROW = {"episode": 1, "phase": "phase1", "cycle": -1, "scenario": "s01-r0", "succ
 def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_bytes(tmp_path):
     """On resume, RunLog keeps the header and the first `episodes` rows exactly as written, so
     a resumed episodes.csv can equal an uninterrupted one byte for byte."""
-    log = runfolder.RunLog(str(tmp_path))
+    log = train.RunLog(str(tmp_path))
     for n in range(1, 4):
         log.episode({**ROW, "episode": n})
     log.close()
     written = (tmp_path / "episodes.csv").read_bytes()
-    runfolder.RunLog(str(tmp_path), episodes=2, updates=0).close()
+    train.RunLog(str(tmp_path), episodes=2, updates=0).close()
     header_and_two_rows = b"".join(written.splitlines(keepends=True)[:3])
     assert (tmp_path / "episodes.csv").read_bytes() == header_and_two_rows
 
@@ -826,13 +825,13 @@ def test_a_run_ends_with_a_human_summary_and_the_evaluate_command_to_run_next(tm
 def test_the_summarys_success_rate_is_over_the_last_500_training_episodes(tmp_path):
     """100 failures, then 500 successes in Phase 2 (and a Phase 1 that does not count): 100%, not
     the 83% of all 600."""
-    log = runfolder.RunLog(str(tmp_path))
+    log = train.RunLog(str(tmp_path))
     for n in range(1, 611):
         phase = "phase1" if n <= 10 else "phase2"
         log.episode({**ROW, "episode": n, "phase": phase, "cycle": 0, "success": int(n > 110)})
     log.close()
     summary = {"phase1_episodes": 10, "train_episodes": 600, "wall_seconds": 12.3}
-    lines = runfolder.report(smoke(tmp_path), summary).splitlines()
+    lines = train.report(smoke(tmp_path), summary).splitlines()
     assert lines[:2] == ["trained 610 episodes (Phase 1: 10) in 12 s",
                          "training success rate over the last 500 episodes: 100.0%"]
 
