@@ -346,6 +346,40 @@ class IntersectionEnv(gym.Env):
             self.viewer = None
 
 
+
+class Lockstep:
+    """`num_envs` IntersectionEnvs stepped together behind the vector env's interface
+    (vector_env.VectorIntersectionEnv without autoreset): reset(options={"scenarios": one per row}),
+    step((B, k) actions) for the rows still `running`, every result stacked row by row, and a
+    finished row's last observation and info kept. train.py plays on it when vector_env.py is not
+    there: the same episodes, one highway-env simulation per row."""
+
+    def __init__(self, scenarios, n_learners, num_envs, master_reward="min"):
+        self.scenarios, self.n_learners, self.num_envs = list(scenarios), n_learners, num_envs
+        self.envs = [IntersectionEnv(scenarios, n_learners, master_reward) for _ in range(num_envs)]
+        self.running = np.zeros(num_envs, bool)
+
+    def reset(self, *, options):
+        self.last = [env.reset(options={"scenario": s}) for env, s in zip(self.envs, options["scenarios"])]
+        self.running[:] = True
+        return self._stacked()
+
+    def step(self, actions):
+        rewards = {"workers": np.zeros((self.num_envs, self.n_learners)), "master": np.zeros(self.num_envs)}
+        terminated, truncated = np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool)
+        for b in np.flatnonzero(self.running):
+            obs, reward, terminated[b], truncated[b], info = self.envs[b].step(actions[b])
+            self.last[b] = obs, info
+            rewards["workers"][b], rewards["master"][b] = reward["workers"], reward["master"]
+        self.running &= ~(terminated | truncated)
+        obs, info = self._stacked()
+        return obs, rewards, terminated, truncated, info
+
+    def _stacked(self):
+        """(obs, info) of every row, each entry stacked: (B, ...)."""
+        return tuple({key: np.array([part[n][key] for part in self.last]) for key in self.last[0][n]} for n in (0, 1))
+
+
 def episode_stats(info):
     """The §4.4 metrics of one finished episode, from its last info: success, collision, the
     cumulative reward R, the Master's, and the mean travel time of the learners that crossed."""

@@ -27,8 +27,8 @@ import torch
 import env as E
 import scenarios as S
 import train as T
-import vector_env as V
 from maps import proto_plan, worker_obs
+from train import V       # vector_env, or None where it is absent
 
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained")   # committed
 ALGOS = ("maps", "qmixwd", "vn-maddpg")      # config.json's "algo": the method that trained a run
@@ -209,14 +209,17 @@ def main(argv=None):
     scenarios = read_scenarios(args.scenarios) if args.scenarios else S.configurations()
     torch.set_num_threads(1)
 
+    if args.sim == "vector" and V is None:
+        T.fail("--sim vector plays on vector_env.py, which is not here; use --sim highway")
     batched, cfg = None, {}  # batched: --sim vector's actions of all rows at once (default: row by row)
     if args.rule:            # it reads highway-env's vehicles: on the vector env, each row's highway-env view
         from tools.rule import rule_policy as policy
-        name, learners, batched = "rule-based reference", args.learners or 3, V.row_by_row(policy, V.highway_view)
+        name, learners = "rule-based reference", args.learners or 3
+        batched = V and V.row_by_row(policy, V.highway_view)
     elif args.planner:       # on the vector env, every row's search in one batch
         from tools import planner
         name, learners, policy, batched = "privileged planner", args.learners or 3, planner.planner_policy, \
-            planner.vector_policy()
+            V and planner.vector_policy()
     else:
         cfg, policy = load_policy(args.run_dir, args.proto, args.seed)
         run, algo = os.path.basename(os.path.normpath(args.run_dir)), cfg.get("algo", "maps")

@@ -37,9 +37,13 @@ from tqdm import tqdm
 
 import env as E
 import scenarios as S
-import vector_env as V
 from maps import Master, RunningNorm, Worker, proto_plan, worker_obs
 from ppo import RolloutBuffer, concat_batches, ppo_update
+
+try:                      # the episodes as arrays, many at once (vector_env.py); without it env.Lockstep
+    import vector_env as V
+except ImportError:
+    V = None
 
 SEEDS = f"[0, {2 ** 32 - 1}]"     # what every seeded generator here takes (NumPy's np.random.seed)
 
@@ -301,7 +305,10 @@ class Trainer:
         return results
 
     def lockstep_env(self, env, width):
-        """`width` of env's episodes at once: its configurations, k and rewards, each played once."""
+        """`width` of env's episodes at once: its configurations, k and rewards, each played once, on
+        the vector env, or on env.Lockstep's highway-env simulations where vector_env.py is absent."""
+        if V is None:
+            return E.Lockstep(env.scenarios, env.n_learners, width, env.master_reward)
         return V.VectorIntersectionEnv(env.scenarios, env.n_learners, width, env.master_reward, env.route_obs,
                                        autoreset_mode=V.AutoresetMode.DISABLED)
 
@@ -1048,7 +1055,8 @@ def schedule_name(cfg):
 
 @entry_point
 def main(argv=None):
-    V.check_against_highway(S.configurations())    # one line where this machine rounds otherwise; training goes on
+    if V is not None:     # one line where this machine rounds otherwise; training goes on
+        V.check_against_highway(S.configurations())
     return run_command(argv, parse_args, train, schedule_name)
 
 

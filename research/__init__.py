@@ -6,5 +6,5 @@
     python -m research.analyses ...     # the paper's analyses (§5.2, §3.5.2) over seeds
 
 Imports go one way: research imports the six card modules (maps, ppo, env, scenarios, evaluate,
-train), the plumbing (cli, runfolder) and tools/, never the other way round.
+train; train.py's plumbing too) and tools/, never the other way round.
 """
