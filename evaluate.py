@@ -49,8 +49,7 @@ def maps_policy(master, worker, proto="trained", rng=None, use_master=True):
 
 
 def run_algo(run_dir):
-    """The method that trained a run folder: config.json's "algo" (MAPS when it names none, or
-    when there is no readable config.json: load_run then says what is wrong)."""
+    """The method that trained a run folder: config.json's "algo" (none, or no config.json: MAPS)."""
     try:
         with open(os.path.join(run_dir, "config.json")) as f:
             algo = json.load(f).get("algo", "maps")
@@ -64,12 +63,12 @@ def run_algo(run_dir):
 def load_run(run_dir):
     """(config dict, Master, Worker) of a MAPS run folder rebuilt from its checkpoint alone, in
     eval mode: the paper's networks, or research/networks.py's for a run with research settings."""
-    research = T.load_checkpoint(run_dir, needs=("learners", "proto_dim"), config=None)
-    research = set(research["config"]) - {f.name for f in dataclasses.fields(T.Config)}
-    state = T.load_checkpoint(run_dir, needs=("learners", "proto_dim"), config=None if research else T.Config)
+    state = T.load_checkpoint(run_dir, needs=("learners", "proto_dim"), config=None)
     make_networks = T.make_networks
-    if research:
+    if set(state["config"]) - {f.name for f in dataclasses.fields(T.Config)}:
         from research.networks import make_networks
+    else:             # the paper's: its config checked too
+        state = T.load_checkpoint(run_dir, needs=("learners", "proto_dim"))
     with T.checkpoint_fits(run_dir):
         master, worker = make_networks(state["config"])
         master.load_state_dict(state["master"])
@@ -102,15 +101,11 @@ def evaluate(env, policy, episodes, seed, each=False):
     """`episodes` episodes, configurations drawn uniformly with `seed` (or, each=True, every one of
     env's once, in order), played on highway-env: the §4.4 metrics."""
     finals = []
-    for n in range(len(env.scenarios) if each else episodes):
-        if each:
-            obs, info = env.reset(options={"scenario": env.scenarios[n]})
-        else:
-            obs, info = env.reset(seed=seed if n == 0 else None)   # one seeded stream of draws
-        done = False
-        while not done:
+    for n in range(len(env.scenarios) if each else episodes):   # uniform draws: one seeded stream
+        obs, info = env.reset(options={"scenario": env.scenarios[n]}) if each else env.reset(seed=seed if n == 0 else None)
+        terminated = truncated = False
+        while not (terminated or truncated):
             obs, _, terminated, truncated, info = env.step(policy(obs, env))
-            done = terminated or truncated
         finals.append(info)
     return summarize(finals, env.n_learners)
 
@@ -127,7 +122,7 @@ def evaluate_vector(env, policy, episodes, seed, each=False, batched=None):
 
 
 def summarize(finals, learners):
-    """The §4.4 metrics of episodes from their last infos (module docstring)."""
+    """The §4.4 metrics of episodes from their last infos."""
     rows = [E.episode_stats(info) for info in finals]
     travel = [t for info in finals for t in info["travel_time"][info["arrived"]].tolist()]
     episodes, successes = len(rows), sum(r["success"] for r in rows)
@@ -140,7 +135,6 @@ def summarize(finals, learners):
 
 
 def format_table(name, m):
-    """A Table-2-style row under its header."""
     head = f"{'policy':28} {'episodes':>8} {'SR':>6} {'CR':>6} {'collisions':>10} {'timeouts':>8} {'R':>8} {'ATT':>6}"
     row = (f"{name:28} {m['episodes']:8d} {m['success_rate']:6.1%} {m['collision_rate']:6.1%} "
            f"{m['collisions']:10d} {m['timeouts']:8d} {m['mean_reward']:8.1f} {m['avg_travel_time']:6.2f}")
@@ -155,12 +149,11 @@ def as_json(metrics):
 def check_gif(path):
     """--gif PATH, checked before any episode is played: a .gif file in a writable folder."""
     folder = os.path.dirname(path) or "."
-    if not path.lower().endswith(".gif"):
-        T.fail(f"--gif {path}: the file name must end in .gif")
-    if not os.path.isdir(folder):
-        T.fail(f"--gif {path}: no folder {folder}")
-    if os.path.isdir(path) or not os.access(folder, os.W_OK | os.X_OK):
-        T.fail(f"--gif {path}: cannot write {'a folder' if os.path.isdir(path) else 'into ' + folder}")
+    why = ("the file name must end in .gif" if not path.lower().endswith(".gif") else f"no folder {folder}"
+           if not os.path.isdir(folder) else "cannot write a folder" if os.path.isdir(path) else
+           f"cannot write into {folder}" if not os.access(folder, os.W_OK | os.X_OK) else None)
+    if why:
+        T.fail(f"--gif {path}: {why}")
 
 
 def read_scenarios(path):
@@ -178,26 +171,23 @@ def read_scenarios(path):
 @T.entry_point
 def main(argv=None):
     parser = T.Parser(description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("run_dir", nargs="?", default=PRETRAINED, help="run folder with checkpoint.pt")
-    parser.add_argument("--episodes", type=T.number(int, "[1, inf)"), default=argparse.SUPPRESS,
-                        help="evaluation episodes, drawn uniformly (§4.2.4; default: 100)")
-    parser.add_argument("--seed", type=T.number(int, T.SEEDS), default=0, help="seed of the scenario draws")
-    parser.add_argument("--learners", type=T.number(int, f"[1, {E.N_MAX}]"), default=None,
-                        help="learning vehicles (default: the run's; 5 = zero-shot test of §5.3)")
-    parser.add_argument("--scenarios", metavar="FILE", help="scenario JSON file instead of the 72 configurations")
-    parser.add_argument("--each", action="store_true",
-                        help="play every configuration once, in file order, instead of --episodes uniform draws")
-    parser.add_argument("--proto", choices=["trained", "random", "zero"], default="trained",
-                        help="proto-plan at inference (§5.2.1, Eqs. 9-11)")
+    add = parser.add_argument
+    add("run_dir", nargs="?", default=PRETRAINED, help="run folder with checkpoint.pt")
+    add("--episodes", type=T.number(int, "[1, inf)"), default=argparse.SUPPRESS,
+        help="evaluation episodes, drawn uniformly (§4.2.4; default: 100)")
+    add("--seed", type=T.number(int, T.SEEDS), default=0, help="seed of the scenario draws")
+    add("--learners", type=T.number(int, f"[1, {E.N_MAX}]"), default=None,
+        help="learning vehicles (default: the run's; 5 = zero-shot test of §5.3)")
+    add("--scenarios", metavar="FILE", help="scenario JSON file instead of the 72 configurations")
+    add("--each", action="store_true", help="play every configuration once, in file order, instead of --episodes draws")
+    add("--proto", choices=["trained", "random", "zero"], default="trained", help="z at inference (§5.2.1, Eqs. 9-11)")
     reference = parser.add_mutually_exclusive_group()
     reference.add_argument("--rule", action="store_true", help="evaluate the rule-based reference policy instead")
-    reference.add_argument("--planner", action="store_true",
-                           help="evaluate the privileged receding-horizon planner (tools/planner.py) instead")
-    parser.add_argument("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
-    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    parser.add_argument("--sim", choices=["highway", "vector"], default="highway",
-                        help="play the episodes on highway-env one by one, or all at once on the vector env "
-                             "(vector_env.py: the same numbers, checked against highway-env at start-up)")
+    reference.add_argument("--planner", action="store_true", help="evaluate the privileged planner (tools/) instead")
+    add("--gif", metavar="PATH", help="also render the first evaluation episode to a GIF")
+    add("--json", action="store_true", help="print one JSON object instead of the table")
+    add("--sim", choices=["highway", "vector"], default="highway", help="play the episodes on highway-env one by "
+        "one, or all at once on the vector env (vector_env.py: the same numbers, checked at start-up)")
     args = parser.parse_args(argv)
     args.episodes = getattr(args, "episodes", None)      # not given: 100 draws, or --each's one per configuration
     if args.each and args.episodes is not None:
