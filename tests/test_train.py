@@ -396,7 +396,10 @@ def test_lockstep_plays_a_batch_at_once_and_each_episode_keeps_its_own_draws(tmp
     for one, four in zip(updates(runs[1]), updates(runs[4]), strict=True):
         assert one.keys() == four.keys()
         for key in ("master/value_loss", "worker/value_loss"):
-            assert four.get(key) == pytest.approx(one.get(key), rel=1e-4), key
+            if one.get(key) is None:                    # an update where only the Workers learn
+                assert four.get(key) is None, key
+            else:
+                assert four.get(key) == pytest.approx(one.get(key), rel=1e-4), key
 
 
 def without_seconds(progress):
