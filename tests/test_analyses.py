@@ -39,6 +39,7 @@ def test_pca_of_a_constant_proto_plan_has_no_variance_to_explain():
     assert np.isnan(ratio).all()
 
 
+@pytest.mark.slow
 def test_linear_probe_separates_linearly_separable_labels_and_is_at_chance_on_random_ones():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(400, 4))
@@ -96,6 +97,7 @@ def test_proto_plans_are_the_masters_mean_at_each_decision_with_its_danger_label
     assert danger[:steps_per_episode].tolist() == expected_danger
 
 
+@pytest.mark.slow
 def test_report_end_to_end_on_smoke_runs(tmp_path, capsys):
     """research.analyses --no-train over smoke-trained "recipe" and "paper" runs: the report and the
     figures are written where --results says, and each condition's numbers are there."""
@@ -114,6 +116,7 @@ def test_report_end_to_end_on_smoke_runs(tmp_path, capsys):
     assert set(data["made_by"]) == {"commit", "uncommitted_py", "command", "machine", "date"}   # provenance()
 
 
+@pytest.mark.slow
 def test_missing_runs_with_no_train_is_one_error_line(tmp_path):
     """`python -m research.analyses --no-train` with no finished runs, from a shell (where a traceback
     would really show): the whole of stderr is one `error:` line naming the missing variants,

@@ -156,6 +156,7 @@ SMOKE = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
 def test_smoke_run_writes_a_run_folder_that_evaluate_reads(module, tmp_path, recount):
     """A 4-episode run writes the files train.py writes, reproducibly; its greedy policy, loaded
@@ -218,6 +219,7 @@ def test_greedy_policy_takes_each_learners_argmax_over_its_own_kinematics():
     assert E.ACCELERATE == 1 and E.DECELERATE == 0
 
 
+@pytest.mark.slow
 def test_qmixwd_demonstration_stage_is_logged_apart_from_the_budget(tmp_path):
     cfg = qmixwd.Config(**SMOKE[qmixwd], out=str(tmp_path))
     summary = qmixwd.train(cfg)
@@ -231,6 +233,7 @@ def test_qmixwd_demonstration_stage_is_logged_apart_from_the_budget(tmp_path):
     assert (rows[0]["success"], rows[0]["steps"]) == (str(int(expert["success"])), str(expert["steps"]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module,flag,line", [
     ("baselines.qmixwd", "--expert-fraction 2", "error: --expert-fraction must be in [0, 1], got 2.0"),
     ("baselines.vn_maddpg", "--episodes 0", "error: --episodes must be >= 1, got 0")])
@@ -250,6 +253,7 @@ RESUMABLE = {   # 15 and 12 episodes, a checkpoint every 4, one line of updates.
 
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
 def test_ctrl_c_keeps_a_checkpoint_and_resume_equals_the_uninterrupted_run(module, tmp_path, monkeypatch, capsys):
     """Ctrl-C in the 10th episode (the last checkpoint is after the 8th) ends the
@@ -288,6 +292,7 @@ def test_ctrl_c_keeps_a_checkpoint_and_resume_equals_the_uninterrupted_run(modul
     assert_same(state_a, state_b)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
 def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_unfinished(module, tmp_path, monkeypatch,
                                                                                   capsys):
@@ -308,6 +313,7 @@ def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_unfinishe
     assert module.train(module.Config(**cfg, force=True))["train_episodes"] == 4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", [qmixwd, vn_maddpg], ids=["qmixwd", "vn-maddpg"])
 def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(module, tmp_path, capsys):
     """Rewards scaled by 1e35 (a finite, in-range setting) make the TD loss

@@ -374,6 +374,7 @@ def outcomes(workspace, tmp_path_factory):
     return results, before, snapshot(workspace)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, entry, argv, message", CASES, ids=[c[0] for c in CASES])
 def test_bad_input_is_one_error_line_exit_2_and_writes_nothing(name, entry, argv, message, outcomes, workspace):
     """For each row's bad input, the whole of stderr is one line starting `error:`
@@ -393,6 +394,7 @@ def test_bad_input_is_one_error_line_exit_2_and_writes_nothing(name, entry, argv
 
 
 # --- the same from a real shell, where the interpreter itself prints what is not caught --------------
+@pytest.mark.slow
 @pytest.mark.parametrize("argv, line", [
     (["train.py", "--learners", "9"], "error: --learners must be in [1, 5], got 9"),
     (["evaluate.py", "{W}/nope"], "error: no checkpoint at {W}/nope/checkpoint.pt"),
@@ -423,6 +425,7 @@ def read_only(folder):
     return ["unshare", "-m", "sh", "-c", 'mount -t tmpfs -o ro tmpfs "$0" && exec "$@"', str(folder)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("entry", ["train.py", "baselines.qmixwd"])
 def test_out_in_a_read_only_folder_is_one_error_line_before_any_work(entry, tmp_path):
     """`--out` inside a folder that cannot be written is refused at once."""
@@ -437,6 +440,7 @@ def test_out_in_a_read_only_folder_is_one_error_line_before_any_work(entry, tmp_
     assert proc.stderr == f"error: --out {folder / 'run'}: {folder} is not writable\n"
 
 
+@pytest.mark.slow
 def test_a_full_disk_stops_a_run_with_one_line_and_keeps_the_last_checkpoint(tmp_path):
     """Not in the audit: the disk fills up during a run. The write that fails names its file and
     leaves no temporary file; the checkpoint before it is still there; there is no summary.json."""

@@ -68,6 +68,7 @@ def test_priority_to_the_right_yields_to_the_right_only():
         assert act(C.YIELD_RIGHT, 15.0) == (E.DECELERATE if right else E.ACCELERATE)
 
 
+@pytest.mark.slow
 def test_the_reactive_behaviours_give_the_same_outcomes_in_a_batch_and_in_the_env():
     """play (vector_env, all 22 in one batch) and env.IntersectionEnv episodes agree (k = 3)."""
     scenario = S.draw(3000, 4, 3)
@@ -119,6 +120,7 @@ def joint_success(per, pairs, plan):
             and max(per[i][2][q] for i, q in enumerate(plan)) <= min(per[i][1][q] for i, q in enumerate(plan)))
 
 
+@pytest.mark.slow
 def test_predicted_joint_plans_succeed_exactly_when_they_do_in_the_env():
     """Module docstring (solvable): from solo tracks and pair tables, 24 random joint plans (and those
     with a last-sub-step impact) are predicted to succeed exactly when env.IntersectionEnv says so
@@ -168,6 +170,7 @@ def test_the_joint_search_counts_what_enumeration_counts():
         assert (found is None) == (not good) and (found is None or found in good)
 
 
+@pytest.mark.slow
 def test_a_configuration_that_needs_coordination_is_examined_as_such():
     """examine: no simple behaviour, a plan that replays, the chance floor from the count."""
     found = C.examine(S.draw(1000, 36, 3))

@@ -432,6 +432,7 @@ def colours(frame):
     return {tuple(int(c) for c in px) for px in np.unique(frame.reshape(-1, 3), axis=0)}
 
 
+@pytest.mark.slow
 def test_render_draws_learners_green_and_background_blue():
     """env.render(): an (H, W, 3) uint8 frame of road and vehicles, not a blank screen."""
     env = E.IntersectionEnv([BASE_SCENARIOS[0]])
@@ -444,6 +445,7 @@ def test_render_draws_learners_green_and_background_blue():
     env.close()
 
 
+@pytest.mark.slow
 def test_render_draws_crashed_vehicles_red():
     """A collision (Eq. 7's -300 case) is visible in the frame."""
     env = make_env(V("S", 0, "straight", L), V("W", 0, "straight", B))

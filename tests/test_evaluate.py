@@ -79,6 +79,7 @@ def test_always_accelerate_collides_in_every_episode_of_the_same_configurations(
     assert m["mean_reward"] <= -300 + 3 * 50      # at least one -300 (Eq. 7), at most three +50s
 
 
+@pytest.mark.slow
 def test_trained_run_prints_one_json_object_with_the_section_4_4_metrics(run_dir, capsys, recount):
     """`evaluate.py RUN_DIR --json` rebuilds the networks from checkpoint.pt alone (STYLE §5)
     and reports SR, CR, collisions, time-outs, R and ATT: exactly what the Eq. 7 rewards of the
@@ -90,6 +91,7 @@ def test_trained_run_prints_one_json_object_with_the_section_4_4_metrics(run_dir
     assert round(m["success_rate"] * 3) + m["collisions"] + m["timeouts"] == 3
 
 
+@pytest.mark.slow
 def test_five_learners_run_zero_shot_on_the_three_learner_run(run_dir, capsys, recount):
     """§5.3: the 3-learner model drives all 5 vehicles without fine-tuning; the Master's input
     is sized for N_max = 5 from the start (§3.7.1), so only k changes. --learners 5 leaves no
@@ -104,6 +106,7 @@ def test_five_learners_run_zero_shot_on_the_three_learner_run(run_dir, capsys, r
     assert m3["episode_rewards"] != m["episode_rewards"]
 
 
+@pytest.mark.slow
 def test_gif_option_writes_an_animated_gif_of_the_first_episode(run_dir, tmp_path, capsys):
     """--gif renders the first evaluation episode: one frame at reset and 5 per decision
     (env.record_episode), so a T-step episode has 1 + 5 T frames; T from replaying it."""
@@ -188,6 +191,7 @@ def test_missing_run_folder_is_one_error_line(tmp_path, capsys):
     assert line == f"error: no checkpoint at {tmp_path / 'nope' / 'checkpoint.pt'}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["missing run folder", "not a checkpoint", "bad argument"])
 def test_bad_input_from_a_shell_is_one_error_line_on_stderr_and_no_traceback(case, tmp_path):
     """The same as `python evaluate.py ...` in a shell, where a traceback would really show: a
@@ -215,6 +219,7 @@ def test_bad_evaluate_arguments_give_one_argparse_error_line(argv, message, caps
     assert message in error_line(["--rule", *argv], capsys)
 
 
+@pytest.mark.slow
 def test_checkpoint_whose_sizes_do_not_match_its_config_is_one_error_line(run_dir, tmp_path, capsys):
     """A checkpoint trained with d = 4 whose config claims d = 2: the networks rebuilt from the
     config (STYLE §5) cannot take the weights."""
@@ -258,6 +263,7 @@ def test_scenarios_file_that_is_not_json_gives_one_error_line(tmp_path, capsys):
     assert f"{path}: cannot read scenarios" in error_line(["--rule", "--scenarios", str(path)], capsys)
 
 
+@pytest.mark.slow
 def test_the_committed_pretrained_run_prints_the_readmes_table_and_drives_far_better_than_untrained_networks(capsys):
     """`python evaluate.py` with no argument evaluates pretrained/: it loads with weights_only and
     prints exactly the table of the README's "Try it" block (played here with --sim vector, which
@@ -273,6 +279,7 @@ def test_the_committed_pretrained_run_prints_the_readmes_table_and_drives_far_be
     assert episodes == 100 and sr >= 0.3 and round(sr * 100) + collisions + timeouts == 100
 
 
+@pytest.mark.slow
 def test_a_baseline_run_folder_evaluates_like_maps_and_refuses_a_proto_plan(tmp_path, capsys, recount):
     """evaluate.py reads config.json's "algo": a QMIXwD run folder gives the same table as MAPS;
     it has no proto-plan, so --proto zero is one error line."""
@@ -343,6 +350,7 @@ def test_each_plays_every_configuration_once_in_file_order(tmp_path):
     assert len(seen) == 4 and seen != ["g1000-000051", "g1000-000007"] * 2    # seed 0's draws: another order
 
 
+@pytest.mark.slow
 def test_planner_option_evaluates_the_planner_each_once_where_the_rule_collides(tmp_path, capsys):
     """`evaluate.py --planner --scenarios FILE --each`: the planner solves both configurations
     (ATT (6 + 4 + 5 + 3 + 5 + 6) / 6 = 29 / 6; R by Eq. 7: 6 * 55 - 5 * 29 = 185 over the 2 episodes), the
@@ -364,6 +372,7 @@ def test_each_with_episodes_and_rule_with_planner_are_one_error_line(argv, messa
 
 
 # --- the vector env (--sim vector) ----------------------------------------------------------------
+@pytest.mark.slow
 def test_vector_sim_gives_highways_metrics_on_the_pretrained_networks(capsys):
     """--sim vector plays the same episodes in lockstep on vector_env.py (bit-identical physics,
     the networks run row by row): every metric and every episode's reward equals --sim highway's,
@@ -385,6 +394,7 @@ def test_vector_sim_falls_back_to_highway_where_this_machine_rounds_differently(
     assert json.loads(captured.out) == run_json(["--episodes", "3"], capsys)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reference", ["--rule", "--planner"])
 def test_vector_sim_gives_the_privileged_references_highways_metrics(reference, capsys):
     """The rule policy reads each row's highway-env view (vector_env.highway_view), the planner

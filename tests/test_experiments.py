@@ -31,6 +31,7 @@ def test_mean_ci_is_the_t_interval_over_seeds():
     assert X.fmt(10000.0) == "10,000" and X.fmt(0.8841) == "0.884"
 
 
+@pytest.mark.slow
 def test_evaluate_run_keeps_its_evaluations_and_reuses_them(tmp_path, monkeypatch):
     out = tmp_path / "run"
     train.train(train.Config(**train.PRESETS["smoke"], out=str(out)))
@@ -96,6 +97,7 @@ def test_table2_cc_of_an_imitate_run_counts_its_imitation_episodes(tmp_path):
     assert X.evaluate_run(hand_made_run(tmp_path / "short", short))["train"]["first900_collisions"] == 75
 
 
+@pytest.mark.slow
 def test_an_imitate_run_logs_phase_imitate_and_its_cc_is_its_training_collisions(tmp_path):
     """The label the hand-made log above relies on, from a real (3-episode) --imitate run."""
     out = tmp_path / "imitate"
@@ -160,6 +162,7 @@ def test_ray_with_a_bad_address_is_one_error_line(tmp_path, capsys):
 REPO = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_a_sweep_trains_from_any_folder_and_a_failed_run_is_one_line(tmp_path, monkeypatch):
     """Train_run starts the repository's train.py (and baselines/) wherever the
     sweep runs from; the run folders go under the working directory. A run that fails is one
@@ -175,6 +178,7 @@ def test_a_sweep_trains_from_any_folder_and_a_failed_run_is_one_line(tmp_path, m
                                 "error: --clip-range must be a finite number, got nan")
 
 
+@pytest.mark.slow
 def test_an_interrupted_run_of_a_sweep_continues_from_its_checkpoint_and_one_of_other_flags_starts_over(
         tmp_path, monkeypatch):
     """A study's long runs can span sessions: train_run continues a run folder that holds a
@@ -210,6 +214,7 @@ def processes_naming(text):
     return pids
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["local", "ray"])
 def test_ctrl_c_ends_a_sweep_with_one_line_and_exit_130(backend, tmp_path):
     """Ctrl-C (SIGINT to the terminal's process group) while the sweep's first runs train: exit
@@ -245,6 +250,7 @@ def two_configurations(path, first=0):
     return str(path)
 
 
+@pytest.mark.slow
 def test_evaluate_run_adds_the_split_to_its_cache_and_evaluates_only_what_is_missing(tmp_path, monkeypatch):
     """evaluate_run(split=FILE) keeps the 72's cached evaluations and adds each configuration of
     FILE once, with 3 and 5 learners; asked again it reuses them; a split of other content (its
@@ -423,6 +429,7 @@ def test_each_lever_variant_is_the_levers_baseline_plus_its_flags_and_lever_d_st
     assert commands[1][-2:] == ["--init-from", start]
 
 
+@pytest.mark.slow
 def test_every_variants_flags_are_a_valid_config_of_the_command_that_trains_it(tmp_path):
     """Each MAPS variant's flags parse as a config of its entry (X.entry): train.py's when it has
     them all, else research.train's; the baselines take none."""
@@ -437,6 +444,7 @@ def test_every_variants_flags_are_a_valid_config_of_the_command_that_trains_it(t
     assert X.entry("recipe")[-1].endswith("train.py") and X.entry("lever-a") == ["-m", "research.train"]
 
 
+@pytest.mark.slow
 def test_the_levers_command_sweeps_the_lever_variants_into_runs_levers_with_200_evaluation_episodes(monkeypatch):
     """`python -m research.experiments levers` is investigate over LEVERS, with its own root and report
     (results/levers.md, not investigation.md) and the 200 evaluation episodes."""

@@ -3,6 +3,7 @@
 Its predictions are checked against env.step, and it is shown solving a conflict that the rule
 policy of scenarios.py (MAPS §4.2.2's "rule-based policies") fails."""
 import numpy as np
+import pytest
 
 import coordination as C
 import env as E
@@ -101,6 +102,7 @@ def test_planner_policy_returns_one_action_per_learner_like_the_rule_policy():
     assert env.action_space.contains(actions)
 
 
+@pytest.mark.slow
 def test_the_vector_policy_plays_the_planners_episodes():
     """Module docstring: vector_policy, every row searched in one batch, chooses what planner_policy
     chooses: the same outcomes, steps and travel times as env.IntersectionEnv episodes, and
@@ -160,6 +162,7 @@ def closest_approach(scenario, policy):
     return info, gap
 
 
+@pytest.mark.slow
 def test_the_margin_planner_keeps_its_gap_where_the_planner_grazes():
     """Module docstring (margin): on GRAZE both succeed; the planner's learners pass within
     MARGIN of another vehicle, the margin planner's bodies stay at least MARGIN apart throughout."""

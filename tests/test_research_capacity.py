@@ -1,6 +1,7 @@
 """Tests for research/capacity.py: the margin planner's labels, the views the models read and the
 models themselves (the capacity check of docs/ceiling.md)."""
 import numpy as np
+import pytest
 import torch
 
 import env as E
@@ -25,6 +26,7 @@ def test_the_labels_are_the_teachers_and_the_paper_view_is_the_plain_observation
     assert m_obs.shape[1] == E.N_KINEMATICS * E.N_MAX and len(labels) == len(data["label"])
 
 
+@pytest.mark.slow
 def test_the_models_have_the_named_widths_and_a_fit_learns_its_labels():
     """The paper's model is maps.py's networks (Master 20-128-256-128-4, Worker 8-64-32-16-8-2); the
     wide full view reads s^M beside its own state and z; fitting separable labels reaches them."""

@@ -18,6 +18,7 @@ def fake_reference(item):
     return {"success_rate": 0.5, "collisions": 1, "episodes": 2, "learners": k, "avg_travel_time": 5.0}
 
 
+@pytest.mark.slow
 def test_the_ceiling_trains_the_copy_then_rl_from_it_and_reports_both(tmp_path, monkeypatch):
     """4 DAgger episodes (rounds of 2, half the learned round's states labelled) on fresh
     configurations, then 4 RL episodes from the copy: each run folder is named by run and seed,

@@ -20,6 +20,7 @@ def small_fresh_set(tmp_path):
     return fresh
 
 
+@pytest.mark.slow
 def test_the_study_trains_evaluates_and_reports_every_run(tmp_path, monkeypatch, capsys):
     """8 Phase 2 episodes of the recipe on fresh configurations, seed 1, 2 evaluation episodes on
     the 72 and a 2-configuration split: the run folder is named by variant, training set and budget
@@ -193,6 +194,7 @@ def test_the_fresh_table_pools_the_classes_by_their_sizes_and_adds_the_reference
     assert Z.fresh_lines({"runs": {}}) == ["(No fresh set in these results: they predate it.)"]
 
 
+@pytest.mark.slow
 def test_the_plot_draws_every_variant_on_both_training_sets(tmp_path):
     """plot: a run of each variant on each training set at two budgets gives one PNG (each
     variant has a line style and a marker of its own)."""

@@ -29,6 +29,7 @@ def core_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_with_no_switch_a_research_run_is_train_pys_run(core_run, tmp_path):
     """Every research switch is off by default: the same seed gives train.py's episodes, updates
     and networks bit for bit (only config.json names more settings)."""
@@ -48,6 +49,7 @@ def test_bad_research_arguments_exit_nonzero_with_one_error_line(argv, message, 
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_train_py_refuses_research_flags_and_resumes_only_its_own_runs(tmp_path, capsys):
     """train.py has the paper's and the recipe's settings only: a research flag is unknown to it,
     and a research run is resumed by research.train, which says so in one line."""
@@ -61,6 +63,7 @@ def test_train_py_refuses_research_flags_and_resumes_only_its_own_runs(tmp_path,
                                                f"continue it with python -m research.train --resume {tmp_path / 'b'}")
 
 
+@pytest.mark.slow
 def test_init_from_starts_from_another_runs_networks(core_run, tmp_path):
     """--init-from (demonstrations followed by RL, ours): the new run's networks start as the
     given run's final ones, except the Master's exploration, which restarts at --log-std-init; a
@@ -75,6 +78,7 @@ def test_init_from_starts_from_another_runs_networks(core_run, tmp_path):
         R.Player(smoke(tmp_path / "c", init_from=str(src), obs_norm=True))
 
 
+@pytest.mark.slow
 def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
     """--master-ent-coef (ours): a large entropy bonus on the Master's Gaussian widens it (log-std
     rises), while the Workers' updates are the same as without it."""
@@ -88,6 +92,7 @@ def test_master_ent_coef_sets_the_masters_entropy_bonus_alone(tmp_path):
     assert worker_0 == worker_10    # the first update: identical data, identical Worker loss
 
 
+@pytest.mark.slow
 def test_fixed_master_std_keeps_the_log_std_at_its_start_while_the_masters_mean_learns(tmp_path):
     """--fixed-master-std (ours): under an entropy bonus that widens the Gaussian (the test above),
     the log-std stays exactly at --log-std-init, and the Master's mean network still trains."""
@@ -125,6 +130,7 @@ def train_configurations(path, names):
     return str(path)
 
 
+@pytest.mark.slow
 def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path):
     """--scenarios trains on the file's configurations alone; --teacher picks the policy that
     --imitate copies. On g0-000010 of splits/train.json the rule policy collides and the planner
@@ -142,6 +148,7 @@ def test_the_teacher_switch_decides_who_drives_and_labels_the_imitation(tmp_path
     assert updates(tmp_path / "planner")[0]["imitate/samples"] == 2 * (5 + 6 + 3)    # a label per learner-step
 
 
+@pytest.mark.slow
 def test_the_imitation_plays_the_same_episodes_and_labels_one_at_a_time_or_in_lockstep(tmp_path):
     """--imitate's teacher round at --lockstep 1 and 4 (a batch of 4, rows ending apart, then one
     of 2): the same episodes.csv and the same fit, byte for byte. They are highway-env's episodes:
@@ -163,6 +170,7 @@ def test_the_imitation_plays_the_same_episodes_and_labels_one_at_a_time_or_in_lo
     assert updates(tmp_path / "1")[0]["imitate/samples"] == labels
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("what", ["the file", "a renamed copy of one of its configurations",
                                   "a mirrored, rotated, reordered copy of one of its configurations"])
 def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):
@@ -194,6 +202,7 @@ def test_the_test_split_is_never_trained_on(what, tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv, message", [
     (["--teacher", "oracle", "--imitate"], "argument --teacher: invalid choice: 'oracle'"),
     (["--teacher", "planner"], "--teacher is the policy --imitate copies: add --imitate"),
@@ -209,6 +218,7 @@ def test_bad_teacher_or_scenarios_is_one_error_line(argv, message, tmp_path, cap
 
 
 # --- the levers (docs/levers.md) ---------------------------------------------------------
+@pytest.mark.slow
 def test_differentiable_proto_moves_the_masters_policy_in_a_workers_only_cycle_and_nothing_else_of_it(
         tmp_path, monkeypatch):
     """Lever a: in cycle 1 of Algorithm 1 (the Workers learn, the Master's own PPO does not) every
@@ -225,6 +235,7 @@ def test_differentiable_proto_moves_the_masters_policy_in_a_workers_only_cycle_a
         assert moved == {n for n in before if n.startswith("policy_net")}
 
 
+@pytest.mark.slow
 def test_central_value_rows_carry_s_m_its_statistics_learn_and_the_run_evaluates(tmp_path):
     """Lever b: with --central-value the Workers' rows are [kinematics, z, s^M] (4 + 4 + 20), the
     s^M of the Master's own steps; after a run the checkpoint holds the 28-input value net and
@@ -241,6 +252,7 @@ def test_central_value_rows_carry_s_m_its_statistics_learn_and_the_run_evaluates
     assert evaluate.evaluate(E.IntersectionEnv(S.configurations(), 3), policy, 2, 0)["episodes"] == 2
 
 
+@pytest.mark.slow
 def test_prioritized_scenarios_are_the_samplers_draws_in_episode_order_and_survive_resume(tmp_path, monkeypatch):
     """Lever c: episode n plays the configuration the sampler draws with the third word of
     SeedSequence([seed, n]), from the outcomes of the batches before (replayed here from
@@ -296,6 +308,7 @@ def test_vary_learners_draws_k_from_1_to_5_per_phase2_episode_and_the_workers_ge
 
 
 # --- diagnostic g: --route-obs ----------------------------------------------------------
+@pytest.mark.slow
 def test_a_route_obs_run_trains_and_evaluate_py_and_experiments_observe_its_routes(tmp_path, capsys):
     """With --route-obs the run's envs observe 7 features per vehicle, its checkpoint holds a
     35-input Master and an 11-input Worker, and `python evaluate.py RUN` and
@@ -315,6 +328,7 @@ def test_a_route_obs_run_trains_and_evaluate_py_and_experiments_observe_its_rout
     assert [results[k]["learners"] for k in ("k5", "zero")] == [5, 3]
 
 
+@pytest.mark.slow
 def test_route_obs_with_central_value_differentiable_proto_and_obs_norm_trains(tmp_path):
     """--route-obs with levers a and b and --obs-norm: the Workers' rows are [7 features, z, s^M]
     (7 + 4 + 35 = 46), the value net reads all 46, the observation statistics take in 7 columns,
@@ -331,6 +345,7 @@ def test_route_obs_with_central_value_differentiable_proto_and_obs_norm_trains(t
 
 
 # --- --scenarios fresh: a new configuration every episode ----------------------------------
+@pytest.mark.slow
 def test_fresh_configurations_are_the_seeds_own_and_pass_the_cheap_filters():
     """Episode n's fresh configuration comes from its own stream of (seed, n): the same seed gives
     the same configurations, in any batch and order; another seed others. Each passes the gap and
@@ -348,6 +363,7 @@ def test_fresh_configurations_are_the_seeds_own_and_pass_the_cheap_filters():
     assert sum(s.name.endswith("-0") for s in first) < len(first)     # some first draws were refused
 
 
+@pytest.mark.slow
 def test_a_fresh_run_never_plays_a_test_split_configuration_and_ignores_lockstep(tmp_path, monkeypatch):
     """--scenarios fresh refuses any draw that is a configuration of the test split (here a fake
     split holding episode 3's first choice, rotated, mirrored and renamed: it is drawn past), and
@@ -372,6 +388,7 @@ def test_a_fresh_run_never_plays_a_test_split_configuration_and_ignores_lockstep
     assert [name for _, _, name in played[1]] == names and refused.name in names
 
 
+@pytest.mark.slow
 def test_fresh_with_a_switch_that_needs_a_fixed_set_is_one_error_line(tmp_path, capsys):
     argv, message = ["--prioritized-scenarios"], "--prioritized-scenarios scores a fixed set of configurations: not " \
                                                  "with --scenarios fresh"
@@ -414,6 +431,7 @@ def test_the_teacher_labels_only_the_masked_decisions_of_a_learned_round():
         assert clear["label"] == [] and info["steps"] == all_info["steps"] == clear_info["steps"]
 
 
+@pytest.mark.slow
 def test_imitation_on_fresh_configurations_plays_them_and_keeps_the_newest_labels(tmp_path):
     """--imitate --scenarios fresh plays episode n's fresh configuration (fresh_configurations,
     episodes numbered from 0), the same at any --lockstep for the teacher's round; with

@@ -218,12 +218,14 @@ def test_the_72_are_the_committed_configurations_with_their_plans():
     assert all(len({e["draw"] for e in entries[i:i + 4]}) == 1 for i in range(0, 72, 4))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["s01-r0", "s18-r270"])
 def test_a_configuration_of_the_72_needs_coordination_when_re_checked_from_its_json(tmp_path, name):
     """Every filter on two of the 72 (`python scenarios.py` re-checks all 72)."""
     recheck(tmp_path, next(e for e in records(THE_72) if e["name"] == name))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("split, entry", [("test", 0), ("test", -1), ("train", 0)])
 def test_a_configuration_of_a_split_needs_coordination_when_re_checked_from_its_json(tmp_path, split, entry):
     """Every filter on the first and last of the test split and the first of the train split, each
@@ -231,6 +233,7 @@ def test_a_configuration_of_a_split_needs_coordination_when_re_checked_from_its_
     recheck(tmp_path, records(SPLITS[split][0])[entry], draw_seed=SPLITS[split][2])
 
 
+@pytest.mark.slow
 def test_every_committed_plan_succeeds_when_played():
     """Every configuration of the 72 and of both splits with its committed plan, all in one
     vector_env batch (bit for bit env.IntersectionEnv; the generator replayed each in the env)."""
@@ -242,6 +245,7 @@ def test_every_committed_plan_succeeds_when_played():
     assert VE.play_actions(scenarios, 3, actions)["success"].all()
 
 
+@pytest.mark.slow
 def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
     """§4.2.1: a rotation changes only the approach directions, so the rule policy must give the
     same outcome and the same per-learner travel times at 0, 90, 180 and 270 degrees (6 of the
@@ -254,6 +258,7 @@ def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
             assert info["travel_time"].tolist() == runs[0]["travel_time"].tolist(), base.name
 
 
+@pytest.mark.slow
 def test_the_filter_table_names_what_rejects_a_configuration_and_exits_1(tmp_path, capsys):
     """`python scenarios.py --scenarios FILE`: one row per configuration and the counts; a
     configuration a simple behaviour solves is named with it, and the exit status is 1."""
@@ -279,6 +284,7 @@ def test_a_draw_is_five_vehicles_in_the_paper_ranges_with_the_first_3_learning()
             assert 0 <= v.distance <= 75 and round(v.distance * 10) == v.distance * 10
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("split", SPLITS)
 def test_a_split_file_is_the_output_of_its_command_on_a_prefix(split):
     """Each split holds its configurations with 3 learners, in draw order; `--generate 1 --seed S`
@@ -315,6 +321,7 @@ def test_the_rejection_counts_beside_a_file_add_up(path):
 FRESH = ("splits/fresh.json", 1000, 2000)   # --generate 1000 --seed 2000 --all-classes --out splits/fresh.json
 
 
+@pytest.mark.slow
 def test_the_fresh_set_keeps_every_draw_past_the_cheap_filters_each_labelled():
     """--all-classes: every draw in order that passes the gap and background filters is kept, with
     its class; the counts add up (each draw kept or rejected by a cheap filter, the labels
@@ -342,6 +349,7 @@ def test_the_fresh_set_keeps_every_draw_past_the_cheap_filters_each_labelled():
     assert S.shared_configurations(S.load_scenarios(os.path.join(ROOT, path)), test) == 0
 
 
+@pytest.mark.slow
 def test_a_fresh_configuration_is_what_its_label_says_when_re_checked(tmp_path):
     """The first of each class of splits/fresh.json, read back through load_scenarios: a simple one
     is solved in env.IntersectionEnv by every learner taking the behaviour it names; one that needs
@@ -389,6 +397,7 @@ def test_a_copy_turned_mirrored_or_reordered_is_the_same_configuration():
     assert S.shared_configurations(copies + [swapped], [base]) == 4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args", [
     ["--generate", "0"], ["--generate", "2", "--seed", "-1"], ["--generate", "2", "--seed", str(2 ** 32)],
     ["--generate", "2", "--bases", "2"], ["--generate", "2", "--out", "/no/such/folder/split.json"],
@@ -429,6 +438,7 @@ def sampler_with_history():
     return sampler
 
 
+@pytest.mark.slow
 def test_prioritized_sampler_draws_a_failing_configuration_more_often_than_succeeding_ones():
     """PLR's mix by hand, for episode 16: scores (1, 0, 0) -> ranks (1, 2.5, 2.5) (the tie shares
     its mean rank) -> h = (1, 0.4, 0.4), P_S = (5/9, 2/9, 2/9); staleness 16 - (5, 10, 15) =

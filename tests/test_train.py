@@ -95,6 +95,7 @@ def test_which_modules_learn_is_algorithm_1_lines_13_to_19():
         (True, True), (False, True), (True, False), (False, True), (True, False), (False, True)]
 
 
+@pytest.mark.slow
 def test_schedule_is_phase1_joint_then_cycle0_joint_odd_cycles_workers_even_cycles_master(tmp_path, monkeypatch):
     """The whole run: Phase 1 (§3.7.1) first, jointly, then Algorithm 1's cycles, two UpdatePPO
     calls each (4 episodes, one update every 2)."""
@@ -114,6 +115,7 @@ def test_schedule_is_phase1_joint_then_cycle0_joint_odd_cycles_workers_even_cycl
     assert stages(calls) == [("phase2", 0, True, True), ("phase2", 1, False, True)]
 
 
+@pytest.mark.slow
 def test_frozen_module_keeps_its_weights_master_in_cycle_1_workers_in_cycle_2(tmp_path, monkeypatch):
     """The alternation of §3.7 ("freezing the Master ... freezing the Workers"): every update of
     cycle 1 must leave every Master parameter (log_std included) bit-identical and every update
@@ -229,6 +231,7 @@ def test_truncation_bootstraps_the_master_with_v_m_and_each_open_worker_with_the
 
 
 # --- Phase 1 (§3.7.1): until convergence ---------------------------------------------------------
+@pytest.mark.slow
 def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_path, monkeypatch):
     """Phase 1 converges when the success rate over the last --phase1-window episodes reaches
     --phase1-target: with successes 0, 1, 1, 1, 0, ... a window of 3 at target 1 is reached on the
@@ -250,6 +253,7 @@ def test_phase1_stops_once_the_window_reaches_the_target_and_phase2_starts(tmp_p
     assert summary["phase1_converged"] is True and summary["phase1_episodes"] == 4
 
 
+@pytest.mark.slow
 def test_phase1_that_never_converges_runs_its_whole_budget(tmp_path):
     """A window longer than the budget: Phase 1 cannot converge, so it plays all
     --phase1-max-episodes (a target above 1 is refused)."""
@@ -259,6 +263,7 @@ def test_phase1_that_never_converges_runs_its_whole_budget(tmp_path):
 
 
 # --- the run folder --------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_smoke_run_writes_config_episodes_updates_checkpoint_curves_and_summary(smoke_run):
     """A run folder as train.py's docstring promises: the resolved config (STYLE §5), one CSV row
     per episode (Algorithm 1, line 12: "Record episode statistics"), one JSON line per PPO update
@@ -304,6 +309,7 @@ def test_smoke_run_writes_config_episodes_updates_checkpoint_curves_and_summary(
     assert summary["wall_seconds"] > 0
 
 
+@pytest.mark.slow
 def test_same_seed_gives_byte_identical_episodes_csv_and_another_seed_does_not(smoke_run, tmp_path):
     """App. A fixes the seed (42) and §4.2.4 claims "deterministic reproducibility": one seed
     fixes torch's sampling, the PPO shuffles and the scenario draws (STYLE §3, Seeding)."""
@@ -315,6 +321,7 @@ def test_same_seed_gives_byte_identical_episodes_csv_and_another_seed_does_not(s
     assert (tmp_path / "other" / "episodes.csv").read_bytes() != reference
 
 
+@pytest.mark.slow
 def test_ctrl_c_mid_cycle_keeps_a_readable_checkpoint_and_resume_equals_the_uninterrupted_run(
         smoke_run, tmp_path, monkeypatch, capsys):
     """Ctrl-C in the fourth episode of cycle 1 (stage index 2, after one of its updates; episodes are
@@ -383,6 +390,7 @@ def test_master_and_worker_sample_from_the_generator_they_are_given():
     assert_same(samples[0], samples[1], "samples")
 
 
+@pytest.mark.slow
 def test_lockstep_plays_a_batch_at_once_and_each_episode_keeps_its_own_draws(tmp_path):
     """--lockstep 4: a batch's 4 episodes in lockstep on the vector env, the forward passes batched.
     Each episode still draws from its own streams (train.episode_streams), so the configurations
@@ -424,6 +432,7 @@ def assert_same_run(a, b):
 BATCHES = dict(episodes_per_update=3, episodes_per_cycle=5, obs_norm=True, reward_norm=True)
 
 
+@pytest.mark.slow
 def test_a_run_depends_on_its_seed_and_lockstep_alone(tmp_path, monkeypatch):
     """The numbers are the seed's and --lockstep's: a run whose global RNGs (Python's, NumPy's,
     torch's) are drawn from before every group of episodes it plays, and that writes its checkpoint
@@ -469,6 +478,7 @@ def train_interrupted(monkeypatch, cfg, at_update, run=train.train):
     return exit_.value
 
 
+@pytest.mark.slow
 def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_path, monkeypatch, capsys):
     """A checkpoint between batches within a stage (--checkpoint-seconds 0: after
     every update), so Ctrl-C in a long stage (the recipe is one of 10,000 episodes) loses at most
@@ -488,6 +498,7 @@ def test_checkpoints_within_a_stage_and_resume_gives_the_uninterrupted_run(tmp_p
     assert_same_run(reference.out, cfg.out)
 
 
+@pytest.mark.slow
 def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_path, monkeypatch):
     """Phase 1's window spans the checkpoint: with successes 0, 1, 1 | 1, 0, ... (episode by
     episode; '|' is the checkpoint after the first batch of 3) a window of 3 at target 1 is
@@ -510,6 +521,7 @@ def test_phase1_resumed_mid_stage_keeps_the_successes_its_criterion_reads(tmp_pa
     assert_same_run(reference.out, cfg.out)
 
 
+@pytest.mark.slow
 def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error_line(smoke_run, tmp_path, capsys):
     """A run folder written before each episode had its own random streams (its progress has no position within a stage, its
     RNG states are the old global ones) cannot go on with the same numbers: one error line
@@ -528,6 +540,7 @@ def test_resume_of_a_checkpoint_from_before_the_per_episode_streams_is_one_error
     assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_from_a_shell_stops_the_run_cleanly_and_resume_finishes_it(tmp_path):
     """`python train.py` (one process, a batch's episodes in lockstep), and Ctrl-C (SIGINT to the
     whole process group, as a terminal sends it) after its second update: exit 130 with one line
@@ -580,6 +593,7 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
 
 
 # --- bad input: one line, non-zero exit, no traceback ------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("argv, message", [
     (["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     (["--proto-dim", "0"], "--proto-dim must be >= 1"),
@@ -605,6 +619,7 @@ def test_bad_train_arguments_exit_nonzero_with_one_error_line(argv, message, tmp
     assert captured.out == "" and not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_train_script_with_9_learners_exits_2_with_one_error_line_and_no_traceback():
     """The same from a shell: `python train.py --learners 9` (N_max = 5, §3.7.1)."""
     proc = subprocess.run([sys.executable, "train.py", "--learners", "9"], cwd=REPO,
@@ -614,6 +629,7 @@ def test_train_script_with_9_learners_exits_2_with_one_error_line_and_no_traceba
     assert proc.stdout == ""
 
 
+@pytest.mark.slow
 def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_path):
     """`python train.py --resume DIR` on a folder whose checkpoint.pt is garbage (not a torch zip
     file) is one error line like a missing one, not an UnpicklingError traceback."""
@@ -624,6 +640,7 @@ def test_resume_from_a_file_that_is_not_a_checkpoint_gives_one_error_line(tmp_pa
         f"error: --resume: {tmp_path / 'checkpoint.pt'} is not a usable MAPS checkpoint: UnpicklingError\n")
 
 
+@pytest.mark.slow
 def test_force_overwrites_a_finished_run_and_an_overwrite_cut_short_is_visibly_unfinished(smoke_run, tmp_path,
                                                                                           monkeypatch, capsys):
     """A finished run is refused without --force (tests/test_cli.py); with it,
@@ -681,6 +698,7 @@ def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_cl
     assert scale(-300.0) == -10.0
 
 
+@pytest.mark.slow
 def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, monkeypatch):
     """The no-Master control: every Worker state ends in z = 0, no update touches the Master, and
     its weights stay as they were initialized."""
@@ -701,6 +719,7 @@ def test_no_master_feeds_the_workers_zero_and_never_trains_the_master(tmp_path, 
     assert all("master/entropy" not in u for u in updates(cfg.out))
 
 
+@pytest.mark.slow
 def test_joint_schedule_updates_both_modules_in_every_cycle(tmp_path, monkeypatch):
     """--schedule joint: every cycle is like Algorithm 1's cycle 0."""
     calls = spy_on_updates(monkeypatch)
@@ -717,6 +736,7 @@ def normalization_statistics(t):
     return {k: tuple(b.clone() for b in (n.mean, n.var, n.count)) for k, n in norms.items()}
 
 
+@pytest.mark.slow
 def test_normalization_statistics_change_only_at_updates_and_travel_in_the_checkpoint(tmp_path, monkeypatch):
     """--obs-norm / --reward-norm: the running statistics stay frozen while a batch is collected
     (every episode sees the same ones, so a batch is acted on and learned from with the same
@@ -777,6 +797,7 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
     assert torch.equal(state["reward_scale"]["workers"]["count"], last["reward/workers"][2])
 
 
+@pytest.mark.slow
 def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults(tmp_path, monkeypatch, capsys):
     """`python train.py` runs the recipe (docs/investigation.md); `--preset paper` is the paper's
     configuration, which is Config's defaults. Parsing reads only the command line: it gives the
@@ -799,6 +820,7 @@ def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults(tmp
 
 
 # --- what `python train.py` prints ----------------------------------------------------------------
+@pytest.mark.slow
 def test_a_run_ends_with_a_human_summary_and_the_evaluate_command_to_run_next(tmp_path):
     """Without --json, stdout is for people: a line when it starts, naming the schedule it runs
     (Phase 1, then Algorithm 1's cycles), then the episodes, the wall time, the training success rate, the run folder and the exact evaluate.py command (quoted:
@@ -840,6 +862,7 @@ def test_the_summarys_success_rate_is_over_the_last_500_training_episodes(tmp_pa
                          "training success rate over the last 500 episodes: 100.0%"]
 
 
+@pytest.mark.slow
 def test_json_prints_the_config_and_the_summary_as_two_json_lines(tmp_path):
     """--json keeps stdout for scripts: config.json's content, then summary.json's, one line each."""
     proc = run_script("--preset", "smoke", "--cycles", "1", "--out", str(tmp_path), "--json")
@@ -859,6 +882,7 @@ def help_of(flag, argv, capsys):
     return re.search(rf" {flag} (.*?)(?= --[a-z]|$)", text).group(1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv, learning_rate, obs_norm", [
     ([], "0.001", "True"),                         # the default preset: recipe
     (["--preset", "paper"], "0.005", "False"),     # App. A

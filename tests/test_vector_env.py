@@ -26,6 +26,7 @@ def hand(*vehicles, name="hand"):
 
 
 # --- bit-identical to highway-env -------------------------------------------------------------------
+@pytest.mark.slow
 def test_every_state_reward_and_observation_equals_highway_env_step_by_step():
     """Six of the 72 for each k = 1, 3, 5, four of them mostly decelerating, on both sims at once
     (vector_env.lockstep): positions, headings, speeds, target speeds, lanes, crashed flags,
@@ -45,6 +46,7 @@ def test_every_state_reward_and_observation_equals_highway_env_step_by_step():
     assert all(n > 0 for n in outcomes.values()), outcomes
 
 
+@pytest.mark.slow
 def test_play_actions_gives_highway_envs_final_outcomes():
     """play_actions: B episodes once with fixed per-row actions; its final info per row is the one
     env.IntersectionEnv ends the same episode with."""
@@ -210,6 +212,7 @@ LAST_SUB_STEP = Scenario("last-sub-step", (Veh("N", 20, "straight", True), Veh("
                                            Veh("E", 45, "straight", False)))
 
 
+@pytest.mark.slow
 def test_outcomes_predicted_from_vehicles_alone_are_the_episodes_outcomes():
     """predict_outcome (drive_alone + pair_crash over every pair) gives each episode's success,
     collision and step count as the joint simulation does, over a spread of the 72 and two
