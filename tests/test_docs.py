@@ -61,12 +61,14 @@ def test_readme_is_short():
 
 
 def test_readme_test_command_is_what_ci_runs():
-    """The README's first code block: install + train, then exactly .ci/run's last line."""
+    """The README's first code block: install + train, then exactly .ci/run's next-to-last line;
+    .ci/run's last line runs the tests marked slow, which the README's command leaves out."""
     readme = (ROOT / "README.md").read_text()
     block = re.search(r"```bash\n(.*?)```", readme, re.S).group(1).splitlines()
     ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()
     assert block[0].split("#")[0].strip() == "pip install -r requirements.txt && python train.py"
-    assert block[1].split("#")[0].strip() == ci[-1].strip() == "python -m pytest -q"
+    assert block[1].split("#")[0].strip() == ci[-2].strip() == "python -m pytest -q"
+    assert ci[-1].strip() == "python -m pytest -q -m slow"
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
