@@ -74,18 +74,21 @@ def test_the_72_are_the_committed_configurations_with_their_plans():
 
 
 @pytest.mark.parametrize("name", ["s01-r0", "s18-r270"])
+@pytest.mark.slow
 def test_a_configuration_of_the_72_needs_coordination_when_re_checked_from_its_json(tmp_path, name):
     """Every filter on two of the 72 (`python -m tools.generator` re-checks all 72)."""
     recheck(tmp_path, next(e for e in records(THE_72) if e["name"] == name))
 
 
 @pytest.mark.parametrize("split, entry", [("test", 0), ("test", -1), ("train", 0)])
+@pytest.mark.slow
 def test_a_configuration_of_a_split_needs_coordination_when_re_checked_from_its_json(tmp_path, split, entry):
     """Every filter on the first and last of the test split and the first of the train split, each
     the draw it names (`python -m tools.generator --scenarios FILE` re-checks a whole file)."""
     recheck(tmp_path, records(SPLITS[split][0])[entry], draw_seed=SPLITS[split][2])
 
 
+@pytest.mark.slow
 def test_every_committed_plan_succeeds_when_played():
     """Every configuration of the 72 and of both splits with its committed plan, all in one
     vector_env batch (bit for bit env.IntersectionEnv; the generator replayed each in the env)."""
@@ -99,6 +102,7 @@ def test_every_committed_plan_succeeds_when_played():
 
 
 
+@pytest.mark.slow
 def test_the_filter_table_names_what_rejects_a_configuration_and_exits_1(tmp_path, capsys):
     """`python -m tools.generator --scenarios FILE`: one row per configuration and the counts; a
     configuration a simple behaviour solves is named with it, and the exit status is 1."""
@@ -125,6 +129,7 @@ def test_a_draw_is_five_vehicles_in_the_paper_ranges_with_the_first_3_learning()
 
 
 @pytest.mark.parametrize("split", SPLITS)
+@pytest.mark.slow
 def test_a_split_file_is_the_output_of_its_command_on_a_prefix(split):
     """Each split holds its configurations with 3 learners, in draw order; `--generate 1 --seed S`
     prints the file's first configuration byte for byte (the generator keeps draws in order, so
@@ -160,6 +165,7 @@ def test_the_rejection_counts_beside_a_file_add_up(path):
 FRESH = ("splits/fresh.json", 1000, 2000)   # --generate 1000 --seed 2000 --all-classes --out splits/fresh.json
 
 
+@pytest.mark.slow
 def test_the_fresh_set_keeps_every_draw_past_the_cheap_filters_each_labelled():
     """--all-classes: every draw in order that passes the gap and background filters is kept, with
     its class; the counts add up (each draw kept or rejected by a cheap filter, the labels
@@ -187,6 +193,7 @@ def test_the_fresh_set_keeps_every_draw_past_the_cheap_filters_each_labelled():
     assert G.shared_configurations(S.load_scenarios(os.path.join(ROOT, path)), test) == 0
 
 
+@pytest.mark.slow
 def test_a_fresh_configuration_is_what_its_label_says_when_re_checked(tmp_path):
     """The first of each class of splits/fresh.json, read back through load_scenarios: a simple one
     is solved in env.IntersectionEnv by every learner taking the behaviour it names; one that needs
@@ -241,6 +248,7 @@ def test_a_copy_turned_mirrored_or_reordered_is_the_same_configuration():
     ["--generate", "2", "--all-classes", "--five-learners"]],
     ids=["N-0", "seed-minus-1", "seed-2-32", "generate-and-bases", "out-no-folder", "N-not-a-number",
          "bases-0", "scenarios-missing", "all-classes-bases", "all-classes-five"])
+@pytest.mark.slow
 def test_bad_generator_arguments_give_one_error_line_and_exit_2(args):
     """`python -m tools.generator --generate ...` with a bad argument: exit 2, one `error: ...` line on
     stderr, nothing on stdout, no traceback, before any draw."""

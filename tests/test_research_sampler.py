@@ -2,6 +2,7 @@
 --prioritized-scenarios; lever c of docs/levers.md)."""
 
 import numpy as np
+import pytest
 
 from research.sampler import PrioritizedSampler
 
@@ -14,6 +15,7 @@ def sampler_with_history():
     return sampler
 
 
+@pytest.mark.slow
 def test_prioritized_sampler_draws_a_failing_configuration_more_often_than_succeeding_ones():
     """PLR's mix by hand, for episode 16: scores (1, 0, 0) -> ranks (1, 2.5, 2.5) (the tie shares
     its mean rank) -> h = (1, 0.4, 0.4), P_S = (5/9, 2/9, 2/9); staleness 16 - (5, 10, 15) =

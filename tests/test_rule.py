@@ -1,11 +1,14 @@
 """Tests for tools/rule.py: the rule-based reference policy (privileged, centralized; not MAPS)."""
 
+import pytest
+
 import env as E
 import scenarios as S
 from tools import coordination as C
 from tools import rule as R
 
 
+@pytest.mark.slow
 def test_rule_policy_drives_every_rotation_of_a_base_scenario_the_same_way():
     """§4.2.1: a rotation changes only the approach directions, so the rule policy must give the
     same outcome and the same per-learner travel times at 0, 90, 180 and 270 degrees (6 of the
