@@ -207,6 +207,7 @@ def test_the_command_reads_and_validates_a_file(tmp_path, capsys):
     (["--generate", "2"], "unrecognized arguments: --generate 2"),
     (["--js"], "unrecognized arguments: --js")],
     ids=["missing", "bad-field", "not-utf-8", "generator-flag", "abbreviated"])
+@pytest.mark.slow
 def test_bad_input_is_one_error_line_and_exit_2(tmp_path, args, message):
     """A file that cannot be read or validated, or a flag scenarios.py does not take: exit 2, one
     `error: ...` line on stderr, nothing on stdout, no traceback."""
@@ -217,6 +218,7 @@ def test_bad_input_is_one_error_line_and_exit_2(tmp_path, args, message):
     assert len(run.stderr.splitlines()) == 1 and run.stderr.startswith("error: " + message.replace("{T}", str(tmp_path)))
 
 
+@pytest.mark.slow
 def test_scenarios_py_runs_with_env_py_alone_beside_it(tmp_path):
     """Copied into an empty folder with env.py, scenarios.py prints the same lines and JSON, and
     importing it imports nothing else of the project."""
