@@ -366,7 +366,7 @@ def test_same_scenario_and_actions_give_bit_identical_trajectories():
 
 
 def test_reset_with_a_seed_samples_the_same_scenario():
-    """Seeding (STYLE §3): reset(seed=s) draws the scenario from the env's seeded generator,
+    """Seeding: reset(seed=s) draws the scenario from the env's seeded generator,
     so equal seeds give equal scenarios, and different seeds do not all give the same one."""
     scenarios = BASE_SCENARIOS
     a, b = E.IntersectionEnv(scenarios), E.IntersectionEnv(scenarios)

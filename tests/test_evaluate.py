@@ -82,7 +82,7 @@ def test_always_accelerate_collides_in_every_episode_of_the_same_configurations(
 
 @pytest.mark.slow
 def test_trained_run_prints_one_json_object_with_the_section_4_4_metrics(run_dir, capsys, recount):
-    """`evaluate.py RUN_DIR --json` rebuilds the networks from checkpoint.pt alone (STYLE §5)
+    """`evaluate.py RUN_DIR --json` rebuilds the networks from checkpoint.pt alone
     and reports SR, CR, collisions, time-outs, R and ATT: exactly what the Eq. 7 rewards of the
     same episodes recount (conftest.py), so every failure is a collision or a time-out."""
     m = run_json([str(run_dir), "--episodes", "3"], capsys)
@@ -223,7 +223,7 @@ def test_bad_evaluate_arguments_give_one_argparse_error_line(argv, message, caps
 @pytest.mark.slow
 def test_checkpoint_whose_sizes_do_not_match_its_config_is_one_error_line(run_dir, tmp_path, capsys):
     """A checkpoint trained with d = 4 whose config claims d = 2: the networks rebuilt from the
-    config (STYLE §5) cannot take the weights."""
+    config cannot take the weights."""
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     state["config"]["proto_dim"] = 2
     torch.save(state, tmp_path / "checkpoint.pt")

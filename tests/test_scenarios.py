@@ -67,7 +67,7 @@ def test_rotating_a_quarter_turn_moves_each_approach_one_place_clockwise():
 
 @pytest.mark.parametrize("base", S.BASE_SCENARIOS, ids=lambda b: b.name)
 def test_four_quarter_turns_give_back_the_original_vehicles(base):
-    """STYLE §6 paper fact: four rotations give back the original geometry."""
+    """A fact of the paper's rotations (§4.2.1): four quarter turns give back the original geometry."""
     assert S.rotate(base, 4).vehicles == base.vehicles
     assert S.rotate(S.rotate(S.rotate(S.rotate(base, 1), 1), 1), 1).vehicles == base.vehicles
     assert S.rotate(S.rotate(base, 1), 3).rotation == 0

@@ -1,6 +1,6 @@
 """Tests for train.py: Algorithm 1's schedule (MAPS §3.7, Algorithm 1 / alg:joint-training), where
 run_episodes ends each learner's path and bootstraps, Phase 1's early stop (§3.7.1), the run
-folder, seeding, resume after Ctrl-C, the CLI's one-line errors (STYLE §5) and what it prints.
+folder, seeding, resume after Ctrl-C, the CLI's one-line errors and what it prints.
 
 Every run here is the smoke preset: Phase 1 of up to 4 episodes, then 3 cycles x 4 episodes,
 one PPO update every 2 episodes (App. A: "Every 2 Episodes"), i.e. 2 updates per stage.
@@ -264,7 +264,7 @@ def test_phase1_that_never_converges_runs_its_whole_budget(tmp_path):
 # --- the run folder --------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_smoke_run_writes_config_episodes_updates_checkpoint_curves_and_summary(smoke_run):
-    """A run folder as train.py's docstring promises: the resolved config (STYLE §5), one CSV row
+    """A run folder as train.py's docstring promises: the resolved config, one CSV row
     per episode (Algorithm 1, line 12: "Record episode statistics"), one JSON line per PPO update
     with CleanRL-style prefixed keys, a weights_only checkpoint, Fig. 4-style curves and the
     summary with Algorithm 1's collision count c (line 10)."""
@@ -311,7 +311,7 @@ def test_smoke_run_writes_config_episodes_updates_checkpoint_curves_and_summary(
 @pytest.mark.slow
 def test_same_seed_gives_byte_identical_episodes_csv_and_another_seed_does_not(smoke_run, tmp_path):
     """App. A fixes the seed (42) and §4.2.4 claims "deterministic reproducibility": one seed
-    fixes torch's sampling, the PPO shuffles and the scenario draws (STYLE §3, Seeding)."""
+    fixes torch's sampling, the PPO shuffles and the scenario draws."""
     out, _ = smoke_run
     train.train(smoke(tmp_path / "again"))
     train.train(smoke(tmp_path / "other", seed=43))
@@ -606,8 +606,8 @@ def test_resume_cuts_episodes_csv_back_to_the_checkpoint_without_changing_its_by
     (["--resume", "MISSING", "--cycles", "5"], "--resume continues a run with its own config"),
 ])
 def test_bad_train_arguments_exit_nonzero_with_one_error_line(argv, message, tmp_path, capsys):
-    """STYLE §5: "A bad value gives a one-line error and a non-zero exit, not nanoGPT's
-    ValueError traceback". Nothing is trained or written."""
+    """A bad value gives a one-line error and a non-zero exit, never a traceback. Nothing is
+    trained or written."""
     argv = [str(tmp_path / "missing") if a == "MISSING" else a for a in argv]
     with pytest.raises(SystemExit) as exit_:
         train.main(argv if "--resume" in argv else argv + ["--out", str(tmp_path / "run")])
