@@ -14,12 +14,13 @@ coordination are in tools/ (tools/generator.py's docstring says how).
     python scenarios.py --scenarios FILE   # FILE read and validated, its configurations alike
 
 A line names the configuration, then each vehicle: approach, distance [m], turn, L (learner) or B
-(background). A file that cannot be read is one line on stderr, `error: ...`, and exit status 2.
+(background). A file that cannot be read or is no valid scenario file is one line on stderr,
+`error: ...`, and exit status 2.
 
 JSON shape: [{"name": str, "vehicles": [{"approach": "N|E|S|W", "distance": metres,
-"turn": "straight|left|right", "learner": bool}, ...]}, ...]; other fields are kept out of the
-Scenario: --json adds base and rotation, and the generator writes one configuration a line with
-its draw, its plan (one A/D sequence per learner, then accelerate), joint_successes and chance
+"turn": "straight|left|right", "learner": bool}, ...]}, ...]; load_scenarios() ignores other
+fields: --json adds base and rotation, and the generator writes one configuration a line with its
+draw, its plan (one A/D sequence per learner, then accelerate), joint_successes and chance
 (how many of the 1,024^3 joint plans succeed, and that share: a chance floor) and simple_5.
 """
 import argparse

@@ -19,7 +19,7 @@ these). With 5 learners (the zero-shot test) the simple behaviours are checked t
 that succeeds is recorded (simple_5); --five-learners makes that a filter.
 
 The filters, in the order the generator applies them (rejection()):
-  gap         two vehicles on one approach less than 10 m apart (scenarios.validate(): they would overlap);
+  gap         two vehicles on one approach less than 10 m apart (scenarios.validate: they would overlap);
   background  background vehicles collide when they drive alone;
   simple      a simple behaviour succeeds (counted one by one in the counts file);
   unsolvable  no joint plan succeeds.
