@@ -36,7 +36,7 @@ import planner
 import scenarios as S
 import vector_env as V
 from cli import SEEDS, Parser, entry_point, fail, number
-from maps import proto_plan, worker_obs
+from maps import proto_plan
 from runfolder import METHODS, load_run, make_env
 
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained")   # committed
@@ -52,8 +52,8 @@ def maps_policy(master, worker, proto="trained", rng=None, use_master=True):
         z = proto_plan(master, torch.as_tensor(obs["master"]), use_master and proto != "zero").detach()   # (d,), (R, d)
         if proto == "random":
             z = torch.as_tensor(rng.uniform(-1.0, 1.0, z.shape), dtype=torch.float32)
-        s_m = obs["master"][..., None, :] if worker.reads_master_obs else None  # --central-value, --worker-sees-all
-        actions, _, _ = worker.act(worker_obs(obs["workers"], z[..., None, :], s_m), deterministic=True)
+        actions, _, _ = worker.act(worker.observe(obs["workers"], z[..., None, :], obs["master"][..., None, :]),
+                                   deterministic=True)
         return actions.numpy()
     return policy
 

@@ -272,7 +272,7 @@ def stops_cleanly(out, log):
         fail(f"{e}: the run stopped; {out}/checkpoint.pt holds its last checkpoint")
 
 
-RESEARCH_NETWORKS = ("squash", "central_value", "worker_sees_all", "differentiable_proto")   # research/networks.py's
+RESEARCH_NETWORKS = ("squash", "central_value", "worker_sees_all", "differentiable_proto", "route_obs")   # research/networks.py's
 
 
 def make_networks(cfg):
@@ -280,10 +280,9 @@ def make_networks(cfg):
     paper's (maps.py), or a research variant's (research/networks.py) where the config asks for one."""
     if any(cfg.get(k, False) for k in RESEARCH_NETWORKS):
         return importlib.import_module("research.networks").make_networks(cfg)
-    features = E.observed_features(cfg.get("route_obs", False))
     master = Master(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
-                    obs_norm=cfg.get("obs_norm", False), features=features)
-    return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False), features=features)
+                    obs_norm=cfg.get("obs_norm", False))
+    return master, Worker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False))
 
 
 def make_env(cfg, scenarios, learners=None):

@@ -26,7 +26,7 @@ import env as E
 import scenarios as S
 import vector_env as V
 from cli import SEEDS, entry_point, option, validate
-from maps import RunningNorm, proto_plan, worker_obs
+from maps import RunningNorm, proto_plan
 from ppo import RolloutBuffer, concat_batches, ppo_update
 from runfolder import Run, make_networks, parse_run_args, run_command, seed_everything
 
@@ -155,7 +155,6 @@ def run_episodes(venv, master, worker, buffers, streams, reward_scale=None, use_
     drawn = [venv.scenarios[int(seeding.np_random(env_seed)[0].integers(len(venv.scenarios)))]
              for env_seed, _ in streams]
     scenarios = [s if s is not None else d for s, d in zip(scenarios or [None] * len(drawn), drawn)]
-    master_rows = worker.reads_master_obs               # s^M in every Worker row too (maps.worker_obs)
     obs, info = venv.reset(options={"scenarios": scenarios})                             # line 20
     steps, ended = [], np.zeros(venv.num_envs, bool)    # per step, what the running rows did; terminated
     while venv.running.any():
@@ -164,7 +163,7 @@ def run_episodes(venv, master, worker, buffers, streams, reward_scale=None, use_
         m_obs = torch.as_tensor(obs["master"][playing])                          # (R, 4 * N_max)
         m_action, m_log_prob, m_value = master.act(m_obs, generator=row_generators)  # Eq. 5
         z = proto_plan(master, m_obs, use_master, action=m_action)               # (R, d)
-        w_obs = worker_obs(obs["workers"][playing], z[:, None], m_obs[:, None] if master_rows else None)  # Eq. 4
+        w_obs = worker.observe(obs["workers"][playing], z[:, None], m_obs[:, None])  # Eq. 4
         actions, w_log_probs, w_values = worker.act(w_obs, generator=row_generators)  # (R, k), Eq. 6
         step_actions = np.zeros((venv.num_envs, k), int)
         step_actions[playing] = actions.numpy()
@@ -179,7 +178,7 @@ def run_episodes(venv, master, worker, buffers, streams, reward_scale=None, use_
     with torch.no_grad():
         last_master = master.value(m_obs)
         z_mean = proto_plan(master, m_obs, use_master)
-        last_workers = worker.value(worker_obs(obs["workers"], z_mean[:, None], m_obs[:, None] if master_rows else None))
+        last_workers = worker.value(worker.observe(obs["workers"], z_mean[:, None], m_obs[:, None]))
     seen = []
     for b, path in enumerate(episode_paths(steps, venv.num_envs)):
         m_returns = discounted_returns(path["m_reward"], reward_scale["master"].gamma)

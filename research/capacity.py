@@ -51,12 +51,11 @@ import scenarios as S
 import vector_env as V
 from cli import SEEDS, Parser, entry_point, fail, number
 from evaluate import maps_policy, summarize
-from maps import Master
 from research import experiments as X
 from research import scaling as Z
 from research import train as research_train
 from research.imitate import IMITATE_LR, TEACHERS, decisions, imitation_loss, minibatches, play_and_label
-from research.networks import LeverWorker
+from research.networks import LeverMaster, LeverWorker
 from runfolder import atomic_write
 
 EPISODES = 8192      # fresh configurations the planner labels for the fit
@@ -130,7 +129,7 @@ def make_model(options, seed):
     torch.manual_seed(seed)
     features, d = E.observed_features(options.get("route", False)), options.get("proto_dim", 4)
     hidden = options.get("hidden")
-    master = Master(n_max=E.N_MAX, proto_dim=d, features=features, **({"hidden": hidden} if hidden else {}))
+    master = LeverMaster(n_max=E.N_MAX, proto_dim=d, features=features, **({"hidden": hidden} if hidden else {}))
     worker = LeverWorker(proto_dim=d, features=features, n_max=E.N_MAX, sees_all=options.get("sees_all", False),
                          **({"hidden": hidden} if hidden else {}))
     return master, worker

@@ -22,7 +22,7 @@ import env as E
 import evaluate
 import scenarios as S
 import train
-from maps import Master
+from maps import Master, Worker
 
 REPO = Path(__file__).resolve().parent.parent
 # s01 at 0 deg and s03 at 0 deg: the rule crosses all 3 learners, always-accelerate crashes
@@ -124,7 +124,7 @@ def test_gif_option_writes_an_animated_gif_of_the_first_episode(run_dir, tmp_pat
 class CapturingWorker:
     """Stands in for the Worker: records each (k, 4 + d) input and always decelerates."""
 
-    reads_master_obs = False    # neither --central-value nor --worker-sees-all: no s^M in its input
+    observe = Worker.observe    # the paper's rows (Eq. 4): no s^M in its input
 
     def __init__(self):
         self.inputs = []

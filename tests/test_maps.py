@@ -9,7 +9,7 @@ import torch.nn as nn
 
 
 import env as E
-from maps import ACCELERATE, DECELERATE, Master, Worker, worker_obs
+from maps import ACCELERATE, DECELERATE, Master, Worker, proto_plan, worker_obs
 from scenarios import Scenario, V
 
 # Networks this small run fastest on one thread; with several threads on a busy 2-core machine,
@@ -91,7 +91,7 @@ def test_worker_obs_takes_the_envs_numpy_rows_and_a_batch_of_proto_plans_row_by_
     obs = worker_obs(kin, zs)
     assert obs.dtype == torch.float32 and obs.shape == (3, 6)
     assert torch.equal(obs[:, :4], torch.from_numpy(kin)) and torch.equal(obs[:, 4:], zs)
-    assert torch.equal(Worker.worker_obs(kin, zs), obs)      # the same helper, from the class
+    assert torch.equal(Worker().observe(kin, zs, np.ones((3, 20), np.float32)), obs)   # the Worker's rows: no s^M
 
 
 def test_worker_obs_treats_proto_plan_as_data_so_no_gradient_reaches_master():
@@ -101,6 +101,19 @@ def test_worker_obs_treats_proto_plan_as_data_so_no_gradient_reaches_master():
     loss = worker.value(worker_obs(torch.randn(3, 4), z)).sum()
     loss.backward()
     assert all(p.grad is None for p in master.parameters())
+
+
+def test_proto_plan_is_the_tanh_mean_or_the_sampled_action_itself_and_zero_without_a_master():
+    """Eq. 5 / Eq. 9: without an action z is the Master's tanh mean, with its graph; with a sampled
+    action (training) z is that action itself; use_master=False gives zeros of z's shape (Eq. 11)."""
+    torch.manual_seed(0)
+    master, obs = Master(), torch.randn(3, 20)
+    action = master.act(obs)[0]
+    assert torch.equal(master.proto_plan(obs), master(obs)) and master.proto_plan(obs).requires_grad
+    assert master.proto_plan(obs, action) is action and proto_plan(master, obs, action=action) is action
+    assert torch.equal(proto_plan(master, obs), master(obs))
+    assert torch.equal(proto_plan(master, obs, use_master=False, action=action), torch.zeros(3, 4))
+    assert torch.equal(proto_plan(master, obs[0], use_master=False), torch.zeros(4))
 
 
 def test_deterministic_proto_plan_is_tanh_mean_inside_unit_box():

@@ -6,7 +6,7 @@ import torch.nn as nn
 from torch.distributions import Normal
 
 from maps import Master, Worker, worker_obs
-from research.networks import LeverWorker, SquashedMaster, ThroughProtoPlan
+from research.networks import LeverMaster, LeverWorker, SquashedMaster, ThroughProtoPlan
 from runfolder import make_networks
 
 torch.set_num_threads(1)
@@ -19,15 +19,21 @@ def widths(net):
 
 
 def test_variants_that_are_off_are_the_papers_networks_bit_for_bit():
-    """Built from the same seed, a LeverWorker with no option and a Master are maps.py's: the
-    same parameters in the same order, so a research run with no switch trains as train.py does."""
-    for plain, variant in ((Worker, LeverWorker), (Master, SquashedMaster)):
+    """Built from the same seed, a LeverWorker with no option, a LeverMaster and a SquashedMaster
+    are maps.py's: the same parameters in the same order, so a research run with no switch trains
+    as train.py does. Only a LeverWorker that reads s^M appends it to the rows it observes."""
+    for plain, variant in ((Worker, LeverWorker), (Master, LeverMaster), (Master, SquashedMaster)):
         torch.manual_seed(0)
         a = plain().state_dict()
         torch.manual_seed(0)
         b = variant().state_dict()
         assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
     assert not LeverWorker().reads_master_obs and LeverWorker(central_value=True).reads_master_obs
+    kinematics, z, m_obs = torch.randn(3, 4), torch.randn(4), torch.randn(20)
+    assert torch.equal(LeverWorker().observe(kinematics, z, m_obs), worker_obs(kinematics, z))
+    for reader in (LeverWorker(central_value=True), LeverWorker(sees_all=True), LeverWorker(reads_master_obs=True)):
+        rows = reader.observe(kinematics, z, m_obs)
+        assert torch.equal(rows, torch.cat([worker_obs(kinematics, z), m_obs.expand(3, 20)], -1))
 
 
 def test_squashed_master_samples_inside_the_box_and_its_log_prob_has_the_tanh_jacobian():
@@ -37,8 +43,9 @@ def test_squashed_master_samples_inside_the_box_and_its_log_prob_has_the_tanh_ja
     master = SquashedMaster(proto_dim=3, log_std_init=1.0)
     obs = torch.randn(64, 20)
     u, log_prob, _ = master.act(obs)
-    z = master.to_proto_plan(u)
+    z = master.proto_plan(obs, u)
     assert z.abs().max() <= 1 and torch.equal(z, torch.tanh(u))
+    assert torch.equal(master.proto_plan(obs), torch.tanh(master.policy_net(obs)))
     dist = Normal(master.policy_net(obs), master.log_std.exp())
     expected = (dist.log_prob(u) - torch.log(1 - torch.tanh(u.double()) ** 2).float()).sum(-1)
     assert torch.allclose(log_prob, expected, atol=1e-3)
@@ -49,13 +56,16 @@ def test_squashed_master_samples_inside_the_box_and_its_log_prob_has_the_tanh_ja
 
 
 # --- the levers (docs/levers.md) -------------------------------------------------------
+READER = LeverWorker(reads_master_obs=True)     # --differentiable-proto's Worker: its rows carry s^M
+
+
 def worker_rows(seed=0, k=6):
-    """k Worker rows [kinematics, a sampled z, s^M] as run_episode stores them with s^M, their
+    """k Worker rows [kinematics, a sampled z, s^M] as run_episodes stores them with s^M, their
     actions and a Master."""
     torch.manual_seed(seed)
     master, m_obs = Master(), torch.randn(k, 20)
     z = master.act(m_obs)[0]                                    # (k, 4) sampled, off the mean
-    return master, worker_obs(torch.randn(k, 4), z, m_obs), torch.randint(0, 2, (k,))
+    return master, READER.observe(torch.randn(k, 4), z, m_obs), torch.randint(0, 2, (k,))
 
 
 def master_grads(master):
@@ -68,7 +78,7 @@ def test_differentiable_proto_a_worker_loss_gives_the_masters_policy_a_gradient_
     loss on the stored rows (the plain Worker, flag off) leaves every Master gradient at exactly
     nothing. The value loss reaches no Master parameter either way."""
     master, rows, actions = worker_rows()
-    worker = Worker()
+    worker = LeverWorker(reads_master_obs=True)
     log_prob, _, _ = ThroughProtoPlan(master, worker).evaluate_actions(rows, actions)
     (-log_prob.sum()).backward()
     grads = master_grads(master)
@@ -88,7 +98,7 @@ def test_differentiable_proto_keeps_the_values_the_worker_acted_on_so_ppos_ratio
     the mean's: log-probabilities, entropies and values equal the plain Worker's on the stored
     rows, bit for bit up to float rounding."""
     master, rows, actions = worker_rows(1)
-    worker = Worker()
+    worker = LeverWorker(reads_master_obs=True)
     with torch.no_grad():
         through = ThroughProtoPlan(master, worker).evaluate_actions(rows, actions)
         plain = worker.evaluate_actions(rows, actions)
@@ -155,7 +165,8 @@ def test_route_obs_widens_only_the_first_layers_to_7_features_per_vehicle():
     plain_master, plain_worker = make_networks({"proto_dim": 4})
     assert widths(plain_master.policy_net)[0] == 20 and widths(plain_worker.policy_net)[0] == 8
     s_m = torch.randn(6, 35)
-    rows = worker_obs(torch.randn(6, 7), torch.randn(6, 4), s_m[0])      # (6, 7 + 4 + 35)
+    rows = central.observe(torch.randn(6, 7), torch.randn(6, 4), s_m[0])      # (6, 7 + 4 + 35)
+    assert rows.shape == (6, 46)
     actions = torch.tensor([0, 1, 0, 1, 1, 0])
     through = ThroughProtoPlan(master, worker).evaluate_actions(rows, actions)
     torch.testing.assert_close(through[0], worker.evaluate_actions(rows, actions)[0], rtol=0, atol=1e-6)
