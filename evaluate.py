@@ -27,7 +27,7 @@ import torch
 import env as E
 import scenarios as S
 import train as T
-from maps import proto_plan, worker_obs
+from maps import proto_plan
 from train import V       # vector_env, or None where it is absent
 
 PRETRAINED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "pretrained")   # committed
@@ -42,8 +42,8 @@ def maps_policy(master, worker, proto="trained", rng=None, use_master=True):
         z = proto_plan(master, torch.as_tensor(obs["master"]), use_master and proto != "zero").detach()   # (d,), (R, d)
         if proto == "random":
             z = torch.as_tensor(rng.uniform(-1.0, 1.0, z.shape), dtype=torch.float32)
-        s_m = obs["master"][..., None, :] if worker.reads_master_obs else None  # a research Worker's rows
-        actions, _, _ = worker.act(worker_obs(obs["workers"], z[..., None, :], s_m), deterministic=True)
+        actions, _, _ = worker.act(worker.observe(obs["workers"], z[..., None, :], obs["master"][..., None, :]),
+                                   deterministic=True)
         return actions.numpy()
     return policy
 

@@ -49,14 +49,13 @@ import env as E
 import scenarios as S
 import vector_env as V
 from evaluate import maps_policy, summarize
-from maps import Master
 from research import experiments as X
 from research import scaling as Z
 from research import train as research_train
 from research.imitate import IMITATE_LR, TEACHERS, decisions, imitation_loss, minibatches, play_and_label
-from research.networks import LeverWorker
-from train import SEEDS, Parser, atomic_write, entry_point, fail, number
+from research.networks import LeverMaster, LeverWorker
 from tools import planner
+from train import SEEDS, Parser, atomic_write, entry_point, fail, number
 
 EPISODES = 8192      # fresh configurations the planner labels for the fit
 HELD_OUT = 1024      # other fresh configurations, labelled for the held-out accuracy only
@@ -129,7 +128,7 @@ def make_model(options, seed):
     torch.manual_seed(seed)
     features, d = E.observed_features(options.get("route", False)), options.get("proto_dim", 4)
     hidden = options.get("hidden")
-    master = Master(n_max=E.N_MAX, proto_dim=d, features=features, **({"hidden": hidden} if hidden else {}))
+    master = LeverMaster(n_max=E.N_MAX, proto_dim=d, features=features, **({"hidden": hidden} if hidden else {}))
     worker = LeverWorker(proto_dim=d, features=features, n_max=E.N_MAX, sees_all=options.get("sees_all", False),
                          **({"hidden": hidden} if hidden else {}))
     return master, worker
