@@ -16,12 +16,6 @@ and velocities by VELOCITY_SCALE = 20 m/s, the `features_range` of highway-env's
 Kinematics observation, but are not clipped (a 30 m/s vehicle reads 1.5): see the deviations table
 (docs/deviations.md).
 
-Route observation (ours; a diagnostic, not the paper's observation): with
-`route_obs=True` every vehicle's observed features are [x, y, vx, vy, straight, left, right], its
-kinematics and its turn as a one-hot over TURNS, in s^M (N_MAX slots of 7) and in each Worker's
-own state ((k, 7)). The paper's observation holds no route, while the rule policy and the planner
-know every vehicle's; this tests whether that bounds generalization (docs/levers.md, lever g).
-
 Learners for each k (1 <= k <= 5). A scenario lists its learners in order: k smaller than that
 number keeps the first k learners and leaves the other learner slots empty (those vehicles are
 not placed); k larger promotes background vehicles, in table order, to learners (k = 5 in the
@@ -50,7 +44,6 @@ N_MAX = 5                    # vehicles the Master can see (§3.7.1); s^M has N_
 APPROACHES = ("N", "E", "S", "W")    # the Master's slot order (§3.3.1)
 TURNS = ("straight", "left", "right")
 N_KINEMATICS = 4             # observed features per vehicle: [x, y, vx, vy] (Eqs. 2, 4)
-N_ROUTE_FEATURES = N_KINEMATICS + len(TURNS)   # 7: and the turn's one-hot (route_obs; ours)
 INITIAL_SPEED = 20.0         # [m/s] every vehicle at reset, and the background's cruise speed (§4.2.3)
 MAX_DISTANCE = 75.0          # [m] farthest start from the intersection entry (§4.2.3)
 DECELERATE, ACCELERATE = 0, 1    # the Worker's two actions (§3.4.2)
@@ -120,11 +113,6 @@ class Car:
         return exit_lane.local_coordinates(self.body.position)[0] >= ARRIVAL_DISTANCE
 
 
-def observed_features(route_obs=False):
-    """How many features each vehicle's observation has: 4, or 7 with the route (module docstring)."""
-    return N_ROUTE_FEATURES if route_obs else N_KINEMATICS
-
-
 def select_learners(vehicles, n_learners):
     """Which scenario vehicles take part and which learn, for k = n_learners (module docstring).
 
@@ -148,14 +136,13 @@ class IntersectionEnv(gym.Env):
         master_reward: "min" (Eq. 8) or "mean" (the paper's ablation of §3.5.2).
         route_lanes_only: False makes vehicles use highway-env's full closest-lane search
             (stock stepping, for the benchmark).
-        route_obs: every vehicle's observation also carries its route, a one-hot over TURNS
-            (ours: a diagnostic; module docstring).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+    features = N_KINEMATICS      # observed per vehicle (features_of)
 
     def __init__(self, scenarios, n_learners=3, master_reward="min", route_lanes_only=True,
-                 render_mode="rgb_array", route_obs=False):
+                 render_mode="rgb_array"):
         if master_reward not in ("min", "mean"):
             raise ValueError(f"master_reward must be 'min' or 'mean', got {master_reward!r}")
         if not scenarios:
@@ -165,8 +152,7 @@ class IntersectionEnv(gym.Env):
         self.scenarios = list(scenarios)
         self.n_learners = n_learners
         self.master_reward = master_reward
-        self.route_obs = route_obs
-        self.features = features = observed_features(route_obs)
+        features = self.features
         self.vehicle_class = RouteVehicle if route_lanes_only else ControlledVehicle
         self.render_mode = render_mode
         self.network = intersection_network()
@@ -276,15 +262,13 @@ class IntersectionEnv(gym.Env):
         return [x / POSITION_SCALE, y / POSITION_SCALE, vx / VELOCITY_SCALE, vy / VELOCITY_SCALE]
 
     def features_of(self, car):
-        """One vehicle's observed features: its kinematics, and with route_obs its turn's one-hot
-        over TURNS (straight, left, right)."""
-        route = [float(car.turn == turn) for turn in TURNS] if self.route_obs else []
-        return self.kinematics(car.body) + route
+        """One vehicle's observed features (Eqs. 2, 4): its kinematics."""
+        return self.kinematics(car.body)
 
     def _observe(self):
         """s^M (Eqs. 2-3): vehicles on the road by approach N, E, S, W, then nearest to the
         centre first, zero-padded to features * N_MAX; s^{W_i} without z (Eq. 4): each learner's
-        own features (zeros once it has left the road). features: 4, or 7 with route_obs."""
+        own features (zeros once it has left the road)."""
         f = self.features
         on_road = [c for c in self.cars if c.on_road]
         on_road.sort(key=lambda c: (APPROACHES.index(c.approach), np.linalg.norm(c.body.position)))

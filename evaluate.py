@@ -76,9 +76,18 @@ def load_run(run_dir):
     return state["config"], master.eval(), worker.eval()
 
 
+def env_classes(cfg):
+    """(highway-env class, vector env class) that observe as a run's config did: env.py's and
+    vector_env.py's, or for a run that observed routes (research's --route-obs) research/routes.py's."""
+    if cfg.get("route_obs", False):
+        from research.routes import ENVS
+        return ENVS
+    return E.IntersectionEnv, V and V.VectorIntersectionEnv
+
+
 def make_env(cfg, scenarios, learners=None):
     """The env a run's policy plays on, observed as the run was: `learners` learners, or the run's."""
-    return E.IntersectionEnv(scenarios, learners or cfg["learners"], route_obs=cfg.get("route_obs", False))
+    return env_classes(cfg)[0](scenarios, learners or cfg["learners"])
 
 
 def load_policy(run_dir, proto="trained", seed=0):
@@ -110,13 +119,14 @@ def evaluate(env, policy, episodes, seed, each=False):
     return summarize(finals, env.n_learners)
 
 
-def evaluate_vector(env, policy, episodes, seed, each=False, batched=None):
-    """evaluate() played at once on the vector env: the same configurations in the same order, the
-    same per-row policy calls (vector_env.row_by_row), so the same metrics. batched: policy(obs,
-    venv) -> (B, k) for all running rows at once (the planner's batched search: the same actions)."""
-    kwargs = {"master_reward": env.master_reward, "route_obs": env.route_obs}
+def evaluate_vector(env, policy, episodes, seed, each=False, batched=None, venv_class=None):
+    """evaluate() played at once on the vector env (or `venv_class`, env's twin: env_classes): the
+    same configurations in the same order, the same per-row policy calls (vector_env.row_by_row),
+    so the same metrics. batched: policy(obs, venv) -> (B, k) for all running rows at once (the
+    planner's batched search: the same actions)."""
     draws = {} if each else {"draws": episodes, "seed": seed}
-    info = V.play(env.scenarios, env.n_learners, batched or V.row_by_row(policy), **draws, **kwargs)
+    info = V.play(env.scenarios, env.n_learners, batched or V.row_by_row(policy), **draws, venv_class=venv_class,
+                  master_reward=env.master_reward)
     return summarize([{key: value[b] for key, value in info.items()} for b in range(len(info["steps"]))],
                      env.n_learners)
 
@@ -220,13 +230,14 @@ def main(argv=None):
     if any(len(s.vehicles) < learners for s in scenarios):
         given = "--learners" if args.learners else "the rule's default" if args.rule else "the run's"
         T.fail(f"{learners} learners ({given}): some scenarios have fewer vehicles")
+    envs = env_classes(cfg)
     env = make_env(cfg, scenarios, learners)
     with torch.no_grad():
-        vector = args.sim == "vector" and V.check_against_highway(scenarios, learners, route_obs=env.route_obs)
+        vector = args.sim == "vector" and V.check_against_highway(scenarios, learners, envs=envs)
         if args.sim == "vector" and not vector:
             print("evaluating on highway-env instead", file=sys.stderr)
         if vector:
-            metrics = evaluate_vector(env, policy, args.episodes or 100, args.seed, args.each, batched)
+            metrics = evaluate_vector(env, policy, args.episodes or 100, args.seed, args.each, batched, envs[1])
         else:
             metrics = evaluate(env, policy, args.episodes or 100, args.seed, args.each)
         if args.gif:

@@ -308,7 +308,7 @@ class Trainer:
         the vector env, or on env.Lockstep's highway-env simulations where vector_env.py is absent."""
         if V is None:
             return E.Lockstep(env.scenarios, env.n_learners, width, env.master_reward)
-        return V.VectorIntersectionEnv(env.scenarios, env.n_learners, width, env.master_reward, env.route_obs,
+        return V.VectorIntersectionEnv(env.scenarios, env.n_learners, width, env.master_reward,
                                        autoreset_mode=V.AutoresetMode.DISABLED)
 
     def update(self, episodes, phase, cycle):

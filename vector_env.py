@@ -386,7 +386,6 @@ class VectorIntersectionEnv:
         n_learners: k, the Workers' vehicles in every row (1..5).
         num_envs: B, the rows.
         master_reward: "min" (Eq. 8) or "mean" (the ablation of §3.5.2).
-        route_obs: observations carry each vehicle's turn as a one-hot (env.py, diagnostic g).
         autoreset_mode: AutoresetMode.NEXT_STEP (default) or AutoresetMode.DISABLED (module docstring).
 
     State, NumPy arrays of rows x slots (B, 5): x, y [m], heading [rad], speed, target_speed
@@ -396,8 +395,9 @@ class VectorIntersectionEnv:
     (B, k).
     """
 
-    def __init__(self, scenarios, n_learners=3, num_envs=1, master_reward="min", route_obs=False,
-                 autoreset_mode=AutoresetMode.NEXT_STEP):
+    features = E.N_KINEMATICS    # observed per vehicle (_features), as env.IntersectionEnv
+
+    def __init__(self, scenarios, n_learners=3, num_envs=1, master_reward="min", autoreset_mode=AutoresetMode.NEXT_STEP):
         if master_reward not in ("min", "mean"):
             raise ValueError(f"master_reward must be 'min' or 'mean', got {master_reward!r}")
         if not 1 <= n_learners <= E.N_MAX:
@@ -412,8 +412,7 @@ class VectorIntersectionEnv:
         for scenario in self.scenarios:
             place(scenario, n_learners)        # raises now for a scenario with fewer than k vehicles
         self.n_learners, self.num_envs = n_learners, num_envs
-        self.master_reward, self.route_obs, self.autoreset_mode = master_reward, route_obs, autoreset_mode
-        self.features = E.observed_features(route_obs)
+        self.master_reward, self.autoreset_mode = master_reward, autoreset_mode
         self.metadata = {"autoreset_mode": autoreset_mode}
         self.np_random, _ = seeding.np_random()
         shape = (num_envs, SLOTS)
@@ -559,8 +558,7 @@ class VectorIntersectionEnv:
         """(B, 5, f) every slot's observed features (env.IntersectionEnv.features_of)."""
         vx, vy = self.speed * np.cos(self.heading), self.speed * np.sin(self.heading)
         kinematics = [self.x / E.POSITION_SCALE, self.y / E.POSITION_SCALE, vx / E.VELOCITY_SCALE, vy / E.VELOCITY_SCALE]
-        route = [(self.turn == t).astype(float) for t in range(len(E.TURNS))] if self.route_obs else []
-        return np.stack(kinematics + route, -1)
+        return np.stack(kinematics, -1)
 
     def _observe(self):
         """s^M (Eqs. 2-3): each row's vehicles on the road by approach N, E, S, W, then nearest to
@@ -590,13 +588,15 @@ class VectorIntersectionEnv:
 
 
 # --- playing a fixed batch of episodes once ---------------------------------------------------------
-def play(scenarios, n_learners, policy, draws=None, seed=None, **env_kwargs):
+def play(scenarios, n_learners, policy, draws=None, seed=None, venv_class=None, **env_kwargs):
     """One episode of each scenario (row b plays scenarios[b]), or with draws=n, n episodes whose
     scenarios are drawn uniformly from `scenarios` with `seed`, in the order env.IntersectionEnv's
     reset(seed=seed) then reset() draws them; all in lockstep, to their ends, with
-    `policy(obs, venv) -> (B, k) actions`. Returns the final info of every row (as arrays)."""
+    `policy(obs, venv) -> (B, k) actions`, on a VectorIntersectionEnv (or `venv_class`, a
+    subclass). Returns the final info of every row (as arrays)."""
     rows = len(scenarios) if draws is None else draws
-    venv = VectorIntersectionEnv(scenarios, n_learners, rows, autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
+    venv = (venv_class or VectorIntersectionEnv)(scenarios, n_learners, rows, autoreset_mode=AutoresetMode.DISABLED,
+                                                 **env_kwargs)
     obs, info = venv.reset(seed=seed, options=None if draws else {"scenarios": scenarios})
     while venv.running.any():
         obs, _, _, _, info = venv.step(policy(obs, venv))
@@ -827,15 +827,15 @@ def step_differences(henv, h_step, venv, v_step, b):
     return [name for name, (h, v) in pairs.items() if not same(h, v)]
 
 
-def lockstep(scenarios, n_learners, actions, **env_kwargs):
+def lockstep(scenarios, n_learners, actions, envs=None, **env_kwargs):
     """Play row b's scenario with actions[b] (MAX_STEPS, k) in env.IntersectionEnv and in one
-    VectorIntersectionEnv side by side, comparing every state, reward, flag, observation and info
-    after the reset and after every step. Returns {"episodes", "steps", "steps_differing",
-    "outcomes_differing", "outcomes": counts of success, collision and timeout (highway-env's),
-    "first": the first difference, or None}."""
-    venv = VectorIntersectionEnv(scenarios, n_learners, len(scenarios), autoreset_mode=AutoresetMode.DISABLED,
-                                 **env_kwargs)
-    henvs = [E.IntersectionEnv(scenarios, n_learners, **env_kwargs) for _ in scenarios]
+    VectorIntersectionEnv side by side (or in the pair of subclasses `envs`), comparing every
+    state, reward, flag, observation and info after the reset and after every step. Returns
+    {"episodes", "steps", "steps_differing", "outcomes_differing", "outcomes": counts of success,
+    collision and timeout (highway-env's), "first": the first difference, or None}."""
+    henv_class, venv_class = envs or (E.IntersectionEnv, VectorIntersectionEnv)
+    venv = venv_class(scenarios, n_learners, len(scenarios), autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
+    henvs = [henv_class(scenarios, n_learners, **env_kwargs) for _ in scenarios]
     report = {"episodes": len(scenarios), "steps": 0, "steps_differing": 0, "outcomes_differing": 0,
               "outcomes": {"success": 0, "collision": 0, "timeout": 0}, "first": None}
 
@@ -866,7 +866,7 @@ def lockstep(scenarios, n_learners, actions, **env_kwargs):
     return report
 
 
-def check_against_highway(scenarios, n_learners=3, n_episodes=3, seed=0, **env_kwargs):
+def check_against_highway(scenarios, n_learners=3, n_episodes=3, seed=0, envs=None, **env_kwargs):
     """The start-up check: play n_episodes of `scenarios` (spread over the list) with seeded random
     actions, half of them mostly decelerating (the sensitive, nearly stopped cars), in both sims;
     True when every step is bit-identical. Otherwise prints one line saying so and returns False:
@@ -877,7 +877,7 @@ def check_against_highway(scenarios, n_learners=3, n_episodes=3, seed=0, **env_k
     chosen = [s for s in chosen if len(E.select_learners(s.vehicles, n_learners)) >= n_learners] or chosen
     p_accelerate = np.where(np.arange(len(chosen)) % 2 == 0, 0.2, 0.5)[:, None, None]
     actions = (np.random.default_rng(seed).random((len(chosen), E.MAX_STEPS, n_learners)) < p_accelerate).astype(int)
-    report = lockstep(chosen, n_learners, actions, **env_kwargs)
+    report = lockstep(chosen, n_learners, actions, envs, **env_kwargs)
     if report["first"] is not None:
         print(f"warning: the vector env is not bit-identical to highway-env on this machine ({report['first']}): "
               "another CPU or numeric build; numbers reported as highway-env's must come from highway-env")

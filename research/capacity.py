@@ -54,6 +54,7 @@ from research import scaling as Z
 from research import train as research_train
 from research.imitate import IMITATE_LR, TEACHERS, decisions, imitation_loss, minibatches, play_and_label
 from research.networks import LeverMaster, LeverWorker
+from research.routes import N_ROUTE_FEATURES, RouteVectorEnv, observed_features, observing
 from tools import planner
 from train import SEEDS, Parser, atomic_write, entry_point, fail, number
 
@@ -85,7 +86,7 @@ def label(scenarios):
     data, successes = {"master": [], "kinematics": [], "label": []}, []
     for start in range(0, len(scenarios), LOCKSTEP):
         group = scenarios[start:start + LOCKSTEP]
-        venv = V.VectorIntersectionEnv(group, 3, len(group), route_obs=True, autoreset_mode=V.AutoresetMode.DISABLED)
+        venv = RouteVectorEnv(group, 3, len(group), autoreset_mode=V.AutoresetMode.DISABLED)
         for labelled, info in play_and_label(venv, group, TEACHERS[TEACHER]):
             for key in data:
                 data[key].extend(labelled[key])
@@ -118,7 +119,7 @@ def view(data, route):
     ([x, y, vx, vy], the first 4 of the 7: Eqs. 2-4)."""
     m_obs, own = data["master"], data["kinematics"]
     if not route:
-        m_obs = m_obs.reshape(len(m_obs), E.N_MAX, E.N_ROUTE_FEATURES)[..., :E.N_KINEMATICS].reshape(len(m_obs), -1)
+        m_obs = m_obs.reshape(len(m_obs), E.N_MAX, N_ROUTE_FEATURES)[..., :E.N_KINEMATICS].reshape(len(m_obs), -1)
         own = own[:, :E.N_KINEMATICS]
     return torch.as_tensor(m_obs), torch.as_tensor(own), torch.as_tensor(data["label"])
 
@@ -126,7 +127,7 @@ def view(data, route):
 def make_model(options, seed):
     """(Master, Worker) of a model's options, initialized from torch's seed `seed`."""
     torch.manual_seed(seed)
-    features, d = E.observed_features(options.get("route", False)), options.get("proto_dim", 4)
+    features, d = observed_features(options.get("route", False)), options.get("proto_dim", 4)
     hidden = options.get("hidden")
     master = LeverMaster(n_max=E.N_MAX, proto_dim=d, features=features, **({"hidden": hidden} if hidden else {}))
     worker = LeverWorker(proto_dim=d, features=features, n_max=E.N_MAX, sees_all=options.get("sees_all", False),
@@ -166,7 +167,7 @@ def closed_loop(master, worker, use_master, route, scenarios, draws=None, seed=N
     """The §4.4 metrics of the fitted model driving (deterministic, 3 learners) one episode of each
     scenario, or `draws` drawn uniformly with `seed` (evaluate.py's protocol), on the vector env."""
     info = V.play(scenarios, 3, maps_policy(master, worker, use_master=use_master), draws=draws, seed=seed,
-                  route_obs=route)
+                  venv_class=observing(route)[1])
     return X.brief(summarize([{key: value[b] for key, value in info.items()} for b in range(len(info["steps"]))], 3))
 
 

@@ -49,11 +49,10 @@ import env as E
 import scenarios as S
 import train
 import vector_env as V
+from evaluate import env_classes, evaluate, evaluate_vector, load_policy, make_env, run_algo
 from research import train as research_train
-from evaluate import evaluate, evaluate_vector, load_policy, make_env, run_algo
 from train import (SEEDS, InputError, Parser, atomic_write, entry_point, fail, load_checkpoint, moving_average, number,
                    read_episodes, success_rate)
-from evaluate import evaluate, evaluate_vector, load_policy, run_algo
 from tools import planner
 from tools.generator import by_class
 from tools.rule import rule_policy
@@ -261,13 +260,13 @@ def evaluate_classes(cfg, policy, path, batched=None):
     highway-env's, checked at the start; on highway-env if they are not). batched: as
     evaluate.evaluate_vector's."""
     classes, learners = by_class(path), cfg.get("learners", 3)
-    vector = V.check_against_highway([s for group in classes.values() for s in group], learners,
-                                     route_obs=cfg.get("route_obs", False))
+    envs = env_classes(cfg)
+    vector = V.check_against_highway([s for group in classes.values() for s in group], learners, envs=envs)
     results = {}
     with torch.no_grad():
         for name, scenarios in classes.items():
             env = make_env(cfg, scenarios, learners)
-            results[name] = brief(evaluate_vector(env, policy, None, 0, True, batched) if vector
+            results[name] = brief(evaluate_vector(env, policy, None, 0, True, batched, envs[1]) if vector
                                   else evaluate(env, policy, None, 0, True))
     return results
 

@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 import env as E
 from maps import Master, RunningNorm, Worker, mlp, worker_obs
+from research.routes import observed_features
 
 
 class LeverMaster(Master):
@@ -138,7 +139,7 @@ def make_networks(cfg):
     """Master and Worker as a research run's config (a dict, config.json's content) describes
     them: --route-obs's 7 features per vehicle, --squash, --central-value, --worker-sees-all, and
     rows that carry s^M for --differentiable-proto."""
-    features = E.observed_features(cfg.get("route_obs", False))
+    features = observed_features(cfg.get("route_obs", False))
     master_class = SquashedMaster if cfg.get("squash", False) else LeverMaster
     master = master_class(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
                           obs_norm=cfg.get("obs_norm", False), features=features)

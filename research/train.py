@@ -29,6 +29,7 @@ import vector_env as V
 from evaluate import load_run
 from research.imitate import IMITATE_ROUND, imitate
 from research.networks import ThroughProtoPlan, make_networks
+from research.routes import observing
 from research.sampler import PrioritizedSampler
 from tools import generator
 from train import ConfigError, entry_point, fail, option, parse_run_args, run_command, validate
@@ -223,11 +224,12 @@ class Trainer(T.Trainer):
         return master, worker
 
     def make_env(self, learners):
-        env = E.IntersectionEnv(self.configs, learners, self.cfg.master_reward, route_obs=self.cfg.route_obs)
+        env = observing(self.cfg.route_obs)[0](self.configs, learners, self.cfg.master_reward)
         return TeamReward(env) if self.cfg.worker_reward == "team" else env
 
     def lockstep_env(self, env, width):
-        venv = super().lockstep_env(env, width)
+        venv = observing(self.cfg.route_obs)[1](env.scenarios, env.n_learners, width, env.master_reward,
+                                                  autoreset_mode=V.AutoresetMode.DISABLED)
         return TeamReward(venv) if self.cfg.worker_reward == "team" else venv
 
     def job(self, phase, episode):

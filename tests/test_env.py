@@ -207,46 +207,6 @@ def test_a_vehicle_that_crossed_leaves_the_master_state_and_its_worker_state_is_
     assert np.all(obs["workers"][0] == 0)
 
 
-# --route-obs (ours, diagnostic g): the same scenario as FIVE, with mixed turns (a turn
-# does not move a vehicle's start, so the slots are FIVE's: N20, N50, E40, S30, W10)
-ROUTES = (V("W", 10, "left", L), V("N", 50, "straight", L), V("S", 30, "right", L),
-          V("N", 20, "left", B), V("E", 40, "straight", B))
-
-
-def test_route_obs_appends_each_vehicles_turn_as_a_one_hot_in_its_master_slot_and_worker_state():
-    """With route_obs every vehicle reads [x, y, vx, vy, straight, left, right]: s^M is N_MAX slots
-    of 7 in Eq. 2's order, a Worker's own state is (k, 7), its slot of s^M, and the observation
-    space says so. The left-turner W10 reads [0, 1, 0], the straight N50 [1, 0, 0], the
-    right-turner S30 [0, 0, 1]; the kinematics are those without the flag. Still true after a
-    decision."""
-    env, plain = make_env(*ROUTES, route_obs=True), make_env(*ROUTES)
-    assert E.N_ROUTE_FEATURES == 7 and env.features == 7 and plain.features == 4
-    assert env.observation_space["master"].shape == (7 * E.N_MAX,) == (35,)
-    assert env.observation_space["workers"].shape == (3, 7)
-    obs, plain_obs = env._observe(), plain._observe()
-    for _ in range(2):
-        assert obs["master"].shape == (35,) and obs["workers"].shape == (3, 7)
-        slots = obs["master"].reshape(E.N_MAX, 7)
-        assert np.array_equal(slots[:, :4], plain_obs["master"].reshape(E.N_MAX, 4))
-        assert slots[:, 4:].tolist() == [[0, 1, 0], [1, 0, 0], [1, 0, 0], [0, 0, 1], [0, 1, 0]]  # N20 .. W10
-        for learner, slot in enumerate([4, 1, 3]):            # W10 (left), N50 (straight), S30 (right)
-            assert np.array_equal(obs["workers"][learner], slots[slot])
-        assert obs["workers"][:, 4:].tolist() == [[0, 1, 0], [1, 0, 0], [0, 0, 1]]
-        obs, *_ = env.step([E.DECELERATE] * 3)
-        plain_obs, *_ = plain.step([E.DECELERATE] * 3)
-
-
-def test_route_obs_zero_pads_the_slots_after_the_vehicles_present_and_is_off_by_default():
-    """Eq. 3 with 7 features: 3 vehicles fill 21 entries and 14 zeros follow. Without the flag
-    (the default) the observations are the paper's 4 per vehicle, as the tests above check."""
-    vehicles = (V("S", 30, "straight", L), V("E", 40, "left", B), V("N", 50, "right", L))
-    master = make_env(*vehicles, route_obs=True)._observe()["master"]
-    assert np.all(master[21:] == 0) and master[:21].reshape(3, 7)[:, 4:].sum(1).tolist() == [1, 1, 1]
-    default = make_env(*vehicles)
-    assert not default.route_obs and default._observe()["master"].shape == (4 * E.N_MAX,)
-    assert default._observe()["workers"].shape == (2, 4)
-
-
 # --- rewards (Eqs. 7-8) and termination (§3.5.3) ---------------------------------------------------
 def test_a_collision_costs_the_crashed_learners_300_and_terminates_the_episode():
     """Eq. 7 / eq:worker_reward: -R_collision = -300 for each learner in the collision; the

@@ -8,6 +8,7 @@ import env as E
 import scenarios as S
 import vector_env as V
 from research import capacity as C
+from research.routes import N_ROUTE_FEATURES
 
 
 def test_the_labels_are_the_teachers_and_the_paper_view_is_the_plain_observation():
@@ -16,7 +17,7 @@ def test_the_labels_are_the_teachers_and_the_paper_view_is_the_plain_observation
     scenarios = S.configurations()[:4]
     data, success = C.label(scenarios)
     assert success == 1.0                      # the margin planner solves the 72
-    assert data["master"].shape[1:] == (E.N_ROUTE_FEATURES * E.N_MAX,) and data["kinematics"].shape[1:] == (7,)
+    assert data["master"].shape[1:] == (N_ROUTE_FEATURES * E.N_MAX,) and data["kinematics"].shape[1:] == (7,)
     assert set(np.unique(data["label"])) <= {E.DECELERATE, E.ACCELERATE}
     m_obs, own, labels = C.view(data, route=False)
     venv = V.VectorIntersectionEnv(scenarios, 3, 4, autoreset_mode=V.AutoresetMode.DISABLED)

@@ -31,12 +31,12 @@ def test_every_state_reward_and_observation_equals_highway_env_step_by_step():
     """Six of the 72 for each k = 1, 3, 5, four of them mostly decelerating, on both sims at once
     (vector_env.lockstep): positions, headings, speeds, target speeds, lanes, crashed flags,
     pending impacts, rewards, terminated/truncated, both observations and the info, bit for bit,
-    after every step; k = 5 with route_obs and the mean Master reward (Eq. 8's ablation).
+    after every step; k = 5 with the mean Master reward (Eq. 8's ablation).
     Mostly-decelerate episodes are the sensitive ones: nearly stopped cars saturate the steering.
     The sample crashes, times out and succeeds, so the equality covers every way an episode ends."""
     outcomes = {"success": 0, "collision": 0, "timeout": 0}
     mixes = [MIXES["mostly-decelerate"]] * 4 + [MIXES["uniform"], MIXES["mostly-accelerate"]]
-    for k, variant in ((1, {}), (3, {}), (5, {"route_obs": True, "master_reward": "mean"})):
+    for k, variant in ((1, {}), (3, {}), (5, {"master_reward": "mean"})):
         scenarios = configurations()[k::12][:6]       # a spread over the bases and rotations
         actions = np.concatenate([random_actions(1, k, p, seed=k + n) for n, p in enumerate(mixes)])
         report = V.lockstep(scenarios, k, actions, **variant)
