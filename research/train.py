@@ -134,7 +134,7 @@ def held_out_forms():
 def fresh_stream(seed, episode):
     """The tools.generator.draw stream of episode number `episode`'s fresh configuration (ours): the
     fourth word of SeedSequence([seed, episode]) (train.episode_streams uses the first two,
-    Player.job the third) with its top bit set, so it is never one of the 32-bit seeds the splits
+    Trainer.job the third) with its top bit set, so it is never one of the 32-bit seeds the splits
     were drawn from (splits/72.json: 72, test.json: 1000, train.json: 0, fresh.json: 2000)."""
     return int(np.random.SeedSequence([seed, episode]).generate_state(4, np.uint64)[3]) | 1 << 63
 
