@@ -285,9 +285,9 @@ class Trainer:
 
     def play(self, phase, episodes, learn_master, learn_workers, scenarios=None):
         """Lines 6-8 for the episode numbers `episodes` of `phase`: ExecuteEpisode for each, with
-        its trajectory in fresh buffers (line 2) for the modules that learn; cfg.lockstep at a
-        time, on the vector env. Returns, per episode, its
-        statistics, a batch per learning module (None for the other) and the returns it saw."""
+        its trajectory in fresh buffers (line 2) for the modules that learn, cfg.lockstep at a time
+        (lockstep_env). Returns, per episode, its statistics, a batch per learning module (None for
+        the other) and the returns it saw."""
         cfg, env, results = self.cfg, self.envs[phase], []
         for start in range(0, len(episodes), cfg.lockstep):
             chunk = episodes[start:start + cfg.lockstep]
