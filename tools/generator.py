@@ -311,7 +311,7 @@ def print_table(rows):
 
 @entry_point
 def main(argv=None):
-    parser = Parser(description=__doc__.split("\n")[0])
+    parser = Parser(description=__doc__.split("\n")[0], prog="python -m tools.generator")
     parser.add_argument("--scenarios", metavar="FILE", help="check the configurations of FILE instead of the 72")
     parser.add_argument("--generate", type=number(int, "[1, inf)"), metavar="N",
                         help="draw configurations until N need coordination")
