@@ -14,7 +14,6 @@ import pytest
 import torch
 
 import env as E
-import scenarios as S
 import train
 from maps import Master, Worker
 from research import analyses as A

@@ -8,7 +8,6 @@ mean R = 165 - 15 ATT exactly.
 """
 import json
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
