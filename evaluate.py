@@ -106,17 +106,21 @@ def load_policy(run_dir, proto="trained", seed=0):
     return cfg, maps_policy(master, worker, proto, np.random.default_rng(seed), cfg.get("master", True))
 
 
-def evaluate(env, policy, episodes, seed, each=False):
-    """`episodes` episodes, configurations drawn uniformly with `seed` (or, each=True, every one of
-    env's once, in order), played on highway-env: the §4.4 metrics."""
-    finals = []
+def play_episodes(env, policy, episodes, seed, each=False):
+    """Yield the last info of each of `episodes` episodes, configurations drawn uniformly with
+    `seed` (or, each=True, every one of env's once, in order), played on highway-env; while an
+    episode's info is out, env still holds its vehicles as they ended (env.cars)."""
     for n in range(len(env.scenarios) if each else episodes):   # uniform draws: one seeded stream
         obs, info = env.reset(options={"scenario": env.scenarios[n]}) if each else env.reset(seed=seed if n == 0 else None)
         terminated = truncated = False
         while not (terminated or truncated):
             obs, _, terminated, truncated, info = env.step(policy(obs, env))
-        finals.append(info)
-    return summarize(finals, env.n_learners)
+        yield info
+
+
+def evaluate(env, policy, episodes, seed, each=False):
+    """The §4.4 metrics of play_episodes(env, policy, episodes, seed, each)."""
+    return summarize(list(play_episodes(env, policy, episodes, seed, each)), env.n_learners)
 
 
 def evaluate_vector(env, policy, episodes, seed, each=False, batched=None, venv_class=None):

@@ -472,10 +472,8 @@ def write_report(name, lines, data):
     """results/NAME.md (the lines) and results/NAME.json (data, with its "made_by" record)."""
     data = {**data, "made_by": provenance()}
     os.makedirs("results", exist_ok=True)
-    with open(f"results/{name}.md", "w") as f:
-        f.write("\n".join(lines) + "\n")
-    with open(f"results/{name}.json", "w") as f:
-        json.dump(data, f, indent=1)
+    atomic_write(f"results/{name}.md", lambda f: f.write("\n".join(lines) + "\n"))
+    atomic_write(f"results/{name}.json", lambda f: json.dump(data, f, indent=1))
     print("\n".join(lines))
 
 
