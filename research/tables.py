@@ -20,6 +20,7 @@ from research.experiments import (PAPER_TABLE2, TABLE2, TABLE2_NAMES, VARIANTS, 
                                   fmt, generalization_table, split_summary)
 from research.capacity import capacity_lines
 from research.ceiling import RUNS as CEILING_RUNS, ceiling_lines
+from research.failures import summary_lines as failures_lines
 from research.scaling import (VARIANTS as SCALING_VARIANTS, cost_lines, fresh_lines, groups as scaling_groups,
                               scaling_lines, sweep_lines)
 
@@ -36,14 +37,14 @@ DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "vari
               "generalization": "docs/results.md", "planner": "docs/scenarios.md", "levers": "docs/levers.md",
               "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md", "scaling-cost": "docs/speed.md",
               "scaling-fresh": "docs/scaling.md", "targets": "docs/results.md",
-              "ceiling": "docs/ceiling.md", **{name: "docs/ceiling.md" for name in CAPACITY},
+              "ceiling": "docs/ceiling.md", **{name: "docs/ceiling.md" for name in CAPACITY}, "failures": "docs/failures.md",
               **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
            "scaling": ["scaling"], "scaling-sweep": ["scaling"], "scaling-cost": ["scaling"], "ceiling": ["ceiling"],
            "scaling-fresh": ["scaling"], "targets": ["table2", "generalization", "scaling", "ceiling"],
-           **{name: [name] for name in CAPACITY},
+           **{name: [name] for name in CAPACITY}, "failures": ["failures"],
            "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
 PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
@@ -460,9 +461,10 @@ def targets_table(data, pretrained):
 
 def load_results(results):
     """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json,
-    levers.json, scaling.json, ceiling.json and the capacity checks' (CAPACITY)."""
+    levers.json, scaling.json, ceiling.json, the capacity checks' (CAPACITY) and failures.json."""
     data = {}
-    for name in ("table2", "investigation", "analyses", "generalization", "levers", "scaling", "ceiling", *CAPACITY):
+    for name in ("table2", "investigation", "analyses", "generalization", "levers", "scaling", "ceiling", *CAPACITY,
+                 "failures"):
         with open(f"{results}/{name}.json") as f:
             data[name] = json.load(f)
     return data
@@ -502,6 +504,7 @@ def doc_tables(root="."):
               "scaling": scaling_lines(data["scaling"]), "scaling-sweep": sweep_lines(data["scaling"]),
               "scaling-cost": cost_lines(data["scaling"]), "scaling-fresh": fresh_lines(data["scaling"]),
               "ceiling": ceiling_lines(data["ceiling"]), **{name: capacity_lines(data[name]) for name in CAPACITY},
+              "failures": failures_lines(data["failures"]),
               "targets": targets_table(data, f"{root}/pretrained")}
     for name, lines in tables.items():
         label = made_by({source: data[source] for source in SOURCES[name]})
