@@ -26,7 +26,6 @@ alike; the failures per base scenario), then one row per configuration, one colu
 the most-failed first. `python -m research.tables` renders the summary into docs/failures.md.
 """
 import collections
-import itertools
 import json
 import os
 import shlex
@@ -92,7 +91,7 @@ def outcomes(env, policy):
     env.scenarios once (evaluate.play_episodes with each=True: the metrics are evaluate.evaluate's),
     env's vehicles made Touching. outcome: "success", "collision" or "timeout"; steps: the decisions
     taken; crashed: crashed_cars for a collision, [] otherwise."""
-    if env.vehicle_class is not E.RouteVehicle:
+    if not issubclass(env.vehicle_class, E.RouteVehicle):
         raise ValueError(f"the env's vehicles are {env.vehicle_class.__name__}, not env.RouteVehicle")
     env.vehicle_class = Touching
     records, finals = {}, []
