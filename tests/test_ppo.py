@@ -289,9 +289,9 @@ def test_update_rejects_values_of_shape_b_by_1():
 
 
 def test_value_norm_takes_the_value_loss_on_standardized_returns_so_their_scale_does_not_matter():
-    """value_norm (MAPPO's ValueNorm, Yu et al. 2022; python -m research.train --central-value): the statistics
-    take in the batch's returns, and the value loss compares standardized predictions and
-    returns. A Worker whose value head predicts the standardized return, updated on returns R and
+    """value_norm (MAPPO's ValueNorm, Yu et al. 2022; research.train's --central-value): the
+    statistics take in the batch's returns, and the value loss compares standardized predictions
+    and returns. A Worker whose value head predicts the standardized return, updated on returns R and
     on 1000 R + 50 (SGD, no clipping), takes the same steps and reports the same value loss; with
     no value_norm the same update on 1000 R + 50 moves its value net elsewhere."""
     from research.networks import LeverWorker
