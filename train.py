@@ -17,16 +17,19 @@ the research switches by subclassing Trainer.
 """
 import argparse
 import contextlib
+import copy
 import csv
 import dataclasses
 import functools
 import io
 import json
 import math
+import multiprocessing
 import os
 import pickle
 import random
 import shlex
+import signal
 import sys
 import time
 
@@ -86,6 +89,11 @@ class Config:
     episodes_per_cycle: int = option(300, "episodes per cycle (App. A)", "[1, inf)")
     schedule: str = option("alternate", "alternate: Algorithm 1; joint: both modules learn in every cycle (ours)",
                            choices=("alternate", "joint"))
+    play_ahead: bool = option(False, "play each batch before the previous batch's PPO update, with the parameters "
+                              "from before it: the modules act one update behind, so playing and learning can "
+                              "overlap (ours; PlayAhead)")
+    cores: int = option(1, "2: the batch played ahead plays in a second process, on another core, while this one "
+                        "learns: the same numbers as 1 (ours; needs --play-ahead)", "[1, 2]")
     # incremental protocol (§3.7.1); the convergence criterion is ours
     phase1: bool = option(True, "run Phase 1 (1 learner) before Phase 2 (§3.7.1)")
     phase1_window: int = option(50, "Phase 1 converges when the success rate over this many episodes ...", "[1, inf)")
@@ -108,7 +116,7 @@ class Config:
               "incremental protocol (Phase 1)": "phase1", "I/O": "seed"}    # --help's groups: their first field
 
     def __post_init__(self):
-        validate(self)
+        validate(self, [(self.cores == 1 or self.play_ahead, "--cores 2 plays a batch ahead: add --play-ahead")])
         self.out = self.out or f"runs/seed{self.seed}"
 
 
@@ -264,6 +272,7 @@ class Trainer:
         adam = lambda net: torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.master_opt, self.worker_opt = adam(self.master), adam(self.worker)
         self.generator = torch.Generator().manual_seed(cfg.seed)     # the PPO minibatch shuffles
+        self.ahead = PlayAhead(self)           # the batch played ahead (cfg.play_ahead)
         self.run = Run(cfg, self, resume)      # the run folder, the counters and the checkpoint
 
     def make_networks(self):
@@ -348,6 +357,72 @@ class Trainer:
             ent_coef=cfg.ent_coef, max_grad_norm=cfg.max_grad_norm, generator=self.generator), **settings})
 
 
+class PlayAhead:
+    """The batch after the current one, started before the current batch's PPO update (cfg.play_ahead,
+    ours): it plays with the parameters from before that update, so the modules act one update
+    behind the learner, as the actors of IMPALA and APPO do, and PPO's ratio to the log-probabilities
+    they stored corrects for it. With cfg.cores = 2 a forked copy of the trainer plays it on the
+    second core while this process learns; with 1 it plays at once, here: the same numbers, since
+    Trainer.play reads nothing but the state it is given. The state it started from goes into
+    checkpoint.pt (`state`), so a resumed run plays the batch again from it."""
+
+    def __init__(self, trainer):
+        self.trainer, self.state, self.played, self.child = trainer, None, None, None
+
+    def start(self, *batch):
+        """Start trainer.play(*batch) from the trainer's state as it is now."""
+        self.state = copy.deepcopy(self.trainer.state_dict())
+        if self.trainer.cfg.cores == 1:
+            self.played = self.trainer.play(*batch)
+        else:
+            self.connect().send_bytes(pickle.dumps((self.state, batch)))
+
+    def take(self, *batch):
+        """The episodes of `batch`: the batch started ahead (or, after --resume, played again from
+        the state it started from), else played now."""
+        if self.state is None:
+            return self.trainer.play(*batch)
+        if self.played is None and self.child is not None:
+            ok, self.played = pickle.loads(self.child[1].recv_bytes())
+            if not ok:
+                raise self.played
+        if self.played is None:                                          # resumed: play it again
+            now = copy.deepcopy(self.trainer.state_dict())
+            self.trainer.load_state_dict(self.state)
+            self.played = self.trainer.play(*batch)
+            self.trainer.load_state_dict(now)
+        episodes, self.state, self.played = self.played, None, None
+        return episodes
+
+    def connect(self):
+        """The second process (forked once, at the first batch it plays) and this end of its pipe."""
+        if self.child is None:
+            here, there = multiprocessing.Pipe()
+            process = multiprocessing.get_context("fork").Process(target=self.serve, args=(there,), daemon=True)
+            process.start()
+            self.child = (process, here)
+        return self.child[1]
+
+    def serve(self, connection):
+        """The second process: play each batch it is sent from the state sent with it, send it back."""
+        signal.signal(signal.SIGINT, signal.SIG_IGN)          # Ctrl-C is the first process's to handle
+        torch.set_num_threads(1)
+        while True:
+            state, batch = pickle.loads(connection.recv_bytes())
+            try:
+                self.trainer.load_state_dict(state)
+                answer = (True, self.trainer.play(*batch))
+            except Exception as error:
+                answer = (False, error)
+            connection.send_bytes(pickle.dumps(answer))
+
+    def close(self):
+        if self.child is not None:
+            self.child[0].terminate()
+            self.child[0].join()
+            self.child = None
+
+
 def which_modules_learn(cycle):
     """(update the Master?, update the Workers?) in `cycle`: Algorithm 1, lines 13-19."""
     if cycle == 0:
@@ -387,7 +462,7 @@ def algorithm_1(trainer, phase, cycles, episodes_per_cycle, schedule=which_modul
             first = progress["episode"] + 1
             size = min(cfg.episodes_per_update, episodes_per_cycle - progress["stage_episodes"])
             with run.playing():
-                episodes = trainer.play(phase, range(first, first + size), learn_master, learn_workers)  # lines 7-8
+                episodes = trainer.ahead.take(phase, range(first, first + size), learn_master, learn_workers)  # 7-8
             for n, episode in enumerate(episodes):
                 run.log_episode(phase, cycle, episode["stats"])               # lines 9-12: c and S
                 if converged is not None:
@@ -396,6 +471,10 @@ def algorithm_1(trainer, phase, cycles, episodes_per_cycle, schedule=which_modul
                     if stop:
                         episodes = episodes[:n + 1]
                         break
+            left = episodes_per_cycle - progress["stage_episodes"]
+            if cfg.play_ahead and left and not stop:        # the next batch, before this one's update (ours)
+                trainer.ahead.start(phase, range(first + size, first + size + min(cfg.episodes_per_update, left)),
+                                    learn_master, learn_workers)
             trainer.update(episodes, phase, cycle)                               # lines 13-19
         if converged is not None:          # how long Phase 1 ran and whether it converged (summary.json)
             progress.update(phase1_episodes=progress["stage_episodes"], phase1_converged=stop)
@@ -422,7 +501,8 @@ def train(cfg, resume=False, make_trainer=Trainer):
     trainer = make_trainer(cfg, resume)
     progress = trainer.run.progress
     phase1_episodes = progress["phase1_episodes"] if progress["stage"] else cfg.phase1_max_episodes
-    with trainer.run.going(cfg.phase1 * phase1_episodes + cfg.cycles * cfg.episodes_per_cycle):
+    with trainer.run.going(cfg.phase1 * phase1_episodes + cfg.cycles * cfg.episodes_per_cycle), \
+            contextlib.closing(trainer.ahead):
         if cfg.phase1 and progress["stage"] == 0:
             phase1(trainer)
         schedule = which_modules_learn if cfg.schedule == "alternate" else joint
@@ -810,7 +890,7 @@ class Run:
         generator. Python's, NumPy's and torch's global RNGs are seeded (torch's draws the initial
         weights) but never drawn in training."""
         return {"config": dataclasses.asdict(self.cfg), **self.trainer.state_dict(), "progress": dict(self.progress),
-                "rng": {"ppo": self.trainer.generator.get_state()}}
+                "rng": {"ppo": self.trainer.generator.get_state()}, "ahead": self.trainer.ahead.state}
 
     def load_state_dict(self, state):
         if "stage_episodes" not in state["progress"]:
@@ -819,6 +899,7 @@ class Run:
         self.trainer.load_state_dict(state)
         self.progress = dict(state["progress"])
         self.trainer.generator.set_state(state["rng"]["ppo"])
+        self.trainer.ahead.state = state.get("ahead")       # None: no batch was played ahead
         self.started = time.perf_counter() - self.progress["wall_seconds"]
         self.cpu_started = time.process_time() - self.progress.get("cpu_seconds", 0.0)   # 0 for a checkpoint without cpu_seconds
         self.saved_episode = self.progress["episode"]

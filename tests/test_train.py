@@ -421,8 +421,8 @@ def assert_same_run(a, b):
     state_a, state_b = load(a), load(b)
     sampler = {"sampler"} & state_a.keys()                  # --prioritized-scenarios' state
     assert state_a.keys() == state_b.keys() == {"config", "master", "worker", "reward_scale", "master_opt",
-                                                "worker_opt", "progress", "rng", *sampler}
-    for key in ("master", "worker", "reward_scale", "master_opt", "worker_opt", "rng", *sampler):
+                                                "worker_opt", "progress", "rng", "ahead", *sampler}
+    for key in ("master", "worker", "reward_scale", "master_opt", "worker_opt", "rng", "ahead", *sampler):
         assert_same(state_a[key], state_b[key], key)
     assert without_seconds(state_a["progress"]) == without_seconds(state_b["progress"])
 
