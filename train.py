@@ -368,6 +368,7 @@ class PlayAhead:
 
     def __init__(self, trainer):
         self.trainer, self.state, self.played, self.child = trainer, None, None, None
+        self.cpu_seconds = 0.0      # the second process's, since this one started (Run counts them)
 
     def start(self, *batch):
         """Start trainer.play(*batch) from the trainer's state as it is now."""
@@ -383,7 +384,8 @@ class PlayAhead:
         if self.state is None:
             return self.trainer.play(*batch)
         if self.played is None and self.child is not None:
-            ok, self.played = pickle.loads(self.child[1].recv_bytes())
+            ok, self.played, cpu = pickle.loads(self.child[1].recv_bytes())
+            self.cpu_seconds += cpu
             if not ok:
                 raise self.played
         if self.played is None:                                          # resumed: play it again
@@ -409,12 +411,13 @@ class PlayAhead:
         torch.set_num_threads(1)
         while True:
             state, batch = pickle.loads(connection.recv_bytes())
+            start = time.process_time()
             try:
                 self.trainer.load_state_dict(state)
                 answer = (True, self.trainer.play(*batch))
             except Exception as error:
                 answer = (False, error)
-            connection.send_bytes(pickle.dumps(answer))
+            connection.send_bytes(pickle.dumps((*answer, time.process_time() - start)))
 
     def close(self):
         if self.child is not None:
@@ -907,7 +910,7 @@ class Run:
     def save(self):
         """Write checkpoint.pt (a run resumes after its last PPO update saved)."""
         self.progress["wall_seconds"] = time.perf_counter() - self.started
-        self.progress["cpu_seconds"] = time.process_time() - self.cpu_started
+        self.progress["cpu_seconds"] = time.process_time() - self.cpu_started + self.trainer.ahead.cpu_seconds
         save_checkpoint(self.cfg.out, self.state_dict())
         self.saved, self.saved_episode = time.perf_counter(), self.progress["episode"]
 
