@@ -376,7 +376,7 @@ class PlayAhead:
         if self.trainer.cfg.cores == 1:
             self.played = self.trainer.play(*batch)
         else:
-            self.connect().send_bytes(pickle.dumps((self.state, batch)))
+            self.connect().send_bytes(self.pack((self.state, batch)))
 
     def take(self, *batch):
         """The episodes of `batch`: the batch started ahead (or, after --resume, played again from
@@ -395,6 +395,19 @@ class PlayAhead:
             self.trainer.load_state_dict(now)
         episodes, self.state, self.played = self.played, None, None
         return episodes
+
+    class Pickler(pickle.Pickler):
+        """Tensors as NumPy arrays: pickled a hundred times faster than many small tensors, the same bits back."""
+
+        def reducer_override(self, x):
+            return (torch.from_numpy, (x.numpy(),)) if isinstance(x, torch.Tensor) else NotImplemented
+
+    @classmethod
+    def pack(cls, thing):
+        """`thing` as bytes for the pipe."""
+        buffer = io.BytesIO()
+        cls.Pickler(buffer, pickle.HIGHEST_PROTOCOL).dump(thing)
+        return buffer.getvalue()
 
     def connect(self):
         """The second process (forked once, at the first batch it plays) and this end of its pipe."""
@@ -417,7 +430,7 @@ class PlayAhead:
                 answer = (True, self.trainer.play(*batch))
             except Exception as error:
                 answer = (False, error)
-            connection.send_bytes(pickle.dumps((*answer, time.process_time() - start)))
+            connection.send_bytes(self.pack((*answer, time.process_time() - start)))
 
     def close(self):
         if self.child is not None:
