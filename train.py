@@ -1,6 +1,7 @@
 """Train MAPS: Algorithm 1 (alternating Master-Worker PPO) inside the incremental protocol (§3.7).
 
-    python train.py                   # the recipe that learns: 10,000 episodes, seed 42
+    python train.py                   # the default: 55,000 episodes on two cores, seed 42
+    python train.py --preset recipe   # the studies' recipe: 10,000 episodes (research/)
     python train.py --preset paper    # the paper's configuration (App. A): Phase 1 (1 learner),
                                       # then Phase 2 (3 learners, 3 cycles x 300 episodes)
     python train.py --resume DIR      # continue an interrupted run (the same numbers as if it was not)
@@ -8,12 +9,13 @@
 Beside the paper (§3.7, Algorithm 1): `run_episodes` is ExecuteEpisode, `Trainer.update`
 UpdatePPO, `which_modules_learn` lines 13-19, `algorithm_1` the loop, `phase1` Phase 1 of the
 incremental protocol and `train` the whole run. Config's defaults are the paper's values; the
-recipe (the default preset) departs from them where the paper taken literally does not learn:
-running-statistics normalization of observations and rewards (SB3's VecNormalize), 256-episode
-batches, one joint cycle of 10,000 episodes, no Phase 1 and the proto-plan's std at 0.2
-(docs/deviations.md says why, row by row). The plumbing (run folder, checkpoint, --resume, the
-command line) is the last part of this file, and a student may skip it; research/train.py adds
-the research switches by subclassing Trainer.
+recipe departs from them where the paper taken literally does not learn: running-statistics
+normalization of observations and rewards (SB3's VecNormalize), 256-episode batches, one joint
+cycle of 10,000 episodes, no Phase 1 and the proto-plan's std at 0.2 (docs/deviations.md says
+why, row by row). The default preset is the recipe with minibatches of 1,024 and 55,000 episodes,
+each batch played ahead (PlayAhead) on a second core (docs/default.md). The plumbing (run
+folder, checkpoint, --resume, the command line) is the last part of this file, and a student may
+skip it; research/train.py adds the research switches by subclassing Trainer.
 """
 import argparse
 import contextlib
@@ -127,13 +129,17 @@ PROTOTYPE = dict(obs_norm=True, reward_norm=True, learning_rate=3e-4, ent_coef=0
 # batches 8x the prototype's, played at once on the vector env, with the PPO step scaled to them
 # (a batch-size sweep at 10,000 episodes: the scaling study's, research/)
 SCALED = dict(episodes_per_update=256, lockstep=256, batch_size=2048, n_epochs=10, learning_rate=1e-3)
+RECIPE = dict(PROTOTYPE, log_std_init=-1.6, **SCALED)     # + proto-plan std 0.2: the studies' recipe (research/)
 PRESETS = {
+    "default": dict(RECIPE, batch_size=1024, episodes_per_cycle=55000, play_ahead=True, cores=2),   # the CLI's:
+    # the recipe with twice its minibatches per epoch and 5.5x its budget, the playing beside the learning
+    # on two cores, in five minutes (docs/default.md)
+    "recipe": RECIPE,
     "paper": {},                                               # Config's defaults: the paper's recipe
-    "recipe": dict(PROTOTYPE, log_std_init=-1.6, **SCALED),    # the CLI's default: + proto-plan std 0.2, scaled batches
     "prototype": PROTOTYPE,
     "smoke": dict(cycles=3, episodes_per_cycle=4, phase1_max_episodes=4, phase1_window=4, progress=False),
 }
-DEFAULT_PRESET = "recipe"
+DEFAULT_PRESET = "default"
 
 
 class RewardScale:
@@ -1086,8 +1092,9 @@ def parse_run_args(argv, config, presets, default_preset, description, prog=None
     preset = presets.get(first.parse_known_args(argv)[0].preset, {})
     parser = Parser(description=description, prog=prog)
     parser.add_argument("--preset", choices=sorted(presets), default=default_preset,
-                        help="starting values: the recipe that learns, the paper's configuration (paper), "
-                             "the prototype's recipe, or a tiny smoke run (on the paper's values) "
+                        help="starting values: the default (the recipe, longer and on two cores), the recipe "
+                             "that the studies train, the paper's configuration (paper), the prototype's recipe, "
+                             "or a tiny smoke run (on the paper's values) "
                              f"(default: {default_preset})")
     parser.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     parser.add_argument("--json", action="store_true",
