@@ -797,18 +797,23 @@ def test_normalization_statistics_change_only_at_updates_and_travel_in_the_check
 
 
 @pytest.mark.slow
-def test_the_cli_starts_from_the_recipe_and_preset_paper_is_configs_defaults(tmp_path, monkeypatch, capsys):
-    """`python train.py` runs the recipe (docs/investigation.md); `--preset paper` is the paper's
-    configuration, which is Config's defaults. Parsing reads only the command line: it gives the
+def test_the_cli_starts_from_the_default_and_preset_paper_is_configs_defaults(tmp_path, monkeypatch, capsys):
+    """`python train.py` runs the default: the recipe (docs/investigation.md) with minibatches of
+    1,024, 55,000 episodes and each batch played ahead on two cores (docs/default.md); `--preset
+    recipe` is the studies' recipe; `--preset paper` is the paper's configuration, which is
+    Config's defaults. Parsing reads only the command line: it gives the
     same config in a folder whose runs/seed42 holds a finished run (the README's first command
     writes one), and only main, the run itself, refuses that folder."""
     monkeypatch.chdir(tmp_path)
     (tmp_path / "runs" / "seed42").mkdir(parents=True)
     (tmp_path / "runs" / "seed42" / "summary.json").write_text("{}")
     cfg, _, _ = train.parse_args([])
-    assert cfg == train.Config(**train.PRESETS["recipe"])
+    assert cfg == train.Config(**train.PRESETS["default"])
     assert cfg.log_std_init == -1.6 and cfg.obs_norm and cfg.reward_norm and not cfg.phase1
-    assert cfg.schedule == "joint" and cfg.episodes_per_cycle == 10000
+    assert cfg.schedule == "joint" and cfg.episodes_per_cycle == 55000 and cfg.batch_size == 1024
+    assert cfg.play_ahead and cfg.cores == 2
+    recipe, _, _ = train.parse_args(["--preset", "recipe"])
+    assert recipe == dataclasses.replace(cfg, batch_size=2048, episodes_per_cycle=10000, play_ahead=False, cores=1)
     paper, _, _ = train.parse_args(["--preset", "paper"])
     assert paper == train.Config() and paper.learning_rate == 0.005 and paper.phase1
     with pytest.raises(SystemExit) as exit_:
@@ -883,7 +888,7 @@ def help_of(flag, argv, capsys):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("argv, learning_rate, obs_norm", [
-    ([], "0.001", "True"),                         # the default preset: recipe
+    ([], "0.001", "True"),                         # the default preset (the recipe's step)
     (["--preset", "paper"], "0.005", "False"),     # App. A
     (["--preset=prototype"], "0.0003", "True"),
 ])
