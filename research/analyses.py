@@ -18,7 +18,7 @@
              over seeds and a 95% band.
 
 Runs live in runs/analyses/<variant>-seed<S> and are trained by research.experiments.train_run: "recipe"
-(`python train.py`), "paper" (`--preset paper`), "mean", "d2".."d16". Each analysis of a trained
+(`--preset recipe`), "paper" (`--preset paper`), "mean", "d2".."d16". Each analysis of a trained
 policy is run on the recipe and, where the paper's configuration gives anything to look at, on it
 too. Numbers are the mean ± 95% CI over seeds (t distribution), then every seed.
 """

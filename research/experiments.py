@@ -60,7 +60,9 @@ from tools.rule import rule_policy
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
 # wherever the sweep runs from
 
-R = ["--preset", "recipe"]        # python train.py's default, named
+R = ["--preset", "recipe"]        # the studies' recipe: every study below trains on top of it
+D = ["--preset", "default", "--cores", "1"]   # python train.py's default, on one core: the same numbers as its
+# --cores 2, and two such runs train at a time on a 2-core machine
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
 G = ["--scenarios", os.path.join(ROOT, "splits", "train.json")]    # the levers train on the train split
 ALL = ["--differentiable-proto", "--central-value", "--prioritized-scenarios", "--log-std-init", "-2.3",
@@ -87,7 +89,15 @@ LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, ha
                ["--worker-sees-all", "--episodes-per-cycle", "50000"], False),
     "all-g": ("levers a, b, c, e and f together, and diagnostic g (`--route-obs`)", [*ALL, "--route-obs"], True),
 }
-VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"
+VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "default" (on two cores)
+    "default": ("MAPS, the default (`python train.py`: the recipe with minibatch 1,024, 55,000 episodes, each batch "
+                "played ahead; trained here with `--cores 1`, two runs at a time, the same numbers as its `--cores 2`)",
+                D),
+    "default-no-master": ("the default's Workers trained with no Master (`--no-master`: z = 0)", [*D, "--no-master"]),
+    "default-on-policy": ("the default without playing ahead (each batch played after the previous update: "
+                          "`--no-play-ahead`)", [*D, "--no-play-ahead"]),
+    "default-bs2048": ("the default with the recipe's minibatch 2048", [*D, "--batch-size", "2048"]),
+    "default-10k": ("the default with the recipe's 10,000 episodes", [*D, "--episodes-per-cycle", "10000"]),
     "paper": ("MAPS, the paper's configuration (`--preset paper`)", ["--preset", "paper"]),
     "imitate": ("MAPS by imitation of the rule policy (`--preset paper --imitate`; not the paper's method)",
                 ["--preset", "paper", "--imitate"]),
@@ -99,7 +109,7 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
                         [*R, "--log-std-init", "0", "--no-obs-norm", "--episodes-per-cycle", "3000"]),
     "imitate-then-rl-low-std": ("demonstrations followed by RL as above, with the recipe's proto-plan std 0.2",
                                 [*R, "--no-obs-norm", "--episodes-per-cycle", "3000"]),
-    "recipe": ("the recipe, `python train.py` (`--preset recipe`: normalization, entropy 0.01, no Phase 1, joint "
+    "recipe": ("the studies' recipe (`--preset recipe`: normalization, entropy 0.01, no Phase 1, joint "
                "updates, 10k episodes, proto-plan std 0.2, and 256-episode batches, minibatch 2048, 10 epochs, lr "
                "1e-3)", R),
     "prototype": ("the prototype's recipe (`--preset prototype`: the recipe with proto-plan std 1 and 32-episode "
@@ -163,13 +173,17 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
 ENTRY = {"qmixwd": ["-m", "baselines.qmixwd"], "vn-maddpg": ["-m", "baselines.vn_maddpg"]}   # else entry()
 RESEARCH_FLAGS = {f"--{prefix}{f.name.replace('_', '-')}" for f in dataclasses.fields(research_train.Config)
                   if f.name not in {g.name for g in dataclasses.fields(train.Config)} for prefix in ("", "no-")}
-TABLE2 = ["recipe", "paper", "no-master", "qmixwd", "vn-maddpg", "imitate", "imitate-no-master"]
-TABLE2_NAMES = {"recipe": "MAPS, the recipe (`python train.py`)", "paper": "MAPS, the paper's configuration "
-                "(`--preset paper`)", "no-master": "no Master (the recipe's Workers with z = 0)", "qmixwd": "QMIXwD",
+TABLE2 = ["default", "default-no-master", "recipe", "paper", "no-master", "qmixwd", "vn-maddpg", "imitate",
+          "imitate-no-master"]
+TABLE2_NAMES = {"default": "MAPS, the default (`python train.py`)",
+                "default-no-master": "no Master (the default's Workers with z = 0)",
+                "recipe": "MAPS, the studies' recipe (`--preset recipe`, 10,000 episodes)",
+                "paper": "MAPS, the paper's configuration (`--preset paper`)",
+                "no-master": "no Master (the recipe's Workers with z = 0)", "qmixwd": "QMIXwD",
                 "vn-maddpg": "VN-MADDPG", "imitate": "MAPS by imitation (`--imitate`; a diagnostic)",
                 "imitate-no-master": "imitation with no Master (`--imitate --no-master`)"}
-PAPER_TABLE2 = {"recipe": (21, 0, 7.8), "paper": (21, 0, 7.8), "qmixwd": (147, 31, 13.2),   # §5.1: CC, eval
-                "vn-maddpg": (132, 35, 12.7)}                                             # collisions, ATT
+PAPER_TABLE2 = {"default": (21, 0, 7.8), "recipe": (21, 0, 7.8), "paper": (21, 0, 7.8),   # §5.1: CC, eval
+                "qmixwd": (147, 31, 13.2), "vn-maddpg": (132, 35, 12.7)}                 # collisions, ATT
 INVESTIGATION = ["recipe", "no-master", "recipe-std1", "recipe-32", "recipe-no-norm", "recipe-paper-ppo", "recipe-ent0",
                  "recipe-alg1"]   # the recipe and its ablations
 LEVERS = [v for v in VARIANTS if v.startswith("lever-") and not v.startswith("lever-imitate")]   # the sweep's runs
@@ -662,7 +676,8 @@ def split_summary(variants, results):
 
 # --- how far each method generalizes (`python -m research.experiments generalization`) -------
 TEST_SPLIT = "splits/test.json"   # 200 unseen configurations (`python -m tools.generator --generate 200 --seed 1000`)
-GENERALIZATION = ["recipe", "paper", "no-master", "imitate", "imitate-no-master", "qmixwd", "vn-maddpg"]  # --root
+GENERALIZATION = ["default", "default-no-master", "recipe", "paper", "no-master", "imitate", "imitate-no-master", "qmixwd",
+                  "vn-maddpg"]   # under --root; the rows without a finished run are left out
 CEILING = ["imitate-planner", "imitate-planner-no-master"]                                         # --ceiling-root
 REFERENCES = {"rule": ("the rule-based reference policy (`tools.rule.rule_policy`; privileged, not learned)",
                        rule_policy),

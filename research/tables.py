@@ -44,12 +44,17 @@ SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation"
            "generalization": ["generalization"], "planner": ["generalization"], "levers": ["levers"],
            "scaling": ["scaling"], "scaling-sweep": ["scaling"], "scaling-cost": ["scaling"], "ceiling": ["ceiling"],
            "scaling-fresh": ["scaling"], "targets": ["table2", "generalization", "scaling", "ceiling"],
-           **{name: [name] for name in CAPACITY}, "failures": ["failures"],
+           **{name: [name] for name in CAPACITY}, "failures": ["failures"], "default": ["default"],
            "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
-PAPER_SR = {"recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}        # §5.1 "Safety Performance"
+OPTIONAL = {"default": "python -m research.experiments default"}   # results that may not be measured yet: the
+# command that writes them (their table says so until they are)
+PAPER_SR = {"default": 100, "recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}   # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
+MAPS = ("default", "recipe", "paper")                                        # the rows of MAPS, for its paper numbers
 HEADLINE = [   # (variant, name, note on its training episodes); the rows of the README's table
-    ("recipe", "**MAPS, the recipe** (`python train.py`)", ""),
+    ("default", "**MAPS, the default** (`python train.py`)", ""),
+    ("default-no-master", "no Master: the default's Workers with z = 0 (`--no-master`)", ""),
+    ("recipe", "MAPS, the studies' recipe (`--preset recipe`)", ""),
     ("paper", "MAPS, the paper's configuration (`--preset paper`)", " (Phase 1's 900, then 900)"),
     ("no-master", "no Master: the recipe's Workers with z = 0 (`--no-master`)", ""),
     ("qmixwd", "QMIXwD (`python -m baselines.qmixwd`)", " (+100 demonstration episodes)"),
@@ -57,7 +62,7 @@ HEADLINE = [   # (variant, name, note on its training episodes); the rows of the
     ("imitate", "MAPS by imitation of the rule policy (`python -m research.train --imitate`; not the paper's "
      "method)", ""),
     ("imitate-no-master", "imitation with no Master (`--imitate --no-master`)", "")]
-ABLATIONS = [  # (label, flags on top of `python train.py`, variant of investigation.json)
+ABLATIONS = [  # (label, flags on top of `--preset recipe`, variant of investigation.json)
     ("**none: the recipe**", "–", "recipe"),
     ("proto-plan std 1 (SB3's `log_std_init = 0`)", "`--log-std-init 0`", "recipe-std1"),
     ("no normalization of observations and returns", "`--no-obs-norm --no-reward-norm`", "recipe-no-norm"),
@@ -101,7 +106,8 @@ def headline_table(table2, generalization):
     """The README's table: every method of Table 2 on the 72 configurations, the paper's number
     in parentheses, and on the unseen configurations of the test split (where generalization.json
     evaluated these runs: both files written by this code, or both by an earlier version); the
-    references last."""
+    references last. A method with no runs in table2.json yet (the default until Table 2 is trained
+    again) has no row, as in the other tables of Table 2's methods."""
     groups, rule = by_variant(table2["runs"]), table2["rule"]
     unseen, references = by_variant(generalization["runs"]), generalization["references"]
     if regenerated(table2) != regenerated(generalization):    # not the same runs: no unseen column yet
@@ -109,11 +115,11 @@ def headline_table(table2, generalization):
     lines = ["| method | seeds | SR on the 72 (paper) | SR on unseen configurations | evaluation collisions / 100 "
              "(paper) | ATT [steps] (paper) | CC, first 900 training episodes (paper) | zero-shot SR, 5 learners "
              "(paper) | training episodes |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for variant, name, note in HEADLINE:
+    for variant, name, note in (row for row in HEADLINE if row[0] in groups):
         runs = groups[variant]
         cc, collisions, att = PAPER_TABLE2.get(variant, (None, None, None))
         sr = f"{PAPER_SR[variant]}%" if variant in PAPER_SR else None
-        zero_shot = f"{PAPER_ZERO_SHOT}%" if variant in ("recipe", "paper") else None
+        zero_shot = f"{PAPER_ZERO_SHOT}%" if variant in MAPS else None
         lines.append(" | ".join([
             f"| {name}", str(len(runs)), with_paper(cell([r["k3"]["success_rate"] for r in runs], True), sr),
             cell([r["split"]["k3"]["success_rate"] for r in unseen.get(variant, [])], True),
@@ -126,7 +132,7 @@ def headline_table(table2, generalization):
     for name, k3, k5, split in (
             ("rule-based reference policy (privileged, centralized; not learned)", rule["3"], rule["5"],
              references["rule"]["split"]["k3"]),
-            ("privileged planner (`tools/planner.py`: receding-horizon search; the reference, not learned)", planner["k3"],
+            ("privileged planner (`tools/planner.py`: receding-horizon search; not learned)", planner["k3"],
              planner["k5"], planner["split"]["k3"])):
         lines.append(f"| {name} | – | {cell([k3['success_rate']], True)} | {cell([split['success_rate']], True)} | "
                      f"{k3['collisions']} | {cell([k3['avg_travel_time']])} | – | {cell([k5['success_rate']], True)} | – |")
@@ -163,7 +169,7 @@ def ablation_table(investigation, analyses):
     """docs/investigation.md: the recipe with one of its changes undone at a time."""
     groups = by_variant(investigation["runs"])
     groups["d4"] = analyses["dim"]["4"]["eval"]
-    lines = ["| the recipe, with one change undone | flags on top of `python train.py` | seeds | eval SR | "
+    lines = ["| the recipe, with one change undone | flags on top of `--preset recipe` | seeds | eval SR | "
              "eval collisions / 100 | SR, z random | SR, z zero | zero-shot SR |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     for label, flags, variant in ABLATIONS:
         runs = groups[variant]
@@ -233,17 +239,21 @@ def analyses_table(analyses, table2):
 
 
 def speed_table(table2):
-    """docs/speed.md: the wall time of Table 2's training runs (their summary.json)."""
+    """docs/speed.md: the wall time of Table 2's training runs (their summary.json); a method with
+    no runs in table2.json yet (the default until Table 2 is trained again) is left out."""
     groups = by_variant(table2["runs"])
     n = len(groups['recipe'])
     lines = [f"| run ({n} seed{'s' * (n > 1)}) | episodes | wall [s] | episodes / s | playing episodes / PPO updates |",
              "|---|---:|---:|---:|---:|"]
     span = lambda values, f="{:.0f}": f.format(min(values)) + ("" if f.format(min(values)) == f.format(max(values))
                                                               else "–" + f.format(max(values)))
-    for variant, name, extra in (("recipe", "`python train.py` (the recipe)", 0),
+    for variant, name, extra in (("default", "`python train.py --cores 1` (the default on one core)", 0),
+                                 ("recipe", "`--preset recipe` (the studies' recipe)", 0),
                                  ("paper", "`--preset paper` (Phase 1's 900, then 900)", 0),
                                  ("qmixwd", "`python -m baselines.qmixwd` (100 demonstration episodes + 900)", 100),
                                  ("vn-maddpg", "`python -m baselines.vn_maddpg`", 0)):
+        if variant not in groups:
+            continue
         train = [r["train"] for r in groups[variant]]
         episodes = [t["train_episodes"] + t["phase1_episodes"] + extra for t in train]
         walls = [t["wall_seconds"] for t in train]
@@ -276,18 +286,22 @@ def results_notes(table2, configurations):
     recipe_episodes, paper = t["recipe"][0]["train_episodes"], t["paper"]
     converged = sum(x["phase1_converged"] for x in paper)
     same = same_outcome_seeds(seeded["paper"])
-    learned = [v for v in TABLE2 if v != "paper"]
+    learned = [v for v in TABLE2 if v != "paper" and v in groups]      # a method with no runs yet is left out
     atts = [float(np.nanmean([r["k3"]["avg_travel_time"] for r in groups[v]])) for v in learned]
     cc = lambda v: mean(v, lambda r: r["train"]["first900_collisions"])
     over = " (mean over seeds)" if len(groups["recipe"]) > 1 else ""
     simple = collections.Counter(c["simple_5"] for c in configurations if c["simple_5"])
+    # the status speaks for `python train.py`'s default, or for the recipe while Table 2 has no runs of it
+    main, control, named = (("default", "default-no-master", "the default") if {"default", "default-no-master"}
+                            <= set(groups) else ("recipe", "no-master", "the recipe"))
+    main_episodes = t[main][0]["train_episodes"]
     return {
         "status": [
-            f"On {'seeds ' + ', '.join(s for s, _ in seeded['recipe']) if len(groups['recipe']) > 1 else 'seed ' + seeded['recipe'][0][0]} "
-            f"of these 72 it succeeds in {sr('recipe')} of the evaluation episodes ({mean('recipe', lambda r: r['k3']['collisions'])} "
-            f"collisions in 100) and the same Workers trained with no Master in {sr('no-master')} "
-            f"({mean('no-master', lambda r: r['k3']['collisions'])}), with {recipe_episodes // 900}× the paper's budget "
-            f"({recipe_episodes:,} episodes against 900); the paper's configuration succeeds in {sr('paper')}."],
+            f"On {'seeds ' + ', '.join(s for s, _ in seeded[main]) if len(groups[main]) > 1 else 'seed ' + seeded[main][0][0]} "
+            f"of these 72 {named} succeeds in {sr(main)} of the evaluation episodes ({mean(main, lambda r: r['k3']['collisions'])} "
+            f"collisions in 100) and the same Workers trained with no Master in {sr(control)} "
+            f"({mean(control, lambda r: r['k3']['collisions'])}), with {main_episodes // 900}× the paper's budget "
+            f"({main_episodes:,} episodes against 900); the paper's configuration succeeds in {sr('paper')}."],
         "table2-intro": [
             (f"Ours are the mean ± 95% confidence interval over the {len(groups['recipe'])} seeds (Student t); the "
              "paper's MAPS numbers are one seed (42)." if len(groups["recipe"]) > 1 else
@@ -393,7 +407,7 @@ TARGETS = [   # (the target, one run's measure, its unit, its bound, whether hig
 MASTER_GAIN = 0.10     # MAPS ahead of its no-Master control on the 72 by this much
 PLANNER_SHARE = 0.9    # and on the test split, at least this share of the planner's SR
 DEFAULT_MINUTES = 5    # `python train.py` on 2 cores
-DEFAULT = f"{TABLE2_NAMES['recipe']} (Table 2)"
+DEFAULT = f"{TABLE2_NAMES['default']} (Table 2)"     # `python train.py`: the targets' first column
 
 
 def learned_runs(data):
@@ -405,7 +419,7 @@ def learned_runs(data):
     scaling = lambda v, t, episodes: f"{SCALING_VARIANTS[v][0].split(' (')[0]}, {t}, {episodes:,} (the scaling study)"
     runs = {table2(v): [{**r, **({"split": unseen[v][seed]["split"]} if seed in unseen.get(v, {}) else {})}
                         for seed, r in pairs] for v, pairs in by_variant_and_seed(data["table2"]["runs"]).items()}
-    controls = {table2("recipe"): table2("no-master")}
+    controls = {table2("default"): table2("default-no-master"), table2("recipe"): table2("no-master")}
     for (v, t, episodes), records in scaling_groups(data["scaling"]["runs"]):
         runs[scaling(v, t, episodes)] = records
         controls[scaling("maps", t, episodes)] = scaling("no-master", t, episodes)
@@ -426,7 +440,8 @@ def measure_or_nan(measure, record):
 def targets_table(data, pretrained):
     """docs/results.md: each target for the default on the rebuilt sets, what the default reaches
     (Table 2's seeds of `python train.py`) and whether its mean over seeds meets it, and the best
-    mean of any learned policy in the results, named."""
+    mean of any learned policy in the results, named. While table2.json has no runs of the default,
+    its cells are "–"."""
     runs, controls = learned_runs(data)
     lines = ["| target | the default: `python train.py` over its seeds | met | the best of any learned policy in the "
              "results (its mean over seeds) | met |", "|---|---:|:---:|---|:---:|"]
@@ -437,7 +452,8 @@ def targets_table(data, pretrained):
         met = lambda name: "yes" if round((means[name] - bound) * (1 if higher else -1), 9) >= 0 else "no"
         best = max(means, key=lambda name: means[name] if higher else -means[name])
         seeds = f"{len(runs[best])} seed{'s' * (len(runs[best]) > 1)}"
-        lines.append(f"| {target} | {shown(DEFAULT)} | {met(DEFAULT)} | {shown(best)}: {best}, {seeds} | {met(best)} |")
+        ours = (shown(DEFAULT), met(DEFAULT)) if DEFAULT in means else ("–", "–")
+        lines.append(f"| {target} | {ours[0]} | {ours[1]} | {shown(best)}: {best}, {seeds} | {met(best)} |")
 
     planner = data["generalization"]["references"]["planner"]["split"]["k3"]["success_rate"]
     share = (f"SR on the test split ≥ {PLANNER_SHARE} × the planner's {cell([planner], True)}", SPLIT_SR, "%",

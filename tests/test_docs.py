@@ -32,7 +32,7 @@ def test_a_number_edited_by_hand_is_caught(tmp_path):
     for folder in ("results", "splits", "pretrained"):          # what the docs are rendered from
         (tmp_path / folder).symlink_to(ROOT / folder)
     readme = tmp_path / "README.md"
-    recipe = next(line for line in readme.read_text().splitlines() if line.startswith("| **MAPS, the recipe**"))
+    recipe = next(line for line in readme.read_text().splitlines() if line.startswith("| MAPS, the studies' recipe"))
     sr = recipe.split(" | ")[2]                         # the recipe's SR on the 72, as rendered
     readme.write_text(readme.read_text().replace(recipe, recipe.replace(f" | {sr} | ", " | 90.0 ± 3.9% | ", 1)))
     assert X.write_docs(str(tmp_path), check=True) == ["README.md"]
@@ -172,17 +172,17 @@ def test_a_seed_is_named_collapsed_when_it_evaluates_exactly_to_a_constant_polic
 
 
 def test_the_targets_table_sets_the_default_and_the_best_learned_policy_against_each_target(tmp_path):
-    """Made-up results: two seeds of the recipe and its no-Master control (Table 2), a baseline
+    """Made-up results: two seeds of the default and its no-Master control (Table 2), a baseline
     with no z, one scaling row of MAPS and of its control, one ceiling run. The default's SR 0.5
     and 0.7 (mean 60%) misses 97% and the scaling row's 0.98 meets it, named as the best; on the
     test split the ceiling run is best; MAPS − no Master is 60 − 50 = +10 points in Table 2, met
     although 0.6 - 0.5 < 0.1 in floating point, against 98 − 90 = +8 in the scaling study; the baseline, evaluated without z ablations, is
-    left out of the z target."""
+    left out of the z target. The same runs named the recipe's leave the default's cells "–"."""
     m = lambda sr, collisions=0, episodes=100: {"success_rate": sr, "collisions": collisions, "episodes": episodes}
     run = lambda sr, split, random=0.1, zero=0.1: {"k3": m(sr, round(100 * (1 - sr))), "k5": m(sr), "random": m(random),
                                                    "zero": m(zero), "split": {"k3": m(split), "k5": m(split)}}
     table2 = {f"runs/table2/{v}-seed{s}": {k: r[k] for k in ("k3", "k5", "random", "zero")}
-              for v, srs in (("recipe", (0.5, 0.7)), ("no-master", (0.4, 0.6))) for s, r in zip((42, 1), map(
+              for v, srs in (("default", (0.5, 0.7)), ("default-no-master", (0.4, 0.6))) for s, r in zip((42, 1), map(
                   lambda sr: run(sr, 0.3), srs))}
     table2["runs/table2/qmixwd-seed42"] = {"k3": m(0.2, 80), "k5": m(0.2)}
     generalization = {out: {"split": {"k3": m(0.3), "k5": m(0.3)}} for out in table2}
@@ -205,3 +205,54 @@ def test_the_targets_table_sets_the_default_and_the_best_learned_policy_against_
     gain = next(row for target, row in rows.items() if target.startswith("MAPS ahead"))
     assert gain == ["+10 points", "yes", f"+10 points: {X.DEFAULT}, 2 seeds", "yes |"]
     assert rows["`python train.py` within 5 minutes on 2 cores"][1] == "no"            # 400 s
+    assert X.DEFAULT == "MAPS, the default (`python train.py`) (Table 2)"
+    data["table2"]["runs"] = {out.replace("default", "recipe").replace("recipe-no-master", "no-master"): r
+                              for out, r in table2.items()}
+    data["generalization"]["runs"] = {out: {"split": {"k3": m(0.3), "k5": m(0.3)}} for out in data["table2"]["runs"]}
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in X.targets_table(data, str(tmp_path))[2:]}
+    recipe = f"{X.TABLE2_NAMES['recipe']} (Table 2)"
+    assert rows["SR on the 72 ≥ 97%"] == ["–", "–", f"98%: {maps_72}, 1 seed", "yes |"]
+    assert next(row for target, row in rows.items() if target.startswith("MAPS ahead")) == [
+        "–", "–", f"+10 points: {recipe}, 2 seeds", "yes |"]
+
+
+def with_results(tmp_path, changed):
+    """A scratch root whose results/ are the committed ones but for `changed` {name: content}, with
+    the committed splits/ and pretrained/ and a copy of each doc."""
+    (tmp_path / "results").mkdir()
+    (tmp_path / "docs").mkdir()
+    for path in (ROOT / "results").glob("*.json"):
+        if path.stem not in changed:
+            (tmp_path / "results" / path.name).symlink_to(path)
+    for path in (ROOT / "results").glob("*.md"):            # their made-by blocks are rendered: copies
+        (tmp_path / "results" / path.name).write_text(path.read_text())
+    for name, data in changed.items():
+        (tmp_path / "results" / f"{name}.json").write_text(json.dumps(data))
+        if not (tmp_path / "results" / f"{name}.md").exists():
+            (tmp_path / "results" / f"{name}.md").write_text(f"# {name}\n\nthe tables\n")
+    for folder in ("splits", "pretrained"):
+        (tmp_path / folder).symlink_to(ROOT / folder)
+    for path in set(X.DOC_TABLES.values()):
+        (tmp_path / path).write_text((ROOT / path).read_text())
+    return str(tmp_path)
+
+
+def test_runs_of_the_default_in_table2_lead_the_readme_and_its_status(tmp_path):
+    """Made-up Table 2 runs of the default and its no-Master control (seed 42's recipe and no-master
+    records under their names): the README's table starts with the default's row, then its
+    control's, then the recipe's; the status speaks for the default. The committed table2.json has
+    none: neither row is there and the status speaks for the recipe."""
+    table2 = json.loads((ROOT / "results" / "table2.json").read_text())
+    runs = table2["runs"]
+    recipe, control = (next(r for out, r in runs.items() if out.endswith(f"/{v}-seed42")) for v in ("recipe", "no-master"))
+    table2["runs"] = {"runs/table2/default-seed42": recipe, "runs/table2/default-no-master-seed42": control, **runs}
+    tables = X.doc_tables(with_results(tmp_path, {"table2": table2}))
+    rows = [line.split(" | ")[:2] for line in tables["table2"].splitlines()[2:5]]
+    assert rows == [["| **MAPS, the default** (`python train.py`)", "1"],
+                    ["| no Master: the default's Workers with z = 0 (`--no-master`)", "1"],
+                    ["| MAPS, the studies' recipe (`--preset recipe`)", "5"]]
+    assert tables["status"].startswith("On seed 42 of these 72 the default succeeds in ")
+    committed = X.doc_tables(str(ROOT))
+    assert "default" not in committed["table2"] and "the recipe succeeds in" in committed["status"]
+    assert committed["table2"].splitlines()[2].startswith("| MAPS, the studies' recipe (`--preset recipe`) | 5 |")
+

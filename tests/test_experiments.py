@@ -467,3 +467,20 @@ def test_the_constant_policies_fail_every_configuration_of_the_72():
     assert accelerate["episodes"] == decelerate["episodes"] == 6 and accelerate["learners"] == 3
     assert accelerate["success_rate"] == decelerate["success_rate"] == 0.0
     assert accelerate["collisions"] == 6 and decelerate["collisions"] + decelerate["timeouts"] == 6
+
+
+# --- the default (`python -m research.experiments default`, docs/default.md) ---------------------------
+def test_the_default_variants_are_the_default_preset_on_one_core_with_one_lever_removed_each():
+    """Each variant of the default study trains `--preset default --cores 1` (the same numbers as
+    `python train.py`'s `--cores 2`) with at most one lever removed or its Master taken away; the
+    flags parse to the default's settings but for that one."""
+    base = train.parse_args([*X.VARIANTS["default"][1], "--out", "x"])[0]
+    assert X.VARIANTS["default"][1] == ["--preset", "default", "--cores", "1"] and X.entry("default")[-1].endswith("train.py")
+    assert (base.batch_size, base.episodes_per_cycle, base.play_ahead, base.cores) == (1024, 55000, True, 1)
+    changed = {"default-no-master": {"master": False}, "default-on-policy": {"play_ahead": False},
+               "default-bs2048": {"batch_size": 2048}, "default-10k": {"episodes_per_cycle": 10000}}
+    for variant, settings in changed.items():
+        cfg = train.parse_args([*X.VARIANTS[variant][1], "--out", "x"])[0]
+        assert {k: v for k, v in vars(cfg).items() if vars(base)[k] != v} == settings, variant
+    assert X.TABLE2[:3] == ["default", "default-no-master", "recipe"] and set(X.TABLE2) <= set(X.TABLE2_NAMES)
+    assert X.PAPER_TABLE2["default"] == X.PAPER_TABLE2["recipe"]
