@@ -10,6 +10,8 @@
                                                           # splits/test.json
     python -m research.experiments levers                 # the levers and their no-Master controls
                                                           # (docs/levers.md)
+    python -m research.experiments default                # python train.py's default, each of its levers
+                                                          # removed, and its no-Master control (docs/default.md)
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (with research
 flags `python -m research.train`, the baselines `python -m baselines.<algo>`), skipped when its
@@ -189,12 +191,18 @@ INVESTIGATION = ["recipe", "no-master", "recipe-std1", "recipe-32", "recipe-no-n
 LEVERS = [v for v in VARIANTS if v.startswith("lever-") and not v.startswith("lever-imitate")]   # the sweep's runs
 INIT_FROM = {"imitate-then-rl": "imitate", "imitate-then-rl-low-std": "imitate", "lever-d": "lever-imitate-planner",
              "lever-d-no-master": "lever-imitate-planner-no-master"}   # variant: the variant it starts from
+# how `python train.py`'s default was chosen (docs/default.md): the default, each of its levers removed in turn
+# (playing ahead, minibatch 1,024, 55,000 episodes), its no-Master control and the studies' recipe
+DEFAULT_STUDY = ["default", "default-no-master", "default-on-policy", "default-bs2048", "default-10k", "recipe"]
 REPORTS = {   # command: report, title, write-up, evaluation episodes, the unseen split it is also evaluated on
     "investigate": ("investigation", "Investigation runs", "docs/investigation.md", 100, None),
-    "levers": ("levers", "The levers for generalization", "docs/levers.md", 200, os.path.join(ROOT, "splits", "test.json"))}
+    "levers": ("levers", "The levers for generalization", "docs/levers.md", 200, os.path.join(ROOT, "splits", "test.json")),
+    "default": ("default", "The default of `python train.py`", "docs/default.md", 100, None)}
 CURVES = {"investigate": INVESTIGATION,          # the variants drawn in results/<report>_curves.png
           "levers": ["lever-base", "lever-base-no-master", "lever-a", "lever-all", "lever-g", "lever-h", "lever-long",
-                     "lever-h-long"]}
+                     "lever-h-long"],
+          "default": DEFAULT_STUDY}
+STUDY_SEEDS = {"investigate": [42, 1, 2], "levers": [42, 1, 2], "default": [42, 1, 2, 3, 4]}   # each study's --seeds
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
@@ -604,10 +612,38 @@ def summary_table(variants, root, results):
     return lines
 
 
+DEFAULT_ROWS = {   # variant: its row in the default study's summary (default_summary)
+    "default": "the default (`python train.py`)", "default-no-master": "no Master (`--no-master`: z = 0)",
+    "default-on-policy": "not played ahead (`--no-play-ahead`)",
+    "default-bs2048": "the recipe's minibatch 2,048 (`--batch-size 2048`)",
+    "default-10k": "the recipe's 10,000 episodes (`--episodes-per-cycle 10000`)",
+    "recipe": "the studies' recipe (`--preset recipe`)"}
+DEFAULT_COLUMNS = [   # (header, metric of one run's results, shown in %): the default study's summary
+    ("eval SR", lambda r: r["k3"]["success_rate"], True),
+    ("eval collisions / 100", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], False),
+    ("SR, z zero", lambda r: r.get("zero", {}).get("success_rate", np.nan), True),
+    ("SR, z random", lambda r: r.get("random", {}).get("success_rate", np.nan), True),
+    ("zero-shot SR (5)", lambda r: r["k5"]["success_rate"], True),
+    ("training episodes", lambda r: r["train"]["train_episodes"] + r["train"]["phase1_episodes"], False),
+    ("train wall [s]", lambda r: r["train"]["wall_seconds"], False),
+    ("train CPU [s]", lambda r: r["train"]["cpu_seconds"], False)]
+
+
+def default_summary(variants, results):
+    """The default study's summary (results/default.md, docs/default.md): one row per variant that
+    has runs, mean ± 95% CI over its seeds, of the evaluation on the 72 (SR and collisions with 3
+    learners, SR with z zero and random (§5.2.1) and zero-shot with 5 (§5.3)) and of the training
+    (episodes, wall and CPU seconds, from each run's summary.json)."""
+    groups = by_variant_and_seed(results)
+    rows = [(DEFAULT_ROWS.get(v, v), ", ".join(seed for seed, _ in groups[v]), [r for _, r in groups[v]])
+            for v in variants if v in groups]
+    return seeds_table("variant", rows, DEFAULT_COLUMNS)
+
+
 def investigate(variants, seeds, jobs, root, train=True, ray_address=None, command="investigate"):
     """The variants over seeds, a summary row each and every seed's: results/<report>.md and .json
-    (REPORTS[command]: investigate's, or the levers' with 200 evaluation episodes and the test split,
-    whose table comes first)."""
+    (REPORTS[command]: investigate's; the levers' with 200 evaluation episodes and the test split,
+    whose table comes first; the default study's, whose summary (default_summary) comes first)."""
     report, title, write_up, episodes, split = REPORTS[command]
     results = run_variants(variants, seeds, jobs, root, train, ray_address, episodes, split)
     plot_learning_curves([v for v in variants if v in CURVES[command]] or variants, seeds, root,
@@ -621,6 +657,11 @@ def investigate(variants, seeds, jobs, root, train=True, ray_address=None, comma
         lines += [f"On the 72 ({episodes} episodes) and on each of the {len(S.load_scenarios(split))} unseen "
                   f"configurations of {os.path.relpath(split, ROOT)} once; mean ± 95% CI over the seeds.", ""]
         lines += split_summary(variants, results) + [""]
+    if command == "default":
+        ran = "on Ray" if ray_address is not None else f"{jobs} at a time (`--jobs {jobs}`)"
+        lines += [f"On the 72: {episodes} episodes drawn with seed 0, 3 learners (zero-shot: 5); mean ± 95% CI over the "
+                  f"seeds. Train wall and CPU seconds are each run's (summary.json), the runs trained {ran}.", ""]
+        lines += default_summary(variants, results) + [""]
     lines += summary_table(variants, root, results) + [""]
     lines += variant_tables(variants, seeds, root, results)
     write_report(report, lines, {"runs": results, "constant": constant_policies(episodes)})
@@ -868,10 +909,12 @@ def main(argv=None):
     t2.add_argument("--root", default="runs/table2", help="where the run folders go")
     add_ray_argument(t2)
     for command, variants, about in (("investigate", INVESTIGATION, "the recipe variants over seeds (docs/investigation.md)"),
-                                     ("levers", LEVERS, "the levers and their no-Master controls over seeds (docs/levers.md)")):
+                                     ("levers", LEVERS, "the levers and their no-Master controls over seeds (docs/levers.md)"),
+                                     ("default", DEFAULT_STUDY, "python train.py's default, each of its levers removed, "
+                                      "its no-Master control and the recipe over seeds (docs/default.md)")):
         inv = sub.add_parser(command, help=about)
         inv.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=variants)
-        inv.add_argument("--seeds", **seeds, default=[42, 1, 2])
+        inv.add_argument("--seeds", **seeds, default=STUDY_SEEDS[command])
         inv.add_argument("--jobs", **jobs, help="parallel training processes")
         inv.add_argument("--root", default=f"runs/{REPORTS[command][0]}", help="where the run folders go")
         inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")

@@ -16,8 +16,8 @@ import sys
 import numpy as np
 
 from train import Parser, entry_point
-from research.experiments import (PAPER_TABLE2, TABLE2, TABLE2_NAMES, VARIANTS, by_variant, by_variant_and_seed, cell,
-                                  fmt, generalization_table, split_summary)
+from research.experiments import (DEFAULT_STUDY, PAPER_TABLE2, TABLE2, TABLE2_NAMES, VARIANTS, by_variant,
+                                  by_variant_and_seed, cell, default_summary, fmt, generalization_table, split_summary)
 from research.capacity import capacity_lines
 from research.ceiling import RUNS as CEILING_RUNS, ceiling_lines
 from research.failures import summary_lines as failures_lines
@@ -38,6 +38,7 @@ DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "vari
               "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md", "scaling-cost": "docs/speed.md",
               "scaling-fresh": "docs/scaling.md", "targets": "docs/results.md",
               "ceiling": "docs/ceiling.md", **{name: "docs/ceiling.md" for name in CAPACITY}, "failures": "docs/failures.md",
+              "default": "docs/default.md",
               **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
@@ -477,13 +478,22 @@ def targets_table(data, pretrained):
 
 def load_results(results):
     """{name: content} of results/table2.json, investigation.json, analyses.json, generalization.json,
-    levers.json, scaling.json, ceiling.json, the capacity checks' (CAPACITY) and failures.json."""
+    levers.json, scaling.json, ceiling.json, the capacity checks' (CAPACITY), failures.json and, once
+    measured, the OPTIONAL ones (default.json)."""
     data = {}
     for name in ("table2", "investigation", "analyses", "generalization", "levers", "scaling", "ceiling", *CAPACITY,
-                 "failures"):
+                 "failures", *OPTIONAL):
+        if name in OPTIONAL and not os.path.isfile(f"{results}/{name}.json"):
+            continue
         with open(f"{results}/{name}.json") as f:
             data[name] = json.load(f)
     return data
+
+
+def not_measured(name):
+    """The block of a table whose OPTIONAL results file is not there yet: the command that writes it."""
+    return [f"Not measured yet: `{OPTIONAL[name]}` writes results/{name}.json, and `python -m research.tables` "
+            "renders its table here."]
 
 
 def measured_by(record):
@@ -521,9 +531,11 @@ def doc_tables(root="."):
               "scaling-cost": cost_lines(data["scaling"]), "scaling-fresh": fresh_lines(data["scaling"]),
               "ceiling": ceiling_lines(data["ceiling"]), **{name: capacity_lines(data[name]) for name in CAPACITY},
               "failures": failures_lines(data["failures"]),
-              "targets": targets_table(data, f"{root}/pretrained")}
+              "targets": targets_table(data, f"{root}/pretrained"),
+              "default": (default_summary(list(dict.fromkeys([*DEFAULT_STUDY, *by_variant(data["default"]["runs"])])),
+                                          data["default"]["runs"]) if "default" in data else not_measured("default"))}
     for name, lines in tables.items():
-        label = made_by({source: data[source] for source in SOURCES[name]})
+        label = made_by({source: data[source] for source in SOURCES[name] if source in data})
         tables[name] = lines + [""] + label if label else lines
     with open(f"{root}/splits/72.json") as f:
         configurations = json.load(f)

@@ -144,6 +144,9 @@ CASES = [
     ("4-investigate-no-runs", "experiments", ["investigate", "--no-train", "--root", "{W}/empty"],
      "no finished runs of recipe, no-master, recipe-std1, recipe-32, recipe-no-norm, recipe-paper-ppo, recipe-ent0, "
      "recipe-alg1 under {W}/empty (run without --no-train)"),
+    ("4-default-no-runs", "experiments", ["default", "--no-train", "--root", "{W}/empty"],
+     "no finished runs of default, default-no-master, default-on-policy, default-bs2048, default-10k, recipe under "
+     "{W}/empty (run without --no-train)"),
     # rows 5-7: every float flag finite and in its range
     ("5-learning-rate-inf", "train", ["--learning-rate", "inf"], "--learning-rate must be a finite number, got inf"),
     ("5-learning-rate-1e30", "train", ["--learning-rate", "1e30"], "--learning-rate must be in (0, 1], got 1e+30"),

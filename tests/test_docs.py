@@ -108,11 +108,16 @@ RECORD = {"commit": "0" * 40, "uncommitted_py": [], "command": "python -m resear
 def test_what_made_each_results_json_is_said_under_every_table_drawn_from_it_and_in_its_report():
     """A results JSON an earlier version of the code measured says so in a sentence ("made_by"), and
     that sentence is under every table drawn from it and in its results/NAME.md; one this code
-    wrote says by what command, when and on what machine."""
+    wrote says by what command, when and on what machine. An OPTIONAL results file not measured
+    yet is not there, and its table says which command writes it."""
     data = X.load_results(str(ROOT / "results"))
     for name, path in X.DOC_TABLES.items():
         block = (ROOT / path).read_text().split(f"<!-- {name}:start -->")[1].split(f"<!-- {name}:end -->")[0]
         for source in X.SOURCES.get(name, []):
+            if source not in data:
+                assert source in X.OPTIONAL and not (ROOT / "results" / f"{source}.json").exists(), source
+                assert block.strip() == "\n".join(X.not_measured(source)) and X.OPTIONAL[source] in block, (path, name)
+                continue
             assert X.measured_by(data[source]["made_by"]) in block, (path, name, source)
     for name, d in data.items():
         assert X.measured_by(d["made_by"]) in (ROOT / "results" / f"{name}.md").read_text().split("\n\n")[1], name
@@ -255,4 +260,25 @@ def test_runs_of_the_default_in_table2_lead_the_readme_and_its_status(tmp_path):
     committed = X.doc_tables(str(ROOT))
     assert "default" not in committed["table2"] and "the recipe succeeds in" in committed["status"]
     assert committed["table2"].splitlines()[2].startswith("| MAPS, the studies' recipe (`--preset recipe`) | 5 |")
+
+
+def test_the_default_study_renders_into_docs_default_md_from_its_results(tmp_path):
+    """Made-up results/default.json (two seeds of the default, one of the recipe): docs/default.md's
+    block is experiments.default_summary of its runs in DEFAULT_STUDY's order, and the line that
+    says what made them (in results/default.md too); without the file the block names the command
+    that writes it."""
+    m = lambda sr: {"episodes": 100, "success_rate": sr, "collisions": round(100 * (1 - sr))}
+    run = lambda sr, episodes, wall: {"k3": m(sr), "k5": m(sr / 2), "zero": m(0.3), "random": m(0.2), "train": {
+        "train_episodes": episodes, "phase1_episodes": 0, "wall_seconds": wall, "cpu_seconds": wall - 10}}
+    runs = {"runs/default/recipe-seed42": run(0.5, 10000, 60.0), "runs/default/default-seed42": run(0.9, 55000, 300.0),
+            "runs/default/default-seed1": run(0.7, 55000, 310.0)}
+    root = with_results(tmp_path, {"default": {"runs": runs, "made_by": RECORD}})
+    assert X.write_docs(root) == ["docs/default.md", "results/default.md"]
+    assert f"_{X.measured_by(RECORD)}._" in (tmp_path / "results" / "default.md").read_text()
+    block = (tmp_path / "docs" / "default.md").read_text().split("<!-- default:start -->\n")[1].split("\n<!-- default:end -->")[0]
+    assert block.splitlines() == [*X.default_summary(X.DEFAULT_STUDY, runs), "", f"_{X.measured_by(RECORD)}._"]
+    assert block.splitlines()[2:4] == [
+        "| the default (`python train.py`) | 42, 1 | 80 ± 127% | 20 ± 127 | 30% | 20% | 40 ± 64% | 55,000 | 305 ± 64 | "
+        "295 ± 64 |", "| the studies' recipe (`--preset recipe`) | 42 | 50% | 50 | 30% | 20% | 25% | 10,000 | 60 | 50 |"]
+    assert X.doc_tables(str(ROOT))["default"] == "\n".join(X.not_measured("default"))
 

@@ -482,5 +482,50 @@ def test_the_default_variants_are_the_default_preset_on_one_core_with_one_lever_
     for variant, settings in changed.items():
         cfg = train.parse_args([*X.VARIANTS[variant][1], "--out", "x"])[0]
         assert {k: v for k, v in vars(cfg).items() if vars(base)[k] != v} == settings, variant
+    assert X.DEFAULT_STUDY == ["default", *changed, "recipe"]
     assert X.TABLE2[:3] == ["default", "default-no-master", "recipe"] and set(X.TABLE2) <= set(X.TABLE2_NAMES)
     assert X.PAPER_TABLE2["default"] == X.PAPER_TABLE2["recipe"]
+
+
+def default_study_results(root="runs/default", every=()):
+    """Made-up results of the default study: two seeds of the default (SR 0.9 and 0.7) and one of
+    the recipe (SR 0.5), and one of each variant of `every`, as evaluate_run returns them."""
+    run = lambda sr, wall, cpu, episodes: {
+        "k3": metrics(sr, round(100 * (1 - sr)), 6.0, 100), "k5": metrics(sr / 2, 0, 6.0, 100),
+        "zero": metrics(0.3, 0, 6.0, 100), "random": metrics(0.2, 0, 6.0, 100),
+        "train": {"train_episodes": episodes, "phase1_episodes": 0, "wall_seconds": wall, "cpu_seconds": cpu,
+                  "train_collisions": 10, "first900_collisions": 5, "episodes_to_sr50": 600}}
+    results = {f"{root}/default-seed42": run(0.9, 300.0, 290.0, 55000), f"{root}/default-seed1": run(0.7, 310.0, 300.0, 55000),
+               f"{root}/recipe-seed42": run(0.5, 60.0, 58.0, 10000)}
+    return {**results, **{f"{root}/{v}-seed42": run(0.6, 100.0, 100.0, 10000) for v in every}}
+
+
+def test_the_default_summary_has_a_row_per_variant_with_runs_mean_and_interval_over_seeds():
+    """SR 0.9 and 0.7: 80 ± 127% (t_{0.975, 1} = 12.71, std 0.141); collisions 10 and 30 in 100;
+    z zero and random, zero-shot, episodes, wall and CPU seconds; a variant with no runs has no row."""
+    lines = X.default_summary(X.DEFAULT_STUDY, default_study_results())
+    assert lines[0] == ("| variant | seeds | eval SR | eval collisions / 100 | SR, z zero | SR, z random | zero-shot SR (5) | "
+                        "training episodes | train wall [s] | train CPU [s] |")
+    assert lines[2:] == [
+        "| the default (`python train.py`) | 42, 1 | 80 ± 127% | 20 ± 127 | 30% | 20% | 40 ± 64% | 55,000 | 305 ± 64 | "
+        "295 ± 64 |",
+        "| the studies' recipe (`--preset recipe`) | 42 | 50% | 50 | 30% | 20% | 25% | 10,000 | 60 | 58 |"]
+
+
+def test_the_default_command_sweeps_the_default_study_into_runs_default_over_5_seeds(monkeypatch, tmp_path):
+    """`python -m research.experiments default` is investigate over DEFAULT_STUDY with its own root,
+    report (results/default.md, its summary first) and seeds 42 1 2 3 4, 100 evaluation episodes."""
+    calls = []
+    others = X.DEFAULT_STUDY[1:-1]
+    monkeypatch.setattr(X, "run_variants", lambda *args: calls.append(args) or default_study_results(every=others))
+    monkeypatch.setattr(X, "plot_learning_curves", lambda *args: calls.append(("curves", args[0], args[3])))
+    monkeypatch.setattr(X, "constant_policies", lambda episodes: {})
+    monkeypatch.setattr(X, "write_report", lambda name, lines, data: calls.append((name, lines, data)))
+    assert X.main(["default", "--no-train"]) == 0
+    assert calls[0] == (X.DEFAULT_STUDY, [42, 1, 2, 3, 4], 2, "runs/default", False, None, 100, None)
+    assert calls[1] == ("curves", X.DEFAULT_STUDY, "results/default_curves.png")
+    name, lines, data = calls[2]
+    assert name == "default" and lines[0] == "# The default of `python train.py`: the tables"
+    summary = X.default_summary(X.DEFAULT_STUDY, default_study_results(every=others))
+    assert len(summary) == 2 + len(X.DEFAULT_STUDY) and "\n".join(summary) in "\n".join(lines)
+    assert "2 at a time (`--jobs 2`)" in "\n".join(lines) and data["runs"] == default_study_results(every=others)
