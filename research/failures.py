@@ -1,11 +1,12 @@
-"""Where the default recipe fails: each of the 72 configurations played once, per seed, and how it fails.
+"""Where `python train.py`'s default fails: each of the 72 configurations played once, per seed, and how it fails.
 
     python -m research.failures                                  # seeds 42 1 2 3 4 of `python train.py`
     python -m research.failures --seeds 42 1 --root runs/failures
     python -m research.failures --no-train                       # tabulate the runs that have finished
 
-Each seed's run is `python train.py --seed S --out <root>/seedS` (the tutorial's run, the recipe;
-research.experiments.train_run: trained unless its folder holds a finished run, continued from
+Each seed's run is `python train.py --seed S --out <root>/seedS --preset default --cores 1` (the
+tutorial's run, the default, on one core: the same numbers as its `--cores 2`; research.experiments'
+variant "default", trained by its train_run: unless its folder holds a finished run, continued from
 its checkpoint when it was interrupted). Each run then plays every one of the 72 configurations
 once, deterministically (§4.2.4: the Master's mean z, the Workers' argmax action), on highway-env,
 in the order of scenarios.configurations(): evaluate.py's `--each` protocol (`python evaluate.py
@@ -26,6 +27,7 @@ alike; the failures per base scenario), then one row per configuration, one colu
 the most-failed first. `python -m research.tables` renders the summary into docs/failures.md.
 """
 import collections
+import dataclasses
 import json
 import os
 import shlex
@@ -37,13 +39,15 @@ import env as E
 import scenarios as S
 from evaluate import load_policy, make_env, play_episodes, summarize
 from research import experiments as X
-from train import SEEDS, Parser, entry_point, fail, number, read_episodes, success_rate
+from train import SEEDS, Config, Parser, entry_point, fail, number, parse_args, read_episodes, success_rate
 
-TRAIN_FLAGS = []       # on top of `python train.py --seed S --out DIR`: none, the tutorial's run (the recipe)
+TRAIN_FLAGS = X.VARIANTS["default"][1]   # on top of `python train.py --seed S --out DIR`: the tutorial's run,
+# the default (on one core: the same numbers)
 configurations = S.configurations      # what each run plays, each once (the tests swap in a few)
 RELATION = {0: "on the same approach, {order} {a}", 1: "from {a}'s left", 2: "from the opposite approach",
             3: "from {a}'s right"}       # where b comes from, seen by a: quarter turns N -> E -> S -> W from a's approach
 TOP_PAIRS = 10         # the movement pairs the summary lists
+SAME_NUMBERS = {"out", "force", "progress", "checkpoint_seconds", "cores"}   # settings that leave a run's numbers
 
 
 # --- playing each configuration once -----------------------------------------------------------
@@ -244,8 +248,8 @@ def table_lines(data):
 
 def report_lines(data):
     """results/failures.md."""
-    return ["# Where the recipe fails: each of the 72 configurations once, per seed", "",
-            "Each seed's `python train.py` run plays every configuration once, deterministically (evaluate.py's "
+    return ["# Where the default fails: each of the 72 configurations once, per seed", "",
+            "Each seed's `python train.py` run (the default) plays every configuration once, deterministically (evaluate.py's "
             "`--each`). A cell is `ok` (every learner crossed), `T` (a time-out: a learner still on the road after "
             f"{E.MAX_STEPS} decisions) or `C:` and each two vehicles that collided, `x` between them and `;` between "
             "pairs: L a learner, B background, then the vehicle's index in the configuration (0-based: `python "
@@ -255,14 +259,30 @@ def report_lines(data):
 
 
 # --- the study ------------------------------------------------------------------------------------
+def trained_with(out, seed, flags):
+    """Whether the finished run in `out` is what `python train.py --seed S --out OUT FLAGS` trains:
+    its config.json the same in every setting but those that leave the numbers as they are
+    (SAME_NUMBERS); a setting the file lacks (a run of an earlier version) reads as its default. A
+    folder of the study's root that holds a run of other settings (the recipe's, say) is not
+    tabulated as the default's: train_run would keep it as it is."""
+    expected = dataclasses.asdict(parse_args([*flags, "--seed", str(seed), "--out", out])[0])
+    defaults = dataclasses.asdict(Config())
+    with open(f"{out}/config.json") as f:
+        saved = json.load(f)
+    return all(saved.get(key, defaults[key]) == value for key, value in expected.items() if key not in SAME_NUMBERS)
+
+
 def failures(seeds, root, train=True, command="python -m research.failures"):
-    """Train (unless train=False) `python train.py` for each seed into <root>/seedS, play each
+    """Train (unless train=False) `python train.py`'s default for each seed into <root>/seedS, play each
     configuration once with every finished run (evaluate_run) and write results/failures.md and .json."""
     scenarios, runs = configurations(), {}
     for seed in seeds:
         out = f"{root}/seed{seed}"
+        if os.path.isfile(f"{out}/summary.json") and not trained_with(out, seed, TRAIN_FLAGS):
+            fail(f"{out} holds a run of other settings than `python train.py {' '.join(TRAIN_FLAGS)}` (its "
+                 "config.json): move it away, or give another --root")
         if train:
-            X.train_run(("recipe", seed, out, TRAIN_FLAGS))
+            X.train_run(("default", seed, out, TRAIN_FLAGS))
         elif not os.path.isfile(f"{out}/summary.json"):
             continue
         records, metrics = evaluate_run(out, scenarios)

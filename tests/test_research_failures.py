@@ -106,6 +106,26 @@ def test_the_table_puts_the_most_failed_configurations_first_and_the_summary_cou
     assert F.report_lines(data)[0].startswith("# ") and F.report_lines(data)[1] == ""
 
 
+def test_the_study_trains_the_default_and_tells_a_run_of_other_settings_apart(tmp_path):
+    """Each seed trains the "default" variant's flags (`--preset default --cores 1`). A finished run
+    is the default's when its config.json is what those flags give but for settings that leave the
+    numbers (--out, --cores, ...); a run of the recipe is not, and a run from before a setting
+    existed reads it as its default."""
+    import dataclasses
+    import train
+    assert F.TRAIN_FLAGS == X.VARIANTS["default"][1] == ["--preset", "default", "--cores", "1"]
+    config = lambda flags, **changed: {**dataclasses.asdict(train.parse_args([*flags, "--seed", "3", "--out", "x"])[0]),
+                                       **changed}
+    (tmp_path / "config.json").write_text(json.dumps(config(F.TRAIN_FLAGS, out="elsewhere", cores=2, progress=False)))
+    assert F.trained_with(str(tmp_path), 3, F.TRAIN_FLAGS)
+    assert not F.trained_with(str(tmp_path), 4, F.TRAIN_FLAGS)                            # another seed
+    (tmp_path / "config.json").write_text(json.dumps(config(["--preset", "recipe"])))
+    assert not F.trained_with(str(tmp_path), 3, F.TRAIN_FLAGS)
+    earlier = {k: v for k, v in config(["--preset", "recipe"]).items() if k not in ("play_ahead", "cores")}
+    (tmp_path / "config.json").write_text(json.dumps(earlier))
+    assert F.trained_with(str(tmp_path), 3, ["--preset", "recipe"])
+
+
 @pytest.mark.slow
 def test_the_study_trains_each_seed_plays_each_configuration_once_and_writes_the_table(tmp_path, monkeypatch,
                                                                                        capsys):
@@ -147,3 +167,11 @@ def test_the_study_trains_each_seed_plays_each_configuration_once_and_writes_the
     assert stop.value.code == 2
     assert capsys.readouterr().err.strip() == ("error: no finished runs under elsewhere for seeds 3 (run without "
                                                 "--no-train)")
+    monkeypatch.setattr(F, "TRAIN_FLAGS", ["--preset", "smoke", "--clip-range", "0.1"])   # runs/seed3 is not this
+    for argv in (["--seeds", "3", "--root", "runs"], ["--seeds", "3", "--root", "runs", "--no-train"]):
+        with pytest.raises(SystemExit) as stop:
+            F.main(argv)
+        assert stop.value.code == 2
+        assert capsys.readouterr().err.strip() == ("error: runs/seed3 holds a run of other settings than `python train.py "
+                                                    "--preset smoke --clip-range 0.1` (its config.json): move it away, or "
+                                                    "give another --root")
