@@ -32,6 +32,7 @@ import datetime
 import functools
 import hashlib
 import importlib.metadata
+import itertools
 import json
 import os
 import platform
@@ -863,21 +864,86 @@ def copy_networks(run, dest):
     torch.save({key: state[key] for key in ("config", "master", "worker")}, f"{dest}/checkpoint.pt")
 
 
-def first_solved_seed(dest):
-    """The first seed whose first evaluation episode (evaluate.py --seed S) the networks of dest
-    solve: the README's GIF shows one of the episodes they solve."""
+# The README's GIF shows an episode in which a learner yields to another (first_yield), from the env's state:
+CROSSING_GAP = 2.0    # [m] two paths cross (or merge) where their lanes through the intersection come this close
+SLOWDOWN = 1.0        # [m/s] a learner slows down when its speed drops by more than this over one decision (1 s)
+
+
+@functools.lru_cache(maxsize=None)
+def routes_cross(a, b):
+    """Whether the paths of two vehicles, (approach, turn) each, meet inside the intersection: their
+    lanes through it (the middle lane of env.route_for) come within CROSSING_GAP of each other,
+    where they cross or where two turns join one exit lane. Two paths from one approach share their
+    entry lane: there one follows the other, it does not cross it (False)."""
+    if a[0] == b[0]:
+        return False
+    points = []
+    for approach, turn in (a, b):
+        lane = E.intersection_network().get_lane(E.route_for(approach, turn)[1])
+        points.append(np.array([lane.position(s, 0) for s in np.linspace(0, lane.length, 60)]))
+    return bool(np.linalg.norm(points[0][:, None] - points[1][None], axis=-1).min() < CROSSING_GAP)
+
+
+def traced_episode(env, policy, seed):
+    """(last info, each learner's (approach, turn), trajectory) of the first episode of
+    `python evaluate.py --seed S` (env.reset(seed=S), as evaluate.play_episodes and the GIF's
+    env.record_episode draw it), played with policy(obs, env). trajectory[t]: at decision t (0: the
+    start, then after each step) each learner's {"position": (x, y) [m] in highway-env's frame, whose
+    origin is the intersection's centre, "speed" [m/s], "crossed": on its exit lane or arrived}."""
+    def state():
+        return [{"position": tuple(float(x) for x in car.body.position), "speed": float(car.body.speed),
+                 "crossed": bool(car.arrived or car.body.target_lane_index[0].startswith("il"))}
+                for car in env.learners]
+    obs, info = env.reset(seed=seed)
+    trajectory, done = [state()], False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs, env))
+        trajectory.append(state())
+        done = terminated or truncated
+    return info, [(car.approach, car.turn) for car in env.learners], trajectory
+
+
+def first_yield(routes, trajectory):
+    """(a, b, t): learner a yields to learner b from decision t (the first such t and pair), or None.
+    a yields to b when over the step from decision t to t + 1 a slows down (its speed drops by more
+    than SLOWDOWN: its Worker decelerated, §3.4.2, lowering its target speed) while b is nearer the
+    intersection's centre than a on a path that crosses a's (routes_cross), and b then reaches its
+    exit lane before a does, neither having reached it at t. routes and trajectory: as
+    traced_episode returns them."""
+    reached = [next((t for t, step in enumerate(trajectory) if step[i]["crossed"]), None) for i in range(len(routes))]
+    for t, (now, after) in enumerate(zip(trajectory, trajectory[1:])):
+        for a, b in itertools.permutations(range(len(routes)), 2):
+            if (None not in (reached[a], reached[b]) and t < reached[b] < reached[a]
+                    and now[a]["speed"] - after[a]["speed"] > SLOWDOWN
+                    and np.hypot(*now[b]["position"]) < np.hypot(*now[a]["position"])
+                    and routes_cross(routes[a], routes[b])):
+                return a, b, t
+    return None
+
+
+def first_yielding_seed(dest, seeds=100):
+    """(seed, who yields to whom) for the first evaluation seed S < seeds whose first episode
+    (`python evaluate.py DEST --seed S`) the networks of dest solve with a learner yielding to
+    another (first_yield): the README's GIF shows the learners coordinating, not merely crossing.
+    Who yields: {"learner": a, "approach", "turn", "to": the same of b, "step": t} (a and b: indices
+    of the env's learners, which in the 72 are the configuration's vehicles 0-2)."""
     cfg, policy = load_policy(dest)
-    for seed in range(100):
+    for seed in range(seeds):
         with torch.no_grad():
-            if evaluate(make_env(cfg, S.configurations()), policy, 1, seed)["success_rate"] == 1:
-                return seed
-    fail(f"{dest}: none of the first episodes of seeds 0-99 is solved")
+            info, routes, trajectory = traced_episode(make_env(cfg, S.configurations()), policy, seed)
+        found = first_yield(routes, trajectory) if info["success"] else None
+        if found:
+            a, b, t = found
+            vehicle = lambda i: {"learner": i, "approach": routes[i][0], "turn": routes[i][1]}
+            return seed, {**vehicle(a), "to": vehicle(b), "step": t}
+    fail(f"{dest}: in none of the first episodes of seeds 0-{seeds - 1} that the networks solve does a learner yield")
 
 
 def pretrained(dest="pretrained", gif="docs/episode.gif"):
     """The committed networks: `python train.py` (the default, seed 42, into runs/seed42) copied
     into dest (copy_networks), evaluated as the README shows it (`python evaluate.py`, on
-    highway-env and on the vector env, timed), and the README's GIF of one episode they solve.
+    highway-env and on the vector env, timed), and the README's GIF of one episode they solve in
+    which a learner yields to another (first_yielding_seed).
     dest/made_by.json records every command with its output and times (the README renders it)."""
     record = {**provenance(), "seed": 42}
     record["train"] = timed("train.py", "--no-progress")     # prints what `python train.py` prints
@@ -886,14 +952,15 @@ def pretrained(dest="pretrained", gif="docs/episode.gif"):
     record["evaluate"] = timed("evaluate.py", dest)
     record["evaluate_vector"] = timed("evaluate.py", dest, "--sim", "vector")
     record["metrics"] = brief(evaluate_conditions(dest, K_CONDITIONS[:1], S.configurations(), 100, 0)["k3"])
-    seed = first_solved_seed(dest)
+    seed, yielding = first_yielding_seed(dest)
     cfg, policy = load_policy(dest)
     with torch.no_grad():
         info = E.record_episode(make_env(cfg, S.configurations()), policy, gif, seed=seed)
     scenario = next(c for c in S.configurations() if c.name == info["scenario"])
     where = "" if os.path.abspath(dest) == os.path.abspath(os.path.join(ROOT, "pretrained")) else f"{dest} "
     record["gif"] = {"command": f"python evaluate.py {where}--gif {gif} --seed {seed}", "seed": seed,
-                     "scenario": scenario.name, "background": len(scenario.vehicles) - cfg["learners"]}
+                     "scenario": scenario.name, "background": len(scenario.vehicles) - cfg["learners"],
+                     "yield": yielding}
     atomic_write(f"{dest}/made_by.json", lambda f: json.dump(record, f, indent=1))
     print(record["train"]["output"] + record["evaluate"]["output"] + f"GIF: {record['gif']['command']}")
 
@@ -930,7 +997,8 @@ def main(argv=None):
     pre = sub.add_parser("pretrained", help="the committed networks: python train.py (seed 42, into runs/seed42) "
                          "copied into pretrained/ with its made_by.json, and the README's GIF")
     pre.add_argument("--dest", default="pretrained", help="where the networks go")
-    pre.add_argument("--gif", default="docs/episode.gif", help="the README's GIF: one episode they solve")
+    pre.add_argument("--gif", default="docs/episode.gif", help="the README's GIF: one episode they solve in which a "
+                     "learner yields to another")
     args = parser.parse_args(argv)
     if args.command == "table2":
         table2(args.seeds, args.jobs, args.root, args.ray)

@@ -389,11 +389,24 @@ def pretrained_blocks(pretrained):
         "train-note": [
             f"The whole command took {trained['wall_seconds']:.0f} s of wall time ({summary['wall_seconds']:.0f} s of "
             f"it training) and {trained['cpu_seconds']:.0f} s of CPU."],
-        "gif": [f"![One episode of the pretrained MAPS networks on configuration {gif['scenario']}: the {learners} green "
-                "learners cross without a collision](docs/episode.gif)",
-                "", f"*The committed `pretrained/` networks on configuration {gif['scenario']}, which every learner doing "
-                f"the same thing cannot solve (`{gif['command']}`): one of the {solved} in {m['episodes']} episodes they "
-                "solve. Learners are green, background vehicles blue.*"]}
+        "gif": gif_caption(gif, learners, f"one of the {solved} in {m['episodes']} episodes they solve")}
+
+
+APPROACH_NAMES = {"N": "north", "E": "east", "S": "south", "W": "west"}
+MOVES = {"straight": "going straight", "left": "turning left", "right": "turning right"}
+
+
+def gif_caption(gif, learners, solved):
+    """The README's GIF and its caption, from made_by.json's "gif" record: its configuration and
+    command and, where the record says (experiments.first_yielding_seed), which learner yields to
+    which; solved: what share of the evaluation episodes the networks solve, in words."""
+    y = gif.get("yield")
+    who = lambda v: f"the {APPROACH_NAMES[v['approach']]} learner {MOVES[v['turn']]}"
+    said = f"{solved}, in which {who(y)} slows down for {who(y['to'])}, which crosses first" if y else solved
+    return [f"![One episode of the pretrained MAPS networks on configuration {gif['scenario']}: the {learners} green "
+            "learners cross without a collision](docs/episode.gif)",
+            "", f"*The committed `pretrained/` networks on configuration {gif['scenario']}, which every learner doing "
+            f"the same thing cannot solve (`{gif['command']}`): {said}. Learners are green, background vehicles blue.*"]
 
 
 SPLIT_SR = lambda r: r["split"]["k3"]["success_rate"]      # one run's SR on the test split

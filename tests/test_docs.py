@@ -282,3 +282,18 @@ def test_the_default_study_renders_into_docs_default_md_from_its_results(tmp_pat
         "295 ± 64 |", "| the studies' recipe (`--preset recipe`) | 42 | 50% | 50 | 30% | 20% | 25% | 10,000 | 60 | 50 |"]
     assert X.doc_tables(str(ROOT))["default"] == "\n".join(X.not_measured("default"))
 
+
+def test_the_gif_caption_says_which_learner_yields_to_which(tmp_path):
+    """made_by.json's "gif" record with "yield" (experiments.first_yielding_seed): the caption names
+    both learners by approach and turn; a record without it says only that they cross."""
+    gif = {"command": "python evaluate.py --gif docs/episode.gif --seed 3", "seed": 3, "scenario": "s16-r90",
+           "background": 2, "yield": {"learner": 0, "approach": "W", "turn": "straight", "step": 0,
+                                      "to": {"learner": 1, "approach": "E", "turn": "left"}}}
+    lines = X.gif_caption(gif, "three", "one of the 57 in 100 episodes they solve")
+    assert lines[2] == ("*The committed `pretrained/` networks on configuration s16-r90, which every learner doing the same "
+                        "thing cannot solve (`python evaluate.py --gif docs/episode.gif --seed 3`): one of the 57 in 100 "
+                        "episodes they solve, in which the west learner going straight slows down for the east learner "
+                        "turning left, which crosses first. Learners are green, background vehicles blue.*")
+    plain = X.gif_caption({k: v for k, v in gif.items() if k != "yield"}, "three", "one of the 57")
+    assert plain[2].endswith("`): one of the 57. Learners are green, background vehicles blue.*")
+    assert lines[0] == plain[0] and "three green learners cross without a collision" in lines[0]

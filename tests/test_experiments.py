@@ -13,10 +13,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from conftest import like_a_terminal
+import env as E
+import scenarios as S
 import train
 from research import analyses as A
 from research import experiments as X
@@ -529,3 +532,68 @@ def test_the_default_command_sweeps_the_default_study_into_runs_default_over_5_s
     summary = X.default_summary(X.DEFAULT_STUDY, default_study_results(every=others))
     assert len(summary) == 2 + len(X.DEFAULT_STUDY) and "\n".join(summary) in "\n".join(lines)
     assert "2 at a time (`--jobs 2`)" in "\n".join(lines) and data["runs"] == default_study_results(every=others)
+
+
+# --- the README's GIF: an episode in which a learner yields ----------------------------------------------
+def test_paths_cross_where_their_lanes_through_the_intersection_meet():
+    """From N straight: E's straight crosses it, S's straight runs beside it (the opposite lane),
+    W's right turn joins its exit; one approach's paths follow each other, they do not cross."""
+    assert X.routes_cross(("N", "straight"), ("E", "straight")) and X.routes_cross(("N", "left"), ("S", "straight"))
+    assert not X.routes_cross(("N", "straight"), ("S", "straight")) and not X.routes_cross(("N", "right"), ("S", "right"))
+    assert X.routes_cross(("N", "straight"), ("W", "right"))
+    assert not X.routes_cross(("N", "straight"), ("N", "left"))
+
+
+def state(distance, speed, crossed=False):
+    """One learner at one decision, `distance` m west of the centre."""
+    return {"position": (-distance, 0.0), "speed": speed, "crossed": crossed}
+
+
+def test_a_learner_yields_when_it_slows_down_for_a_nearer_one_on_a_crossing_path_that_crosses_first():
+    """Learner 0 (W straight) brakes from 20 to 15 m/s while learner 1 (N straight, crossing it) is
+    nearer the centre; 1 reaches its exit lane at decision 2, 0 at 4: 0 yields to 1 from decision 0.
+    Learner 2 (E right) never meets 0. Without the braking, with 1 crossing after 0, with 1 farther
+    out, or with paths that do not cross, nobody yields."""
+    routes = [("W", "straight"), ("N", "straight"), ("E", "right")]
+    speeds = [20, 15, 12, 16, 20]
+    trajectory = [[state(40 - 8 * t, speeds[t], t >= 4), state(20 - 12 * t, 20, t >= 2), state(60, 20, t >= 3)]
+                  for t in range(5)]
+    assert X.first_yield(routes, trajectory) == (0, 1, 0)
+    steady = [[{**s, "speed": 20} if i == 0 else s for i, s in enumerate(step)] for step in trajectory]
+    assert X.first_yield(routes, steady) is None
+    late = [[step[0], {**step[1], "crossed": t >= 4 and step[1]["crossed"]}, step[2]] for t, step in enumerate(trajectory)]
+    late[-1][1]["crossed"] = True          # 1 reaches its exit lane with 0, not before it
+    assert X.first_yield(routes, late) is None
+    farther = [[step[0], {**step[1], "position": (-100.0, 0.0)}, step[2]] for step in trajectory]
+    assert X.first_yield(routes, farther) is None
+    assert X.first_yield([routes[0], ("E", "straight"), routes[2]], trajectory) is None      # parallel to W's
+
+
+YIELD = S.Scenario("yield", (S.V("W", 40, "straight", True), S.V("N", 10, "straight", True),
+                             S.V("E", 60, "right", True)))     # three learners: W's path crosses N's
+
+
+def brake_first(obs, env):
+    """Learner 0 decelerates for the first two decisions, every other learner accelerates throughout."""
+    actions = np.full(env.n_learners, E.ACCELERATE)
+    if env.steps < 2:
+        actions[0] = E.DECELERATE
+    return actions
+
+
+def test_the_gif_seed_is_the_first_solved_episode_in_which_a_learner_yields(monkeypatch):
+    """On highway-env, the scripted learner 0 from W brakes while learner 1 from N crosses first:
+    the traced episode is solved and first_yield finds 0 yielding to 1; first_yielding_seed returns
+    seed 0 and who yields to whom. Always accelerating solves it with no yield: one error line."""
+    info, routes, trajectory = X.traced_episode(E.IntersectionEnv([YIELD], 3), brake_first, 0)
+    assert info["success"] and routes == [("W", "straight"), ("N", "straight"), ("E", "right")]
+    assert len(trajectory) == info["steps"] + 1 and trajectory[0][0]["speed"] == 20.0
+    assert X.first_yield(routes, trajectory) == (0, 1, 0)
+    monkeypatch.setattr(X.S, "configurations", lambda: [YIELD])
+    monkeypatch.setattr(X, "load_policy", lambda dest: ({"learners": 3}, brake_first))
+    assert X.first_yielding_seed("run") == (0, {"learner": 0, "approach": "W", "turn": "straight", "step": 0,
+                                                "to": {"learner": 1, "approach": "N", "turn": "straight"}})
+    monkeypatch.setattr(X, "load_policy", lambda dest: ({"learners": 3}, lambda obs, env: np.ones(3, int)))
+    with pytest.raises(SystemExit) as stop:
+        X.first_yielding_seed("run", seeds=2)
+    assert stop.value.code == "error: run: in none of the first episodes of seeds 0-1 that the networks solve does a learner yield"
