@@ -10,6 +10,8 @@
                                                           # splits/test.json
     python -m research.experiments levers                 # the levers and their no-Master controls
                                                           # (docs/levers.md)
+    python -m research.experiments default                # python train.py's default, each of its levers
+                                                          # removed, and its no-Master control (docs/default.md)
 
 Each run is `python train.py --seed S --out runs/table2/<variant>-seedS [flags]` (with research
 flags `python -m research.train`, the baselines `python -m baselines.<algo>`), skipped when its
@@ -30,6 +32,7 @@ import datetime
 import functools
 import hashlib
 import importlib.metadata
+import itertools
 import json
 import os
 import platform
@@ -60,7 +63,9 @@ from tools.rule import rule_policy
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # train.py, research/ and baselines/,
 # wherever the sweep runs from
 
-R = ["--preset", "recipe"]        # python train.py's default, named
+R = ["--preset", "recipe"]        # the studies' recipe: every study below trains on top of it
+D = ["--preset", "default", "--cores", "1"]   # python train.py's default, on one core: the same numbers as its
+# --cores 2, and two such runs train at a time on a 2-core machine
 P = ["--preset", "prototype"]     # the flags the prototype-based runs were made with
 G = ["--scenarios", os.path.join(ROOT, "splits", "train.json")]    # the levers train on the train split
 ALL = ["--differentiable-proto", "--central-value", "--prioritized-scenarios", "--log-std-init", "-2.3",
@@ -87,7 +92,15 @@ LEVERS_FLAGS = {   # name: (title, train.py flags on top of the recipe and G, ha
                ["--worker-sees-all", "--episodes-per-cycle", "50000"], False),
     "all-g": ("levers a, b, c, e and f together, and diagnostic g (`--route-obs`)", [*ALL, "--route-obs"], True),
 }
-VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "recipe"
+VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is "default" (on two cores)
+    "default": ("MAPS, the default (`python train.py`: the recipe with minibatch 1,024, 55,000 episodes, each batch "
+                "played ahead; trained here with `--cores 1`, two runs at a time, the same numbers as its `--cores 2`)",
+                D),
+    "default-no-master": ("the default's Workers trained with no Master (`--no-master`: z = 0)", [*D, "--no-master"]),
+    "default-on-policy": ("the default without playing ahead (each batch played after the previous update: "
+                          "`--no-play-ahead`)", [*D, "--no-play-ahead"]),
+    "default-bs2048": ("the default with the recipe's minibatch 2048", [*D, "--batch-size", "2048"]),
+    "default-10k": ("the default with the recipe's 10,000 episodes", [*D, "--episodes-per-cycle", "10000"]),
     "paper": ("MAPS, the paper's configuration (`--preset paper`)", ["--preset", "paper"]),
     "imitate": ("MAPS by imitation of the rule policy (`--preset paper --imitate`; not the paper's method)",
                 ["--preset", "paper", "--imitate"]),
@@ -99,7 +112,7 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
                         [*R, "--log-std-init", "0", "--no-obs-norm", "--episodes-per-cycle", "3000"]),
     "imitate-then-rl-low-std": ("demonstrations followed by RL as above, with the recipe's proto-plan std 0.2",
                                 [*R, "--no-obs-norm", "--episodes-per-cycle", "3000"]),
-    "recipe": ("the recipe, `python train.py` (`--preset recipe`: normalization, entropy 0.01, no Phase 1, joint "
+    "recipe": ("the studies' recipe (`--preset recipe`: normalization, entropy 0.01, no Phase 1, joint "
                "updates, 10k episodes, proto-plan std 0.2, and 256-episode batches, minibatch 2048, 10 epochs, lr "
                "1e-3)", R),
     "prototype": ("the prototype's recipe (`--preset prototype`: the recipe with proto-plan std 1 and 32-episode "
@@ -163,24 +176,34 @@ VARIANTS = {   # name: (title, train.py flags); python train.py with no flags is
 ENTRY = {"qmixwd": ["-m", "baselines.qmixwd"], "vn-maddpg": ["-m", "baselines.vn_maddpg"]}   # else entry()
 RESEARCH_FLAGS = {f"--{prefix}{f.name.replace('_', '-')}" for f in dataclasses.fields(research_train.Config)
                   if f.name not in {g.name for g in dataclasses.fields(train.Config)} for prefix in ("", "no-")}
-TABLE2 = ["recipe", "paper", "no-master", "qmixwd", "vn-maddpg", "imitate", "imitate-no-master"]
-TABLE2_NAMES = {"recipe": "MAPS, the recipe (`python train.py`)", "paper": "MAPS, the paper's configuration "
-                "(`--preset paper`)", "no-master": "no Master (the recipe's Workers with z = 0)", "qmixwd": "QMIXwD",
+TABLE2 = ["default", "default-no-master", "recipe", "paper", "no-master", "qmixwd", "vn-maddpg", "imitate",
+          "imitate-no-master"]
+TABLE2_NAMES = {"default": "MAPS, the default (`python train.py`)",
+                "default-no-master": "no Master (the default's Workers with z = 0)",
+                "recipe": "MAPS, the studies' recipe (`--preset recipe`, 10,000 episodes)",
+                "paper": "MAPS, the paper's configuration (`--preset paper`)",
+                "no-master": "no Master (the recipe's Workers with z = 0)", "qmixwd": "QMIXwD",
                 "vn-maddpg": "VN-MADDPG", "imitate": "MAPS by imitation (`--imitate`; a diagnostic)",
                 "imitate-no-master": "imitation with no Master (`--imitate --no-master`)"}
-PAPER_TABLE2 = {"recipe": (21, 0, 7.8), "paper": (21, 0, 7.8), "qmixwd": (147, 31, 13.2),   # §5.1: CC, eval
-                "vn-maddpg": (132, 35, 12.7)}                                             # collisions, ATT
+PAPER_TABLE2 = {"default": (21, 0, 7.8), "recipe": (21, 0, 7.8), "paper": (21, 0, 7.8),   # §5.1: CC, eval
+                "qmixwd": (147, 31, 13.2), "vn-maddpg": (132, 35, 12.7)}                 # collisions, ATT
 INVESTIGATION = ["recipe", "no-master", "recipe-std1", "recipe-32", "recipe-no-norm", "recipe-paper-ppo", "recipe-ent0",
                  "recipe-alg1"]   # the recipe and its ablations
 LEVERS = [v for v in VARIANTS if v.startswith("lever-") and not v.startswith("lever-imitate")]   # the sweep's runs
 INIT_FROM = {"imitate-then-rl": "imitate", "imitate-then-rl-low-std": "imitate", "lever-d": "lever-imitate-planner",
              "lever-d-no-master": "lever-imitate-planner-no-master"}   # variant: the variant it starts from
+# how `python train.py`'s default was chosen (docs/default.md): the default, each of its levers removed in turn
+# (playing ahead, minibatch 1,024, 55,000 episodes), its no-Master control and the studies' recipe
+DEFAULT_STUDY = ["default", "default-no-master", "default-on-policy", "default-bs2048", "default-10k", "recipe"]
 REPORTS = {   # command: report, title, write-up, evaluation episodes, the unseen split it is also evaluated on
     "investigate": ("investigation", "Investigation runs", "docs/investigation.md", 100, None),
-    "levers": ("levers", "The levers for generalization", "docs/levers.md", 200, os.path.join(ROOT, "splits", "test.json"))}
+    "levers": ("levers", "The levers for generalization", "docs/levers.md", 200, os.path.join(ROOT, "splits", "test.json")),
+    "default": ("default", "The default of `python train.py`", "docs/default.md", 100, None)}
 CURVES = {"investigate": INVESTIGATION,          # the variants drawn in results/<report>_curves.png
           "levers": ["lever-base", "lever-base-no-master", "lever-a", "lever-all", "lever-g", "lever-h", "lever-long",
-                     "lever-h-long"]}
+                     "lever-h-long"],
+          "default": DEFAULT_STUDY}
+STUDY_SEEDS = {"investigate": [42, 1, 2], "levers": [42, 1, 2], "default": [42, 1, 2, 3, 4]}   # each study's --seeds
 T_95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}  # t_{0.975, n-1}
 
 
@@ -590,10 +613,38 @@ def summary_table(variants, root, results):
     return lines
 
 
+DEFAULT_ROWS = {   # variant: its row in the default study's summary (default_summary)
+    "default": "the default (`python train.py`)", "default-no-master": "no Master (`--no-master`: z = 0)",
+    "default-on-policy": "not played ahead (`--no-play-ahead`)",
+    "default-bs2048": "the recipe's minibatch 2,048 (`--batch-size 2048`)",
+    "default-10k": "the recipe's 10,000 episodes (`--episodes-per-cycle 10000`)",
+    "recipe": "the studies' recipe (`--preset recipe`)"}
+DEFAULT_COLUMNS = [   # (header, metric of one run's results, shown in %): the default study's summary
+    ("eval SR", lambda r: r["k3"]["success_rate"], True),
+    ("eval collisions / 100", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], False),
+    ("SR, z zero", lambda r: r.get("zero", {}).get("success_rate", np.nan), True),
+    ("SR, z random", lambda r: r.get("random", {}).get("success_rate", np.nan), True),
+    ("zero-shot SR (5)", lambda r: r["k5"]["success_rate"], True),
+    ("training episodes", lambda r: r["train"]["train_episodes"] + r["train"]["phase1_episodes"], False),
+    ("train wall [s]", lambda r: r["train"]["wall_seconds"], False),
+    ("train CPU [s]", lambda r: r["train"]["cpu_seconds"], False)]
+
+
+def default_summary(variants, results):
+    """The default study's summary (results/default.md, docs/default.md): one row per variant that
+    has runs, mean ± 95% CI over its seeds, of the evaluation on the 72 (SR and collisions with 3
+    learners, SR with z zero and random (§5.2.1) and zero-shot with 5 (§5.3)) and of the training
+    (episodes, wall and CPU seconds, from each run's summary.json)."""
+    groups = by_variant_and_seed(results)
+    rows = [(DEFAULT_ROWS.get(v, v), ", ".join(seed for seed, _ in groups[v]), [r for _, r in groups[v]])
+            for v in variants if v in groups]
+    return seeds_table("variant", rows, DEFAULT_COLUMNS)
+
+
 def investigate(variants, seeds, jobs, root, train=True, ray_address=None, command="investigate"):
     """The variants over seeds, a summary row each and every seed's: results/<report>.md and .json
-    (REPORTS[command]: investigate's, or the levers' with 200 evaluation episodes and the test split,
-    whose table comes first)."""
+    (REPORTS[command]: investigate's; the levers' with 200 evaluation episodes and the test split,
+    whose table comes first; the default study's, whose summary (default_summary) comes first)."""
     report, title, write_up, episodes, split = REPORTS[command]
     results = run_variants(variants, seeds, jobs, root, train, ray_address, episodes, split)
     plot_learning_curves([v for v in variants if v in CURVES[command]] or variants, seeds, root,
@@ -607,6 +658,11 @@ def investigate(variants, seeds, jobs, root, train=True, ray_address=None, comma
         lines += [f"On the 72 ({episodes} episodes) and on each of the {len(S.load_scenarios(split))} unseen "
                   f"configurations of {os.path.relpath(split, ROOT)} once; mean ± 95% CI over the seeds.", ""]
         lines += split_summary(variants, results) + [""]
+    if command == "default":
+        ran = "on Ray" if ray_address is not None else f"{jobs} at a time (`--jobs {jobs}`)"
+        lines += [f"On the 72: {episodes} episodes drawn with seed 0, 3 learners (zero-shot: 5); mean ± 95% CI over the "
+                  f"seeds. Train wall and CPU seconds are each run's (summary.json), the runs trained {ran}.", ""]
+        lines += default_summary(variants, results) + [""]
     lines += summary_table(variants, root, results) + [""]
     lines += variant_tables(variants, seeds, root, results)
     write_report(report, lines, {"runs": results, "constant": constant_policies(episodes)})
@@ -662,7 +718,8 @@ def split_summary(variants, results):
 
 # --- how far each method generalizes (`python -m research.experiments generalization`) -------
 TEST_SPLIT = "splits/test.json"   # 200 unseen configurations (`python -m tools.generator --generate 200 --seed 1000`)
-GENERALIZATION = ["recipe", "paper", "no-master", "imitate", "imitate-no-master", "qmixwd", "vn-maddpg"]  # --root
+GENERALIZATION = ["default", "default-no-master", "recipe", "paper", "no-master", "imitate", "imitate-no-master", "qmixwd",
+                  "vn-maddpg"]   # under --root; the rows without a finished run are left out
 CEILING = ["imitate-planner", "imitate-planner-no-master"]                                         # --ceiling-root
 REFERENCES = {"rule": ("the rule-based reference policy (`tools.rule.rule_policy`; privileged, not learned)",
                        rule_policy),
@@ -807,21 +864,86 @@ def copy_networks(run, dest):
     torch.save({key: state[key] for key in ("config", "master", "worker")}, f"{dest}/checkpoint.pt")
 
 
-def first_solved_seed(dest):
-    """The first seed whose first evaluation episode (evaluate.py --seed S) the networks of dest
-    solve: the README's GIF shows one of the episodes they solve."""
+# The README's GIF shows an episode in which a learner yields to another (first_yield), from the env's state:
+CROSSING_GAP = 2.0    # [m] two paths cross (or merge) where their lanes through the intersection come this close
+SLOWDOWN = 1.0        # [m/s] a learner slows down when its speed drops by more than this over one decision (1 s)
+
+
+@functools.lru_cache(maxsize=None)
+def routes_cross(a, b):
+    """Whether the paths of two vehicles, (approach, turn) each, meet inside the intersection: their
+    lanes through it (the middle lane of env.route_for) come within CROSSING_GAP of each other,
+    where they cross or where two turns join one exit lane. Two paths from one approach share their
+    entry lane: there one follows the other, it does not cross it (False)."""
+    if a[0] == b[0]:
+        return False
+    points = []
+    for approach, turn in (a, b):
+        lane = E.intersection_network().get_lane(E.route_for(approach, turn)[1])
+        points.append(np.array([lane.position(s, 0) for s in np.linspace(0, lane.length, 60)]))
+    return bool(np.linalg.norm(points[0][:, None] - points[1][None], axis=-1).min() < CROSSING_GAP)
+
+
+def traced_episode(env, policy, seed):
+    """(last info, each learner's (approach, turn), trajectory) of the first episode of
+    `python evaluate.py --seed S` (env.reset(seed=S), as evaluate.play_episodes and the GIF's
+    env.record_episode draw it), played with policy(obs, env). trajectory[t]: at decision t (0: the
+    start, then after each step) each learner's {"position": (x, y) [m] in highway-env's frame, whose
+    origin is the intersection's centre, "speed" [m/s], "crossed": on its exit lane or arrived}."""
+    def state():
+        return [{"position": tuple(float(x) for x in car.body.position), "speed": float(car.body.speed),
+                 "crossed": bool(car.arrived or car.body.target_lane_index[0].startswith("il"))}
+                for car in env.learners]
+    obs, info = env.reset(seed=seed)
+    trajectory, done = [state()], False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs, env))
+        trajectory.append(state())
+        done = terminated or truncated
+    return info, [(car.approach, car.turn) for car in env.learners], trajectory
+
+
+def first_yield(routes, trajectory):
+    """(a, b, t): learner a yields to learner b from decision t (the first such t and pair), or None.
+    a yields to b when over the step from decision t to t + 1 a slows down (its speed drops by more
+    than SLOWDOWN: its Worker decelerated, §3.4.2, lowering its target speed) while b is nearer the
+    intersection's centre than a on a path that crosses a's (routes_cross), and b then reaches its
+    exit lane before a does, neither having reached it at t. routes and trajectory: as
+    traced_episode returns them."""
+    reached = [next((t for t, step in enumerate(trajectory) if step[i]["crossed"]), None) for i in range(len(routes))]
+    for t, (now, after) in enumerate(zip(trajectory, trajectory[1:])):
+        for a, b in itertools.permutations(range(len(routes)), 2):
+            if (None not in (reached[a], reached[b]) and t < reached[b] < reached[a]
+                    and now[a]["speed"] - after[a]["speed"] > SLOWDOWN
+                    and np.hypot(*now[b]["position"]) < np.hypot(*now[a]["position"])
+                    and routes_cross(routes[a], routes[b])):
+                return a, b, t
+    return None
+
+
+def first_yielding_seed(dest, seeds=100):
+    """(seed, who yields to whom) for the first evaluation seed S < seeds whose first episode
+    (`python evaluate.py DEST --seed S`) the networks of dest solve with a learner yielding to
+    another (first_yield): the README's GIF shows the learners coordinating, not merely crossing.
+    Who yields: {"learner": a, "approach", "turn", "to": the same of b, "step": t} (a and b: indices
+    of the env's learners, which in the 72 are the configuration's vehicles 0-2)."""
     cfg, policy = load_policy(dest)
-    for seed in range(100):
+    for seed in range(seeds):
         with torch.no_grad():
-            if evaluate(make_env(cfg, S.configurations()), policy, 1, seed)["success_rate"] == 1:
-                return seed
-    fail(f"{dest}: none of the first episodes of seeds 0-99 is solved")
+            info, routes, trajectory = traced_episode(make_env(cfg, S.configurations()), policy, seed)
+        found = first_yield(routes, trajectory) if info["success"] else None
+        if found:
+            a, b, t = found
+            vehicle = lambda i: {"learner": i, "approach": routes[i][0], "turn": routes[i][1]}
+            return seed, {**vehicle(a), "to": vehicle(b), "step": t}
+    fail(f"{dest}: in none of the first episodes of seeds 0-{seeds - 1} that the networks solve does a learner yield")
 
 
 def pretrained(dest="pretrained", gif="docs/episode.gif"):
     """The committed networks: `python train.py` (the default, seed 42, into runs/seed42) copied
     into dest (copy_networks), evaluated as the README shows it (`python evaluate.py`, on
-    highway-env and on the vector env, timed), and the README's GIF of one episode they solve.
+    highway-env and on the vector env, timed), and the README's GIF of one episode they solve in
+    which a learner yields to another (first_yielding_seed).
     dest/made_by.json records every command with its output and times (the README renders it)."""
     record = {**provenance(), "seed": 42}
     record["train"] = timed("train.py", "--no-progress")     # prints what `python train.py` prints
@@ -830,14 +952,15 @@ def pretrained(dest="pretrained", gif="docs/episode.gif"):
     record["evaluate"] = timed("evaluate.py", dest)
     record["evaluate_vector"] = timed("evaluate.py", dest, "--sim", "vector")
     record["metrics"] = brief(evaluate_conditions(dest, K_CONDITIONS[:1], S.configurations(), 100, 0)["k3"])
-    seed = first_solved_seed(dest)
+    seed, yielding = first_yielding_seed(dest)
     cfg, policy = load_policy(dest)
     with torch.no_grad():
         info = E.record_episode(make_env(cfg, S.configurations()), policy, gif, seed=seed)
     scenario = next(c for c in S.configurations() if c.name == info["scenario"])
     where = "" if os.path.abspath(dest) == os.path.abspath(os.path.join(ROOT, "pretrained")) else f"{dest} "
     record["gif"] = {"command": f"python evaluate.py {where}--gif {gif} --seed {seed}", "seed": seed,
-                     "scenario": scenario.name, "background": len(scenario.vehicles) - cfg["learners"]}
+                     "scenario": scenario.name, "background": len(scenario.vehicles) - cfg["learners"],
+                     "yield": yielding}
     atomic_write(f"{dest}/made_by.json", lambda f: json.dump(record, f, indent=1))
     print(record["train"]["output"] + record["evaluate"]["output"] + f"GIF: {record['gif']['command']}")
 
@@ -853,10 +976,12 @@ def main(argv=None):
     t2.add_argument("--root", default="runs/table2", help="where the run folders go")
     add_ray_argument(t2)
     for command, variants, about in (("investigate", INVESTIGATION, "the recipe variants over seeds (docs/investigation.md)"),
-                                     ("levers", LEVERS, "the levers and their no-Master controls over seeds (docs/levers.md)")):
+                                     ("levers", LEVERS, "the levers and their no-Master controls over seeds (docs/levers.md)"),
+                                     ("default", DEFAULT_STUDY, "python train.py's default, each of its levers removed, "
+                                      "its no-Master control and the recipe over seeds (docs/default.md)")):
         inv = sub.add_parser(command, help=about)
         inv.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=variants)
-        inv.add_argument("--seeds", **seeds, default=[42, 1, 2])
+        inv.add_argument("--seeds", **seeds, default=STUDY_SEEDS[command])
         inv.add_argument("--jobs", **jobs, help="parallel training processes")
         inv.add_argument("--root", default=f"runs/{REPORTS[command][0]}", help="where the run folders go")
         inv.add_argument("--no-train", action="store_true", help="only evaluate and tabulate the runs that exist")
@@ -872,7 +997,8 @@ def main(argv=None):
     pre = sub.add_parser("pretrained", help="the committed networks: python train.py (seed 42, into runs/seed42) "
                          "copied into pretrained/ with its made_by.json, and the README's GIF")
     pre.add_argument("--dest", default="pretrained", help="where the networks go")
-    pre.add_argument("--gif", default="docs/episode.gif", help="the README's GIF: one episode they solve")
+    pre.add_argument("--gif", default="docs/episode.gif", help="the README's GIF: one episode they solve in which a "
+                     "learner yields to another")
     args = parser.parse_args(argv)
     if args.command == "table2":
         table2(args.seeds, args.jobs, args.root, args.ray)

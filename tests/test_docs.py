@@ -32,7 +32,7 @@ def test_a_number_edited_by_hand_is_caught(tmp_path):
     for folder in ("results", "splits", "pretrained"):          # what the docs are rendered from
         (tmp_path / folder).symlink_to(ROOT / folder)
     readme = tmp_path / "README.md"
-    recipe = next(line for line in readme.read_text().splitlines() if line.startswith("| **MAPS, the recipe**"))
+    recipe = next(line for line in readme.read_text().splitlines() if line.startswith("| MAPS, the studies' recipe"))
     sr = recipe.split(" | ")[2]                         # the recipe's SR on the 72, as rendered
     readme.write_text(readme.read_text().replace(recipe, recipe.replace(f" | {sr} | ", " | 90.0 ± 3.9% | ", 1)))
     assert X.write_docs(str(tmp_path), check=True) == ["README.md"]
@@ -108,11 +108,16 @@ RECORD = {"commit": "0" * 40, "uncommitted_py": [], "command": "python -m resear
 def test_what_made_each_results_json_is_said_under_every_table_drawn_from_it_and_in_its_report():
     """A results JSON an earlier version of the code measured says so in a sentence ("made_by"), and
     that sentence is under every table drawn from it and in its results/NAME.md; one this code
-    wrote says by what command, when and on what machine."""
+    wrote says by what command, when and on what machine. An OPTIONAL results file not measured
+    yet is not there, and its table says which command writes it."""
     data = X.load_results(str(ROOT / "results"))
     for name, path in X.DOC_TABLES.items():
         block = (ROOT / path).read_text().split(f"<!-- {name}:start -->")[1].split(f"<!-- {name}:end -->")[0]
         for source in X.SOURCES.get(name, []):
+            if source not in data:
+                assert source in X.OPTIONAL and not (ROOT / "results" / f"{source}.json").exists(), source
+                assert block.strip() == "\n".join(X.not_measured(source)) and X.OPTIONAL[source] in block, (path, name)
+                continue
             assert X.measured_by(data[source]["made_by"]) in block, (path, name, source)
     for name, d in data.items():
         assert X.measured_by(d["made_by"]) in (ROOT / "results" / f"{name}.md").read_text().split("\n\n")[1], name
@@ -172,17 +177,17 @@ def test_a_seed_is_named_collapsed_when_it_evaluates_exactly_to_a_constant_polic
 
 
 def test_the_targets_table_sets_the_default_and_the_best_learned_policy_against_each_target(tmp_path):
-    """Made-up results: two seeds of the recipe and its no-Master control (Table 2), a baseline
+    """Made-up results: two seeds of the default and its no-Master control (Table 2), a baseline
     with no z, one scaling row of MAPS and of its control, one ceiling run. The default's SR 0.5
     and 0.7 (mean 60%) misses 97% and the scaling row's 0.98 meets it, named as the best; on the
     test split the ceiling run is best; MAPS − no Master is 60 − 50 = +10 points in Table 2, met
     although 0.6 - 0.5 < 0.1 in floating point, against 98 − 90 = +8 in the scaling study; the baseline, evaluated without z ablations, is
-    left out of the z target."""
+    left out of the z target. The same runs named the recipe's leave the default's cells "–"."""
     m = lambda sr, collisions=0, episodes=100: {"success_rate": sr, "collisions": collisions, "episodes": episodes}
     run = lambda sr, split, random=0.1, zero=0.1: {"k3": m(sr, round(100 * (1 - sr))), "k5": m(sr), "random": m(random),
                                                    "zero": m(zero), "split": {"k3": m(split), "k5": m(split)}}
     table2 = {f"runs/table2/{v}-seed{s}": {k: r[k] for k in ("k3", "k5", "random", "zero")}
-              for v, srs in (("recipe", (0.5, 0.7)), ("no-master", (0.4, 0.6))) for s, r in zip((42, 1), map(
+              for v, srs in (("default", (0.5, 0.7)), ("default-no-master", (0.4, 0.6))) for s, r in zip((42, 1), map(
                   lambda sr: run(sr, 0.3), srs))}
     table2["runs/table2/qmixwd-seed42"] = {"k3": m(0.2, 80), "k5": m(0.2)}
     generalization = {out: {"split": {"k3": m(0.3), "k5": m(0.3)}} for out in table2}
@@ -205,3 +210,90 @@ def test_the_targets_table_sets_the_default_and_the_best_learned_policy_against_
     gain = next(row for target, row in rows.items() if target.startswith("MAPS ahead"))
     assert gain == ["+10 points", "yes", f"+10 points: {X.DEFAULT}, 2 seeds", "yes |"]
     assert rows["`python train.py` within 5 minutes on 2 cores"][1] == "no"            # 400 s
+    assert X.DEFAULT == "MAPS, the default (`python train.py`) (Table 2)"
+    data["table2"]["runs"] = {out.replace("default", "recipe").replace("recipe-no-master", "no-master"): r
+                              for out, r in table2.items()}
+    data["generalization"]["runs"] = {out: {"split": {"k3": m(0.3), "k5": m(0.3)}} for out in data["table2"]["runs"]}
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in X.targets_table(data, str(tmp_path))[2:]}
+    recipe = f"{X.TABLE2_NAMES['recipe']} (Table 2)"
+    assert rows["SR on the 72 ≥ 97%"] == ["–", "–", f"98%: {maps_72}, 1 seed", "yes |"]
+    assert next(row for target, row in rows.items() if target.startswith("MAPS ahead")) == [
+        "–", "–", f"+10 points: {recipe}, 2 seeds", "yes |"]
+
+
+def with_results(tmp_path, changed):
+    """A scratch root whose results/ are the committed ones but for `changed` {name: content}, with
+    the committed splits/ and pretrained/ and a copy of each doc."""
+    (tmp_path / "results").mkdir()
+    (tmp_path / "docs").mkdir()
+    for path in (ROOT / "results").glob("*.json"):
+        if path.stem not in changed:
+            (tmp_path / "results" / path.name).symlink_to(path)
+    for path in (ROOT / "results").glob("*.md"):            # their made-by blocks are rendered: copies
+        (tmp_path / "results" / path.name).write_text(path.read_text())
+    for name, data in changed.items():
+        (tmp_path / "results" / f"{name}.json").write_text(json.dumps(data))
+        if not (tmp_path / "results" / f"{name}.md").exists():
+            (tmp_path / "results" / f"{name}.md").write_text(f"# {name}\n\nthe tables\n")
+    for folder in ("splits", "pretrained"):
+        (tmp_path / folder).symlink_to(ROOT / folder)
+    for path in set(X.DOC_TABLES.values()):
+        (tmp_path / path).write_text((ROOT / path).read_text())
+    return str(tmp_path)
+
+
+def test_runs_of_the_default_in_table2_lead_the_readme_and_its_status(tmp_path):
+    """Made-up Table 2 runs of the default and its no-Master control (seed 42's recipe and no-master
+    records under their names): the README's table starts with the default's row, then its
+    control's, then the recipe's; the status speaks for the default. The committed table2.json has
+    none: neither row is there and the status speaks for the recipe."""
+    table2 = json.loads((ROOT / "results" / "table2.json").read_text())
+    runs = table2["runs"]
+    recipe, control = (next(r for out, r in runs.items() if out.endswith(f"/{v}-seed42")) for v in ("recipe", "no-master"))
+    table2["runs"] = {"runs/table2/default-seed42": recipe, "runs/table2/default-no-master-seed42": control, **runs}
+    tables = X.doc_tables(with_results(tmp_path, {"table2": table2}))
+    rows = [line.split(" | ")[:2] for line in tables["table2"].splitlines()[2:5]]
+    assert rows == [["| **MAPS, the default** (`python train.py`)", "1"],
+                    ["| no Master: the default's Workers with z = 0 (`--no-master`)", "1"],
+                    ["| MAPS, the studies' recipe (`--preset recipe`)", "5"]]
+    assert tables["status"].startswith("On seed 42 of these 72 the default succeeds in ")
+    committed = X.doc_tables(str(ROOT))
+    assert "default" not in committed["table2"] and "the recipe succeeds in" in committed["status"]
+    assert committed["table2"].splitlines()[2].startswith("| MAPS, the studies' recipe (`--preset recipe`) | 5 |")
+
+
+def test_the_default_study_renders_into_docs_default_md_from_its_results(tmp_path):
+    """Made-up results/default.json (two seeds of the default, one of the recipe): docs/default.md's
+    block is experiments.default_summary of its runs in DEFAULT_STUDY's order, and the line that
+    says what made them (in results/default.md too); without the file the block names the command
+    that writes it."""
+    m = lambda sr: {"episodes": 100, "success_rate": sr, "collisions": round(100 * (1 - sr))}
+    run = lambda sr, episodes, wall: {"k3": m(sr), "k5": m(sr / 2), "zero": m(0.3), "random": m(0.2), "train": {
+        "train_episodes": episodes, "phase1_episodes": 0, "wall_seconds": wall, "cpu_seconds": wall - 10}}
+    runs = {"runs/default/recipe-seed42": run(0.5, 10000, 60.0), "runs/default/default-seed42": run(0.9, 55000, 300.0),
+            "runs/default/default-seed1": run(0.7, 55000, 310.0)}
+    root = with_results(tmp_path, {"default": {"runs": runs, "made_by": RECORD}})
+    assert X.write_docs(root) == ["docs/default.md", "results/default.md"]
+    assert f"_{X.measured_by(RECORD)}._" in (tmp_path / "results" / "default.md").read_text()
+    block = (tmp_path / "docs" / "default.md").read_text().split("<!-- default:start -->\n")[1].split("\n<!-- default:end -->")[0]
+    assert block.splitlines() == [*X.default_summary(X.DEFAULT_STUDY, runs), "", f"_{X.measured_by(RECORD)}._"]
+    assert block.splitlines()[2:4] == [
+        "| the default (`python train.py`) | 42, 1 | 80 ± 127% | 20 ± 127 | 30% | 20% | 40 ± 64% | 55,000 | 305 ± 64 | "
+        "295 ± 64 |", "| the studies' recipe (`--preset recipe`) | 42 | 50% | 50 | 30% | 20% | 25% | 10,000 | 60 | 50 |"]
+    assert X.doc_tables(str(ROOT))["default"] == "\n".join(X.not_measured("default"))
+
+
+def test_the_gif_caption_says_which_learner_yields_to_which(tmp_path):
+    """made_by.json's "gif" record with "yield" (experiments.first_yielding_seed): the caption names
+    both learners by approach and turn; a record without it says only that they cross."""
+    gif = {"command": "python evaluate.py --gif docs/episode.gif --seed 3", "seed": 3, "scenario": "s16-r90",
+           "background": 2, "yield": {"learner": 0, "approach": "W", "turn": "straight", "step": 0,
+                                      "to": {"learner": 1, "approach": "E", "turn": "left"}}}
+    lines = X.gif_caption(gif, "three", "one of the 57 in 100 episodes they solve")
+    assert lines[2] == ("*The committed `pretrained/` networks on configuration s16-r90, which every learner doing the same "
+                        "thing cannot solve (`python evaluate.py --gif docs/episode.gif --seed 3`): one of the 57 in 100 "
+                        "episodes they solve, in which the west learner going straight slows down for the east learner "
+                        "turning left, which crosses first. Learners are green, background vehicles blue.*")
+    plain = X.gif_caption({k: v for k, v in gif.items() if k != "yield"}, "three", "one of the 57")
+    assert plain[2].endswith("`): one of the 57. Learners are green, background vehicles blue.*")
+    assert lines[0] == plain[0] and "three green learners cross without a collision" in lines[0]

@@ -13,10 +13,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from conftest import like_a_terminal
+import env as E
+import scenarios as S
 import train
 from research import analyses as A
 from research import experiments as X
@@ -467,3 +470,130 @@ def test_the_constant_policies_fail_every_configuration_of_the_72():
     assert accelerate["episodes"] == decelerate["episodes"] == 6 and accelerate["learners"] == 3
     assert accelerate["success_rate"] == decelerate["success_rate"] == 0.0
     assert accelerate["collisions"] == 6 and decelerate["collisions"] + decelerate["timeouts"] == 6
+
+
+# --- the default (`python -m research.experiments default`, docs/default.md) ---------------------------
+def test_the_default_variants_are_the_default_preset_on_one_core_with_one_lever_removed_each():
+    """Each variant of the default study trains `--preset default --cores 1` (the same numbers as
+    `python train.py`'s `--cores 2`) with at most one lever removed or its Master taken away; the
+    flags parse to the default's settings but for that one."""
+    base = train.parse_args([*X.VARIANTS["default"][1], "--out", "x"])[0]
+    assert X.VARIANTS["default"][1] == ["--preset", "default", "--cores", "1"] and X.entry("default")[-1].endswith("train.py")
+    assert (base.batch_size, base.episodes_per_cycle, base.play_ahead, base.cores) == (1024, 55000, True, 1)
+    changed = {"default-no-master": {"master": False}, "default-on-policy": {"play_ahead": False},
+               "default-bs2048": {"batch_size": 2048}, "default-10k": {"episodes_per_cycle": 10000}}
+    for variant, settings in changed.items():
+        cfg = train.parse_args([*X.VARIANTS[variant][1], "--out", "x"])[0]
+        assert {k: v for k, v in vars(cfg).items() if vars(base)[k] != v} == settings, variant
+    assert X.DEFAULT_STUDY == ["default", *changed, "recipe"]
+    assert X.TABLE2[:3] == ["default", "default-no-master", "recipe"] and set(X.TABLE2) <= set(X.TABLE2_NAMES)
+    assert X.PAPER_TABLE2["default"] == X.PAPER_TABLE2["recipe"]
+
+
+def default_study_results(root="runs/default", every=()):
+    """Made-up results of the default study: two seeds of the default (SR 0.9 and 0.7) and one of
+    the recipe (SR 0.5), and one of each variant of `every`, as evaluate_run returns them."""
+    run = lambda sr, wall, cpu, episodes: {
+        "k3": metrics(sr, round(100 * (1 - sr)), 6.0, 100), "k5": metrics(sr / 2, 0, 6.0, 100),
+        "zero": metrics(0.3, 0, 6.0, 100), "random": metrics(0.2, 0, 6.0, 100),
+        "train": {"train_episodes": episodes, "phase1_episodes": 0, "wall_seconds": wall, "cpu_seconds": cpu,
+                  "train_collisions": 10, "first900_collisions": 5, "episodes_to_sr50": 600}}
+    results = {f"{root}/default-seed42": run(0.9, 300.0, 290.0, 55000), f"{root}/default-seed1": run(0.7, 310.0, 300.0, 55000),
+               f"{root}/recipe-seed42": run(0.5, 60.0, 58.0, 10000)}
+    return {**results, **{f"{root}/{v}-seed42": run(0.6, 100.0, 100.0, 10000) for v in every}}
+
+
+def test_the_default_summary_has_a_row_per_variant_with_runs_mean_and_interval_over_seeds():
+    """SR 0.9 and 0.7: 80 ± 127% (t_{0.975, 1} = 12.71, std 0.141); collisions 10 and 30 in 100;
+    z zero and random, zero-shot, episodes, wall and CPU seconds; a variant with no runs has no row."""
+    lines = X.default_summary(X.DEFAULT_STUDY, default_study_results())
+    assert lines[0] == ("| variant | seeds | eval SR | eval collisions / 100 | SR, z zero | SR, z random | zero-shot SR (5) | "
+                        "training episodes | train wall [s] | train CPU [s] |")
+    assert lines[2:] == [
+        "| the default (`python train.py`) | 42, 1 | 80 ± 127% | 20 ± 127 | 30% | 20% | 40 ± 64% | 55,000 | 305 ± 64 | "
+        "295 ± 64 |",
+        "| the studies' recipe (`--preset recipe`) | 42 | 50% | 50 | 30% | 20% | 25% | 10,000 | 60 | 58 |"]
+
+
+def test_the_default_command_sweeps_the_default_study_into_runs_default_over_5_seeds(monkeypatch, tmp_path):
+    """`python -m research.experiments default` is investigate over DEFAULT_STUDY with its own root,
+    report (results/default.md, its summary first) and seeds 42 1 2 3 4, 100 evaluation episodes."""
+    calls = []
+    others = X.DEFAULT_STUDY[1:-1]
+    monkeypatch.setattr(X, "run_variants", lambda *args: calls.append(args) or default_study_results(every=others))
+    monkeypatch.setattr(X, "plot_learning_curves", lambda *args: calls.append(("curves", args[0], args[3])))
+    monkeypatch.setattr(X, "constant_policies", lambda episodes: {})
+    monkeypatch.setattr(X, "write_report", lambda name, lines, data: calls.append((name, lines, data)))
+    assert X.main(["default", "--no-train"]) == 0
+    assert calls[0] == (X.DEFAULT_STUDY, [42, 1, 2, 3, 4], 2, "runs/default", False, None, 100, None)
+    assert calls[1] == ("curves", X.DEFAULT_STUDY, "results/default_curves.png")
+    name, lines, data = calls[2]
+    assert name == "default" and lines[0] == "# The default of `python train.py`: the tables"
+    summary = X.default_summary(X.DEFAULT_STUDY, default_study_results(every=others))
+    assert len(summary) == 2 + len(X.DEFAULT_STUDY) and "\n".join(summary) in "\n".join(lines)
+    assert "2 at a time (`--jobs 2`)" in "\n".join(lines) and data["runs"] == default_study_results(every=others)
+
+
+# --- the README's GIF: an episode in which a learner yields ----------------------------------------------
+def test_paths_cross_where_their_lanes_through_the_intersection_meet():
+    """From N straight: E's straight crosses it, S's straight runs beside it (the opposite lane),
+    W's right turn joins its exit; one approach's paths follow each other, they do not cross."""
+    assert X.routes_cross(("N", "straight"), ("E", "straight")) and X.routes_cross(("N", "left"), ("S", "straight"))
+    assert not X.routes_cross(("N", "straight"), ("S", "straight")) and not X.routes_cross(("N", "right"), ("S", "right"))
+    assert X.routes_cross(("N", "straight"), ("W", "right"))
+    assert not X.routes_cross(("N", "straight"), ("N", "left"))
+
+
+def state(distance, speed, crossed=False):
+    """One learner at one decision, `distance` m west of the centre."""
+    return {"position": (-distance, 0.0), "speed": speed, "crossed": crossed}
+
+
+def test_a_learner_yields_when_it_slows_down_for_a_nearer_one_on_a_crossing_path_that_crosses_first():
+    """Learner 0 (W straight) brakes from 20 to 15 m/s while learner 1 (N straight, crossing it) is
+    nearer the centre; 1 reaches its exit lane at decision 2, 0 at 4: 0 yields to 1 from decision 0.
+    Learner 2 (E right) never meets 0. Without the braking, with 1 crossing after 0, with 1 farther
+    out, or with paths that do not cross, nobody yields."""
+    routes = [("W", "straight"), ("N", "straight"), ("E", "right")]
+    speeds = [20, 15, 12, 16, 20]
+    trajectory = [[state(40 - 8 * t, speeds[t], t >= 4), state(20 - 12 * t, 20, t >= 2), state(60, 20, t >= 3)]
+                  for t in range(5)]
+    assert X.first_yield(routes, trajectory) == (0, 1, 0)
+    steady = [[{**s, "speed": 20} if i == 0 else s for i, s in enumerate(step)] for step in trajectory]
+    assert X.first_yield(routes, steady) is None
+    late = [[step[0], {**step[1], "crossed": t >= 4 and step[1]["crossed"]}, step[2]] for t, step in enumerate(trajectory)]
+    late[-1][1]["crossed"] = True          # 1 reaches its exit lane with 0, not before it
+    assert X.first_yield(routes, late) is None
+    farther = [[step[0], {**step[1], "position": (-100.0, 0.0)}, step[2]] for step in trajectory]
+    assert X.first_yield(routes, farther) is None
+    assert X.first_yield([routes[0], ("E", "straight"), routes[2]], trajectory) is None      # parallel to W's
+
+
+YIELD = S.Scenario("yield", (S.V("W", 40, "straight", True), S.V("N", 10, "straight", True),
+                             S.V("E", 60, "right", True)))     # three learners: W's path crosses N's
+
+
+def brake_first(obs, env):
+    """Learner 0 decelerates for the first two decisions, every other learner accelerates throughout."""
+    actions = np.full(env.n_learners, E.ACCELERATE)
+    if env.steps < 2:
+        actions[0] = E.DECELERATE
+    return actions
+
+
+def test_the_gif_seed_is_the_first_solved_episode_in_which_a_learner_yields(monkeypatch):
+    """On highway-env, the scripted learner 0 from W brakes while learner 1 from N crosses first:
+    the traced episode is solved and first_yield finds 0 yielding to 1; first_yielding_seed returns
+    seed 0 and who yields to whom. Always accelerating solves it with no yield: one error line."""
+    info, routes, trajectory = X.traced_episode(E.IntersectionEnv([YIELD], 3), brake_first, 0)
+    assert info["success"] and routes == [("W", "straight"), ("N", "straight"), ("E", "right")]
+    assert len(trajectory) == info["steps"] + 1 and trajectory[0][0]["speed"] == 20.0
+    assert X.first_yield(routes, trajectory) == (0, 1, 0)
+    monkeypatch.setattr(X.S, "configurations", lambda: [YIELD])
+    monkeypatch.setattr(X, "load_policy", lambda dest: ({"learners": 3}, brake_first))
+    assert X.first_yielding_seed("run") == (0, {"learner": 0, "approach": "W", "turn": "straight", "step": 0,
+                                                "to": {"learner": 1, "approach": "N", "turn": "straight"}})
+    monkeypatch.setattr(X, "load_policy", lambda dest: ({"learners": 3}, lambda obs, env: np.ones(3, int)))
+    with pytest.raises(SystemExit) as stop:
+        X.first_yielding_seed("run", seeds=2)
+    assert stop.value.code == "error: run: in none of the first episodes of seeds 0-1 that the networks solve does a learner yield"
