@@ -20,7 +20,7 @@ EPISODES episodes. Then:
 and d = 8, 16 ask whether a wider channel carries more. The planner also knows every vehicle's
 route, which the paper's observation (Eqs. 2-4) does not hold: a copy that sees all of it
 (`--worker-sees-all --route-obs`) asks whether what the teacher decides on is observable. The SR
-with z random and zero says what z carries; RL from the copy (`--init-from`, the default recipe
+with z random and zero says what z carries; RL from the copy (`--init-from`, the recipe
 on fresh configurations) whether reward improves on it. The DAgger runs label a quarter of the learned rounds' states and keep the newest
 200,000 labels (DAGGER: the planner is most of a run's cost). Each run is `python -m
 research.train --seed S --out <root>/<run>-seedS <flags>`, evaluated as research.experiments.
@@ -44,7 +44,7 @@ from research import scaling as Z
 from research import train as research_train
 
 EPISODES = 100_000      # DAgger episodes of each imitation run: fresh configurations, never a pool
-RL_EPISODES = 10_000    # the default recipe's budget, for RL from the copy
+RL_EPISODES = 10_000    # the recipe's budget, for RL from the copy
 ROUTE_EPISODES = 20_000  # the route-observing copy's DAgger episodes (the copies' training fit is flat from ~5,000)
 DAGGER = ["--preset", "paper", "--imitate", "--teacher", "planner-margin", "--scenarios", research_train.FRESH,
           "--imitate-episodes", str(EPISODES), "--imitate-round", "512", "--lockstep", "256",
@@ -53,7 +53,7 @@ RUNS = {   # name: (what it is, its train flags for (root, seed))
     "dagger": ("the paper's Workers (own state and z), d = 4", lambda root, seed: DAGGER),
     "dagger-sees-all": ("the full-view diagnostic: each Worker also reads s^M (`--worker-sees-all`)",
                         lambda root, seed: [*DAGGER, "--worker-sees-all"]),
-    "dagger-rl": (f"RL from the copy: the default recipe from the `dagger` run (`--init-from`, `--no-obs-norm`: "
+    "dagger-rl": (f"RL from the copy: the recipe from the `dagger` run (`--init-from`, `--no-obs-norm`: "
                   f"the imitation has none), {RL_EPISODES:,} episodes on fresh configurations",
                   lambda root, seed: ["--no-obs-norm", "--init-from", f"{root}/dagger-seed{seed}", "--scenarios",
                                       research_train.FRESH, "--cycles", "1", "--episodes-per-cycle", str(RL_EPISODES)]),

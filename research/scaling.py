@@ -1,4 +1,4 @@
-"""The scaling study: how MAPS's default recipe and its no-Master control grow with the training budget.
+"""The scaling study: how MAPS's recipe and its no-Master control grow with the training budget.
 
     python -m research.scaling                                  # 10^4, 10^5, 10^6 episodes x seeds 42 43 44
                                                                 # x {the 72, fresh} x {MAPS, no Master}
@@ -43,7 +43,7 @@ the seeds, the fresh set by label, then every run), results/scaling.json and res
 set; a line style per variant: MAPS solid, no Master dashed); `python -m research.tables` renders
 the tables of docs/scaling.md from the JSON.
 
---sweep adds the batch-size sweep that chose the default recipe (SWEEP): the prototype's
+--sweep adds the batch-size sweep that chose the recipe (SWEEP): the prototype's
 32-episode batches (recipe-32), the default (256) and three other batches, 10^4 episodes on the 72 each
 (--sweep-seeds, default 42), evaluated the same way; results/scaling.json keeps them under "sweep".
 """
@@ -82,7 +82,7 @@ TRAIN_SETS = {"72": ("the 72 configurations", []),
               "fresh": ("fresh configurations (`--scenarios fresh`: a new one every episode)",
                         ["--scenarios", research_train.FRESH])}
 BUDGETS = [10_000, 100_000, 1_000_000]
-# The batch-size sweep (--sweep) that chose the default recipe: 10^4 episodes on the 72, each on top of the
+# The batch-size sweep (--sweep) that chose the recipe: 10^4 episodes on the 72, each on top of the
 # recipe with the prototype's 32-episode batches (--preset prototype --log-std-init -1.6)
 PREVIOUS = ["--preset", "prototype", "--log-std-init", "-1.6"]
 BATCH = lambda episodes, minibatch, epochs, lr: [*PREVIOUS, "--episodes-per-update", str(episodes), "--lockstep",
@@ -112,9 +112,10 @@ def run_name(variant, train, episodes):
 
 
 def run_flags(variant, train, episodes, flags=()):
-    """The train flags of one run: --flags, the variant's, the training set's and the budget (one
-    joint cycle of `episodes` Phase 2 episodes, as the recipe's)."""
-    return [*flags, *{**SWEEP, **VARIANTS}[variant][1], *TRAIN_SETS[train][1], "--cycles", "1",
+    """The train flags of one run: on top of the recipe (--preset recipe; a later --preset wins), --flags,
+    the variant's, the training set's and the budget (one joint cycle of `episodes` Phase 2 episodes,
+    as the recipe's)."""
+    return [*X.R, *flags, *{**SWEEP, **VARIANTS}[variant][1], *TRAIN_SETS[train][1], "--cycles", "1",
             "--episodes-per-cycle", str(episodes)]
 
 
@@ -351,7 +352,7 @@ def cost_lines(data, budget=BUDGETS[-1]):
 def scaling_lines(data):
     """The table of docs/scaling.md and results/scaling.md: the command, every configuration over
     its seeds, what the results hold and what the missing budgets would take."""
-    return [f"`{data['command']}` ({data['machine']}; training flags on top of the default recipe: "
+    return [f"`{data['command']}` ({data['machine']}; training flags on top of the recipe: "
             f"`{' '.join(data['flags']) or '(none)'}`).", "", *scaling_table(data), "", *coverage(data)]
 
 
@@ -486,12 +487,12 @@ def main(argv=None):
                         "configuration every episode, past the gap and background filters and the test split, not "
                         "checked for needing coordination)")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=STUDY,
-                        help="maps (the default recipe) and no-master (its --no-master control), the default; "
+                        help="maps (the recipe) and no-master (its --no-master control), the default; "
                         "fixed-std (--fixed-master-std) and no-master-entropy (--master-ent-coef 0): the recipe with "
                         "the Master's exploration noise held down; full-view (--worker-sees-all --route-obs): each "
                         "Worker also sees every vehicle's state and route (a diagnostic, not the paper's); "
                         "team-reward (--worker-reward team): every Worker paid the Master's reward")
-    parser.add_argument("--flags", default="", help="train flags on top of the default recipe for every run, "
+    parser.add_argument("--flags", default="", help="train flags on top of the recipe for every run, "
                         "quoted (e.g. \"--episodes-per-update 64\"; one flag alone: --flags=--no-obs-norm); the "
                         "run folders do not name them: give another --root")
     parser.add_argument("--jobs", type=number(int, "[1, inf)"), default=2,

@@ -310,8 +310,9 @@ def train(cfg, resume=False):
 
 
 def parse_args(argv):
-    """(config, resume?, json?) from the command line: train.py's flags and the research switches."""
-    return parse_run_args(argv, Config, T.PRESETS, T.DEFAULT_PRESET, "Train MAPS with the research switches "
+    """(config, resume?, json?) from the command line: train.py's flags and the research switches,
+    on top of the studies' recipe (--preset recipe) unless another preset is named."""
+    return parse_run_args(argv, Config, T.PRESETS, "recipe", "Train MAPS with the research switches "
                           "(docs/levers.md).", prog="python -m research.train")
 
 
