@@ -74,8 +74,6 @@ class Config:
                           "the Master never learns (ours)")
     # PPO (App. A; SB3 defaults where it is silent)
     learning_rate: float = option(0.005, "Adam step size, Master and Workers (App. A)", "(0, 1]")
-    anneal_lr: bool = option(False, "decay the step size linearly towards 0 over the run's episodes (SB3's linear "
-                             "schedule, CleanRL's --anneal-lr; ours)")
     adam_eps: float = option(1e-5, "Adam epsilon (SB3 ActorCriticPolicy default)", "(0, 1]")
     batch_size: int = option(32, "PPO minibatch size (App. A: Batch Size)", "[1, inf)")
     n_epochs: int = option(10, "PPO epochs per update (SB3 default)", "[1, inf)")
@@ -339,11 +337,6 @@ class Trainer:
         seen = {m: [g for e in episodes for g in e["seen"][m]] for m in ("master", "workers")}
         progress["updates"] += 1
         row = {"update": progress["updates"], "episode": progress["episode"], "phase": phase, "cycle": cycle}
-        if cfg.anneal_lr:               # the share of the run's episodes still to come when the batch started
-            total = cfg.phase1 * cfg.phase1_max_episodes + cfg.cycles * cfg.episodes_per_cycle
-            row["learning_rate"] = cfg.learning_rate * (1 - (progress["episode"] - len(episodes)) / total)
-            for group in (*self.master_opt.param_groups, *self.worker_opt.param_groups):
-                group["lr"] = row["learning_rate"]
         for module, prefix, net, optimizer in (("master", "master", self.master, self.master_opt),
                                                ("workers", "worker", self.worker, self.worker_opt)):
             if batch[module] is None:

@@ -48,6 +48,8 @@ class Config(T.Config):
     fixed_master_std: bool = option(False, "the Master's log-std stays at --log-std-init, never trained: its "
                                     "exploration noise cannot grow under the entropy bonus (ours)")
     squash: bool = option(False, "Master samples u ~ N(mean, std) and sends z = tanh(u), SAC-style (ours)")
+    anneal_lr: bool = option(False, "decay the step size linearly towards 0 over the run's episodes (SB3's linear "
+                             "schedule, CleanRL's --anneal-lr; ours)")
     # the levers (docs/levers.md)
     differentiable_proto: bool = option(False, "the Workers' PPO loss also trains the Master's policy through z "
                                         "(DIAL, Foerster et al. 2016; CommNet, Sukhbaatar et al. 2016; ours)")
@@ -99,7 +101,9 @@ class Config(T.Config):
                         (self.master or not self.differentiable_proto,
                          "--differentiable-proto trains the Master: drop --no-master"),
                         (self.scenarios != FRESH or not self.prioritized_scenarios,
-                         "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios fresh")])
+                         "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios fresh"),
+                        (self.cores == 1 or not self.prioritized_scenarios,
+                         "--prioritized-scenarios draws in the process that plays: not with --cores 2")])
         if self.scenarios and self.scenarios != FRESH:
             training_scenarios(self.scenarios)
 
@@ -270,8 +274,14 @@ class Trainer(T.Trainer):
         return fresh_configurations(self.cfg.seed, list(episodes), self.refused)
 
     def update(self, episodes, phase, cycle):
-        """--prioritized-scenarios: the outcomes of the batch's logged episodes (the last ones the
-        run counted) update their configurations' scores; then train.Trainer.update."""
+        """--anneal-lr: both optimizers step with lr x the share of the run's episodes still to come
+        when the batch started. --prioritized-scenarios: the outcomes of the batch's logged episodes
+        (the last ones the run counted) update their configurations' scores. Then train.Trainer.update."""
+        cfg = self.cfg
+        if cfg.anneal_lr:
+            total = cfg.phase1 * cfg.phase1_max_episodes + cfg.cycles * cfg.episodes_per_cycle
+            for group in (*self.master_opt.param_groups, *self.worker_opt.param_groups):
+                group["lr"] = cfg.learning_rate * (1 - (self.run.progress["episode"] - len(episodes)) / total)
         if self.sampler is not None:
             last = self.run.progress["episode"]
             for number, episode in zip(range(last - len(episodes) + 1, last + 1), episodes):

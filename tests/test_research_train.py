@@ -458,3 +458,27 @@ def test_imitation_on_fresh_configurations_plays_them_and_keeps_the_newest_label
     assert rows(outs[1])[:4] == rows(outs[4])[:4]          # the teacher's round
     fits = updates(outs[1])
     assert len(fits) == 2 and fits[0]["imitate/samples"] <= 30 and fits[1]["imitate/samples"] == 30
+
+
+def test_anneal_lr_decays_the_step_size_linearly_towards_zero_over_the_runs_episodes(tmp_path, monkeypatch):
+    """--anneal-lr: each update steps with lr * (1 - the episodes played before its batch / the
+    run's), here 3 cycles x 4 episodes in batches of 2: lr x 12/12, 10/12, ..., 2/12, for the module
+    that learns (cycle 0 both, cycle 1 the Workers, cycle 2 the Master: Algorithm 1), and the last
+    step size travels in the checkpoint's optimizers."""
+    steps, ppo = [], T.Trainer.ppo
+
+    def spy(self, module, net, optimizer, batch, **settings):
+        steps.append((module, optimizer.param_groups[0]["lr"]))
+        return ppo(self, module, net, optimizer, batch, **settings)
+    monkeypatch.setattr(T.Trainer, "ppo", spy)
+    T.train(smoke(tmp_path, phase1=False, anneal_lr=True), make_trainer=R.Trainer)
+    learns = {0: ("master", "workers"), 2: ("master", "workers"), 4: ("workers",), 6: ("workers",), 8: ("master",),
+              10: ("master",)}
+    assert steps == [(module, pytest.approx(0.005 * (12 - e) / 12)) for e, modules in learns.items() for module in modules]
+    state = load(tmp_path)
+    assert state["master_opt"]["param_groups"][0]["lr"] == state["worker_opt"]["param_groups"][0]["lr"] == steps[-1][1]
+
+
+def test_the_prioritized_sampler_plays_in_the_learning_process_only():
+    with pytest.raises(T.ConfigError, match="--prioritized-scenarios draws in the process that plays"):
+        R.Config(prioritized_scenarios=True, play_ahead=True, cores=2)

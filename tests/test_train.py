@@ -682,17 +682,6 @@ def test_a_loss_that_is_not_finite_stops_the_run_with_one_line(tmp_path, capsys)
 
 
 # --- the investigation's switches (all off by default) -----------------------------------
-def test_anneal_lr_decays_the_step_size_linearly_towards_zero_over_the_runs_episodes(tmp_path):
-    """--anneal-lr: each update steps with lr * (1 - the episodes played before its batch / the
-    run's), here 3 cycles x 4 episodes in batches of 2: lr x 12/12, 10/12, ..., 2/12, both modules
-    alike, and the last step size travels in the checkpoint's optimizer state."""
-    train.train(smoke(tmp_path, phase1=False, anneal_lr=True))
-    steps = [u["learning_rate"] for u in updates(tmp_path)]
-    assert steps == pytest.approx([0.005 * (12 - e) / 12 for e in (0, 2, 4, 6, 8, 10)])
-    state = load(tmp_path)
-    assert state["master_opt"]["param_groups"][0]["lr"] == state["worker_opt"]["param_groups"][0]["lr"] == steps[-1]
-
-
 def test_reward_scale_divides_by_the_running_std_of_the_discounted_return_and_clips():
     """RewardScale (SB3 VecNormalize's reward normalization): returns accumulate as
     G_t = gamma G_{t-1} + r_t per trajectory (discounted_returns); rewards are divided by the std
