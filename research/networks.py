@@ -7,7 +7,8 @@
                      (diagnostic h: the policy too); its rows carry s^M where a variant reads it
     ThroughProtoPlan --differentiable-proto (lever a): the Workers' PPO loss trains the Master's
                      policy through z
-    make_networks    a research run's Master and Worker from its config (a dict)
+    make_networks    a research run's Master and Worker from its config (a dict); with
+                     --master-arch set the Master is research/set_master.py's SetMaster
 
 The Master and Worker variants subclass maps.Master and maps.Worker, overriding the methods they
 change, and create the same parameters in the same order, so a variant that is off gives the
@@ -22,6 +23,7 @@ import torch.nn.functional as F
 import env as E
 from maps import Master, RunningNorm, Worker, mlp, worker_obs
 from research.routes import observed_features
+from research.set_master import SetMaster
 
 
 class LeverMaster(Master):
@@ -137,12 +139,16 @@ class ThroughProtoPlan(nn.Module):
 
 def make_networks(cfg):
     """Master and Worker as a research run's config (a dict, config.json's content) describes
-    them: --route-obs's 7 features per vehicle, --squash, --central-value, --worker-sees-all, and
-    rows that carry s^M for --differentiable-proto."""
+    them: --master-arch set's SetMaster, --route-obs's 7 features per vehicle, --squash,
+    --central-value, --worker-sees-all, and rows that carry s^M for --differentiable-proto."""
     features = observed_features(cfg.get("route_obs", False))
-    master_class = SquashedMaster if cfg.get("squash", False) else LeverMaster
-    master = master_class(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
-                          obs_norm=cfg.get("obs_norm", False), features=features)
+    master_settings = dict(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
+                           obs_norm=cfg.get("obs_norm", False))
+    if cfg.get("master_arch", "concat") == "set":
+        master = SetMaster(**master_settings)
+    else:
+        master_class = SquashedMaster if cfg.get("squash", False) else LeverMaster
+        master = master_class(**master_settings, features=features)
     worker = LeverWorker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False), features=features,
                          n_max=E.N_MAX, central_value=cfg.get("central_value", False),
                          sees_all=cfg.get("worker_sees_all", False),
