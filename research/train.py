@@ -6,13 +6,14 @@ method and each is off by default, so with none given this trains exactly as tra
     python -m research.train --scenarios splits/train.json --central-value --prioritized-scenarios
     python -m research.train --worker-reward team                     # every Worker paid Eq. 8
     python -m research.train --scenarios fresh                        # a new configuration every episode
+    python -m research.train --master-arch set                        # the set (attention) Master
     python -m research.train --help                                   # every flag, train.py's too
 
 Config is train.Config with the research fields; Trainer is train.Trainer with the switches in
 the methods where they act: the networks (research/networks.py), the envs (the scenario file, the
-route observation, the team reward), what each episode plays (prioritized configurations, a
-varying number of learners, a fresh configuration) and what each update trains (a differentiable
-proto-plan, a centralized value, the Master's own entropy bonus).
+route observation, the set Master's tokens, the team reward), what each episode plays
+(prioritized configurations, a varying number of learners, a fresh configuration) and what each
+update trains (a differentiable proto-plan, a centralized value, the Master's own entropy bonus).
 --imitate runs research/imitate.py's DAgger in place of Algorithm 1.
 """
 import dataclasses
@@ -31,6 +32,7 @@ from research.imitate import IMITATE_ROUND, imitate
 from research.networks import ThroughProtoPlan, make_networks
 from research.routes import observing
 from research.sampler import PrioritizedSampler
+from research.set_master import ENVS as SET_ENVS
 from tools import generator
 from train import ConfigError, entry_point, fail, option, parse_run_args, run_command, validate
 
@@ -66,6 +68,11 @@ class Config(T.Config):
                             "(ours)")
     init_from: str = option("", "start from the networks of this run folder (e.g. an --imitate run), the "
                             "Master's log-std reset to --log-std-init: demonstrations followed by RL (ours)")
+    # beyond the paper (MAPS §5.4)
+    master_arch: str = option("concat", "the Master's input: concat, the paper's fixed concatenation of N_max "
+                              "vehicles (Eq. 2), or set, every vehicle a token with its presence, learner flag and "
+                              "approach, read by self-attention and attention pooling, invariant to their order "
+                              "(research/set_master.py; ours)", choices=("concat", "set"))
     # diagnostics, not the paper's method
     route_obs: bool = option(False, "diagnostic, not the paper's: every vehicle's observed state also carries its "
                              "route as a one-hot over env.TURNS (straight, left, right), 7 features instead of Eqs. "
@@ -93,6 +100,7 @@ class Config(T.Config):
 
     GROUPS = {**T.Config.GROUPS, "research: the investigation (docs/investigation.md)": "worker_reward",
               "research: the levers (docs/levers.md)": "differentiable_proto",
+              "research: beyond the paper (MAPS §5.4)": "master_arch",
               "research: diagnostics, not the paper's method": "route_obs"}
 
     def __post_init__(self):
@@ -103,9 +111,19 @@ class Config(T.Config):
                         (self.scenarios != FRESH or not self.prioritized_scenarios,
                          "--prioritized-scenarios scores a fixed set of configurations: not with --scenarios fresh"),
                         (self.cores == 1 or not self.prioritized_scenarios,
-                         "--prioritized-scenarios draws in the process that plays: not with --cores 2")])
+                         "--prioritized-scenarios draws in the process that plays: not with --cores 2"),
+                        (self.master_arch == "concat" or not self.set_clashes(),
+                         f"--master-arch set: not with {', '.join(self.set_clashes())}")])
         if self.scenarios and self.scenarios != FRESH:
             training_scenarios(self.scenarios)
+
+    def set_clashes(self):
+        """The switches given that --master-arch set does not take: --squash and --route-obs change
+        the Master's network or input, --central-value and --worker-sees-all size s^M in a Worker
+        as the paper's (LeverWorker), --imitate fits maps.Master's policy_net, and
+        --differentiable-proto is untried with it."""
+        switches = ("squash", "route_obs", "central_value", "worker_sees_all", "differentiable_proto", "imitate")
+        return ["--" + name.replace("_", "-") for name in switches if getattr(self, name)]
 
 
 FRESH = "fresh"     # --scenarios fresh: a new configuration every episode (fresh_configurations)
@@ -198,8 +216,8 @@ def copy_networks(run_dir, master, worker):
         master.load_state_dict(source_master.state_dict())
         worker.load_state_dict(source_worker.state_dict())
     except RuntimeError:
-        fail(f"--init-from {run_dir}: its networks do not fit this config (proto-dim, obs-norm, squash, central-value "
-             "and route-obs must match)")
+        fail(f"--init-from {run_dir}: its networks do not fit this config (proto-dim, obs-norm, squash, central-value, "
+             "route-obs and master-arch must match)")
 
 
 class Trainer(T.Trainer):
@@ -227,13 +245,18 @@ class Trainer(T.Trainer):
             master.log_std.requires_grad_(False)
         return master, worker
 
+    def env_classes(self):
+        """(highway-env class, vector env class) that observe as the run's Master and Workers read:
+        the set Master's tokens (--master-arch set), every vehicle's route (--route-obs) or the paper's."""
+        return SET_ENVS if self.cfg.master_arch == "set" else observing(self.cfg.route_obs)
+
     def make_env(self, learners):
-        env = observing(self.cfg.route_obs)[0](self.configs, learners, self.cfg.master_reward)
+        env = self.env_classes()[0](self.configs, learners, self.cfg.master_reward)
         return TeamReward(env) if self.cfg.worker_reward == "team" else env
 
     def lockstep_env(self, env, width):
-        venv = observing(self.cfg.route_obs)[1](env.scenarios, env.n_learners, width, env.master_reward,
-                                                  autoreset_mode=V.AutoresetMode.DISABLED)
+        venv = self.env_classes()[1](env.scenarios, env.n_learners, width, env.master_reward,
+                                     autoreset_mode=V.AutoresetMode.DISABLED)
         return TeamReward(venv) if self.cfg.worker_reward == "team" else venv
 
     def job(self, phase, episode):

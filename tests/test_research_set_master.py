@@ -1,5 +1,8 @@
 """Tests for research/set_master.py: the set (attention) Master of MAPS §5.4's suggestion (ours),
-and its tokens in highway-env and the vector env."""
+its tokens in highway-env and the vector env, and a research run that trains it and evaluate.py's
+loader rebuilds."""
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -7,13 +10,17 @@ import torch.nn as nn
 from torch.distributions import Normal
 
 import env as E
+import evaluate
 import scenarios as S
 import vector_env as V
+from conftest import assert_same
 from maps import Master
 from research import set_master as SM
+from research import train as R
 from research.networks import LeverMaster, LeverWorker, make_networks
 from scenarios import Scenario
 from test_env import FIVE
+from test_train import load
 from test_vector_env import MIXES, random_actions
 
 torch.set_num_threads(1)
@@ -160,3 +167,32 @@ def test_the_set_envs_step_alike_on_highway_env_and_the_vector_env():
         actions = np.concatenate([random_actions(1, k, MIXES["mostly-decelerate"], seed=n) for n in range(6)])
         report = V.lockstep(scenarios, k, actions, envs=SM.ENVS)
         assert report["first"] is None and report["steps_differing"] == 0
+
+
+def test_a_set_master_smoke_run_trains_and_evaluates_loader_rebuilds_it(tmp_path):
+    """python -m research.train --preset smoke --master-arch set --obs-norm: the run's config
+    names the architecture, its checkpoint holds the SetMaster (token statistics that learned),
+    evaluate.load_run rebuilds it from the checkpoint alone, parameter for parameter, and its
+    policy plays two evaluation episodes on SetEnv."""
+    out = tmp_path / "run"
+    assert R.main(["--preset", "smoke", "--master-arch", "set", "--obs-norm", "--out", str(out)]) == 0
+    assert json.loads((out / "config.json").read_text())["master_arch"] == "set"
+    state = load(out)
+    assert state["master"]["obs_norm.mean"].shape == (4,) and state["master"]["obs_norm.count"] > 1
+    cfg, master, worker = evaluate.load_run(str(out))
+    assert isinstance(master, SM.SetMaster)
+    assert_same(master.state_dict(), state["master"])
+    assert_same(worker.state_dict(), state["worker"])
+    env = SM.SetEnv(S.configurations(), cfg["learners"])
+    metrics = evaluate.evaluate(env, evaluate.maps_policy(master, worker), 2, 0)
+    assert metrics["episodes"] == 2
+
+
+@pytest.mark.parametrize("argv, clash", [(["--squash"], "--squash"),
+                                         (["--route-obs", "--central-value"], "--route-obs, --central-value")])
+def test_master_arch_set_refuses_the_switches_it_does_not_take(argv, clash, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        R.main(["--preset", "smoke", "--master-arch", "set", *argv, "--out", str(tmp_path / "run")])
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert exit_.value.code == 2 and errors == [f"error: --master-arch set: not with {clash}"]
+    assert not (tmp_path / "run").exists()
