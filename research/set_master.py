@@ -14,7 +14,7 @@ N_TOKEN_FEATURES = 10 features a vehicle, in Eq. 2's slot order with Eq. 3's zer
 `present` is the only thing that says a slot is padding: a vehicle at the centre (0, 0) standing
 still is a vehicle. The Workers' own states stay the paper's [x, y, vx, vy] (Eq. 4).
 
-Network (SetMaster). Every present vehicle's token [x, y, vx, vy, learner, N, E, S, W] goes through
+Network (SetMaster). Every slot's token [x, y, vx, vy, learner, N, E, S, W] goes through
 one shared embedding MLP (9 -> 64 -> 64, ReLU); the tokens, with one learned "empty" token,
 meet in one self-attention block (2 heads, 64 features, residual and LayerNorm: Set
 Transformer's SAB, Lee et al. 2019, without its feed-forward sublayer; the vehicles' social
@@ -38,7 +38,8 @@ Deviations from the paper's Master (MAPS §3.3.1, §3.6), for docs/deviations.md
     s^M of an episode) would otherwise leave a softmax over no keys (NaN).
   - --obs-norm standardizes the kinematics with one set of running statistics for every present
     vehicle (TokenNorm), not per slot, which would depend on the order; the flags are not scaled.
-  - N_max stays 5: the network takes any number of tokens, but the env's s^M still stops at 5.
+  - N_max stays 5: no weight depends on it (it only splits s^M into tokens), but the env's s^M
+    still stops at 5 vehicles.
 """
 import gymnasium as gym
 import numpy as np
