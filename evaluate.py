@@ -78,9 +78,13 @@ def load_run(run_dir):
 
 def env_classes(cfg):
     """(highway-env class, vector env class) that observe as a run's config did: env.py's and
-    vector_env.py's, or for a run that observed routes (research's --route-obs) research/routes.py's."""
+    vector_env.py's, or research's for a run that observed routes (--route-obs: research/routes.py)
+    or tokens for a set Master (--master-arch set: research/set_master.py)."""
     if cfg.get("route_obs", False):
         from research.routes import ENVS
+        return ENVS
+    if cfg.get("master_arch", "concat") == "set":
+        from research.set_master import ENVS
         return ENVS
     return E.IntersectionEnv, V and V.VectorIntersectionEnv
 
