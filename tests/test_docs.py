@@ -4,6 +4,7 @@ The tables between `<!-- NAME:start -->` and `<!-- NAME:end -->` are generated b
 `python -m research.tables`; edit a number there by hand and the first test fails.
 """
 import json
+import os
 import pathlib
 import re
 
@@ -224,7 +225,7 @@ def test_the_targets_table_sets_the_default_and_the_best_learned_policy_against_
 def with_results(tmp_path, changed):
     """A scratch root whose results/ are the committed ones but for `changed` {name: content}, with
     the committed splits/ and pretrained/ and a copy of each doc."""
-    (tmp_path / "results").mkdir()
+    (tmp_path / "results").mkdir(parents=True)
     (tmp_path / "docs").mkdir()
     for path in (ROOT / "results").glob("*.json"):
         if path.stem not in changed:
@@ -245,21 +246,22 @@ def with_results(tmp_path, changed):
 def test_runs_of_the_default_in_table2_lead_the_readme_and_its_status(tmp_path):
     """Made-up Table 2 runs of the default and its no-Master control (seed 42's recipe and no-master
     records under their names): the README's table starts with the default's row, then its
-    control's, then the recipe's; the status speaks for the default. The committed table2.json has
-    none: neither row is there and the status speaks for the recipe."""
+    control's, then the recipe's; the status speaks for the default. Without them neither row is
+    there and the status speaks for the recipe."""
     table2 = json.loads((ROOT / "results" / "table2.json").read_text())
-    runs = table2["runs"]
+    runs = {out: r for out, r in table2["runs"].items() if not os.path.basename(out).startswith("default")}
     recipe, control = (next(r for out, r in runs.items() if out.endswith(f"/{v}-seed42")) for v in ("recipe", "no-master"))
-    table2["runs"] = {"runs/table2/default-seed42": recipe, "runs/table2/default-no-master-seed42": control, **runs}
-    tables = X.doc_tables(with_results(tmp_path, {"table2": table2}))
+    with_default = {**table2, "runs": {"runs/table2/default-seed42": recipe,
+                                       "runs/table2/default-no-master-seed42": control, **runs}}
+    tables = X.doc_tables(with_results(tmp_path / "with", {"table2": with_default}))
     rows = [line.split(" | ")[:2] for line in tables["table2"].splitlines()[2:5]]
     assert rows == [["| **MAPS, the default** (`python train.py`)", "1"],
                     ["| no Master: the default's Workers with z = 0 (`--no-master`)", "1"],
                     ["| MAPS, the studies' recipe (`--preset recipe`)", "5"]]
     assert tables["status"].startswith("On seed 42 of these 72 the default succeeds in ")
-    committed = X.doc_tables(str(ROOT))
-    assert "default" not in committed["table2"] and "the recipe succeeds in" in committed["status"]
-    assert committed["table2"].splitlines()[2].startswith("| MAPS, the studies' recipe (`--preset recipe`) | 5 |")
+    without = X.doc_tables(with_results(tmp_path / "without", {"table2": {**table2, "runs": runs}}))
+    assert "default" not in without["table2"] and "the recipe succeeds in" in without["status"]
+    assert without["table2"].splitlines()[2].startswith("| MAPS, the studies' recipe (`--preset recipe`) | 5 |")
 
 
 def test_the_default_study_renders_into_docs_default_md_from_its_results(tmp_path):
@@ -280,7 +282,8 @@ def test_the_default_study_renders_into_docs_default_md_from_its_results(tmp_pat
     assert block.splitlines()[2:4] == [
         "| the default (`python train.py`) | 42, 1 | 80 ± 127% | 20 ± 127 | 30% | 20% | 40 ± 64% | 55,000 | 305 ± 64 | "
         "295 ± 64 |", "| the studies' recipe (`--preset recipe`) | 42 | 50% | 50 | 30% | 20% | 25% | 10,000 | 60 | 50 |"]
-    assert X.doc_tables(str(ROOT))["default"] == "\n".join(X.not_measured("default"))
+    (pathlib.Path(root) / "results" / "default.json").unlink()
+    assert X.doc_tables(root)["default"] == "\n".join(X.not_measured("default"))
 
 
 def test_the_gif_caption_says_which_learner_yields_to_which(tmp_path):
