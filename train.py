@@ -439,6 +439,7 @@ class PlayAhead:
             connection.send_bytes(self.pack((*answer, time.process_time() - start)))
 
     def close(self):
+        """End the second process, if there is one (train: at the end of the run, or on Ctrl-C)."""
         if self.child is not None:
             self.child[0].terminate()
             self.child[0].join()
