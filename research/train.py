@@ -27,12 +27,10 @@ import env as E
 import scenarios as S
 import train as T
 import vector_env as V
-from evaluate import load_run
+from evaluate import env_classes, load_run
 from research.imitate import IMITATE_ROUND, imitate
 from research.networks import ThroughProtoPlan, make_networks
-from research.routes import observing
 from research.sampler import PrioritizedSampler
-from research.set_master import ENVS as SET_ENVS
 from tools import generator
 from train import ConfigError, entry_point, fail, option, parse_run_args, run_command, validate
 
@@ -247,8 +245,8 @@ class Trainer(T.Trainer):
 
     def env_classes(self):
         """(highway-env class, vector env class) that observe as the run's Master and Workers read:
-        the set Master's tokens (--master-arch set), every vehicle's route (--route-obs) or the paper's."""
-        return SET_ENVS if self.cfg.master_arch == "set" else observing(self.cfg.route_obs)
+        evaluate.env_classes of its config (the set Master's tokens, every vehicle's route, or the paper's)."""
+        return env_classes(dataclasses.asdict(self.cfg))
 
     def make_env(self, learners):
         env = self.env_classes()[0](self.configs, learners, self.cfg.master_reward)
