@@ -152,6 +152,7 @@ class IntersectionEnv(gym.Env):
         self.scenarios = list(scenarios)
         self.n_learners = n_learners
         self.master_reward = master_reward
+        self.n_max = self.master_slots(self.scenarios)
         features = self.features
         self.vehicle_class = RouteVehicle if route_lanes_only else ControlledVehicle
         self.render_mode = render_mode
@@ -160,9 +161,14 @@ class IntersectionEnv(gym.Env):
         self.frames = None   # a list while an episode is being recorded (record_episode)
         self.action_space = gym.spaces.MultiDiscrete([2] * n_learners)
         self.observation_space = gym.spaces.Dict({
-            "master": gym.spaces.Box(-np.inf, np.inf, (features * N_MAX,), np.float32),
+            "master": gym.spaces.Box(-np.inf, np.inf, (features * self.n_max,), np.float32),
             "workers": gym.spaces.Box(-np.inf, np.inf, (n_learners, features), np.float32),
         })
+
+    def master_slots(self, scenarios):
+        """How many vehicles s^M holds: N_MAX, the paper's cap (Eq. 3). A scenario of more vehicles
+        is driven whole; s^M holds the first N_MAX in Eq. 2's order."""
+        return N_MAX
 
     # --- reset: place the scenario's vehicles (§4.2.3) ------------------------------------------
     def reset(self, *, seed=None, options=None):
@@ -267,13 +273,13 @@ class IntersectionEnv(gym.Env):
 
     def _observe(self):
         """s^M (Eqs. 2-3): vehicles on the road by approach N, E, S, W, then nearest to the
-        centre first, zero-padded to features * N_MAX; s^{W_i} without z (Eq. 4): each learner's
+        centre first, the first n_max of them, zero-padded to features * n_max; s^{W_i} without z (Eq. 4): each learner's
         own features (zeros once it has left the road)."""
         f = self.features
         on_road = [c for c in self.cars if c.on_road]
         on_road.sort(key=lambda c: (APPROACHES.index(c.approach), np.linalg.norm(c.body.position)))
-        master = np.zeros(f * N_MAX, np.float32)
-        for slot, car in enumerate(on_road[:N_MAX]):
+        master = np.zeros(f * self.n_max, np.float32)
+        for slot, car in enumerate(on_road[:self.n_max]):
             master[f * slot:f * slot + f] = self.features_of(car)
         workers = np.zeros((self.n_learners, f), np.float32)
         for i, car in enumerate(self.learners):

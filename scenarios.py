@@ -1,7 +1,8 @@
 """The intersection configurations of MAPS (§4.2): the 72, 18 base scenarios x 4 rotations.
 
 A scenario lists five vehicles (approach N/E/S/W, distance in metres back from the intersection
-entry, turn, learner or background). The paper hand-designed its 18 scenarios; they are published
+entry, turn, learner or background); a file may hold configurations of more, which env.py drives
+whole while the paper's s^M holds N_MAX = 5 of them. The paper hand-designed its 18 scenarios; they are published
 in the authors' repository (DRL-Research/RL, README "Status"), where a constant always-accelerate
 policy solves all 72, so ours are our own: base scenarios drawn at random in the paper's ranges
 and kept when all four rotations need coordination (§4.2.2), by
@@ -141,8 +142,8 @@ class ScenarioError(ValueError):
 def validate(scenario):
     """Raise ScenarioError naming the scenario and field for anything the env cannot place."""
     where = f"scenario {scenario.name!r}"
-    if not 1 <= len(scenario.vehicles) <= E.N_MAX:
-        raise ScenarioError(f"{where}: needs 1..{E.N_MAX} vehicles, has {len(scenario.vehicles)}")
+    if not scenario.vehicles:     # more than N_MAX is allowed: the env drives all, s^M holds N_MAX
+        raise ScenarioError(f"{where}: needs at least one vehicle")
     for i, v in enumerate(scenario.vehicles):
         if v.approach not in E.APPROACHES:
             raise ScenarioError(f"{where}, vehicle {i}: approach must be one of N, E, S, W, got {v.approach!r}")

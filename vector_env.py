@@ -28,7 +28,8 @@ both ways at start-up and says in one line when this machine's build still diffe
 
 Slots. Row b holds its scenario's vehicles in env.IntersectionEnv's order (env.cars: scenario
 order, less the learners k drops), slots 0..4; a scenario with fewer vehicles leaves slots empty
-(`present` False). Road.step loops over the vehicles on the road in that order, so pair order
+(`present` False). Scenarios of more than five vehicles get as many slots as the largest has,
+and s^M holds the first `n_max` of them in Eq. 2's order, as env.IntersectionEnv's does. Road.step loops over the vehicles on the road in that order, so pair order
 here is slot order. Learner i of a row (env.learners[i]) is slot learner_slots[b, i].
 
 Autoreset (gymnasium.vector.AutoresetMode). NEXT_STEP, gymnasium's default: the step after a
@@ -52,8 +53,7 @@ from highway_env.vehicle.controller import ControlledVehicle as CV
 
 import env as E
 
-SLOTS = E.N_MAX                       # vehicles per row: at most 5 in a scenario (§4.2.3)
-PAIRS = np.array([(i, j) for i in range(SLOTS) for j in range(i + 1, SLOTS)])   # (10, 2) Road.step's order
+SLOTS = E.N_MAX                       # vehicles per row: 5 in a scenario (§4.2.3); more if a scenario has more
 DT = 1.0 / E.SIMULATION_FREQUENCY     # [s] one simulation sub-step, as env.IntersectionEnv._simulate
 SUBSTEPS = E.SIMULATION_FREQUENCY // E.POLICY_FREQUENCY
 DIAGONAL = np.sqrt(CV.LENGTH ** 2 + CV.WIDTH ** 2)    # [m] RoadObject.diagonal
@@ -357,12 +357,13 @@ class Row:
 
 
 @lru_cache(maxsize=4096)
-def place(scenario, n_learners):
-    """The Row of a scenario: env.IntersectionEnv._place's positions, on highway-env's own lanes."""
+def place(scenario, n_learners, slots=SLOTS):
+    """The Row of a scenario in `slots` slots: env.IntersectionEnv._place's positions, on
+    highway-env's own lanes."""
     chosen = E.select_learners(scenario.vehicles, n_learners)
-    if len(chosen) > SLOTS:
-        raise ValueError(f"scenario {scenario.name!r}: at most {SLOTS} vehicles, has {len(chosen)}")
-    row = {k: np.zeros(SLOTS, t) for k, t in (("present", bool), ("learner", bool), ("turn", int), ("lane", int),
+    if len(chosen) > slots:
+        raise ValueError(f"scenario {scenario.name!r}: at most {slots} vehicles, has {len(chosen)}")
+    row = {k: np.zeros(slots, t) for k, t in (("present", bool), ("learner", bool), ("turn", int), ("lane", int),
                                               ("x", float), ("y", float), ("heading", float))}
     network = E.intersection_network()
     for slot, (vehicle, learner) in enumerate(chosen):
@@ -388,7 +389,7 @@ class VectorIntersectionEnv:
         master_reward: "min" (Eq. 8) or "mean" (the ablation of §3.5.2).
         autoreset_mode: AutoresetMode.NEXT_STEP (default) or AutoresetMode.DISABLED (module docstring).
 
-    State, NumPy arrays of rows x slots (B, 5): x, y [m], heading [rad], speed, target_speed
+    State, NumPy arrays of rows x slots (B, 5; more for scenarios of more vehicles): x, y [m], heading [rad], speed, target_speed
     [m/s], lane (lane id: route * 3 + stage), present, learner, on_road, arrived, crashed,
     impact (an impact is pending; impact_x, impact_y [m]), travel_time [decisions]; per row (B,):
     steps, episode_reward, episode_master_reward, running, scenario (names), and learner_slots
@@ -409,13 +410,16 @@ class VectorIntersectionEnv:
         self.scenarios = list(scenarios)
         if not self.scenarios:
             raise ValueError("no scenarios given")
+        self.n_max = self.master_slots(self.scenarios)
+        self.slots = max([self.n_max] + [len(s.vehicles) for s in self.scenarios])
+        self.pairs = np.array([(i, j) for i in range(self.slots) for j in range(i + 1, self.slots)])  # Road.step's order
         for scenario in self.scenarios:
-            place(scenario, n_learners)        # raises now for a scenario with fewer than k vehicles
+            place(scenario, n_learners, self.slots)   # raises now for a scenario with fewer than k vehicles
         self.n_learners, self.num_envs = n_learners, num_envs
         self.master_reward, self.autoreset_mode = master_reward, autoreset_mode
         self.metadata = {"autoreset_mode": autoreset_mode}
         self.np_random, _ = seeding.np_random()
-        shape = (num_envs, SLOTS)
+        shape = (num_envs, self.slots)
         for name, kind in (("x", float), ("y", float), ("heading", float), ("speed", float),
                            ("target_speed", float), ("impact_x", float), ("impact_y", float), ("lane", int),
                            ("turn", int), ("travel_time", int), ("present", bool), ("learner", bool),
@@ -428,6 +432,10 @@ class VectorIntersectionEnv:
         self.running = np.zeros(num_envs, bool)
         self.scenario = np.full(num_envs, None, object)
         self._autoreset = np.zeros(num_envs, bool)      # NEXT_STEP: rows to reset at the next step
+
+    def master_slots(self, scenarios):
+        """How many vehicles s^M holds: N_MAX, the paper's cap (Eq. 3), as env.IntersectionEnv's."""
+        return E.N_MAX
 
     @property
     def on_road(self):
@@ -461,7 +469,7 @@ class VectorIntersectionEnv:
         if scenarios is None:
             scenarios = [self.scenarios[int(self.np_random.integers(len(self.scenarios)))] for _ in rows]
         for b, scenario in zip(rows, scenarios):
-            row = place(scenario, self.n_learners)
+            row = place(scenario, self.n_learners, self.slots)
             for name in ("present", "learner", "turn", "lane", "x", "y", "heading", "learner_slots"):
                 getattr(self, name)[b] = getattr(row, name)
             self.scenario[b] = scenario.name
@@ -509,10 +517,10 @@ class VectorIntersectionEnv:
 
         # the vehicles on the road, flattened in (row, slot) order, and their pairs in loop order
         on_road = self.on_road[rows]                                         # (R, 5)
-        flat = rows[:, None] * SLOTS + np.arange(SLOTS)                      # (R, 5) into (B * 5)
+        flat = rows[:, None] * self.slots + np.arange(self.slots)            # (R, 5) into (B * 5)
         index = np.full(on_road.shape, -1)
         index[on_road] = np.arange(on_road.sum())
-        pair_first, pair_second = index[:, PAIRS[:, 0]], index[:, PAIRS[:, 1]]   # (R, 10)
+        pair_first, pair_second = index[:, self.pairs[:, 0]], index[:, self.pairs[:, 1]]   # (R, 10)
         both = (pair_first >= 0) & (pair_second >= 0)
         vehicles = flat[on_road]
         state = [getattr(self, name).reshape(-1)[vehicles] for name in
@@ -567,7 +575,7 @@ class VectorIntersectionEnv:
         on_road = self.on_road
         approach = np.where(on_road, self.lane // (3 * len(E.TURNS)), len(E.APPROACHES))  # off the road: last
         distance = norm(self.x, self.y)                                                    # np.linalg.norm
-        order = np.lexsort((distance, approach), axis=-1)                                  # (B, 5)
+        order = np.lexsort((distance, approach), axis=-1)[:, :self.n_max]                 # (B, n_max)
         features = np.where(on_road[..., None], self._features(), 0.0)
         b = np.arange(self.num_envs)[:, None]
         master = features[b, order].reshape(self.num_envs, -1).astype(np.float32)
@@ -653,7 +661,7 @@ def initial_state(scenario, n_learners):
     """The vehicles of a scenario at reset (env.IntersectionEnv.reset), slot by slot:
     {"lane", "x", "y", "heading", "speed", "target_speed", "learner"} of shape (n,), the
     start of drive_alone; n the vehicles taking part for k = n_learners."""
-    row = place(scenario, n_learners)
+    row = place(scenario, n_learners, max(SLOTS, len(scenario.vehicles)))
     n = int(row.present.sum())
     return {"lane": row.lane[:n], "x": row.x[:n], "y": row.y[:n], "heading": row.heading[:n],
             "speed": np.full(n, E.INITIAL_SPEED), "target_speed": np.full(n, E.INITIAL_SPEED),

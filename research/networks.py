@@ -142,13 +142,13 @@ def make_networks(cfg):
     them: --master-arch set's SetMaster, --route-obs's 7 features per vehicle, --squash,
     --central-value, --worker-sees-all, and rows that carry s^M for --differentiable-proto."""
     features = observed_features(cfg.get("route_obs", False))
-    master_settings = dict(n_max=E.N_MAX, proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
+    master_settings = dict(proto_dim=cfg["proto_dim"], log_std_init=cfg.get("log_std_init", 0.0),
                            obs_norm=cfg.get("obs_norm", False))
     if cfg.get("master_arch", "concat") == "set":
         master = SetMaster(**master_settings)
     else:
         master_class = SquashedMaster if cfg.get("squash", False) else LeverMaster
-        master = master_class(**master_settings, features=features)
+        master = master_class(**master_settings, n_max=E.N_MAX, features=features)
     worker = LeverWorker(proto_dim=cfg["proto_dim"], obs_norm=cfg.get("obs_norm", False), features=features,
                          n_max=E.N_MAX, central_value=cfg.get("central_value", False),
                          sees_all=cfg.get("worker_sees_all", False),

@@ -6,7 +6,8 @@ for the Master, whose fixed concatenation of 4 * N_max features (Eq. 2) caps the
     python -m research.set_master                    # its layers and parameter count beside maps.Master's
 
 Tokens. SetEnv and SetVectorEnv are env.py's and vector_env.py's envs whose s^M slots carry
-N_TOKEN_FEATURES = 10 features a vehicle, in Eq. 2's slot order with Eq. 3's zero padding:
+N_TOKEN_FEATURES = 10 features a vehicle, in Eq. 2's slot order with Eq. 3's zero padding, one
+slot for every vehicle of their largest scenario (most_vehicles: no N_max cap):
 
     [x, y, vx, vy, learner, N, E, S, W, present]      kinematics as env.py scales them, 1 if a
                                                       Worker drives it, its approach one-hot, 1 if on the road
@@ -38,8 +39,9 @@ Deviations from the paper's Master (MAPS §3.3.1, §3.6), for docs/deviations.md
     s^M of an episode) would otherwise leave a softmax over no keys (NaN).
   - --obs-norm standardizes the kinematics with one set of running statistics for every present
     vehicle (TokenNorm), not per slot, which would depend on the order; the flags are not scaled.
-  - N_max stays 5: no weight depends on it (it only splits s^M into tokens), but the env's s^M
-    still stops at 5 vehicles.
+  - No N_max: SetEnv's s^M holds every vehicle of the largest scenario it is given (at least 5,
+    so that the 72 read as the paper's 5 slots), and no weight depends on how many slots there
+    are: a Master trained on 5 vehicles reads 8.
 """
 import gymnasium as gym
 import numpy as np
@@ -56,10 +58,19 @@ PRESENT = N_TOKEN_FEATURES - 1                                     # the presenc
 
 
 # --- the tokens: s^M with presence, learner flag and approach ----------------------------------------
+def most_vehicles(scenarios):
+    """The s^M slots of a set Master's env: as many as the largest scenario has vehicles, at least
+    env.N_MAX (the paper's 5)."""
+    return max([E.N_MAX] + [len(s.vehicles) for s in scenarios])
+
+
 class SetEnv(E.IntersectionEnv):
-    """env.IntersectionEnv whose s^M slots carry each vehicle's token (module docstring); the
-    Workers read their kinematics alone, as in the paper."""
+    """env.IntersectionEnv whose s^M slots carry each vehicle's token, one slot for each vehicle
+    (module docstring); the Workers read their kinematics alone, as in the paper."""
     features = N_TOKEN_FEATURES
+
+    def master_slots(self, scenarios):
+        return most_vehicles(scenarios)
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -79,8 +90,11 @@ class SetVectorEnv(V.VectorIntersectionEnv):
     """vector_env.VectorIntersectionEnv observing the tokens, as SetEnv does."""
     features = N_TOKEN_FEATURES
 
+    def master_slots(self, scenarios):
+        return most_vehicles(scenarios)
+
     def _features(self):
-        approach = self.lane[..., None] // (3 * len(E.TURNS)) == np.arange(len(E.APPROACHES))   # (B, 5, 4)
+        approach = self.lane[..., None] // (3 * len(E.TURNS)) == np.arange(len(E.APPROACHES))   # (B, slots, 4)
         return np.concatenate([super()._features(), self.learner[..., None], approach,
                                np.ones_like(self.x)[..., None]], -1)   # padding's zeros come from _observe
 
@@ -96,7 +110,7 @@ ENVS = (SetEnv, SetVectorEnv)    # the pair, as vector_env.lockstep and check_ag
 class TokenNorm(RunningNorm):
     """RunningNorm of the kinematics with one set of statistics for every vehicle (the order stays
     irrelevant), learned from the present ones only; the flags pass unscaled. Takes and gives s^M
-    flat, (..., n_max * N_TOKEN_FEATURES), as Trainer.update hands it over."""
+    flat, (..., slots * N_TOKEN_FEATURES), as Trainer.update hands it over."""
 
     def __init__(self):
         super().__init__(E.N_KINEMATICS)
@@ -131,11 +145,11 @@ class Pooling(nn.Module):
 
 class SetMaster(Master):
     """maps.Master's interface (act, value, evaluate_actions, proto_plan, log_std, obs_norm) on
-    SetEnv's s^M, (B, n_max * 10) or (n_max * 10,), read as a set of tokens (module docstring)."""
+    SetEnv's s^M, (B, slots * 10) or (slots * 10,) for any number of slots, read as a set of
+    tokens (module docstring)."""
 
-    def __init__(self, n_max=5, proto_dim=4, width=64, heads=2, log_std_init=0.0, obs_norm=False):
+    def __init__(self, proto_dim=4, width=64, heads=2, log_std_init=0.0, obs_norm=False):
         nn.Module.__init__(self)
-        self.n_max = n_max
         self.obs_norm = TokenNorm() if obs_norm else nn.Identity()
         self.embed = mlp([PRESENT, width, width], nn.ReLU, nn.ReLU)            # one MLP for every vehicle
         self.empty = nn.Parameter(torch.randn(1, 1, width))                     # always attended to
@@ -147,9 +161,10 @@ class SetMaster(Master):
         self.log_std = nn.Parameter(torch.full((proto_dim,), float(log_std_init)))
 
     def encode(self, master_obs):
-        """The trunk: (..., n_max * 10) -> tokens after self-attention (B, 1 + n_max, W), the empty
-        one first, and which of them are padding (B, 1 + n_max)."""
-        tokens = self.obs_norm(master_obs).reshape(-1, self.n_max, N_TOKEN_FEATURES)    # (B, n, 10)
+        """The trunk: (..., n * 10) -> tokens after self-attention (B, 1 + n, W), the empty one
+        first, and which of them are padding (B, 1 + n)."""
+        n = master_obs.shape[-1] // N_TOKEN_FEATURES
+        tokens = self.obs_norm(master_obs).reshape(-1, n, N_TOKEN_FEATURES)              # (B, n, 10)
         present = tokens[..., PRESENT] > 0.5                                          # (B, n)
         x = torch.where(present[..., None], tokens[..., :PRESENT], 0.0)               # padding reads zeros
         h = torch.cat([self.empty.expand(len(x), -1, -1), self.embed(x)], 1)          # (B, 1 + n, W)
@@ -158,7 +173,7 @@ class SetMaster(Master):
         return self.norm(h + attended), absent
 
     def forward(self, master_obs):
-        """Deterministic proto-plan, tanh-bounded (Eq. 5). (B, n_max * 10) -> (B, d), or (d,)."""
+        """Deterministic proto-plan, tanh-bounded (Eq. 5). (B, n * 10) -> (B, d), or (d,)."""
         z = self.policy_head(self.policy_pool(*self.encode(master_obs)))
         return z.reshape(*master_obs.shape[:-1], -1)
 
@@ -168,7 +183,7 @@ class SetMaster(Master):
         return Normal(mean, self.log_std.exp().expand_as(mean))
 
     def value(self, master_obs):
-        """V_M(s^M). (B, n_max * 10) -> (B,), or ()."""
+        """V_M(s^M). (B, n * 10) -> (B,), or ()."""
         return self.value_head(self.value_pool(*self.encode(master_obs))).reshape(master_obs.shape[:-1])
 
 

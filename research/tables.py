@@ -21,6 +21,7 @@ from research.experiments import (DEFAULT_STUDY, PAPER_TABLE2, TABLE2, TABLE2_NA
 from research.capacity import capacity_lines
 from research.ceiling import RUNS as CEILING_RUNS, ceiling_lines
 from research.failures import summary_lines as failures_lines
+from research.set_study import goal_lines as set_goal_lines, summary_lines as set_lines
 from research.scaling import (VARIANTS as SCALING_VARIANTS, cost_lines, fresh_lines, groups as scaling_groups,
                               scaling_lines, sweep_lines)
 
@@ -38,7 +39,7 @@ DOC_TABLES = {"table2": "README.md", "ablations": "docs/investigation.md", "vari
               "scaling": "docs/scaling.md", "scaling-sweep": "docs/scaling.md", "scaling-cost": "docs/speed.md",
               "scaling-fresh": "docs/scaling.md", "targets": "docs/results.md",
               "ceiling": "docs/ceiling.md", **{name: "docs/ceiling.md" for name in CAPACITY}, "failures": "docs/failures.md",
-              "default": "docs/default.md",
+              "default": "docs/default.md", "set-master": "docs/set_master.md", "set-master-goals": "docs/set_master.md",
               **{name: "README.md" for name in PRETRAINED_BLOCKS}, **{name: "docs/results.md" for name in NOTES[1:]}, "status": "README.md"}
 SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation", "analyses"], "variants": ["investigation", "table2"],
            "analyses": ["analyses", "table2"], "training-speed": ["table2"], "rule": ["table2"],
@@ -46,8 +47,9 @@ SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation"
            "scaling": ["scaling"], "scaling-sweep": ["scaling"], "scaling-cost": ["scaling"], "ceiling": ["ceiling"],
            "scaling-fresh": ["scaling"], "targets": ["table2", "generalization", "scaling", "ceiling"],
            **{name: [name] for name in CAPACITY}, "failures": ["failures"], "default": ["default"],
+           "set-master": ["set_master"], "set-master-goals": ["set_master"],
            "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
-OPTIONAL = {"default": "python -m research.experiments default"}   # results that may not be measured yet: the
+OPTIONAL = {"default": "python -m research.experiments default", "set_master": "python -m research.set_study"}   # results that may not be measured yet: the
 # command that writes them (their table says so until they are)
 PAPER_SR = {"default": 100, "recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}   # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
@@ -546,7 +548,9 @@ def doc_tables(root="."):
               "failures": failures_lines(data["failures"]),
               "targets": targets_table(data, f"{root}/pretrained"),
               "default": (default_summary(list(dict.fromkeys([*DEFAULT_STUDY, *by_variant(data["default"]["runs"])])),
-                                          data["default"]["runs"]) if "default" in data else not_measured("default"))}
+                                          data["default"]["runs"]) if "default" in data else not_measured("default")),
+              **{name: (lines(data["set_master"]["runs"]) if "set_master" in data else not_measured("set_master"))
+                 for name, lines in (("set-master", set_lines), ("set-master-goals", set_goal_lines))}}
     for name, lines in tables.items():
         label = made_by({source: data[source] for source in SOURCES[name] if source in data})
         tables[name] = lines + [""] + label if label else lines

@@ -29,6 +29,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # the committed sets and their commands: python -m tools.generator --generate N --seed S --out FILE
 SPLITS = {"test": ("splits/test.json", 200, 1000), "train": ("splits/train.json", 1000, 0)}
 THE_72 = "splits/72.json"       # python -m tools.generator --bases 18 --seed 72 --out splits/72.json
+CROWDED = "splits/crowded.json"  # python -m tools.generator --generate 100 --seed 3000 --vehicles 6-8 --out ...
 
 
 def generator_cli(*args):
@@ -126,6 +127,38 @@ def test_a_draw_is_five_vehicles_in_the_paper_ranges_with_the_first_3_learning()
         for v in d.vehicles:
             assert v.approach in E.APPROACHES and v.turn in E.TURNS
             assert 0 <= v.distance <= 75 and round(v.distance * 10) == v.distance * 10
+
+
+def test_a_crowded_draw_is_6_to_8_vehicles_and_the_paper_draws_are_unchanged():
+    """--vehicles 6-8: a count uniform on 6..8, then the vehicles, the first 3 learning; the
+    default's draws (five vehicles, no count drawn) are those the splits were made with."""
+    draws = [G.draw(7, d, 3, (6, 8)) for d in range(60)]
+    assert {len(d.vehicles) for d in draws} == {6, 7, 8}
+    assert all([v.learner for v in d.vehicles] == [True] * 3 + [False] * (len(d.vehicles) - 3) for d in draws)
+    assert G.draw(7, 3) == G.draw(7, 3, 3, (5, 5)) and len(G.draw(7, 3).vehicles) == 5
+
+
+def test_the_crowded_split_needs_coordination_with_6_to_8_vehicles_and_its_plans_succeed():
+    """splits/crowded.json (`--generate 100 --seed 3000 --vehicles 6-8`): each configuration has
+    6 to 8 vehicles, 3 learners, a chance floor below 1 and a plan that succeeds when played on
+    the vector env (every vehicle driven, bit for bit highway-env's)."""
+    entries = records(CROWDED)
+    assert len(entries) == 100 and {len(e["vehicles"]) for e in entries} == {6, 7, 8}
+    assert all(sum(v["learner"] for v in e["vehicles"]) == 3 and e["chance"] < 1 for e in entries)
+    scenarios = S.load_scenarios(os.path.join(ROOT, CROWDED))
+    actions = np.full((len(entries), E.MAX_STEPS, 3), E.ACCELERATE)
+    for n, e in enumerate(entries):
+        actions[n, :C.SEQUENCE_LENGTH] = np.array([C.plan_actions(p) for p in e["plan"]]).T
+    assert VE.play_actions(scenarios, 3, actions)["success"].all()
+
+
+@pytest.mark.slow
+def test_the_crowded_split_is_the_output_of_its_command_on_a_prefix():
+    """`--generate 1 --seed 3000 --vehicles 6-8` prints splits/crowded.json's first configuration."""
+    lines = lines_of(CROWDED)
+    run = generator_cli("--generate", "1", "--seed", "3000", "--vehicles", "6-8")
+    assert run.returncode == 0, run.stderr
+    assert run.stdout == "\n".join([lines[0], lines[1].rstrip(","), "]"]) + "\n"
 
 
 @pytest.mark.parametrize("split", SPLITS)
@@ -245,9 +278,11 @@ def test_a_copy_turned_mirrored_or_reordered_is_the_same_configuration():
     ["--generate", "0"], ["--generate", "2", "--seed", "-1"], ["--generate", "2", "--seed", str(2 ** 32)],
     ["--generate", "2", "--bases", "2"], ["--generate", "2", "--out", "/no/such/folder/split.json"],
     ["--generate", "two"], ["--bases", "0"], ["--scenarios", "/no/such/file.json"], ["--bases", "2", "--all-classes"],
-    ["--generate", "2", "--all-classes", "--five-learners"]],
+    ["--generate", "2", "--all-classes", "--five-learners"], ["--generate", "2", "--vehicles", "2"],
+    ["--generate", "2", "--vehicles", "8-6"], ["--generate", "2", "--vehicles", "six"], ["--bases", "2", "--vehicles", "6"]],
     ids=["N-0", "seed-minus-1", "seed-2-32", "generate-and-bases", "out-no-folder", "N-not-a-number",
-         "bases-0", "scenarios-missing", "all-classes-bases", "all-classes-five"])
+         "bases-0", "scenarios-missing", "all-classes-bases", "all-classes-five", "vehicles-2", "vehicles-8-6",
+         "vehicles-six", "vehicles-bases"])
 @pytest.mark.slow
 def test_bad_generator_arguments_give_one_error_line_and_exit_2(args):
     """`python -m tools.generator --generate ...` with a bad argument: exit 2, one `error: ...` line on

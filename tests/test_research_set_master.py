@@ -169,6 +169,44 @@ def test_the_set_envs_step_alike_on_highway_env_and_the_vector_env():
         assert report["first"] is None and report["steps_differing"] == 0
 
 
+# eight vehicles, two on each approach (beyond the paper's five): the first three learn
+EIGHT = tuple(S.V(a, d, turn, n < 3) for n, (a, d, turn) in enumerate(
+    [("N", 25, "left"), ("E", 40, "straight"), ("S", 55, "straight"), ("W", 10, "right"),
+     ("N", 60, "straight"), ("E", 5, "right"), ("S", 15, "left"), ("W", 70, "straight")]))
+
+
+def test_more_than_five_vehicles_step_bit_identically_and_the_set_envs_token_each():
+    """Seven and eight vehicles (3 learners; 5, zero-shot): the vector env and highway-env step
+    alike bit for bit, the paper's envs and the set envs. The paper's s^M holds the first N_MAX = 5
+    in Eq. 2's order (N, E, S, W, nearest first), 20 numbers; the set envs' holds all eight, and
+    their first five slots' kinematics are the paper's."""
+    scenarios = [Scenario("eight", EIGHT), Scenario("seven", EIGHT[:7]), *S.configurations()[:2]]
+    for k in (3, 5):
+        actions = np.concatenate([random_actions(1, k, p, seed=n) for n, p in enumerate([0.2, 0.5, 0.8, 0.5])])
+        for envs in ((E.IntersectionEnv, V.VectorIntersectionEnv), SM.ENVS):
+            report = V.lockstep(scenarios, k, actions, envs=envs)
+            assert report["first"] is None and report["steps_differing"] == 0
+    env, plain = set_env(*EIGHT), E.IntersectionEnv([Scenario("hand", EIGHT)], 3)
+    plain.reset(seed=0)
+    tokens, paper = env._observe()["master"].reshape(8, F), plain._observe()["master"]
+    assert env.observation_space["master"].shape == (80,) and paper.shape == (20,)
+    assert tokens[:, SM.PRESENT].all() and np.array_equal(tokens[:5, :4].reshape(-1), paper)
+    assert [E.APPROACHES[i] for i in tokens[:, 5:9].argmax(1)] == ["N", "N", "E", "E", "S", "S", "W", "W"]
+
+
+def test_a_set_master_reads_any_number_of_slots():
+    """No weight depends on the slots: the same three vehicles in a 5-slot s^M and in an 8-slot one
+    (padding between them too) give the same z and V_M, so a Master trained on the 72 reads 8."""
+    torch.manual_seed(0)
+    master = SM.SetMaster()
+    five = master_obs(present=(1, 1, 1, 0, 0))
+    eight = torch.zeros(len(five), 8, F)
+    eight[:, [0, 4, 7]] = five.unflatten(-1, (E.N_MAX, F))[:, :3]
+    with torch.no_grad():
+        torch.testing.assert_close(master(eight.flatten(1)), master(five), rtol=0, atol=1e-6)
+        torch.testing.assert_close(master.value(eight.flatten(1)), master.value(five), rtol=0, atol=1e-5)
+
+
 def test_a_set_master_smoke_run_trains_and_evaluates_loader_rebuilds_it(tmp_path):
     """python -m research.train --preset smoke --master-arch set --obs-norm: the run's config
     names the architecture, its checkpoint holds the SetMaster (token statistics that learned),

@@ -157,6 +157,16 @@ def test_two_vehicles_closer_than_10_m_on_one_approach_are_rejected():
         S.validate(bad)
 
 
+def test_a_file_may_hold_more_than_five_vehicles_but_not_none(tmp_path):
+    """validate(): no cap at N_MAX = 5 (env.py drives every vehicle; the paper's s^M holds 5 of
+    them), but a configuration needs a vehicle."""
+    eight = [{"approach": a, "distance": d, "turn": "straight", "learner": n < 3}
+             for n, (a, d) in enumerate((a, d) for a in E.APPROACHES for d in (10, 40))]
+    assert len(S.load_scenarios(write(tmp_path, [{"name": "eight", "vehicles": eight}]))[0].vehicles) == 8
+    with pytest.raises(S.ScenarioError, match="'none'.*at least one vehicle"):
+        S.load_scenarios(write(tmp_path, [{"name": "none", "vehicles": []}]))
+
+
 def test_the_72_configurations_round_trip_through_a_json_file(tmp_path):
     """to_json -> file -> load_scenarios gives back every name and vehicle (ints become floats)."""
     configs = S.configurations()

@@ -325,6 +325,8 @@ def first_reactive(scenarios, n_learners):
     """For each scenario, the first reactive behaviour that succeeds on it with k = n_learners
     (reactive_behaviours order), or None: every behaviour on every scenario in one batch."""
     names = [name for name, _, _ in reactive_behaviours()]
+    if not scenarios:
+        return []
     success = play([s for s in scenarios for _ in names], n_learners, names * len(scenarios)).reshape(-1, len(names))
     return [names[int(np.argmax(row))] if row.any() else None for row in success]
 

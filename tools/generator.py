@@ -10,6 +10,8 @@ scenarios.py, which needs none of this.
     python -m tools.generator --generate 200 --seed 1000 --out splits/test.json   # the test split
     python -m tools.generator --generate 1000 --seed 2000 --all-classes --out splits/fresh.json
                                                  # the fresh set: every draw, labelled by what it takes
+    python -m tools.generator --generate 100 --seed 3000 --vehicles 6-8 --out splits/crowded.json
+                                                 # 6 to 8 vehicles (3 learners), beyond the paper's N_max
 
 Needs coordination (§4.2.2, decided by tools/coordination.py with 3 learners): solvable, some
 joint plan of per-learner action sequences gets every learner across with no collision, and no
@@ -29,7 +31,9 @@ table also shows how the rule-based reference policy (tools/rule.py) does on eac
 Generated configurations (`--generate N --seed S [--out FILE]`). Draw d of seed S comes from
 np.random.default_rng([S, d]): five vehicles, each with an approach uniform over N, E, S, W, a
 turn uniform over straight, left, right and a distance uniform on 0.0, 0.1, ..., 75.0 m
-(§4.2.3); the first 3 are learners, the rest constant-speed background. Draws d = 0, 1, 2, ...
+(§4.2.3); the first 3 are learners, the rest constant-speed background (`--vehicles 6-8`: first
+a count uniform on 6..8, then that many vehicles; splits/crowded.json, for the set Master of
+research/set_master.py, which has no N_max cap). Draws d = 0, 1, 2, ...
 are kept in order while they pass every filter; `--bases N` keeps a draw when all four of its
 rotations do (named s01, s02, ...). Same seed, same file, byte for byte; the first m
 configurations of N are those of --generate m. Beside --out FILE the rejection counts go to
@@ -43,6 +47,7 @@ and rotation (--bases), its draw, its plan (one A/D sequence per learner, then a
 joint_successes and chance (how many of the 1,024^3 joint plans succeed, and that share: a chance
 floor) and simple_5.
 """
+import argparse
 import json
 import os
 import sys
@@ -134,27 +139,30 @@ def record(scenario, found, simple_5, **extra):
                    chance=float(f"{found.chance():.4g}"), simple_5=simple_5)
 
 
-def draw(seed, index, n_learners=3):
+def draw(seed, index, n_learners=3, vehicles=(5, 5)):
     """Draw `index` of stream `seed`, from its own generator (so any draw is cheap to redo): five
-    vehicles, each with an approach and a turn uniform over their values and a distance uniform on
-    0.0, 0.1, ..., 75.0 m; the first n_learners learn, the rest are background."""
+    vehicles (vehicles=(lo, hi): a count uniform on lo..hi, drawn first when lo < hi), each with
+    an approach and a turn uniform over their values and a distance uniform on 0.0, 0.1, ...,
+    75.0 m; the first n_learners learn, the rest are background."""
     rng = np.random.default_rng([seed, index])
+    count = int(rng.integers(vehicles[0], vehicles[1] + 1)) if vehicles[0] < vehicles[1] else vehicles[0]
     vehicles = tuple(V(str(rng.choice(E.APPROACHES)), int(rng.integers(0, 10 * E.MAX_DISTANCE + 1)) / 10,
-                       str(rng.choice(E.TURNS)), n < n_learners) for n in range(5))
+                       str(rng.choice(E.TURNS)), n < n_learners) for n in range(count))
     return Scenario(f"g{seed}-{index:06d}", vehicles)
 
 
 BLOCK = 16      # draws whose reactive behaviours the generator plays in one batch
 
 
-def generate(count, seed, rotations=False, five=False, progress=None, all_classes=False):
+def generate(count, seed, rotations=False, five=False, progress=None, all_classes=False, vehicles=(5, 5)):
     """The first `count` draws of stream `seed` that need coordination (module docstring).
 
     rotations: each draw is a base scenario, kept when all four of its rotations pass, and named
     s01, s02, ... (the 72: count 18); five: also rejected when a simple behaviour solves it with 5
     learners; all_classes: every draw past the cheap filters is kept, its "class" (CLASSES) in its
     entry and, for a simple one, the behaviour that solves it ("solved_by"): the distribution
-    `--scenarios fresh` trains on (research/train.py), sorted by what it takes. Returns (kept,
+    `--scenarios fresh` trains on (research/train.py), sorted by what it takes; vehicles: draw's.
+    Returns (kept,
     rejected, draws): JSON entries (record), the rejections (every
     filter's count, and the simple behaviours' one by one), the draws made; progress(entries,
     rejected, draws) is called with each draw kept. Draws are taken in order, so the first m of
@@ -163,12 +171,12 @@ def generate(count, seed, rotations=False, five=False, progress=None, all_classe
     rejected = {"gap": 0, "background": 0, "simple": 0, "unsolvable": 0, "simple with 5 learners": 0, "by behaviour": {}}
     while len(kept) < count * (4 if rotations else 1):
         if not block:       # the next BLOCK draws; their reactive behaviours played in one batch
-            drawn = [draw(seed, i, 3) for i in range(index, index + BLOCK)]
+            drawn = [draw(seed, i, 3, vehicles) for i in range(index, index + BLOCK)]
             cheap = cheap_rejections(drawn)
             answers = iter(C.first_reactive([d for d, failed in zip(drawn, cheap) if not failed], 3))
             block = [(failed, None if failed else next(answers)) for failed in cheap]
         cheap, reactive = block.pop(0)
-        drawn = draw(seed, index, 3)
+        drawn = draw(seed, index, 3, vehicles)
         if rotations:
             drawn = Scenario(f"s{len(kept) // 4 + 1:02d}", drawn.vehicles)
         entries = []
@@ -219,7 +227,7 @@ def write_generated(args):
         print(f"kept {len(written)} of {draws} draws: {json.dumps(rejected)}", file=sys.stderr, flush=True)
 
     kept, rejected, draws = generate(count, args.seed, rotations=args.bases is not None, five=args.five_learners,
-                                     progress=progress, all_classes=args.all_classes)
+                                     progress=progress, all_classes=args.all_classes, vehicles=args.vehicles)
     out.write("\n]\n")
     counts = {"command": " ".join(["python -m tools.generator"] + sys.argv[1:]), "kept": len(kept), "draws": draws,
               "rejected": rejected}
@@ -310,6 +318,17 @@ def print_table(rows):
 
 
 @entry_point
+def vehicle_range(text):
+    """--vehicles: "N" or "LO-HI", 3 <= LO <= HI (the check needs 3 learners) -> (LO, HI)."""
+    try:
+        lo, hi = (int(part) for part in (text.split("-") if "-" in text else (text, text)))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N or LO-HI, got {text!r}") from None
+    if not 3 <= lo <= hi:
+        raise argparse.ArgumentTypeError(f"expected 3 <= LO <= HI, got {text!r}")
+    return lo, hi
+
+
 def main(argv=None):
     parser = Parser(description=__doc__.split("\n")[0], prog="python -m tools.generator")
     parser.add_argument("--scenarios", metavar="FILE", help="check the configurations of FILE instead of the 72")
@@ -324,10 +343,15 @@ def main(argv=None):
                         help="--generate: keep every draw past the gap and background filters, each labelled "
                         "coordination, simple (with the behaviour that solves it) or unsolvable: the distribution "
                         "that `--scenarios fresh` trains on (splits/fresh.json)")
+    parser.add_argument("--vehicles", type=vehicle_range, default=(5, 5), metavar="N|LO-HI",
+                        help="--generate: vehicles per configuration, N or a count drawn uniformly from LO..HI "
+                        "(default 5, the paper's; the first 3 learn)")
     parser.add_argument("--out", metavar="FILE", help="where --generate/--bases write their JSON (default: stdout)")
     args = parser.parse_args(argv)
     if args.generate is not None and args.bases is not None:
         fail("--generate and --bases: give one")
+    if args.vehicles != (5, 5) and args.generate is None:
+        fail("--vehicles: give it with --generate (the 72's base scenarios have five)")
     if args.all_classes and (args.generate is None or args.five_learners):
         fail("--all-classes: give it with --generate, without --five-learners")
     if args.generate is not None or args.bases is not None:
