@@ -317,7 +317,6 @@ def print_table(rows):
           + (f"; chance floor median {np.median(chances):.4f}, range {min(chances):.4f}-{max(chances):.4f}" if chances else ""))
 
 
-@entry_point
 def vehicle_range(text):
     """--vehicles: "N" or "LO-HI", 3 <= LO <= HI (the check needs 3 learners) -> (LO, HI)."""
     try:
@@ -329,6 +328,7 @@ def vehicle_range(text):
     return lo, hi
 
 
+@entry_point
 def main(argv=None):
     parser = Parser(description=__doc__.split("\n")[0], prog="python -m tools.generator")
     parser.add_argument("--scenarios", metavar="FILE", help="check the configurations of FILE instead of the 72")
