@@ -18,7 +18,8 @@ z zero and z random (§5.2.1); and each configuration once of the test split (20
 configurations of 5 vehicles) and of the crowded split (100 of 6 to 8 vehicles, 3 learners:
 splits/crowded.json), where the paper's Master reads the first 5 vehicles in Eq. 2's order and the
 set Master reads all of them. The evaluations are kept in each run's set_evaluation.json while it
-is newer than the checkpoint and the scenario files are the same.
+is newer than the checkpoint and the scenario files are the same. Beside them, z_spread: how much
+the Master's z varies over the 72's first observations.
 """
 import json
 import os
@@ -28,7 +29,7 @@ import numpy as np
 import torch
 
 import scenarios as S
-from evaluate import env_classes, evaluate, load_policy, make_env
+from evaluate import env_classes, evaluate, load_policy, load_run, make_env
 from research.experiments import (ROOT, brief, by_variant_and_seed, cell, file_digest, job_pool, seeds_table,
                                   train_run, write_report)
 from train import SEEDS, Parser, atomic_write, entry_point, fail, number
@@ -85,7 +86,18 @@ def evaluate_set_run(out):
         saved = {"key": key, "results": results}
         atomic_write(cache, lambda f: json.dump(saved, f))
     with open(f"{out}/summary.json") as f:
-        return {**saved["results"], "train": json.load(f)}
+        return {**saved["results"], "z_spread": z_spread(out), "train": json.load(f)}
+
+
+def z_spread(out):
+    """How much the Master's deterministic z varies with the state: the standard deviation over the
+    72's first observations of each of z's d numbers, averaged. A z that hardly moves tells the
+    Workers little, whatever they learned to read from it."""
+    cfg, master, _ = load_run(out)
+    env = make_env(cfg, S.configurations())
+    obs = np.stack([env.reset(options={"scenario": s})[0]["master"] for s in S.configurations()])
+    with torch.no_grad():
+        return float(master(torch.as_tensor(obs)).std(0).mean())
 
 
 SR = lambda name: (lambda r: r[name]["success_rate"])
@@ -94,7 +106,8 @@ COLUMNS = [   # (header, metric of one run's results, shown in %)
     ("SR, test split (200 unseen)", SR("test"), True), ("SR, 6 to 8 vehicles (100 unseen)", SR("crowded"), True),
     ("zero-shot SR, 4 learners", SR("k4"), True), ("zero-shot SR, 5 learners", SR("k5"), True),
     ("SR, vehicles shuffled", SR("shuffled"), True), ("SR, z zero", SR("zero"), True),
-    ("SR, z random", SR("random"), True), ("train wall [s]", lambda r: r["train"]["wall_seconds"], False),
+    ("SR, z random", SR("random"), True), ("z spread over the 72", lambda r: r["z_spread"], False),
+    ("train wall [s]", lambda r: r["train"]["wall_seconds"], False),
     ("train CPU [s]", lambda r: r["train"]["cpu_seconds"], False)]
 
 

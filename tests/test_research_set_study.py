@@ -36,7 +36,7 @@ def made_up(sr):
     """A run's results with every condition's success rate `sr` (a dict per condition, else one)."""
     metrics = lambda v: {"success_rate": v, "collisions": round(100 * (1 - v)), "episodes": 100}
     return {**{name: metrics(sr.get(name, sr["k3"])) for name, *_ in SS.CONDITIONS},
-            "train": {"wall_seconds": 300.0, "cpu_seconds": 400.0}}
+            "z_spread": 0.1, "train": {"wall_seconds": 300.0, "cpu_seconds": 400.0}}
 
 
 def test_the_targets_compare_either_master_under_the_same_training():
@@ -80,7 +80,7 @@ def test_a_study_over_two_smoke_runs_evaluates_every_condition(tmp_path, monkeyp
     data = json.loads((tmp_path / "results" / "set_master.json").read_text())
     assert len(data["runs"]) == 2 and "made_by" in data
     for r in data["runs"].values():
-        assert {name for name, *_ in SS.CONDITIONS} | {"train"} == set(r)
+        assert {name for name, *_ in SS.CONDITIONS} | {"z_spread", "train"} == set(r) and r["z_spread"] >= 0
         assert r["k3"]["episodes"] == 100 and r["test"]["episodes"] == 200 and r["crowded"]["episodes"] == 100
         assert r["k5"]["learners"] == 5 and r["k4"]["learners"] == 4
     text = (tmp_path / "results" / "set_master.md").read_text()
