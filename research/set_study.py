@@ -3,13 +3,16 @@
     python -m research.set_study --jobs 2     # train what is missing, evaluate, write results/set_master.{md,json}
     python -m research.set_study --no-train   # evaluate and tabulate the runs there are
 
-Four settings (VARIANTS), each over 5 seeds (42, 1, 2, 3, 4) with `python train.py`'s default
+Six settings (VARIANTS), each over 5 seeds (42, 1, 2, 3, 4) with `python train.py`'s default
 recipe and budget (55,000 episodes; trained with `--cores 1`, the same numbers as its two cores):
 
-    default        the paper's Master (a fixed concatenation of N_max = 5 vehicles), trained on the 72
-    set            the set Master (research/set_master.py, --master-arch set), trained on the 72
-    default-fresh  the paper's Master, a fresh configuration every episode (--scenarios fresh)
-    set-fresh      the set Master, a fresh configuration every episode
+    default              the paper's Master (a fixed concatenation of N_max = 5 vehicles), on the 72
+    set                  the set Master (research/set_master.py, --master-arch set), on the 72
+    default-on-policy    the paper's Master on the 72, each batch played after the previous update
+                         (--no-play-ahead): the set Master's z stays flat when played ahead
+    set-on-policy        the set Master on the 72, not played ahead
+    default-fresh        the paper's Master, a fresh configuration every episode (--scenarios fresh)
+    set-fresh-on-policy  the set Master, a fresh configuration every episode, not played ahead
 
 Every run is evaluated deterministically (evaluate.py's policy, on highway-env) under CONDITIONS:
 on the 72 (100 episodes drawn with seed 0, Table 2's protocol) with 3 learners, zero-shot with 4
@@ -34,11 +37,15 @@ from research.experiments import (ROOT, brief, by_variant_and_seed, cell, file_d
                                   train_run, write_report)
 from train import SEEDS, Parser, atomic_write, entry_point, fail, number
 
-VARIANTS = {"default": "the paper's Master, trained on the 72 (`python train.py`)",
-            "set": "the set Master, trained on the 72 (`--master-arch set`)",
-            "default-fresh": "the paper's Master, trained on fresh configurations (`--scenarios fresh`)",
-            "set-fresh": "the set Master, trained on fresh configurations (`--master-arch set --scenarios fresh`)"}
-PAIRS = [("default", "set"), ("default-fresh", "set-fresh")]     # the same training, either Master
+VARIANTS = {"default": "the paper's Master, the 72 (`python train.py`)",
+            "set": "the set Master, the 72 (`--master-arch set`)",
+            "default-on-policy": "the paper's Master, the 72, not played ahead (`--no-play-ahead`)",
+            "set-on-policy": "the set Master, the 72, not played ahead (`--master-arch set --no-play-ahead`)",
+            "default-fresh": "the paper's Master, fresh configurations (`--scenarios fresh`)",
+            "set-fresh-on-policy": "the set Master, fresh configurations, not played ahead (`--master-arch set "
+                                   "--scenarios fresh --no-play-ahead`)"}
+PAIRS = [("default", "set"), ("default-on-policy", "set-on-policy"),    # either Master, trained alike, but
+         ("default-fresh", "set-fresh-on-policy")]                      # the last: played ahead or not
 SEEDS_STUDY = [42, 1, 2, 3, 4]
 SPLITS = {"72": None, "test": os.path.join(ROOT, "splits", "test.json"),
           "crowded": os.path.join(ROOT, "splits", "crowded.json")}
@@ -128,7 +135,8 @@ def goal_lines(runs):
     for concat, set_ in PAIRS:
         if not (concat in groups and set_ in groups):
             continue
-        where = "the 72" if concat == "default" else "fresh configurations"
+        where = {"default": "the 72", "default-on-policy": "the 72, not played ahead",
+                 "default-fresh": "fresh configurations (the paper's Master played ahead)"}[concat]
         gain = mean(set_, "test") - mean(concat, "test")
         gap = mean(set_, "crowded") - mean(set_, "test")
         lines += [f"| SR on the test split ≥ {100 * GOAL_TEST_GAIN:.0f} points above the paper's Master | {where} | "
