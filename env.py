@@ -273,8 +273,8 @@ class IntersectionEnv(gym.Env):
 
     def _observe(self):
         """s^M (Eqs. 2-3): vehicles on the road by approach N, E, S, W, then nearest to the
-        centre first, the first n_max of them, zero-padded to features * n_max; s^{W_i} without z (Eq. 4): each learner's
-        own features (zeros once it has left the road)."""
+        centre first, the first n_max of them, zero-padded to features * n_max; s^{W_i} without z
+        (Eq. 4): each learner's own features (zeros once it has left the road)."""
         f = self.features
         on_road = [c for c in self.cars if c.on_road]
         on_road.sort(key=lambda c: (APPROACHES.index(c.approach), np.linalg.norm(c.body.position)))

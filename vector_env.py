@@ -29,8 +29,9 @@ both ways at start-up and says in one line when this machine's build still diffe
 Slots. Row b holds its scenario's vehicles in env.IntersectionEnv's order (env.cars: scenario
 order, less the learners k drops), slots 0..4; a scenario with fewer vehicles leaves slots empty
 (`present` False). Scenarios of more than five vehicles get as many slots as the largest has,
-and s^M holds the first `n_max` of them in Eq. 2's order, as env.IntersectionEnv's does. Road.step loops over the vehicles on the road in that order, so pair order
-here is slot order. Learner i of a row (env.learners[i]) is slot learner_slots[b, i].
+and s^M holds the first `n_max` of them in Eq. 2's order, as env.IntersectionEnv's does.
+Road.step loops over the vehicles on the road in that order, so pair order here is slot order.
+Learner i of a row (env.learners[i]) is slot learner_slots[b, i].
 
 Autoreset (gymnasium.vector.AutoresetMode). NEXT_STEP, gymnasium's default: the step after a
 row's episode ends resets that row (a scenario drawn from `scenarios` with the env's seeded
@@ -389,9 +390,10 @@ class VectorIntersectionEnv:
         master_reward: "min" (Eq. 8) or "mean" (the ablation of §3.5.2).
         autoreset_mode: AutoresetMode.NEXT_STEP (default) or AutoresetMode.DISABLED (module docstring).
 
-    State, NumPy arrays of rows x slots (B, 5; more for scenarios of more vehicles): x, y [m], heading [rad], speed, target_speed
-    [m/s], lane (lane id: route * 3 + stage), present, learner, on_road, arrived, crashed,
-    impact (an impact is pending; impact_x, impact_y [m]), travel_time [decisions]; per row (B,):
+    State, NumPy arrays of rows x slots (B, 5; more for scenarios of more vehicles): x, y [m],
+    heading [rad], speed, target_speed [m/s], lane (lane id: route * 3 + stage), present,
+    learner, on_road, arrived, crashed, impact (an impact is pending; impact_x, impact_y [m]),
+    travel_time [decisions]; per row (B,):
     steps, episode_reward, episode_master_reward, running, scenario (names), and learner_slots
     (B, k).
     """
@@ -412,7 +414,7 @@ class VectorIntersectionEnv:
             raise ValueError("no scenarios given")
         self.n_max = self.master_slots(self.scenarios)
         self.slots = max([self.n_max] + [len(s.vehicles) for s in self.scenarios])
-        self.pairs = np.array([(i, j) for i in range(self.slots) for j in range(i + 1, self.slots)])  # Road.step's order
+        self.pairs = np.stack(np.triu_indices(self.slots, 1), -1)     # (slots choose 2, 2), Road.step's order
         for scenario in self.scenarios:
             place(scenario, n_learners, self.slots)   # raises now for a scenario with fewer than k vehicles
         self.n_learners, self.num_envs = n_learners, num_envs

@@ -109,7 +109,8 @@ def z_spread(out):
 
 SR = lambda name: (lambda r: r[name]["success_rate"])
 COLUMNS = [   # (header, metric of one run's results, shown in %)
-    ("SR, the 72", SR("k3"), True), ("collisions / 100, the 72", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], False),
+    ("SR, the 72", SR("k3"), True),
+    ("collisions / 100, the 72", lambda r: 100 * r["k3"]["collisions"] / r["k3"]["episodes"], False),
     ("SR, test split (200 unseen)", SR("test"), True), ("SR, 6 to 8 vehicles (100 unseen)", SR("crowded"), True),
     ("zero-shot SR, 4 learners", SR("k4"), True), ("zero-shot SR, 5 learners", SR("k5"), True),
     ("SR, vehicles shuffled", SR("shuffled"), True), ("SR, z zero", SR("zero"), True),
@@ -128,25 +129,26 @@ def summary_lines(runs):
 
 
 def goal_lines(runs):
-    """The set Master's targets, each against what was measured: mean over seeds, per training set."""
+    """The set Master's targets, each against what was measured: means over seeds, per pair of
+    runs trained alike (PAIRS) that both have runs."""
     groups = {v: [r for _, r in pairs] for v, pairs in by_variant_and_seed(runs).items()}
-    mean = lambda v, name: float(np.mean([r[name]["success_rate"] for r in groups[v]]))
+    mean = lambda v, name: 100 * float(np.mean([r[name]["success_rate"] for r in groups[v]]))
     lines = ["| target | trained on | measured (means over seeds) | met |", "|---|---|---|:---:|"]
     for concat, set_ in PAIRS:
         if not (concat in groups and set_ in groups):
             continue
         where = {"default": "the 72", "default-on-policy": "the 72, not played ahead",
                  "default-fresh": "fresh configurations (the paper's Master played ahead)"}[concat]
-        gain = mean(set_, "test") - mean(concat, "test")
-        gap = mean(set_, "crowded") - mean(set_, "test")
-        lines += [f"| SR on the test split ≥ {100 * GOAL_TEST_GAIN:.0f} points above the paper's Master | {where} | "
-                  f"{100 * mean(set_, 'test'):.1f}% against {100 * mean(concat, 'test'):.1f}%: {100 * gain:+.1f} points | "
-                  f"{'yes' if gain >= GOAL_TEST_GAIN else 'no'} |",
-                  f"| zero-shot SR with 5 learners ≥ {100 * GOAL_ZERO_SHOT:.0f}% | {where} | {100 * mean(set_, 'k5'):.1f}% "
-                  f"(the paper's Master: {100 * mean(concat, 'k5'):.1f}%) | {'yes' if mean(set_, 'k5') >= GOAL_ZERO_SHOT else 'no'} |",
-                  f"| SR on 6 to 8 vehicles within {100 * GOAL_CROWDED_GAP:.0f} points of 5 vehicles (the test split) | "
-                  f"{where} | {100 * mean(set_, 'crowded'):.1f}% against {100 * mean(set_, 'test'):.1f}%: {100 * gap:+.1f} "
-                  f"points | {'yes' if gap >= -GOAL_CROWDED_GAP else 'no'} |"]
+        test, gain = mean(set_, "test"), mean(set_, "test") - mean(concat, "test")
+        gap = mean(set_, "crowded") - test
+        rows = [(f"SR on the test split ≥ {100 * GOAL_TEST_GAIN:.0f} points above the paper's Master",
+                 f"{test:.1f}% against {mean(concat, 'test'):.1f}%: {gain:+.1f} points", gain >= 100 * GOAL_TEST_GAIN),
+                (f"zero-shot SR with 5 learners ≥ {100 * GOAL_ZERO_SHOT:.0f}%",
+                 f"{mean(set_, 'k5'):.1f}% (the paper's Master: {mean(concat, 'k5'):.1f}%)",
+                 mean(set_, "k5") >= 100 * GOAL_ZERO_SHOT),
+                (f"SR on 6 to 8 vehicles within {100 * GOAL_CROWDED_GAP:.0f} points of 5 vehicles (the test split)",
+                 f"{mean(set_, 'crowded'):.1f}% against {test:.1f}%: {gap:+.1f} points", gap >= -100 * GOAL_CROWDED_GAP)]
+        lines += [f"| {target} | {where} | {measured} | {'yes' if met else 'no'} |" for target, measured, met in rows]
     return lines
 
 
