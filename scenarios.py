@@ -2,10 +2,10 @@
 
 A scenario lists five vehicles (approach N/E/S/W, distance in metres back from the intersection
 entry, turn, learner or background); a file may hold configurations of more, which env.py drives
-whole while the paper's s^M holds N_MAX = 5 of them. The paper hand-designed its 18 scenarios; they are published
-in the authors' repository (DRL-Research/RL, README "Status"), where a constant always-accelerate
-policy solves all 72, so ours are our own: base scenarios drawn at random in the paper's ranges
-and kept when all four rotations need coordination (§4.2.2), by
+whole while the paper's s^M holds N_MAX = 5 of them. The paper hand-designed its 18 scenarios;
+they are published in the authors' repository (DRL-Research/RL, README "Status"), where a
+constant always-accelerate policy solves all 72, so ours are our own: base scenarios drawn at
+random in the paper's ranges and kept when all four rotations need coordination (§4.2.2), by
 `python -m tools.generator --bases 18 --seed 72 --out splits/72.json`, then frozen in
 BASE_SCENARIOS. Needs only env.py beside it; the generator and the checks that decide what needs
 coordination are in tools/ (tools/generator.py's docstring says how).

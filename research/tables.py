@@ -49,8 +49,8 @@ SOURCES = {"table2": ["table2", "generalization"], "ablations": ["investigation"
            **{name: [name] for name in CAPACITY}, "failures": ["failures"], "default": ["default"],
            "set-master": ["set_master"], "set-master-goals": ["set_master"],
            "table2-intro": ["table2"]}   # their JSONs (the intro's line speaks for every note)
-OPTIONAL = {"default": "python -m research.experiments default", "set_master": "python -m research.set_study"}   # results that may not be measured yet: the
-# command that writes them (their table says so until they are)
+# results that may not be measured yet: the command that writes them (their table says so until they are)
+OPTIONAL = {"default": "python -m research.experiments default", "set_master": "python -m research.set_study"}
 PAPER_SR = {"default": 100, "recipe": 100, "paper": 100, "qmixwd": 69, "vn-maddpg": 65}   # §5.1 "Safety Performance"
 PAPER_ZERO_SHOT = 94                                                         # §5.3, MAPS
 MAPS = ("default", "recipe", "paper")                                        # the rows of MAPS, for its paper numbers
